@@ -35,9 +35,9 @@ from codec.mesh import (
 from codec.shape import apply_pose, invert_pose
 
 #: The head band sits this fraction outside the face outline (the ring is at 0.12) ...
-BAND_EXPAND = 0.35
+BAND_EXPAND = 0.20
 #: ... and is raised by this fraction of the chin-to-brow vector, to take in the hair.
-BAND_LIFT = 0.15
+BAND_LIFT = 0.30
 #: Width (pixels, Gaussian sigma) of the fade between the moving head layer and the static plate.
 BAND_FEATHER_PX = 2.0
 SEAMS = ("feather", "poisson")
@@ -48,10 +48,11 @@ BACKGROUNDS = ("layered", "warp", "static")
 class FrameMesh:
     """The whole-frame mesh of the neutral frame: ring + band (in head coordinates) + border."""
 
-    neutral_points: np.ndarray  # (V, 2) image pixels in the neutral frame
+    neutral_points: np.ndarray  # (V, 2) image pixels in the neutral frame: [ring, band, border]
     band_reference: np.ndarray  # (27, 2) band points in the head's pose-free reference frame
     border: np.ndarray  # (B, 2) fixed image pixels
-    triangles: np.ndarray  # (T, 3) indices into [ring, band, border]
+    triangles: np.ndarray  # (T, 3) indices into [ring, band, border]: spans the whole frame
+    head_triangles: np.ndarray  # (T', 3) indices into [ring, band]: spans the band polygon only
 
     @classmethod
     def build(cls, neutral_landmarks: np.ndarray, neutral_pose: np.ndarray, width: int, height: int) -> FrameMesh:
@@ -60,7 +61,7 @@ class FrameMesh:
         border = border_points(width, height)
         points = np.concatenate([ring, band, border])
         return cls(neutral_points=points, band_reference=invert_pose(band, neutral_pose), border=border,
-                   triangles=triangulate(points))
+                   triangles=triangulate(points), head_triangles=triangulate(points[: 2 * N_RING]))
 
     def target_points(self, face_points: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Whole-frame mesh for a frame whose extended face points (105, 2) and pose are given."""
@@ -68,10 +69,37 @@ class FrameMesh:
         band = apply_pose(self.band_reference, pose)
         return np.concatenate([ring, band, self.border])
 
-
-    def band_points(self, target: np.ndarray) -> np.ndarray:
+    @staticmethod
+    def band_points(target: np.ndarray) -> np.ndarray:
         """The band's points (27, 2) within a whole-frame mesh from `target_points`."""
         return target[N_RING : 2 * N_RING]
+
+
+def bounding_box(points: np.ndarray, width: int, height: int, margin: int = 0) -> tuple[int, int, int, int]:
+    """Integer (x0, y0, x1, y1) box around ``points``, clipped to the frame (x1, y1 exclusive)."""
+    x0, y0 = np.floor(points.min(axis=0)).astype(int) - margin
+    x1, y1 = np.ceil(points.max(axis=0)).astype(int) + 1 + margin
+    return max(int(x0), 0), max(int(y0), 0), min(int(x1), width), min(int(y1), height)
+
+
+def warp_region(source: np.ndarray, source_points: np.ndarray, target_points: np.ndarray,
+                triangles: np.ndarray, box: tuple[int, int, int, int], *, border_value: float | None = None,
+                keep_missing: bool = False) -> np.ndarray:
+    """Piecewise-affine warp of ``source`` onto the box (x0, y0, x1, y1) of a frame whose mesh lies at
+    ``target_points``: returns the box's pixels. Pixels outside every triangle sample ``border_value``
+    (replicated edge when None), or, with ``keep_missing``, stay where they are.
+    """
+    x0, y0, x1, y1 = box
+    ids = rasterise(target_points, triangles, (y1 - y0, x1 - x0), offset=(x0, y0))
+    maps = affine_maps(target_points, source_points, triangles)
+    map_x, map_y = sample_maps(ids, maps, offset=(x0, y0))
+    if keep_missing:
+        ys, xs = np.nonzero(ids < 0)
+        map_x[ys, xs], map_y[ys, xs] = xs + x0, ys + y0
+    if border_value is None:
+        return cv2.remap(source, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return cv2.remap(source, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=(border_value,) * 4)
 
 
 def head_layer_alpha(band: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -106,18 +134,30 @@ def background_plate(frames: np.ndarray, bands: np.ndarray, fallback: np.ndarray
     return plate
 
 
-def warp_neutral(neutral: np.ndarray, mesh: FrameMesh, target: np.ndarray) -> np.ndarray:
-    """The neutral frame (H, W, 3) uint8 warped so its head lies on the ``target`` whole-frame mesh."""
+def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, target: np.ndarray,
+                       mode: str = "layered") -> np.ndarray:
+    """The frame behind the face (H, W, 3) uint8: the neutral frame's head moved onto ``target``.
+
+    ``layered``: the head (inside the band) is warped and laid over the person-free plate;
+    ``warp``: the whole neutral frame is warped (scenery near the head is dragged along);
+    ``static``: the neutral frame as it is (shows a ghost head where the head has moved).
+    """
     h, w = neutral.shape[:2]
-    ids = rasterise(target, mesh.triangles, (h, w))
-    maps = affine_maps(target, mesh.neutral_points, mesh.triangles)
-    map_x, map_y = sample_maps(ids, maps)
-    # Pixels the raster missed (none in practice: the border points span the frame) keep their place.
-    missing = ids < 0
-    if missing.any():
-        ys, xs = np.nonzero(missing)
-        map_x[ys, xs], map_y[ys, xs] = xs, ys
-    return cv2.remap(neutral, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    if mode == "static":
+        return neutral
+    if mode == "warp":
+        return warp_region(neutral, mesh.neutral_points, target, mesh.triangles, (0, 0, w, h), keep_missing=True)
+    band = mesh.band_points(target)
+    box = bounding_box(band, w, h, margin=int(3 * BAND_FEATHER_PX) + 1)
+    x0, y0, x1, y1 = box
+    out = plate.copy()
+    if x1 <= x0 or y1 <= y0:
+        return out
+    head = warp_region(neutral, mesh.neutral_points, target, mesh.head_triangles, box)
+    beta = head_layer_alpha(band - (x0, y0), (y1 - y0, x1 - x0))[..., None]
+    region = out[y0:y1, x0:x1]
+    out[y0:y1, x0:x1] = (region * (1.0 - beta) + head * beta + 0.5).astype(np.uint8)
+    return out
 
 
 def paste_face(background: np.ndarray, texture_rgba: np.ndarray, reference_points: np.ndarray,
@@ -127,23 +167,17 @@ def paste_face(background: np.ndarray, texture_rgba: np.ndarray, reference_point
     Only the face's bounding box is rasterised; the result is a new uint8 frame.
     """
     h, w = background.shape[:2]
-    x0, y0 = np.floor(face_points.min(axis=0)).astype(int)
-    x1, y1 = np.ceil(face_points.max(axis=0)).astype(int) + 1
-    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    box = bounding_box(face_points, w, h)
+    x0, y0, x1, y1 = box
     out = background.copy()
     if x1 <= x0 or y1 <= y0:
         return out  # the face lies wholly outside the frame
-    ids = rasterise(face_points, face_triangles, (y1 - y0, x1 - x0), offset=(x0, y0))
-    maps = affine_maps(face_points, reference_points, face_triangles)
-    map_x, map_y = sample_maps(ids, maps, offset=(x0, y0))
-    warped = cv2.remap(texture_rgba, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                       borderValue=(0, 0, 0, 0))
-    alpha = warped[..., 3:4]
-    region = out[y0:y1, x0:x1]
+    warped = warp_region(texture_rgba, reference_points, face_points, face_triangles, box, border_value=0.0)
     if seam == "poisson":
         return _poisson_paste(out, warped, (x0, y0))
-    blended = region.astype(np.float32) * (1.0 - alpha) + warped[..., :3] * alpha
-    out[y0:y1, x0:x1] = np.clip(blended + 0.5, 0, 255).astype(np.uint8)
+    alpha = warped[..., 3:4]
+    blended = out[y0:y1, x0:x1] * (1.0 - alpha) + warped[..., :3] * alpha
+    out[y0:y1, x0:x1] = (blended + 0.5).astype(np.uint8)
     return out
 
 

@@ -107,9 +107,10 @@ def rasterise(points: np.ndarray, triangles: np.ndarray, shape: tuple[int, int],
     ``offset`` is the (x, y) of the raster's top-left pixel, for rasterising only a region of a frame.
     """
     ids = np.full(shape, -1, np.int32)
-    fixed = np.round((points - np.asarray(offset, np.float64)) * (1 << _SHIFT)).astype(np.int32)
-    for index, tri in enumerate(triangles):
-        cv2.fillConvexPoly(ids, fixed[tri], index, lineType=cv2.LINE_8, shift=_SHIFT)
+    polygons = np.round((points - np.asarray(offset, np.float64)) * (1 << _SHIFT)).astype(np.int32)[triangles]
+    fill = cv2.fillConvexPoly  # positional arguments: this loop is the renderer's hot spot
+    for index in range(len(polygons)):
+        fill(ids, polygons[index], index, cv2.LINE_8, _SHIFT)
     return ids
 
 
@@ -119,9 +120,8 @@ def sample_maps(ids: np.ndarray, maps: np.ndarray, offset: tuple[int, int] = (0,
     Pixels outside every triangle get -1 coordinates (sampled as the border value).
     """
     h, w = ids.shape
-    ys, xs = np.mgrid[0:h, 0:w]
-    xs = (xs + offset[0]).astype(np.float32)
-    ys = (ys + offset[1]).astype(np.float32)
+    xs = np.arange(offset[0], offset[0] + w, dtype=np.float32)[None, :]
+    ys = np.arange(offset[1], offset[1] + h, dtype=np.float32)[:, None]
     table = np.concatenate([maps.reshape(-1, 6), np.array([[0, 0, -1, 0, 0, -1]])]).astype(np.float32)
     coeff = table[ids]  # ids == -1 picks the last row: coordinates (-1, -1)
     map_x = coeff[..., 0] * xs + coeff[..., 1] * ys + coeff[..., 2]

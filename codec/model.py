@@ -26,9 +26,8 @@ from codec.compose import (
     SEAMS,
     FrameMesh,
     background_plate,
-    head_layer_alpha,
+    compose_background,
     paste_face,
-    warp_neutral,
 )
 from codec.errors import SadmError
 from codec.mesh import extend_landmarks, triangulate
@@ -41,7 +40,7 @@ from codec.video import AtomicPath
 MODEL_FORMAT = "sadm-model"
 MODEL_VERSION = 1
 DEFAULT_SHAPE_COMPONENTS = 5
-DEFAULT_TEXTURE_COMPONENTS = 15
+DEFAULT_TEXTURE_COMPONENTS = 30
 
 
 @dataclass
@@ -86,6 +85,8 @@ class FaceModel:
     frame_mesh: FrameMesh
     fps: Fraction
     meta: dict = field(default_factory=dict)
+    #: Training frames' parameters, kept so SADM can be refitted (`refit_sadm`); not needed to decode.
+    training: TrainingData | None = None
 
     # ------------------------------------------------------------------ geometry and synthesis
     @property
@@ -127,15 +128,8 @@ class FaceModel:
             texture_params = self.texture_params(shape_params, pose)
         g = self.texture.reconstruct(texture_params)
         rgba = np.dstack([self.texture.space.to_image(g), self.texture.space.alpha])
-        if background == "static":
-            canvas = self.neutral_frame
-        else:
-            target = self.frame_mesh.target_points(face, pose)
-            canvas = warp_neutral(self.neutral_frame, self.frame_mesh, target)
-            if background == "layered":
-                beta = head_layer_alpha(self.frame_mesh.band_points(target), canvas.shape[:2])[..., None]
-                mixed = self.plate * (1.0 - beta) + canvas * beta
-                canvas = (mixed + 0.5).astype(np.uint8)
+        target = self.frame_mesh.target_points(face, pose)
+        canvas = compose_background(self.neutral_frame, self.plate, self.frame_mesh, target, background)
         layout = self.texture.space.layout
         return paste_face(canvas, rgba, layout.points, layout.triangles, face, seam=seam)
 
@@ -167,24 +161,34 @@ class FaceModel:
             "mesh_band_reference": self.frame_mesh.band_reference,
             "mesh_border": self.frame_mesh.border,
             "mesh_triangles": self.frame_mesh.triangles,
+            "mesh_head_triangles": self.frame_mesh.head_triangles,
         }
         arrays.update(self.sadm.to_npz())
+        if self.training is not None:
+            arrays.update(self.training.to_npz())
         return arrays
+
+    def decoder_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays a decoder needs (everything but the training parameters)."""
+        return {k: v for k, v in self.to_arrays().items() if not k.startswith("train_")}
 
     def fingerprint(self) -> bytes:
         """16-byte SHA-256 prefix over every array (name, dtype, shape, bytes): the stream's model id."""
         digest = hashlib.sha256()
-        for name, value in sorted(self.to_arrays().items()):
+        for name, value in sorted(self.decoder_arrays().items()):
             value = np.ascontiguousarray(value)
             digest.update(f"{name}|{value.dtype.str}|{value.shape}".encode())
             digest.update(value.tobytes())
         return digest.digest()[:16]
 
     def size_report(self) -> dict[str, int]:
-        """Uncompressed bytes by part (shape, texture, sadm, neutral, mesh, header)."""
+        """Uncompressed bytes by part: shape, texture, sadm, images (neutral frame + plate), mesh,
+        training (parameters kept for refitting), header."""
+        groups = {"shape": "shape", "texture": "texture", "sadm": "sadm", "neutral": "images", "plate": "images",
+                  "mesh": "mesh", "train": "training"}
         parts: dict[str, int] = {}
         for name, value in self.to_arrays().items():
-            part = name.split("_")[0] if "_" in name else "header"
+            part = next((g for prefix, g in groups.items() if name.startswith(prefix)), "header")
             parts[part] = parts.get(part, 0) + int(np.asarray(value).nbytes)
         return parts
 
@@ -246,7 +250,8 @@ class FaceModel:
         mesh = FrameMesh(neutral_points=a["mesh_neutral_points"].astype(np.float64),
                          band_reference=a["mesh_band_reference"].astype(np.float64),
                          border=a["mesh_border"].astype(np.float64),
-                         triangles=a["mesh_triangles"].astype(np.int32))
+                         triangles=a["mesh_triangles"].astype(np.int32),
+                         head_triangles=a["mesh_head_triangles"].astype(np.int32))
         neutral = np.ascontiguousarray(a["neutral_frame"])
         if neutral.dtype != np.uint8 or neutral.ndim != 3 or neutral.shape[2] != 3:
             raise ValueError("neutral frame must be (H, W, 3) uint8")
@@ -257,12 +262,16 @@ class FaceModel:
         return cls(shape=shape, texture=texture, sadm=sadm, neutral_frame=neutral,
                    neutral_landmarks=a["neutral_landmarks"].astype(np.float64),
                    neutral_pose=a["neutral_pose"].astype(np.float64), plate=plate, frame_mesh=mesh, fps=fps,
-                   meta=json.loads(str(a["meta"])))
+                   meta=json.loads(str(a["meta"])), training=TrainingData.from_npz(a))
 
-    def with_regressor(self, kind: str, training: TrainingData) -> FaceModel:
-        """A copy whose SADM is refitted with another regressor on the same training data."""
-        sadm, _ = fit_sadm(training.shape_params, training.texture_params, self.shape.pca.sigmas,
-                           self.texture.pca.sigmas, kind, poses=training.poses if self.sadm.uses_pose else None)
+    def refit_sadm(self, kind: str, where: str = "model", *, pose_input: bool | None = None) -> FaceModel:
+        """A copy whose SADM is refitted with regressor ``kind`` on the stored training parameters."""
+        if self.training is None:
+            raise SadmError(f"{where}: holds no training parameters, so SADM cannot be refitted")
+        use_pose = self.sadm.uses_pose if pose_input is None else pose_input
+        data = self.training
+        sadm, _ = fit_sadm(data.shape_params, data.texture_params, self.shape.pca.sigmas,
+                           self.texture.pca.sigmas, kind, poses=data.poses if use_pose else None)
         return FaceModel(**{**self.__dict__, "sadm": sadm, "meta": dict(self.meta, regressor=sadm.kind)})
 
 
@@ -273,7 +282,18 @@ class TrainingData:
     poses: np.ndarray
     shape_params: np.ndarray
     texture_params: np.ndarray
-    textures: np.ndarray
+    textures: np.ndarray | None = None  # (M, size) texture vectors; not saved
+
+    def to_npz(self) -> dict[str, np.ndarray]:
+        return {"train_poses": self.poses, "train_shape_params": self.shape_params,
+                "train_texture_params": self.texture_params}
+
+    @classmethod
+    def from_npz(cls, a: dict[str, np.ndarray]) -> TrainingData | None:
+        if "train_poses" not in a:
+            return None
+        return cls(poses=a["train_poses"].astype(np.float64), shape_params=a["train_shape_params"].astype(np.float64),
+                   texture_params=a["train_texture_params"].astype(np.float64))
 
 
 def train(frames: np.ndarray, landmarks: np.ndarray, fps: Fraction, config: TrainConfig | None = None,
@@ -310,14 +330,14 @@ def train(frames: np.ndarray, landmarks: np.ndarray, fps: Fraction, config: Trai
     mesh = FrameMesh.build(neutral_landmarks, neutral_pose, width, height)
     bands = np.stack([apply_pose(mesh.band_reference, pose) for pose in poses])
     plate = background_plate(frames, bands, frames[neutral_index])
+    data = TrainingData(poses=poses, shape_params=shape_params, texture_params=texture_params, textures=textures)
     model = FaceModel(shape=shape, texture=texture, sadm=sadm, neutral_frame=frames[neutral_index].copy(),
                       neutral_landmarks=neutral_landmarks, neutral_pose=neutral_pose, plate=plate,
                       frame_mesh=mesh,
-                      fps=fps, meta=dict(meta or {}, regressor=sadm.kind))
+                      fps=fps, meta=dict(meta or {}, regressor=sadm.kind), training=data)
     report = TrainReport(frames=len(frames), shape_components=shape.n_components,
                          shape_variance_kept=shape.pca.variance_kept, texture_components=texture.n_components,
                          texture_variance_kept=texture.pca.variance_kept, regressor=sadm.kind,
                          selection=selection, neutral_index=neutral_index,
                          seconds=time.perf_counter() - started)
-    data = TrainingData(poses=poses, shape_params=shape_params, texture_params=texture_params, textures=textures)
     return model, report, data

@@ -1,0 +1,257 @@
+"""The ``sadm`` command line: train, synth, demo (and the codec commands added beside them).
+
+Every failure the user can cause (missing file, no face, bad range, bad model, bad flag) ends in
+one line ``sadm: error: ...`` on stderr and a non-zero exit, never a traceback; outputs are written
+under temporary names and renamed only when complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from codec.errors import SadmError
+
+EXIT_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad flag in one line (plus a hint), not a usage dump."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(EXIT_ERROR)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in (0, 1]")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if value < 0 or not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from codec.compose import BACKGROUNDS, SEAMS
+    from codec.sadm import CHOICES
+
+    parser = _Parser(prog="sadm", description="Model-based talking-head video codec (SADM).")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    train = sub.add_parser("train", help="train a person-specific model on a clip")
+    train.add_argument("video", help="training clip (.mp4, .y4m, or a folder of PNG frames)")
+    train.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
+    train.add_argument("--frames", help="half-open frame range A:B to train on (default: all)")
+    group = train.add_mutually_exclusive_group()
+    group.add_argument("--shape-components", type=_positive_int, help="shape components to keep (default 5)")
+    group.add_argument("--shape-variance", type=_fraction, help="or keep this fraction of shape variance")
+    group = train.add_mutually_exclusive_group()
+    group.add_argument("--texture-components", type=_positive_int, help="texture components (default 30)")
+    group.add_argument("--texture-variance", type=_fraction, help="or keep this fraction of texture variance")
+    train.add_argument("--regressor", choices=CHOICES, default="auto", help="SADM regressor (default auto)")
+    train.add_argument("--no-pose-input", action="store_true", help="feed SADM b_s only, not the pose")
+
+    synth = sub.add_parser("synth", help="rebuild a clip from its landmarks alone")
+    synth.add_argument("video")
+    synth.add_argument("-m", "--model", required=True)
+    synth.add_argument("-o", "--output", required=True, help=".y4m (lossless), .mp4, or a folder for PNGs")
+    synth.add_argument("--frames", help="half-open frame range A:B (default: all)")
+    synth.add_argument("--noise", type=_non_negative, default=0.0, help="landmark noise sigma in pixels")
+    synth.add_argument("--regressor", choices=CHOICES, help="refit SADM with this regressor first")
+    synth.add_argument("--side-by-side", help="also write original | rebuilt | error as this .mp4")
+    synth.add_argument("--seam", choices=SEAMS, default="feather")
+    synth.add_argument("--background", choices=BACKGROUNDS, default="layered")
+
+    demo = sub.add_parser("demo", help="the main job on the bundled carphone clip")
+    demo.add_argument("--out", default="sadm-demo", help="folder for the demo's outputs (default sadm-demo)")
+
+    _add_codec_commands(sub)
+    return parser
+
+
+def _add_codec_commands(sub) -> None:
+    """Hook for the bitstream commands (encode, decode, info), registered when available."""
+    try:
+        from codec import codec_cli
+    except ImportError:
+        return
+    codec_cli.add_commands(sub)
+
+
+# ------------------------------------------------------------------------------------------ train
+def cmd_train(args: argparse.Namespace) -> int:
+    from codec.model import TrainConfig, train
+    from codec.synthesis import track_clip
+    from codec.video import read_video
+
+    started = time.perf_counter()
+    clip = read_video(args.video, args.frames)
+    tracked = track_clip(clip.frames, float(clip.fps))
+    if not tracked.found.any():
+        raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
+    config = TrainConfig(
+        shape_components=args.shape_components if args.shape_variance is None else None,
+        shape_variance=args.shape_variance,
+        texture_components=args.texture_components if args.texture_variance is None else None,
+        texture_variance=args.texture_variance,
+        regressor=args.regressor,
+        pose_input=not args.no_pose_input,
+    )
+    if config.shape_components is None and config.shape_variance is None:
+        config.shape_components = TrainConfig.shape_components
+    if config.texture_components is None and config.texture_variance is None:
+        config.texture_components = TrainConfig.texture_components
+    meta = {"source": os.path.basename(args.video), "frames": args.frames or ":"}
+    model, report, _ = train(clip.frames, tracked.landmarks, clip.fps, config, meta=meta)
+    size = model.save(args.output)
+    print_train_report(report, model, size, args.output, time.perf_counter() - started,
+                       skipped=int((~tracked.found).sum()))
+    return 0
+
+
+def print_train_report(report, model, size: int, path: str, seconds: float, skipped: int = 0) -> None:
+    print(f"trained on {report.frames} frames" + (f" ({skipped} without a face left out)" if skipped else ""))
+    print(f"  shape:   {report.shape_components} components, {100 * report.shape_variance_kept:.1f}% of variance")
+    print(f"  texture: {report.texture_components} components, {100 * report.texture_variance_kept:.1f}% of "
+          f"variance, {model.texture.space.size} samples ({model.texture.space.n_luma} luma)")
+    inputs = "b_s + pose" if model.sadm.uses_pose else "b_s"
+    print(f"  SADM:    {report.regressor} (inputs {inputs})")
+    if report.selection is not None:
+        size_g = model.texture.space.size
+        print("  cross-validated on 4 contiguous blocks (texture PSNR of the predicted b_g, dB):")
+        for kind, error in sorted(report.selection.scores.items(), key=lambda kv: kv[1]):
+            psnr = 10 * np.log10(255.0**2 / max(error / size_g, 1e-12))
+            mark = "  <- chosen" if kind == report.regressor else ""
+            print(f"    {kind:9s} {psnr:6.2f}{mark}")
+    parts = model.size_report()
+    split = ", ".join(f"{k} {v / 1000:.1f}" for k, v in sorted(parts.items(), key=lambda kv: -kv[1]))
+    print(f"  model:   {path}: {size} bytes on disk (uncompressed kB by part: {split})")
+    print(f"  time:    {seconds:.1f} s")
+
+
+# ------------------------------------------------------------------------------------------ synth
+def cmd_synth(args: argparse.Namespace) -> int:
+    from codec.model import FaceModel
+    from codec.synthesis import track_clip
+    from codec.video import output_kind, read_video
+
+    output_kind(args.output)
+    if args.side_by_side and output_kind(args.side_by_side) != "mp4":
+        raise SadmError(f"--side-by-side {args.side_by_side}: must be an .mp4 file")
+    model = FaceModel.load(args.model)
+    clip = read_video(args.video, args.frames)
+    check_frame_size(model, clip, args.video)
+    if args.regressor:
+        model = model.refit_sadm(args.regressor, args.model)
+    tracked = track_clip(clip.frames, float(clip.fps))
+    if not tracked.found.any():
+        raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
+    result = run_and_write(model, clip, tracked, args.output, args.side_by_side, noise=args.noise,
+                           seam=args.seam, background=args.background)
+    print_synth_report(result, args.output, len(clip.frames))
+    return 0
+
+
+def check_frame_size(model, clip, path: str) -> None:
+    if (clip.width, clip.height) != (model.width, model.height):
+        raise SadmError(f"{path}: frames are {clip.width}x{clip.height}, the model was trained on "
+                        f"{model.width}x{model.height}")
+
+
+def run_and_write(model, clip, tracked, output: str, side_by_side_path: str | None, *, noise: float = 0.0,
+                  seam: str = "feather", background: str = "layered"):
+    from codec.synthesis import side_by_side, synthesise
+    from codec.video import write_video
+
+    result = synthesise(model, clip.frames, tracked.landmarks, tracked.found, noise_px=noise, seam=seam,
+                        background=background)
+    write_video(output, result.frames, clip.fps)
+    if side_by_side_path:
+        write_video(side_by_side_path, (side_by_side(o, r) for o, r in zip(clip.frames, result.frames,
+                                                                              strict=True)), clip.fps)
+    return result
+
+
+def print_synth_report(result, output: str, count: int) -> None:
+    from codec.synthesis import REFERENCES
+
+    missing = int(result.missing.sum())
+    print(f"wrote {count} frames to {output}" + (f" ({missing} without a face held the last parameters)"
+                                                 if missing else ""))
+    print("mean luma PSNR, dB          face    head    full")
+    for name, text in REFERENCES.items():
+        if name in result.scores:
+            print(f"  {name:22s} {result.mean(name, 'face_psnr'):6.2f}  {result.mean(name, 'head_psnr'):6.2f}  "
+                  f"{result.mean(name, 'full_psnr'):6.2f}   ({text})")
+    if missing:
+        sys.stderr.write(f"sadm: warning: no face found on {missing} of {count} frames\n")
+
+
+# ------------------------------------------------------------------------------------------- demo
+def cmd_demo(args: argparse.Namespace) -> int:
+    from codec.demo import run_demo
+
+    return run_demo(args.out)
+
+
+COMMANDS = {"train": cmd_train, "synth": cmd_synth, "demo": cmd_demo}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler = COMMANDS.get(args.command) or getattr(args, "handler", None)
+    try:
+        return int(handler(args) or 0)
+    except SadmError as exc:
+        sys.stderr.write(f"sadm: error: {exc}\n")
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        sys.stderr.write("sadm: interrupted\n")
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        return EXIT_ERROR
+    except _user_errors() as exc:
+        sys.stderr.write(f"sadm: error: {exc}\n")
+        return EXIT_ERROR
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """Error types from the bitstream layer that describe bad input, not bugs."""
+    try:
+        from bitstream.errors import BitstreamError
+    except ImportError:
+        return (SadmError,)
+    return (BitstreamError,)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

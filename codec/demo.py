@@ -1,0 +1,57 @@
+"""`sadm demo`: the main job on the bundled carphone clip, right after install.
+
+Trains on frames 0:72, rebuilds the held-out frames 72:120 from their landmarks alone, writes the
+model, the rebuilt clip and an original | rebuilt | error video into the output folder, and prints
+the figures (held-out, and for comparison the flattering train = test figure).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from codec.errors import SadmError
+from codec.model import TrainConfig, train
+from codec.synthesis import side_by_side, synthesise, track_clip
+from codec.video import read_video, write_video
+
+TRAIN = (0, 72)
+TEST = (72, 120)
+
+
+def run_demo(out_dir: str) -> int:
+    from codec.video import carphone_path
+
+    started = time.perf_counter()
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except OSError as exc:
+        raise SadmError(f"{out_dir}: cannot create the output folder ({exc.strerror})") from None
+    path = carphone_path()
+    clip = read_video(path)
+    print(f"carphone: {clip.width}x{clip.height}, {len(clip.frames)} frames at {float(clip.fps):.2f} fps")
+    tracked = track_clip(clip.frames, float(clip.fps))
+    train_slice, test_slice = slice(*TRAIN), slice(*TEST)
+    model, report, _ = train(clip.frames[train_slice], tracked.landmarks[train_slice], clip.fps, TrainConfig(),
+                             meta={"source": "carphone", "frames": f"{TRAIN[0]}:{TRAIN[1]}"})
+    model_path = os.path.join(out_dir, "carphone.npz")
+    size = model.save(model_path)
+    print(f"trained on frames {TRAIN[0]}:{TRAIN[1]}: {report.shape_components} shape / {report.texture_components} "
+          f"texture components, SADM {report.regressor}, model {size} bytes, {report.seconds:.1f} s")
+    held_out = synthesise(model, clip.frames[test_slice], tracked.landmarks[test_slice], tracked.found[test_slice])
+    seen = synthesise(model, clip.frames[train_slice], tracked.landmarks[train_slice], tracked.found[train_slice],
+                      references=False)
+    write_video(os.path.join(out_dir, "rebuilt.y4m"), held_out.frames, clip.fps)
+    write_video(os.path.join(out_dir, "side_by_side.mp4"),
+                (side_by_side(o, r) for o, r in zip(clip.frames[test_slice], held_out.frames, strict=True)), clip.fps)
+    print(f"rebuilt held-out frames {TEST[0]}:{TEST[1]} from landmarks alone (mean luma PSNR, dB):")
+    print("                          face    head    full")
+    for name in ("sadm", "mean_texture", "true_texture", "static_paste"):
+        print(f"  {name:22s} {held_out.mean(name, 'face_psnr'):6.2f}  {held_out.mean(name, 'head_psnr'):6.2f}  "
+              f"{held_out.mean(name, 'full_psnr'):6.2f}")
+    gain = held_out.mean("sadm", "face_psnr") - held_out.mean("mean_texture", "face_psnr")
+    print(f"  SADM gain over the mean texture: {gain:+.2f} dB (face)")
+    print(f"  train = test (frames {TRAIN[0]}:{TRAIN[1]}, flatters the method): SADM face "
+          f"{seen.mean('sadm', 'face_psnr'):.2f} dB")
+    print(f"wrote {out_dir}/carphone.npz, rebuilt.y4m, side_by_side.mp4 in {time.perf_counter() - started:.1f} s")
+    return 0

@@ -1,0 +1,109 @@
+"""Rebuilding a clip from its landmarks alone, and scoring it (what `sadm synth` and the demo run).
+
+For every frame: tracked landmarks -> pose + b_s -> `FaceModel.render` (SADM predicts the texture,
+nothing else is used). Beside it, for reference, the same frame with the mean texture only (b_g = 0),
+with the TRUE b_g of that frame (the best any b_g can do), and SADM pasted on the static neutral
+frame (the ghost-head baseline). All are scored on the same pixels (see `codec.metrics`).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from codec.landmarks import TrackedLandmarks, track_frames
+from codec.metrics import frame_scores
+from codec.model import FaceModel
+
+#: Rendering variants scored beside SADM: name -> description.
+REFERENCES = {
+    "sadm": "SADM (texture predicted from shape)",
+    "mean_texture": "mean texture only (b_g = 0)",
+    "true_texture": "true b_g of each frame (texture sent)",
+    "static_paste": "SADM on the static neutral frame",
+}
+
+
+@dataclass
+class SynthResult:
+    """Rebuilt frames (N, H, W, 3) YCrCb and per-variant, per-frame scores in dB."""
+
+    frames: np.ndarray
+    scores: dict[str, dict[str, np.ndarray]]
+    missing: np.ndarray  # (N,) bool: no face found on the original frame (held previous parameters)
+    variants: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def mean(self, variant: str, measure: str) -> float:
+        """Mean over the frames where a face was found (dB)."""
+        values = self.scores[variant][measure][~self.missing]
+        return float(values.mean()) if values.size else float("nan")
+
+
+def progress(iterable, total: int, what: str):
+    """A tqdm bar on a terminal, silent when stderr is piped."""
+    return tqdm(iterable, total=total, desc=what, unit="frame", leave=False, disable=not sys.stderr.isatty())
+
+
+#: Temporal smoothing of the landmarks. Off by default: on carphone (train 0:72, test 72:120) the
+#: One-Euro filter's small lag on expression changes cost SADM 0.4 dB of face PSNR (26.0 vs 26.5 dB).
+SMOOTH_LANDMARKS = False
+
+
+def track_clip(frames: np.ndarray, fps: float, *, smooth: bool = SMOOTH_LANDMARKS) -> TrackedLandmarks:
+    """Track the 68 landmarks through YCrCb frames (luma only)."""
+    return track_frames(frames[..., 0], float(fps), smooth=smooth, progress=True)
+
+
+def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, *,
+               noise_px: float = 0.0, seed: int = 0, references: bool = True, seam: str = "feather",
+               background: str = "layered", keep_variants: bool = False) -> SynthResult:
+    """Rebuild every frame from its landmarks; with ``references`` also render and score the others.
+
+    ``noise_px`` adds Gaussian noise (standard deviation in pixels) to the landmarks first, as in the
+    paper's Table 2. Frames with no face hold the previous frame's parameters (and are not scored).
+    """
+    rng = np.random.default_rng(seed)
+    variants = list(REFERENCES) if references else ["sadm"]
+    outputs = {name: [] for name in variants}
+    rows = {name: [] for name in variants}
+    pose = shape_params = None
+    for index in progress(range(len(frames)), len(frames), "synth"):
+        frame, points = frames[index], landmarks[index]
+        if found[index]:
+            noisy = points + rng.normal(0.0, noise_px, points.shape) if noise_px > 0 else points
+            pose, shape_params = model.analyse(noisy)
+        elif pose is None:
+            pose, shape_params = model.neutral_pose, np.zeros(model.shape.n_components)
+        rendered = {"sadm": model.render(pose, shape_params, seam=seam, background=background)}
+        if references:
+            zeros = np.zeros(model.texture.n_components)
+            rendered["mean_texture"] = model.render(pose, shape_params, zeros, seam=seam, background=background)
+            true_g = model.texture.pca.project(model.texture.space.sample(frame, model.face_points(pose, shape_params)))
+            rendered["true_texture"] = model.render(pose, shape_params, true_g, seam=seam, background=background)
+            rendered["static_paste"] = model.render(pose, shape_params, seam=seam, background="static")
+        for name in variants:
+            outputs[name].append(rendered[name])
+            score_points = points if found[index] else model.shape.to_image(pose, shape_params)
+            rows[name].append(frame_scores(frame, rendered[name], score_points))
+    scores = {name: {key: np.array([r[key] for r in rows[name]]) for key in rows[name][0]} for name in variants}
+    stacked = {name: np.stack(v) for name, v in outputs.items()} if keep_variants else {}
+    return SynthResult(frames=np.stack(outputs["sadm"]), scores=scores, missing=~found, variants=stacked)
+
+
+def side_by_side(original: np.ndarray, rebuilt: np.ndarray, *, labels: bool = True) -> np.ndarray:
+    """One YCrCb frame: original | rebuilt | 4x absolute luma difference (mid-grey = no error)."""
+    import cv2
+
+    diff = np.clip(128 + 4 * (rebuilt[..., 0].astype(np.int16) - original[..., 0]), 0, 255).astype(np.uint8)
+    diff_frame = np.dstack([diff, np.full_like(diff, 128), np.full_like(diff, 128)])
+    panel = np.hstack([original, rebuilt, diff_frame])
+    if labels:
+        h, w = original.shape[:2]
+        scale = max(0.3, w / 400)
+        for i, text in enumerate(("original", "rebuilt", "4x error")):
+            cv2.putText(panel, text, (i * w + 3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, scale, (235, 128, 128), 1,
+                        cv2.LINE_AA)
+    return panel
