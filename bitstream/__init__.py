@@ -1,4 +1,88 @@
 """Quantisation, entropy coding and framing of parameter vectors.
 
 This package knows vectors and bytes, never faces: it must not import anything from `codec`.
+
+Modules: ``quant`` (steps, quality mapping, closed-loop DPCM), ``tables`` (integer scale tables and
+the probability tables derived from them), ``entropy`` (range coder), ``escape`` (out-of-range
+values), ``format`` (wire format), ``stream`` (writer, reader, incremental parser),
+``accounting`` (bits per frame), ``pipeline`` (values <-> stream end to end).
 """
+
+from .accounting import PacketStats, StreamAccount
+from .checksum import crc16, crc32, model_fingerprint
+from .entropy import EntropyCoder
+from .errors import BitstreamError
+from .format import (
+    FORMAT_VERSION,
+    MAX_COMPONENTS,
+    MAX_FRAMES_PER_PACKET,
+    MAX_MODEL_BYTES,
+    MAX_PAYLOAD,
+    EndMarker,
+    ModelChunk,
+    Packet,
+    StreamHeader,
+    encode_end,
+    encode_header,
+    encode_model_chunks,
+    encode_packet,
+    parse_header,
+)
+from .pipeline import (
+    DecodedStream,
+    EncodedStream,
+    PacketDecoder,
+    PacketPlan,
+    decode_stream,
+    encode_stream,
+    intra_mask_for,
+    plan_packets,
+)
+from .quant import DpcmDecoder, DpcmEncoder, QuantizerSteps, steps_for_quality
+from .stream import Event, EventKind, ModelData, PacketParser, StreamReader, StreamWriter
+from .tables import ScaleTables, fit_scales, fit_scales_from
+
+__all__ = [
+    "FORMAT_VERSION",
+    "MAX_COMPONENTS",
+    "MAX_FRAMES_PER_PACKET",
+    "MAX_MODEL_BYTES",
+    "MAX_PAYLOAD",
+    "BitstreamError",
+    "DecodedStream",
+    "DpcmDecoder",
+    "DpcmEncoder",
+    "EncodedStream",
+    "EndMarker",
+    "EntropyCoder",
+    "Event",
+    "EventKind",
+    "ModelChunk",
+    "ModelData",
+    "Packet",
+    "PacketDecoder",
+    "PacketParser",
+    "PacketPlan",
+    "PacketStats",
+    "QuantizerSteps",
+    "ScaleTables",
+    "StreamAccount",
+    "StreamHeader",
+    "StreamReader",
+    "StreamWriter",
+    "crc16",
+    "crc32",
+    "decode_stream",
+    "encode_end",
+    "encode_header",
+    "encode_model_chunks",
+    "encode_packet",
+    "encode_stream",
+    "fit_scales",
+    "fit_scales_from",
+    "intra_mask_for",
+    "model_fingerprint",
+    "parse_header",
+    "plan_packets",
+    "steps_for_quality",
+]

@@ -53,5 +53,31 @@ def run_demo(out_dir: str) -> int:
     print(f"  SADM gain over the mean texture: {gain:+.2f} dB (face)")
     print(f"  train = test (frames {TRAIN[0]}:{TRAIN[1]}, flatters the method): SADM face "
           f"{seen.mean('sadm', 'face_psnr'):.2f} dB")
+    _codec_figures(model, clip, tracked, test_slice, out_dir)
     print(f"wrote {out_dir}/carphone.npz, rebuilt.y4m, side_by_side.mp4 in {time.perf_counter() - started:.1f} s")
     return 0
+
+
+def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
+    """Encode and decode the held-out frames as a real stream and print its rate and quality."""
+    import numpy as np
+
+    from codec.decoder import decode_bytes, render_clip
+    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
+    from codec.metrics import clip_scores
+
+    wire = WireModel.of(model)
+    frames, landmarks, found = clip.frames[test_slice], tracked.landmarks[test_slice], tracked.found[test_slice]
+    values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
+    data, encoded, _ = encode_parameters(wire, values, EncoderSettings(), clip.fps)
+    stream_path = os.path.join(out_dir, "held_out.sadm")
+    with open(stream_path, "wb") as handle:
+        handle.write(data)
+    decoded = render_clip(decode_bytes(data, where=stream_path, wire=wire))
+    scores = clip_scores(frames[found], decoded[found], landmarks[found])
+    bits = encoded.account.bits_per_frame()
+    fps = float(clip.fps)
+    print(f"coded as a stream ({stream_path}, quality 50): {len(data)} bytes, {bits['total']:.1f} bits/frame = "
+          f"{bits['total'] * fps / 1000:.2f} kbit/s (packets only: {(bits['symbols'] + bits['framing']):.1f} "
+          f"bits/frame = {(bits['symbols'] + bits['framing']) * fps / 1000:.2f} kbit/s), model excluded "
+          f"({len(wire.data)} bytes compact); decoded face PSNR {np.mean(scores['face_psnr']):.2f} dB")

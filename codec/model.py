@@ -16,6 +16,7 @@ import json
 import os
 import time
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -210,7 +211,7 @@ class FaceModel:
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {name: data[name] for name in data.files}
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+        except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, KeyError) as exc:
             raise SadmError(f"{path}: not a readable sadm model file ({type(exc).__name__})") from None
         return cls.from_arrays(arrays, path)
 

@@ -1,0 +1,552 @@
+"""Wire format: stream header, model chunks, packets and the end marker (built with construct).
+
+Stream layout: ``header, [model chunk]*, packet*, end``. Multi-byte integers are big-endian unless
+stated; "varint" is LEB128 with a per-field byte limit (``varint.py``).
+
+Stream header (once; 40 + 12 D bytes, + 4 D with intra offsets)::
+
+    0   4  magic b"SADM"
+    4   1  format version (uint8); a reader refuses versions above FORMAT_VERSION
+    5   1  flags: bit0 texture layer present, bit1 model embedded, bit2 intra offsets present
+           (other bits reserved, must be 0)
+       v5  frame rate numerator, v5 denominator (frames per second = num / den)
+       v3  frame width, v3 frame height (pixels)
+        3  component counts: pose, shape, texture (uint8 each, <= MAX_COMPONENTS)
+       v3  intra period (frames; 0 = only frame 0 is intra)
+        1  frames per packet (uint8, 1..MAX_FRAMES_PER_PACKET): the count a packet has by default
+       16  model fingerprint (checksum.model_fingerprint of the model bytes)
+      4 D  quantiser steps, float32 little-endian, D = sum of counts
+     [4 D] intra offsets, float32 little-endian (flag bit2)
+      8 D  model parameters (tables.ScaleTables), uint16 little-endian, 1/16 step: D intra Laplace
+           scales, D intra Gaussian sigmas, D inter Laplace scales, D inter Gaussian sigmas
+        4  CRC-32 of every byte above
+
+Packet (the unit for files and sockets alike; 7 bytes of framing for a typical inter packet)::
+
+    0   2  sync A5 5A
+    2   1  sequence number (uint8, wraps at 256; a reader reports gaps)
+    3   1  info: bit0 intra (the first frame is intra, the others inter),
+                 bit1 first-frame index present, bit2 capture timestamp present,
+                 bit3 frame count present (else the header's frames per packet),
+                 bits4-7 reserved (0)
+      [v5] first frame index (a writer always sends it on intra packets and after a discontinuity,
+           so a reader can place frames again after losses)
+      [v2] frame count (1..255)
+      [v8] capture timestamp (microseconds, for streaming latency)
+       v3  payload length (bytes, <= payload_bound(frames, D) <= MAX_PAYLOAD)
+       ..  payload: range-coded symbols of the packet's frames (``entropy.py``)
+        2  CRC-16/CCITT-FALSE over sync .. payload
+
+Model chunk (an opaque model, split into <= MODEL_CHUNK_BYTES pieces)::
+
+    0   2  sync A5 4D
+       v3  chunk index, v3 chunk count (<= MAX_MODEL_CHUNKS)
+       v4  total model length (<= MAX_MODEL_BYTES), v3 chunk length (<= MODEL_CHUNK_BYTES)
+       ..  chunk bytes
+        4  CRC-32 over sync .. chunk bytes
+
+End marker::
+
+    0   2  sync A5 45
+       v5  total frames, v5 packets written
+        2  CRC-16 over sync .. packets
+
+Every length and count is checked against its bound as soon as it is parsed, before anything is
+allocated or waited for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import construct as cs
+import numpy as np
+
+from .checksum import FINGERPRINT_BYTES, crc16, crc32
+from .errors import BitstreamError
+from .tables import ScaleTables
+from .varint import BoundedVarInt
+
+MAGIC = b"SADM"
+FORMAT_VERSION = 1
+"""Current format version; readers refuse anything newer."""
+
+MAX_COMPONENTS = 255
+"""Most components per group (pose, shape, texture)."""
+MAX_FRAMES_PER_PACKET = 255
+MAX_PAYLOAD = 65535
+"""Most payload bytes in one packet."""
+MAX_MODEL_BYTES = 16 * 1024 * 1024
+"""Largest embedded model (16 MiB)."""
+MODEL_CHUNK_BYTES = 65535
+"""Largest model chunk (bytes)."""
+MAX_MODEL_CHUNKS = 65535
+MAX_FRAME_INDEX = (1 << 32) - 1
+MAX_TIMESTAMP_US = (1 << 56) - 1
+MAX_INTRA_PERIOD = 65535
+MAX_FRAME_RATE_TERM = (1 << 32) - 1
+MAX_DIMENSION = 65535
+MAX_HEADER_BYTES = 64 + 16 * 3 * MAX_COMPONENTS
+"""Upper bound on the header size (bytes), for incremental readers."""
+
+SYNC = 0xA5
+PACKET_SYNC = b"\xa5\x5a"
+MODEL_SYNC = b"\xa5\x4d"
+END_SYNC = b"\xa5\x45"
+ITEM_SYNCS = (PACKET_SYNC, MODEL_SYNC, END_SYNC)
+
+_FLAG_TEXTURE, _FLAG_MODEL, _FLAG_OFFSETS = 1, 2, 4
+_KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS
+
+_HEADER_BODY = cs.Struct(
+    "flags" / cs.Int8ub,
+    "fps_num" / BoundedVarInt(5),
+    "fps_den" / BoundedVarInt(5),
+    "width" / BoundedVarInt(3),
+    "height" / BoundedVarInt(3),
+    "n_pose" / cs.Int8ub,
+    "n_shape" / cs.Int8ub,
+    "n_texture" / cs.Int8ub,
+    "intra_period" / BoundedVarInt(3),
+    "frames_per_packet" / cs.Int8ub,
+    "fingerprint" / cs.Bytes(FINGERPRINT_BYTES),
+    "end" / cs.Tell,
+)
+
+_PACKET_PREFIX = cs.Struct(
+    "sync" / cs.Const(PACKET_SYNC),
+    "seq" / cs.Int8ub,
+    "info"
+    / cs.BitStruct(
+        "reserved" / cs.BitsInteger(4),
+        "has_count" / cs.Flag,
+        "has_timestamp" / cs.Flag,
+        "has_index" / cs.Flag,
+        "intra" / cs.Flag,
+    ),
+    "first_frame" / cs.If(cs.this.info.has_index, BoundedVarInt(5)),
+    "n_frames" / cs.If(cs.this.info.has_count, BoundedVarInt(2)),
+    "timestamp_us" / cs.If(cs.this.info.has_timestamp, BoundedVarInt(8)),
+    "length" / BoundedVarInt(3),
+    "end" / cs.Tell,
+)
+
+_MODEL_PREFIX = cs.Struct(
+    "sync" / cs.Const(MODEL_SYNC),
+    "index" / BoundedVarInt(3),
+    "count" / BoundedVarInt(3),
+    "total" / BoundedVarInt(4),
+    "length" / BoundedVarInt(3),
+    "end" / cs.Tell,
+)
+
+_END_PREFIX = cs.Struct(
+    "sync" / cs.Const(END_SYNC),
+    "total_frames" / BoundedVarInt(5),
+    "n_packets" / BoundedVarInt(5),
+    "end" / cs.Tell,
+)
+
+MAX_PREFIX_BYTES = 2 + 1 + 1 + 5 + 2 + 8 + 3
+"""Longest item prefix (the packet's) before its payload."""
+
+
+def payload_bound(n_frames: int, n_components: int) -> int:
+    """Largest payload (bytes) the entropy coder can produce for a packet; readers refuse more.
+
+    Worst case per symbol: escape (<= 16 bits) + class (<= 24) + mantissa (30) + sign (1) < 9 bytes,
+    plus <= 16 bytes of flush.
+    """
+    return min(MAX_PAYLOAD, 9 * int(n_frames) * int(n_components) + 16)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[-1] if text else type(exc).__name__
+
+
+# ---------------------------------------------------------------------------------------- header
+@dataclass(frozen=True, eq=False)
+class StreamHeader:
+    """Everything a decoder needs before the first packet (see the module docstring for layout).
+
+    Equality compares the coded fields (not ``offset``/``size``, which say where it was read).
+    """
+
+    fps_num: int
+    fps_den: int
+    width: int
+    height: int
+    n_pose: int
+    n_shape: int
+    n_texture: int
+    steps: np.ndarray
+    scales: ScaleTables
+    intra_period: int = 30
+    frames_per_packet: int = 10
+    fingerprint: bytes = bytes(FINGERPRINT_BYTES)
+    intra_offsets: np.ndarray | None = None
+    model_embedded: bool = False
+    version: int = FORMAT_VERSION
+    offset: int = field(default=0, compare=False)
+    size: int = field(default=0, compare=False)
+
+    def __post_init__(self) -> None:
+        steps = np.asarray(self.steps, dtype=np.float32).reshape(-1).astype(np.float64)
+        object.__setattr__(self, "steps", steps)
+        if self.intra_offsets is not None:
+            off = np.asarray(self.intra_offsets, dtype=np.float32).reshape(-1).astype(np.float64)
+            object.__setattr__(self, "intra_offsets", off)
+        if not isinstance(self.scales, ScaleTables):
+            object.__setattr__(self, "scales", ScaleTables.from_array(self.scales))
+        self.validate()
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, StreamHeader):
+            return NotImplemented
+        return encode_header(self) == encode_header(other) and self.version == other.version
+
+    def __hash__(self) -> int:
+        return hash(encode_header(self))
+
+    def validate(self) -> None:
+        """Raise BitstreamError if any field is outside its documented bound."""
+        checks = [
+            (1 <= self.fps_num <= MAX_FRAME_RATE_TERM, f"frame rate numerator {self.fps_num}"),
+            (1 <= self.fps_den <= MAX_FRAME_RATE_TERM, f"frame rate denominator {self.fps_den}"),
+            (0 <= self.width <= MAX_DIMENSION and 0 <= self.height <= MAX_DIMENSION,
+             f"frame size {self.width}x{self.height}"),
+            (all(0 <= n <= MAX_COMPONENTS for n in self.counts), f"component counts {self.counts}"),
+            (self.n_components >= 1, "no components"),
+            (0 <= self.intra_period <= MAX_INTRA_PERIOD, f"intra period {self.intra_period}"),
+            (1 <= self.frames_per_packet <= MAX_FRAMES_PER_PACKET, f"frames per packet {self.frames_per_packet}"),
+            (len(self.fingerprint) == FINGERPRINT_BYTES, f"fingerprint of {len(self.fingerprint)} bytes"),
+            (self.steps.size == self.n_components, f"{self.steps.size} steps for {self.n_components} components"),
+            (bool(np.all(np.isfinite(self.steps)) and np.all(self.steps > 0)), "steps must be finite and > 0"),
+            (self.scales.n_components == self.n_components,
+             f"{self.scales.n_components} scale columns for {self.n_components} components"),
+            (self.intra_offsets is None or (self.intra_offsets.size == self.n_components
+                                            and bool(np.all(np.isfinite(self.intra_offsets)))),
+             "intra offsets must be D finite values"),
+            (1 <= self.version <= FORMAT_VERSION, f"version {self.version}"),
+        ]
+        for ok, what in checks:
+            if not ok:
+                raise BitstreamError(f"stream header: invalid {what}")
+
+    @property
+    def counts(self) -> tuple[int, int, int]:
+        """Component counts (pose, shape, texture)."""
+        return (self.n_pose, self.n_shape, self.n_texture)
+
+    @property
+    def n_components(self) -> int:
+        """D = pose + shape + texture components per frame."""
+        return self.n_pose + self.n_shape + self.n_texture
+
+    @property
+    def texture_present(self) -> bool:
+        """Whether frames carry a texture group."""
+        return self.n_texture > 0
+
+    @property
+    def frame_rate(self) -> Fraction:
+        """Frames per second, exact."""
+        return Fraction(self.fps_num, self.fps_den)
+
+
+def encode_header(h: StreamHeader) -> bytes:
+    """Serialise a stream header (magic .. CRC-32)."""
+    flags = (_FLAG_TEXTURE if h.texture_present else 0) | (_FLAG_MODEL if h.model_embedded else 0)
+    flags |= _FLAG_OFFSETS if h.intra_offsets is not None else 0
+    body = _HEADER_BODY.build(
+        dict(flags=flags, fps_num=h.fps_num, fps_den=h.fps_den, width=h.width, height=h.height,
+             n_pose=h.n_pose, n_shape=h.n_shape, n_texture=h.n_texture, intra_period=h.intra_period,
+             frames_per_packet=h.frames_per_packet, fingerprint=bytes(h.fingerprint))
+    )
+    parts = [MAGIC, bytes([FORMAT_VERSION]), body, h.steps.astype("<f4").tobytes()]
+    if h.intra_offsets is not None:
+        parts.append(h.intra_offsets.astype("<f4").tobytes())
+    parts.append(h.scales.as_array().astype("<u2").tobytes())
+    data = b"".join(parts)
+    return data + crc32(data).to_bytes(4, "big")
+
+
+class IncompleteError(Exception):
+    """Internal: the buffer ends inside an item; ``needed`` is a lower bound on its total size."""
+
+    def __init__(self, needed: int):
+        super().__init__(needed)
+        self.needed = needed
+
+
+def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> StreamHeader:
+    """Parse a stream header at the start of ``buf``; raises BitstreamError or IncompleteError.
+
+    ``offset`` is the absolute byte position of ``buf[0]``, used in messages.
+    """
+    buf = memoryview(buf)
+    if len(buf) < 4:
+        if bytes(buf) != MAGIC[: len(buf)]:
+            raise BitstreamError(f"byte {offset}: bad magic {bytes(buf)!r}, not a sadm stream")
+        raise IncompleteError(6)
+    if bytes(buf[:4]) != MAGIC:
+        raise BitstreamError(f"byte {offset}: bad magic {bytes(buf[:4])!r}, not a sadm stream")
+    if len(buf) < 5:
+        raise IncompleteError(6)
+    version = buf[4]
+    if version > FORMAT_VERSION:
+        raise BitstreamError(
+            f"byte {offset + 4}: format version {version} is newer than this reader's {FORMAT_VERSION}; "
+            "upgrade sadm to read it"
+        )
+    if version == 0:
+        raise BitstreamError(f"byte {offset + 4}: invalid format version 0")
+    try:
+        body = _HEADER_BODY.parse(bytes(buf[5 : 5 + _HEADER_BODY_MAX]))
+    except cs.StreamError:
+        raise IncompleteError(len(buf) + 1) from None
+    except cs.ConstructError as exc:
+        raise BitstreamError(f"stream header at byte {offset}: {_one_line(exc)}") from None
+    if body.flags & ~_KNOWN_FLAGS:
+        raise BitstreamError(f"stream header at byte {offset + 5}: unknown flag bits 0x{body.flags:02x}")
+    body_len = body.end
+    d = body.n_pose + body.n_shape + body.n_texture
+    has_off = bool(body.flags & _FLAG_OFFSETS)
+    pos = 5 + body_len
+    size = pos + 4 * d * (2 if has_off else 1) + 8 * d + 4
+    if len(buf) < size:
+        raise IncompleteError(size)
+    raw = bytes(buf[:size])
+    if crc32(raw[:-4]) != int.from_bytes(raw[-4:], "big"):
+        raise BitstreamError(f"stream header at byte {offset}: CRC mismatch")
+    steps = np.frombuffer(raw, dtype="<f4", count=d, offset=pos)
+    pos += 4 * d
+    offsets = None
+    if has_off:
+        offsets = np.frombuffer(raw, dtype="<f4", count=d, offset=pos)
+        pos += 4 * d
+    scales = np.frombuffer(raw, dtype="<u2", count=4 * d, offset=pos).reshape(4, d)
+    if bool(body.flags & _FLAG_TEXTURE) != (body.n_texture > 0):
+        raise BitstreamError(f"stream header at byte {offset}: texture flag disagrees with {body.n_texture} components")
+    try:
+        return StreamHeader(
+            fps_num=body.fps_num, fps_den=body.fps_den, width=body.width, height=body.height,
+            n_pose=body.n_pose, n_shape=body.n_shape, n_texture=body.n_texture, steps=steps,
+            scales=ScaleTables.from_array(scales), intra_period=body.intra_period,
+            frames_per_packet=body.frames_per_packet, fingerprint=bytes(body.fingerprint),
+            intra_offsets=offsets, model_embedded=bool(body.flags & _FLAG_MODEL), version=version,
+            offset=offset, size=size,
+        )
+    except BitstreamError as exc:
+        raise BitstreamError(f"{exc} (at byte {offset})") from None
+
+
+_HEADER_BODY_MAX = 1 + 5 + 5 + 3 + 3 + 3 + 3 + 1 + FINGERPRINT_BYTES
+
+
+# ---------------------------------------------------------------------------------------- items
+@dataclass(frozen=True)
+class Packet:
+    """A parsed packet: ``n_frames`` frames starting at ``first_frame`` (None if unknown after a loss)."""
+
+    seq: int
+    n_frames: int
+    intra: bool
+    payload: bytes
+    first_frame: int | None = None
+    timestamp_us: int | None = None
+    offset: int = 0
+    size: int = 0
+    has_index: bool = False
+
+    @property
+    def intra_mask(self) -> np.ndarray:
+        """(n_frames,) bool: only the first frame of an intra packet is intra."""
+        mask = np.zeros(self.n_frames, dtype=bool)
+        mask[0] = self.intra
+        return mask
+
+    @property
+    def framing_bytes(self) -> int:
+        """Bytes of the packet that are not payload (sync, fields, CRC)."""
+        return self.size - len(self.payload)
+
+
+@dataclass(frozen=True)
+class ModelChunk:
+    """One piece of an embedded model."""
+
+    index: int
+    count: int
+    total: int
+    data: bytes
+    offset: int = 0
+    size: int = 0
+
+
+@dataclass(frozen=True)
+class EndMarker:
+    """End of stream: what the writer says it wrote."""
+
+    total_frames: int
+    n_packets: int
+    offset: int = 0
+    size: int = 0
+
+
+def encode_packet(
+    seq: int,
+    payload: bytes,
+    n_frames: int,
+    intra: bool,
+    *,
+    first_frame: int | None = None,
+    timestamp_us: int | None = None,
+    default_frames: int | None = None,
+    n_components: int | None = None,
+) -> bytes:
+    """Serialise one packet. The frame count is omitted when it equals ``default_frames``.
+
+    ``n_components`` (D), when given, enforces the reader's payload bound.
+    """
+    if not 0 <= seq <= 255:
+        raise BitstreamError(f"packet: sequence number {seq} outside 0..255")
+    if not 1 <= n_frames <= MAX_FRAMES_PER_PACKET:
+        raise BitstreamError(f"packet: frame count {n_frames} outside 1..{MAX_FRAMES_PER_PACKET}")
+    bound = payload_bound(n_frames, n_components) if n_components else MAX_PAYLOAD
+    if len(payload) > bound:
+        raise BitstreamError(f"packet: payload of {len(payload)} bytes exceeds bound {bound}")
+    if first_frame is not None and not 0 <= first_frame <= MAX_FRAME_INDEX:
+        raise BitstreamError(f"packet: first frame index {first_frame} outside 0..{MAX_FRAME_INDEX}")
+    if timestamp_us is not None and not 0 <= timestamp_us <= MAX_TIMESTAMP_US:
+        raise BitstreamError(f"packet: timestamp {timestamp_us} us outside 0..{MAX_TIMESTAMP_US}")
+    has_count = n_frames != default_frames
+    prefix = _PACKET_PREFIX.build(
+        dict(
+            seq=seq,
+            info=dict(reserved=0, has_count=has_count, has_timestamp=timestamp_us is not None,
+                      has_index=first_frame is not None, intra=bool(intra)),
+            first_frame=first_frame,
+            n_frames=n_frames if has_count else None,
+            timestamp_us=timestamp_us,
+            length=len(payload),
+        )
+    )
+    data = prefix + bytes(payload)
+    return data + crc16(data).to_bytes(2, "big")
+
+
+def encode_model_chunks(model: bytes, chunk_bytes: int = MODEL_CHUNK_BYTES) -> list[bytes]:
+    """Serialise a model as chunks of at most ``chunk_bytes`` bytes each."""
+    if not 1 <= chunk_bytes <= MODEL_CHUNK_BYTES:
+        raise BitstreamError(f"model chunk size {chunk_bytes} outside 1..{MODEL_CHUNK_BYTES}")
+    if not 1 <= len(model) <= MAX_MODEL_BYTES:
+        raise BitstreamError(f"model of {len(model)} bytes outside 1..{MAX_MODEL_BYTES}")
+    pieces = [model[i : i + chunk_bytes] for i in range(0, len(model), chunk_bytes)]
+    if len(pieces) > MAX_MODEL_CHUNKS:
+        raise BitstreamError(f"model needs {len(pieces)} chunks, more than {MAX_MODEL_CHUNKS}")
+    out = []
+    for i, piece in enumerate(pieces):
+        data = _MODEL_PREFIX.build(dict(index=i, count=len(pieces), total=len(model), length=len(piece))) + piece
+        out.append(data + crc32(data).to_bytes(4, "big"))
+    return out
+
+
+def encode_end(total_frames: int, n_packets: int) -> bytes:
+    """Serialise the end marker."""
+    data = _END_PREFIX.build(dict(total_frames=total_frames, n_packets=n_packets))
+    return data + crc16(data).to_bytes(2, "big")
+
+
+class InvalidItemError(Exception):
+    """Internal: the bytes at this position are not a valid item; ``reason`` is one line."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+def _prefix(struct: cs.Struct, buf: memoryview, pos: int, name: str):
+    try:
+        return struct.parse(bytes(buf[pos : pos + MAX_PREFIX_BYTES]))
+    except cs.StreamError:
+        raise IncompleteError(len(buf) - pos + 1) from None
+    except cs.ConstructError as exc:
+        raise InvalidItemError(f"bad {name} field: {_one_line(exc)}") from None
+
+
+def parse_item(buf: memoryview, pos: int, header: StreamHeader, offset: int) -> Packet | ModelChunk | EndMarker:
+    """Parse the item starting at ``buf[pos]`` (``offset`` is its absolute byte position).
+
+    Raises IncompleteError if the buffer ends inside the item, InvalidItemError if the bytes are not
+    a valid item.
+    """
+    if len(buf) - pos < 2:
+        raise IncompleteError(2)
+    marker = bytes(buf[pos : pos + 2])
+    if marker == PACKET_SYNC:
+        return _parse_packet(buf, pos, header, offset)
+    if marker == MODEL_SYNC:
+        return _parse_model(buf, pos, offset)
+    if marker == END_SYNC:
+        return _parse_end(buf, pos, offset)
+    raise InvalidItemError(f"no sync marker (found {marker.hex()})")
+
+
+def _check_crc(buf: memoryview, start: int, end: int, n_crc: int, what: str) -> None:
+    fn = crc16 if n_crc == 2 else crc32
+    if fn(buf[start:end]) != int.from_bytes(buf[end : end + n_crc], "big"):
+        raise InvalidItemError(f"{what} CRC mismatch")
+
+
+def _parse_packet(buf: memoryview, pos: int, header: StreamHeader, offset: int) -> Packet:
+    p = _prefix(_PACKET_PREFIX, buf, pos, "packet")
+    if p.info.reserved:
+        raise InvalidItemError(f"packet reserved flag bits 0x{p.info.reserved:x} set")
+    n_frames = p.n_frames if p.info.has_count else header.frames_per_packet
+    if not 1 <= n_frames <= MAX_FRAMES_PER_PACKET:
+        raise InvalidItemError(f"packet frame count {n_frames} outside 1..{MAX_FRAMES_PER_PACKET}")
+    if p.first_frame is not None and p.first_frame > MAX_FRAME_INDEX:
+        raise InvalidItemError(f"packet first frame {p.first_frame} above {MAX_FRAME_INDEX}")
+    if p.timestamp_us is not None and p.timestamp_us > MAX_TIMESTAMP_US:
+        raise InvalidItemError(f"packet timestamp {p.timestamp_us} above {MAX_TIMESTAMP_US}")
+    bound = payload_bound(n_frames, header.n_components)
+    if p.length > bound:
+        raise InvalidItemError(f"packet payload length {p.length} exceeds bound {bound} for {n_frames} frames")
+    head = p.end
+    end = pos + head + p.length
+    if len(buf) < end + 2:
+        raise IncompleteError(end + 2 - pos)
+    _check_crc(buf, pos, end, 2, "packet")
+    return Packet(
+        seq=p.seq, n_frames=n_frames, intra=bool(p.info.intra), payload=bytes(buf[pos + head : end]),
+        first_frame=p.first_frame, timestamp_us=p.timestamp_us, offset=offset, size=end + 2 - pos,
+        has_index=p.first_frame is not None,
+    )
+
+
+def _parse_model(buf: memoryview, pos: int, offset: int) -> ModelChunk:
+    p = _prefix(_MODEL_PREFIX, buf, pos, "model chunk")
+    if not (1 <= p.count <= MAX_MODEL_CHUNKS and p.index < p.count):
+        raise InvalidItemError(f"model chunk index {p.index} of {p.count} out of range")
+    if not 1 <= p.total <= MAX_MODEL_BYTES:
+        raise InvalidItemError(f"model length {p.total} outside 1..{MAX_MODEL_BYTES}")
+    if not 1 <= p.length <= min(MODEL_CHUNK_BYTES, p.total):
+        raise InvalidItemError(f"model chunk length {p.length} out of range")
+    head = p.end
+    end = pos + head + p.length
+    if len(buf) < end + 4:
+        raise IncompleteError(end + 4 - pos)
+    _check_crc(buf, pos, end, 4, "model chunk")
+    return ModelChunk(p.index, p.count, p.total, bytes(buf[pos + head : end]), offset, end + 4 - pos)
+
+
+def _parse_end(buf: memoryview, pos: int, offset: int) -> EndMarker:
+    p = _prefix(_END_PREFIX, buf, pos, "end marker")
+    end = pos + p.end
+    if len(buf) < end + 2:
+        raise IncompleteError(end + 2 - pos)
+    _check_crc(buf, pos, end, 2, "end marker")
+    return EndMarker(p.total_frames, p.n_packets, offset, end + 2 - pos)

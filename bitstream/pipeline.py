@@ -1,0 +1,203 @@
+"""Parameter vectors <-> stream, end to end: DPCM, packet planning, range coding, framing.
+
+This is the convenience path the codec uses for a whole clip (and the bench and tests use); live
+senders can drive the same pieces frame by frame (DpcmEncoder, EntropyCoder.encode_group,
+StreamWriter.write_packet) and receivers PacketParser + ``PacketDecoder``.
+
+Packets never straddle an intra frame: each intra frame starts a packet, so an intra packet is a
+self-contained recovery point after losses. With the intra period a multiple of the frames per
+packet every packet has the default count and carries no count field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import BinaryIO
+
+import numpy as np
+
+from . import quant
+from .accounting import StreamAccount
+from .entropy import EntropyCoder
+from .errors import BitstreamError
+from .format import MAX_FRAMES_PER_PACKET, EndMarker, Packet, StreamHeader
+from .stream import Event, EventKind, ModelData, StreamReader, StreamWriter
+
+MAX_DENSE_FRAMES = 1 << 22
+"""Most frames ``DecodedStream.dense`` will allocate (about 39 hours at 30 fps)."""
+
+
+@dataclass(frozen=True)
+class PacketPlan:
+    """Frames [start, start + n_frames) in one packet; ``intra``: its first frame is intra."""
+
+    start: int
+    n_frames: int
+    intra: bool
+
+
+def intra_mask_for(n_frames: int, intra_period: int) -> np.ndarray:
+    """(T,) bool: frame 0 and every ``intra_period``-th frame are intra (period 0: only frame 0)."""
+    mask = np.zeros(int(n_frames), dtype=bool)
+    if n_frames:
+        mask[:: intra_period if intra_period > 0 else max(int(n_frames), 1)] = True
+    return mask
+
+
+def plan_packets(n_frames: int, frames_per_packet: int, intra_period: int) -> list[PacketPlan]:
+    """Split T frames into packets of <= ``frames_per_packet`` that each start at an intra frame or
+    continue an intra run; an intra frame always starts a new packet."""
+    if not 1 <= frames_per_packet <= MAX_FRAMES_PER_PACKET:
+        raise BitstreamError(f"frames per packet {frames_per_packet} outside 1..{MAX_FRAMES_PER_PACKET}")
+    starts = np.flatnonzero(intra_mask_for(n_frames, intra_period)).tolist() + [int(n_frames)]
+    plans = []
+    for seg_start, seg_end in zip(starts[:-1], starts[1:], strict=True):
+        for s in range(seg_start, seg_end, frames_per_packet):
+            plans.append(PacketPlan(s, min(frames_per_packet, seg_end - s), s == seg_start))
+    return plans
+
+
+@dataclass
+class EncodedStream:
+    """What ``encode_stream`` wrote: byte account, the symbols and the sender's reconstruction."""
+
+    account: StreamAccount
+    symbols: np.ndarray
+    reconstruction: np.ndarray
+
+
+def encode_stream(
+    fileobj: BinaryIO,
+    header: StreamHeader,
+    values: object,
+    *,
+    model: bytes | None = None,
+    timestamps_us: object | None = None,
+) -> EncodedStream:
+    """Quantise, code and write (T, D) ``values`` as a complete stream (header .. end marker).
+
+    ``timestamps_us`` (T,) optional capture times; each packet carries its first frame's.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != header.n_components:
+        raise BitstreamError(f"values: need shape (T, {header.n_components}), got {x.shape}")
+    t = x.shape[0]
+    mask = intra_mask_for(t, header.intra_period)
+    symbols, recon = quant.encode(x, header.steps, mask, header.intra_offsets)
+    coder = EntropyCoder(header.scales)
+    stamps = None if timestamps_us is None else np.asarray(timestamps_us, dtype=np.int64).reshape(-1)
+    writer = StreamWriter(fileobj)
+    writer.write_header(header)
+    if model is not None:
+        writer.write_model(model)
+    for plan in plan_packets(t, header.frames_per_packet, header.intra_period):
+        block = symbols[plan.start : plan.start + plan.n_frames]
+        m = mask[plan.start : plan.start + plan.n_frames]
+        writer.write_packet(
+            coder.encode_group(block, m), n_frames=plan.n_frames, intra=plan.intra,
+            timestamp_us=None if stamps is None else int(stamps[plan.start]),
+            ideal_bits=coder.information_bits(block, m),
+        )
+    return EncodedStream(writer.close(), symbols, recon)
+
+
+class PacketDecoder:
+    """Receiver state: turns parsed packets into reconstructed frames, resetting after losses.
+
+    ``decode(packet)`` returns (frame indices (n,), values (n, D)), empty when the packet cannot be
+    decoded (an inter packet after a loss, before the next intra packet, or a corrupt payload).
+    """
+
+    def __init__(self, header: StreamHeader):
+        self.header = header
+        self.coder = EntropyCoder(header.scales)
+        self.dpcm = quant.DpcmDecoder(header.steps, header.intra_offsets)
+        self._next: int | None = None
+        self.events: list[Event] = []
+
+    def decode(self, pkt: Packet) -> tuple[np.ndarray, np.ndarray]:
+        """Frames of one packet (see class docstring)."""
+        d = self.header.n_components
+        empty = (np.zeros(0, dtype=np.int64), np.zeros((0, d)))
+        if pkt.first_frame is None or pkt.first_frame != self._next:
+            self.dpcm.reset()
+        self._next = None if pkt.first_frame is None else pkt.first_frame + pkt.n_frames
+        if not pkt.intra and self.dpcm.prev is None:
+            return empty
+        try:
+            symbols = self.coder.decode_group(pkt.payload, pkt.n_frames, d, pkt.intra_mask)
+        except BitstreamError as exc:
+            self.events.append(Event(EventKind.RESYNC, pkt.offset, pkt.size, f"packet payload undecodable: {exc}"))
+            self.dpcm.reset()
+            return empty
+        mask = pkt.intra_mask
+        values = np.stack([self.dpcm.decode_frame(symbols[i], bool(mask[i])) for i in range(pkt.n_frames)])
+        if pkt.first_frame is None:  # decodable (intra) but not placeable in time
+            return empty
+        return np.arange(pkt.first_frame, pkt.first_frame + pkt.n_frames, dtype=np.int64), values
+
+
+@dataclass
+class DecodedStream:
+    """Everything ``decode_stream`` recovered: frames actually decoded, events, model, account."""
+
+    header: StreamHeader
+    frames: np.ndarray
+    values: np.ndarray
+    events: list[Event] = field(default_factory=list)
+    model: ModelData | None = None
+    end: EndMarker | None = None
+    account: StreamAccount | None = None
+
+    @property
+    def n_frames(self) -> int:
+        """Frames the stream should have: the end marker's count, else one past the last decoded."""
+        if self.end is not None:
+            return self.end.total_frames
+        return int(self.frames.max()) + 1 if self.frames.size else 0
+
+    def dense(self) -> tuple[np.ndarray, np.ndarray]:
+        """(values (T, D) with NaN rows for lost frames, received (T,) bool)."""
+        t = self.n_frames
+        if self.frames.size:
+            t = max(t, int(self.frames.max()) + 1)
+        if t > MAX_DENSE_FRAMES:
+            raise BitstreamError(f"stream claims {t} frames, more than {MAX_DENSE_FRAMES}")
+        out = np.full((t, self.header.n_components), np.nan)
+        got = np.zeros(t, dtype=bool)
+        out[self.frames] = self.values
+        got[self.frames] = True
+        return out, got
+
+
+def decode_stream(source: bytes | bytearray | memoryview | BinaryIO) -> DecodedStream:
+    """Read and decode a whole stream; damaged parts become events, never exceptions (except an
+    unusable stream header, which raises BitstreamError)."""
+    reader = StreamReader(source)
+    decoder: PacketDecoder | None = None
+    frames, values, events = [], [], []
+    model = end = None
+    for item in reader:
+        if isinstance(item, StreamHeader):
+            decoder = PacketDecoder(item)
+        elif isinstance(item, Packet) and decoder is not None:
+            f, v = decoder.decode(item)
+            if f.size:
+                frames.append(f)
+                values.append(v)
+        elif isinstance(item, Event):
+            events.append(item)
+        elif isinstance(item, ModelData):
+            model = item
+        elif isinstance(item, EndMarker):
+            end = item
+    header = reader.header
+    d = header.n_components
+    if decoder is not None:
+        events += decoder.events
+    fr = np.concatenate(frames) if frames else np.zeros(0, dtype=np.int64)
+    va = np.concatenate(values) if values else np.zeros((0, d))
+    if fr.size:  # a forged index could repeat frames: keep the first decode of each
+        fr, first = np.unique(fr, return_index=True)
+        va = va[first]
+    return DecodedStream(header, fr, va, events, model, end, reader.account)

@@ -1,0 +1,238 @@
+"""`sadm encode`, `sadm decode`, `sadm info`: the codec commands on files.
+
+Registered into the main parser by `codec.cli`. Streams are written to a temporary name and renamed
+when complete; decoding writes exactly one frame per coded frame (concealed frames included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from codec.errors import SadmError
+
+CALL_SECONDS = 600.0  # the "10-minute call" the model's cost is amortised over
+
+
+def _quality(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= value <= 100:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in 0..100")
+    return value
+
+
+def _period(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in 1..65535")
+    return value
+
+
+def add_commands(sub) -> None:
+    from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY
+
+    encode = sub.add_parser("encode", help="code a clip as a .sadm stream")
+    encode.add_argument("video")
+    encode.add_argument("-m", "--model", required=True)
+    encode.add_argument("-o", "--output", required=True, help="stream file to write (.sadm)")
+    encode.add_argument("--frames", help="half-open frame range A:B (default: all)")
+    encode.add_argument("--quality", type=_quality, default=DEFAULT_QUALITY,
+                        help=f"0 (fewest bits) .. 100 (finest steps), default {DEFAULT_QUALITY}")
+    encode.add_argument("--texture", action="store_true", help="also send b_g every frame (texture updating)")
+    encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
+    encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
+    encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,
+                        help=f"frames grouped per packet (default {DEFAULT_FRAMES_PER_PACKET})")
+    encode.set_defaults(handler=cmd_encode)
+
+    decode = sub.add_parser("decode", help="decode a .sadm stream to video")
+    decode.add_argument("stream")
+    decode.add_argument("-m", "--model", help="model file, unless the stream embeds one")
+    decode.add_argument("-o", "--output", required=True, help=".y4m (lossless), .mp4, or a folder for PNGs")
+    decode.add_argument("--strict", action="store_true", help="exit non-zero if anything was concealed")
+    decode.set_defaults(handler=cmd_decode)
+
+    info = sub.add_parser("info", help="print a stream's header and where its bits go")
+    info.add_argument("stream")
+    info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.set_defaults(handler=cmd_info)
+
+
+def _read_stream(path: str) -> bytes:
+    if not os.path.isfile(path):
+        raise SadmError(f"{path}: no such stream file")
+    with open(path, "rb") as handle:
+        return handle.read()
+
+
+def cmd_encode(args: argparse.Namespace) -> int:
+    from codec.cli import check_frame_size
+    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+    from codec.metrics import clip_scores
+    from codec.model import FaceModel
+    from codec.synthesis import track_clip
+    from codec.video import AtomicPath, read_video
+
+    started = time.perf_counter()
+    model = FaceModel.load(args.model)
+    clip = read_video(args.video, args.frames)
+    check_frame_size(model, clip, args.video)
+    tracked = track_clip(clip.frames, float(clip.fps))
+    if not tracked.found.any():
+        raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
+    wire = WireModel.of(model)
+    settings = EncoderSettings(quality=args.quality, texture=args.texture, intra_period=args.intra_period,
+                               frames_per_packet=args.frames_per_packet, embed_model=args.embed_model)
+    values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, args.texture)
+    data, encoded, header = encode_parameters(wire, values, settings, clip.fps)
+    with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
+        handle.write(data)
+    coded_seconds = time.perf_counter() - started
+    local = render_parameters(wire.model, encoded.reconstruction, args.texture)
+    found = tracked.found
+    scores = clip_scores(clip.frames[found], local[found], tracked.landmarks[found])
+    account = encoded.account
+    bits = account.bits_per_frame()
+    seconds = len(clip.frames) / float(clip.fps)
+    print(f"encoded {len(clip.frames)} frames to {args.output}: {len(data)} bytes "
+          f"({account.model_bytes} of them the embedded model)")
+    print(f"  rate: {bits['total']:.1f} bits/frame = {bits['total'] * float(clip.fps) / 1000:.3f} kbit/s "
+          f"without the model (symbols {bits['symbols']:.1f}, framing {bits['framing']:.1f}, "
+          f"header+end {bits['stream']:.1f} bits/frame)")
+    print(f"  local reconstruction: face {scores['face_psnr'].mean():.2f} dB, head {scores['head_psnr'].mean():.2f}"
+          f" dB, full {scores['full_psnr'].mean():.2f} dB (luma PSNR)")
+    print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
+          " tracking included)")
+    return 0
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    from codec.decoder import damage_report, decode_bytes, render_clip
+    from codec.video import output_kind, write_video
+
+    output_kind(args.output)
+    data = _read_stream(args.stream)
+    clip = decode_bytes(data, args.model, args.stream)
+    if len(clip.values) == 0:
+        raise SadmError(f"{args.stream}: no decodable frame in the stream")
+    frames = render_clip(clip)
+    write_video(args.output, frames, clip.stream.header.frame_rate)
+    problems = damage_report(clip)
+    for line in problems:
+        sys.stderr.write(f"sadm: warning: {args.stream}: {line}\n")
+    concealed = f" ({clip.concealed} concealed)" if clip.concealed else ""
+    print(f"decoded {len(frames)} frames to {args.output}{concealed}")
+    return 1 if (args.strict and problems) else 0
+
+
+def stream_info(data: bytes, where: str) -> dict:
+    """Header fields and the bit accounting of a stream, as a JSON-ready dict."""
+    from bitstream.pipeline import decode_stream
+
+    stream = decode_stream(data)
+    header = stream.header
+    account = stream.account
+    n_frames = stream.n_frames
+    fps = float(header.frame_rate)
+    duration = n_frames / fps if fps else 0.0
+    n_s, n_g = header.n_shape, header.n_texture
+    # Split the payload by group in proportion to the coder's ideal code lengths per component.
+    split = _group_split(stream, data)
+    bits = account.bits_per_frame()
+    per_frame_total = bits["total"]
+    model_bytes = account.model_bytes
+    info = {
+        "file": where,
+        "format_version": header.version,
+        "frame_rate": f"{header.fps_num}/{header.fps_den}",
+        "fps": fps,
+        "frame_size": [header.width, header.height],
+        "components": {"pose": header.n_pose, "shape": n_s, "texture": n_g},
+        "intra_period": header.intra_period,
+        "frames_per_packet": header.frames_per_packet,
+        "model_fingerprint": header.fingerprint.hex(),
+        "model_embedded": header.model_embedded,
+        "frames": n_frames,
+        "duration_s": duration,
+        "bytes": {"total": len(data), "header": account.header_bytes, "model": model_bytes,
+                  "packets": account.packet_bytes, "end": account.end_bytes},
+        "packets": account.n_packets,
+        "bits_per_frame": {**split, "framing": bits["framing"], "header_and_end": bits["stream"],
+                           "total": per_frame_total},
+        "kbps": {
+            "without_model": per_frame_total * fps / 1000,
+            "with_model_over_clip": (per_frame_total * fps + (8 * model_bytes / duration if duration else 0)) / 1000,
+            "with_model_over_10_min_call": (per_frame_total * fps + 8 * model_bytes / CALL_SECONDS) / 1000,
+        },
+        "events": [str(e) for e in stream.events],
+    }
+    return info
+
+
+def _group_split(stream, data: bytes) -> dict[str, float]:
+    """Payload bits per frame attributed to pose / shape / texture by their ideal code lengths."""
+    from bitstream.entropy import EntropyCoder
+    from bitstream.format import Packet
+    from bitstream.stream import StreamReader
+
+    header = stream.header
+    coder = EntropyCoder(header.scales)
+    d = header.n_components
+    per_component = np.zeros(d)
+    payload_bits = 0
+    frames = 0
+    for item in StreamReader(data):
+        if isinstance(item, Packet):
+            try:
+                symbols = coder.decode_group(item.payload, item.n_frames, d, item.intra_mask)
+            except Exception:  # noqa: BLE001 - damaged packets are reported as events already
+                continue
+            for c in range(d):
+                per_component[c] += coder.component_bits(symbols[:, c], item.intra_mask, c) \
+                    if hasattr(coder, "component_bits") else 0.0
+            payload_bits += 8 * len(item.payload)
+            frames += item.n_frames
+    frames = max(frames, 1)
+    ideal = per_component.sum()
+    groups = {"pose": per_component[: header.n_pose].sum(),
+              "shape": per_component[header.n_pose : header.n_pose + header.n_shape].sum(),
+              "texture": per_component[header.n_pose + header.n_shape :].sum()}
+    if ideal <= 0:
+        return {"symbols": payload_bits / frames}
+    # Scale ideal lengths so the groups add up to the real payload (the difference is the flush).
+    return {k: v / ideal * payload_bits / frames for k, v in groups.items()}
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    data = _read_stream(args.stream)
+    info = stream_info(data, args.stream)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    b, k = info["bits_per_frame"], info["kbps"]
+    print(f"{args.stream}: sadm stream version {info['format_version']}, {info['frame_size'][0]}x"
+          f"{info['frame_size'][1]} at {info['fps']:.3f} fps")
+    print(f"  {info['frames']} frames ({info['duration_s']:.2f} s) in {info['packets']} packets; components "
+          f"pose {info['components']['pose']}, shape {info['components']['shape']}, texture "
+          f"{info['components']['texture']}; intra every {info['intra_period']} frames")
+    print(f"  bytes: header {info['bytes']['header']}, model {info['bytes']['model']}, packets "
+          f"{info['bytes']['packets']}, end {info['bytes']['end']}, total {info['bytes']['total']}")
+    split = ", ".join(f"{name} {b[name]:.1f}" for name in ("pose", "shape", "texture", "symbols") if name in b)
+    print(f"  bits/frame: {split}, framing {b['framing']:.1f}, header+end {b['header_and_end']:.1f}, "
+          f"total {b['total']:.1f}")
+    print(f"  kbit/s: {k['without_model']:.3f} without the model, {k['with_model_over_clip']:.3f} with it "
+          f"amortised over this clip, {k['with_model_over_10_min_call']:.3f} over a 10-minute call")
+    for event in info["events"]:
+        print(f"  event: {event}")
+    return 0

@@ -1,0 +1,96 @@
+"""Packets -> parameters -> frames: the receiver side, as one short pipeline.
+
+    stream bytes -> header (+ embedded model) -> packets -> (pose, b_s[, b_g]) per frame
+                 -> FaceModel.render: shape -> SADM texture -> warp -> compose -> frame
+
+Lost or corrupt packets become concealed frames: the last received parameters are held, so there is
+always exactly one output frame per coded frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bitstream.pipeline import DecodedStream, decode_stream
+from bitstream.stream import EventKind
+from codec.encoder import WireModel, render_parameters
+from codec.errors import SadmError
+from codec.model import FaceModel
+
+
+@dataclass
+class DecodedClip:
+    """Frames and what it took to get them."""
+
+    values: np.ndarray  # (T, D) parameters per output frame (concealed rows hold the last received)
+    received: np.ndarray  # (T,) bool: parameters came in a packet (False = concealed)
+    stream: DecodedStream
+    wire: WireModel
+
+    @property
+    def concealed(self) -> int:
+        return int((~self.received).sum())
+
+
+def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
+                  wire: WireModel | None = None) -> WireModel:
+    """The model to decode with: the embedded one, else ``wire`` or ``-m MODEL`` if its fingerprint
+    matches the stream's."""
+    expected = stream.header.fingerprint
+    if stream.model is not None and stream.model.fingerprint_ok:
+        return WireModel.from_bytes(stream.model.data, where)
+    if wire is not None:
+        if wire.fingerprint != expected:
+            raise SadmError(f"{where}: the model does not match the stream's fingerprint")
+        return wire
+    if model_path is None:
+        if stream.header.model_embedded:
+            raise SadmError(f"{where}: the embedded model is damaged or missing; pass -m MODEL.npz")
+        raise SadmError(f"{where}: no model in the stream; pass -m MODEL.npz")
+    wire = WireModel.of(FaceModel.load(model_path))
+    if wire.fingerprint != expected:
+        raise SadmError(f"{model_path}: model does not match the stream (fingerprint "
+                        f"{wire.fingerprint.hex()[:12]} vs {expected.hex()[:12]} in {where})")
+    return wire
+
+
+def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.ndarray:
+    """Fill lost rows by holding the last received parameters (the neutral frame's before any)."""
+    out = values.copy()
+    last = np.concatenate([wire.model.neutral_pose, np.zeros(values.shape[1] - 4)])
+    for i in range(len(out)):
+        if received[i]:
+            last = out[i]
+        else:
+            out[i] = last
+    return out
+
+
+def decode_bytes(data: bytes, model_path: str | None = None, where: str = "stream",
+                 wire: WireModel | None = None) -> DecodedClip:
+    """Parse and decode a whole stream into per-frame parameters (no rendering yet)."""
+    stream = decode_stream(data)
+    wire = resolve_model(stream, model_path, where, wire)
+    header = stream.header
+    model = wire.model
+    if header.n_shape != model.shape.n_components or header.n_texture not in (0, model.texture.n_components):
+        raise SadmError(f"{where}: stream component counts {header.counts} do not fit the model")
+    values, received = stream.dense()
+    return DecodedClip(values=conceal(values, received, wire), received=received, stream=stream, wire=wire)
+
+
+def render_clip(clip: DecodedClip) -> np.ndarray:
+    """The decoded frames (T, H, W, 3) YCrCb."""
+    return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
+
+
+def damage_report(clip: DecodedClip) -> list[str]:
+    """Human-readable lines about what was lost, skipped or truncated."""
+    lines = [str(event) for event in clip.stream.events]
+    if clip.concealed:
+        lines.append(f"{clip.concealed} of {len(clip.values)} frames concealed (held the last parameters)")
+    if any(e.kind == EventKind.TRUNCATED for e in clip.stream.events) and clip.stream.end is None:
+        lines.append("the stream is truncated: frames after the last complete packet are missing")
+    return lines

@@ -1,0 +1,162 @@
+"""Frames -> parameters -> packets: the sender side of the codec.
+
+Per frame the encoder sends the pose (4 values) and b_s (n_s values); with the texture layer
+(``texture=True``, the "texture updating" baseline the paper argues against) it also sends the
+frame's true b_g. Quantisation, closed-loop prediction, range coding and framing are the
+`bitstream` package's; this module only decides what the vectors are.
+
+Both ends render with the WIRE model — the compact form that ``--embed-model`` puts in the stream
+(`codec.compact`) — so a decoder holding the ``.npz`` and one that received the model in the
+stream produce the same frames, bit for bit, as the encoder's local reconstruction.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+
+import numpy as np
+
+from bitstream import quant
+from bitstream.checksum import model_fingerprint
+from bitstream.format import StreamHeader
+from bitstream.pipeline import EncodedStream, encode_stream, intra_mask_for
+from bitstream.tables import fit_scales_from
+from codec.errors import SadmError
+from codec.model import FaceModel
+
+DEFAULT_QUALITY = 50
+#: Frames per packet: 10 frames (333 ms at 30 fps) keeps framing + flush under ~1 kbit/s overhead
+#: share while the grouping delay stays a third of a second.
+DEFAULT_FRAMES_PER_PACKET = 10
+
+
+@dataclass
+class WireModel:
+    """The model as both ends use it: its compact bytes, their fingerprint and the rebuilt model."""
+
+    data: bytes
+    fingerprint: bytes
+    model: FaceModel
+
+    @classmethod
+    def of(cls, model: FaceModel) -> WireModel:
+        data = _to_wire_bytes(model)
+        rebuilt = _from_wire_bytes(data, "model")
+        rebuilt.training = model.training  # the sender keeps its training parameters (entropy tables)
+        return cls(data=data, fingerprint=model_fingerprint(data), model=rebuilt)
+
+    @classmethod
+    def from_bytes(cls, data: bytes, where: str = "stream") -> WireModel:
+        return cls(data=data, fingerprint=model_fingerprint(data), model=_from_wire_bytes(data, where))
+
+
+def _to_wire_bytes(model: FaceModel) -> bytes:
+    try:
+        from codec.compact import to_compact_bytes
+    except ImportError:  # pragma: no cover - the compact form is part of the package
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **model.decoder_arrays())
+        return buffer.getvalue()
+    return to_compact_bytes(model)
+
+
+def _from_wire_bytes(data: bytes, where: str) -> FaceModel:
+    try:
+        from codec.compact import from_compact_bytes
+    except ImportError:  # pragma: no cover
+        with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
+            return FaceModel.from_arrays({k: arrays[k] for k in arrays.files}, where)
+    return from_compact_bytes(data, where)
+
+
+@dataclass
+class EncoderSettings:
+    """What `encode_parameters` needs beyond the parameters: quality, layers, packetisation."""
+
+    quality: int = DEFAULT_QUALITY
+    texture: bool = False
+    intra_period: int | None = None  # frames; None = one second
+    frames_per_packet: int = DEFAULT_FRAMES_PER_PACKET
+    embed_model: bool = False
+
+
+def parameter_vectors(model: FaceModel, poses: np.ndarray, shape_params: np.ndarray,
+                      texture_params: np.ndarray | None = None) -> np.ndarray:
+    """Rows [pose, b_s(, b_g)] per frame: the (T, D) vectors the bitstream codes."""
+    parts = [poses, shape_params] + ([texture_params] if texture_params is not None else [])
+    return np.hstack(parts).astype(np.float64)
+
+
+def split_vectors(model: FaceModel, values: np.ndarray,
+                  texture: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Inverse of `parameter_vectors`: (poses, b_s, b_g or None)."""
+    n_s = model.shape.n_components
+    poses, shape = values[:, :4], values[:, 4 : 4 + n_s]
+    return poses, shape, (values[:, 4 + n_s :] if texture else None)
+
+
+def make_header(wire: WireModel, settings: EncoderSettings, fps) -> StreamHeader:
+    """The stream header: steps from the quality, scale tables fitted on the training frames'
+    own DPCM residuals (so encoder and decoder share one integer probability model)."""
+    model = wire.model
+    if model.training is None:
+        raise SadmError("model holds no training parameters, needed to fit the entropy coder's tables")
+    texture_sigmas = model.texture.pca.sigmas if settings.texture else None
+    steps = quant.steps_for_quality(settings.quality, model.shape.pca.sigmas, texture_sigmas).vector()
+    intra_period = settings.intra_period if settings.intra_period is not None else max(1, round(float(fps)))
+    data = model.training
+    training = parameter_vectors(model, data.poses, data.shape_params,
+                                 data.texture_params if settings.texture else None)
+    offsets = np.zeros(training.shape[1])
+    offsets[:4] = model.neutral_pose  # intra frames code the pose relative to the neutral frame's
+    mask = intra_mask_for(len(training), intra_period)
+    symbols, _ = quant.encode(training, steps, mask, offsets)
+    scales = fit_scales_from(quant.intra_symbols(training, steps, offsets), symbols[~mask])
+    fps_fraction = model.fps if fps is None else fps
+    return StreamHeader(
+        fps_num=fps_fraction.numerator, fps_den=fps_fraction.denominator, width=model.width,
+        height=model.height, n_pose=4, n_shape=model.shape.n_components,
+        n_texture=model.texture.n_components if settings.texture else 0, steps=steps, scales=scales,
+        intra_period=intra_period, frames_per_packet=settings.frames_per_packet,
+        fingerprint=wire.fingerprint, intra_offsets=offsets, model_embedded=settings.embed_model,
+    )
+
+
+def analyse_frames(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
+                   texture: bool) -> np.ndarray:
+    """(T, D) parameter vectors of tracked frames; a frame without a face repeats the previous one's
+    parameters (the neutral pose before the first face), which costs almost nothing to code."""
+    rows = []
+    previous = None
+    for frame, points, ok in zip(frames, landmarks, found, strict=True):
+        if ok:
+            pose, shape_params = model.analyse(points)
+            parts = [pose, shape_params]
+            if texture:
+                face = model.face_points(pose, shape_params)
+                parts.append(model.texture.pca.project(model.texture.space.sample(frame, face)))
+            previous = np.concatenate(parts)
+        elif previous is None:
+            n_g = model.texture.n_components if texture else 0
+            previous = np.concatenate([model.neutral_pose, np.zeros(model.shape.n_components + n_g)])
+        rows.append(previous)
+    return np.stack(rows)
+
+
+def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps,
+                      timestamps_us: np.ndarray | None = None) -> tuple[bytes, EncodedStream, StreamHeader]:
+    """Code (T, D) parameter vectors as a complete stream; returns its bytes, the writer's
+    account and reconstruction (what the decoder will see), and the header."""
+    header = make_header(wire, settings, fps)
+    buffer = io.BytesIO()
+    encoded = encode_stream(buffer, header, values, model=wire.data if settings.embed_model else None,
+                            timestamps_us=timestamps_us)
+    return buffer.getvalue(), encoded, header
+
+
+def render_parameters(model: FaceModel, values: np.ndarray, texture: bool) -> np.ndarray:
+    """Decoded frames (T, H, W, 3) YCrCb from (T, D) reconstructed parameter vectors."""
+    poses, shape, tex = split_vectors(model, values, texture)
+    frames = [model.render(poses[i], shape[i], None if tex is None else tex[i]) for i in range(len(values))]
+    return np.stack(frames)

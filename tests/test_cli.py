@@ -1,0 +1,198 @@
+"""The ``sadm`` command line (codec/cli.py): train, synth, demo, and its one-line errors.
+
+Successful runs call ``codec.cli.main`` in-process; the error cases run ``python -m codec.cli`` in a
+subprocess, so that everything written to stderr (also by C libraries) and the exit code are real.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from codec.cli import main
+from codec.model import FaceModel
+from codec.video import read_video, write_video
+
+FLOAT = r"-?\d+\.\d\d"
+
+
+def _run_main(argv, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _run_subprocess(argv, cwd):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    return subprocess.run([sys.executable, "-m", "codec.cli", *argv], cwd=cwd, capture_output=True, text=True,
+                          timeout=300, env=env)
+
+
+# ------------------------------------------------------------------------------------- train
+
+
+def test_train_writes_a_model_and_reports_components(carphone, tmp_path, capsys):
+    out = tmp_path / "model.npz"
+    code, stdout, stderr = _run_main(["train", carphone.path, "-o", str(out), "--frames", "0:40",
+                                      "--texture-components", "10", "--regressor", "linear"], capsys)
+    assert code == 0, stderr
+    assert "trained on 40 frames" in stdout
+    assert re.search(r"texture: 10 components, \d+\.\d% of variance", stdout), stdout
+    assert re.search(r"shape:\s+5 components", stdout), stdout
+    assert "SADM:    linear" in stdout
+    assert f"{out}: " in stdout and "bytes on disk" in stdout
+    assert os.listdir(tmp_path) == ["model.npz"]
+    model = FaceModel.load(out)
+    assert model.texture.n_components == 10 and model.shape.n_components == 5
+    assert model.sadm.kind == "linear" and model.meta["frames"] == "0:40"
+
+
+# ------------------------------------------------------------------------------------- synth
+
+
+def test_synth_writes_the_frames_and_reports_psnr(carphone, tmp_path, capsys):
+    out = tmp_path / "rebuilt.y4m"
+    side = tmp_path / "side.mp4"
+    code, stdout, stderr = _run_main(["synth", carphone.path, "-m", carphone.model_path, "-o", str(out),
+                                      "--frames", "72:80", "--side-by-side", str(side)], capsys)
+    assert code == 0, stderr
+    clip = read_video(out)
+    assert clip.frames.shape == (8, 144, 176, 3)
+    assert clip.fps == carphone.fps
+    sbs = read_video(side)
+    assert sbs.frames.shape[0] == 8 and sbs.frames.shape[2] == 3 * 176
+    assert sorted(os.listdir(tmp_path)) == ["rebuilt.y4m", "side.mp4"]
+    assert f"wrote 8 frames to {out}" in stdout
+    assert re.search(r"face\s+head\s+full", stdout)
+    scores = {}
+    for name in ("sadm", "mean_texture", "true_texture", "static_paste"):
+        match = re.search(rf"^\s+{name}\s+({FLOAT})\s+({FLOAT})\s+({FLOAT})", stdout, re.MULTILINE)
+        assert match, (name, stdout)
+        scores[name] = [float(v) for v in match.groups()]
+    assert all(10 < v < 99 for values in scores.values() for v in values)
+    assert scores["sadm"][0] > 20.0
+
+
+# -------------------------------------------------------------------------------- bad inputs
+
+
+@pytest.fixture
+def bad_inputs(carphone, tmp_path):
+    """A folder with a text file posing as a video, a face-less clip, and a model of another version."""
+    (tmp_path / "notes.mp4").write_text("this is not a video\n")
+    write_video(tmp_path / "grey.y4m", [np.full((144, 176, 3), (128, 128, 128), np.uint8)] * 6, 30)
+    with np.load(carphone.model_path, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    arrays["version"] = np.array(999)
+    np.savez(tmp_path / "v999.npz", **arrays)
+    return tmp_path
+
+
+def _cases(carphone_model):
+    return {
+        "missing video": (["train", "missing.mp4", "-o", "out.npz"], "out.npz", "missing.mp4"),
+        "not a video": (["train", "notes.mp4", "-o", "out.npz"], "out.npz", "notes.mp4"),
+        "range out of bounds": (["train", "{carphone}", "-o", "out.npz", "--frames", "0:500"], "out.npz", "0:500"),
+        "empty range": (["train", "{carphone}", "-o", "out.npz", "--frames", "5:5"], "out.npz", "5:5"),
+        "other model version": (["synth", "{carphone}", "-m", "v999.npz", "-o", "out.y4m", "--frames", "72:80"],
+                                "out.y4m", "version"),
+        "too many texture components": (["train", "{carphone}", "-o", "out.npz", "--frames", "0:40",
+                                         "--texture-components", "500"], "out.npz", "500"),
+        "unknown flag": (["train", "{carphone}", "-o", "out.npz", "--bogus"], "out.npz", "--bogus"),
+        "no face (train)": (["train", "grey.y4m", "-o", "out.npz"], "out.npz", "no face"),
+        "no face (synth)": (["synth", "grey.y4m", "-m", carphone_model, "-o", "out.y4m"], "out.y4m", "no face"),
+        "missing model": (["synth", "{carphone}", "-m", "nothing.npz", "-o", "out.y4m"], "out.y4m", "nothing.npz"),
+        "bad output name": (["synth", "{carphone}", "-m", carphone_model, "-o", "out.txt"], "out.txt", "out.txt"),
+    }
+
+
+CASES = list(_cases("model"))
+
+
+def _check_one_line_error(carphone, bad_inputs, case, *, one_line=True):
+    argv, output, needle = _cases(carphone.model_path)[case]
+    argv = [a.replace("{carphone}", carphone.path) for a in argv]
+    before = sorted(os.listdir(bad_inputs))
+    result = _run_subprocess(argv, bad_inputs)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr, result.stderr
+    lines = result.stderr.splitlines()
+    assert lines and lines[-1].startswith("sadm: error: "), result.stderr
+    assert needle in lines[-1]
+    if one_line:
+        assert len(lines) == 1, result.stderr
+    assert not (bad_inputs / output).exists()
+    assert sorted(os.listdir(bad_inputs)) == before  # no partial files either
+    assert result.stdout == ""
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c != "not a video"])
+def test_bad_input_gives_one_line_error(carphone, bad_inputs, case):
+    _check_one_line_error(carphone, bad_inputs, case)
+
+
+def test_not_a_video_gives_an_error_and_no_file(carphone, bad_inputs):
+    _check_one_line_error(carphone, bad_inputs, "not a video", one_line=False)
+
+
+@pytest.mark.xfail(reason="OpenCV's FFmpeg backend prints its own line ('moov atom not found') to stderr "
+                          "before 'sadm: error: ...'", strict=True)
+def test_not_a_video_gives_only_one_line(carphone, bad_inputs):
+    _check_one_line_error(carphone, bad_inputs, "not a video")
+
+
+@pytest.mark.xfail(reason="argparse errors inside a sub-command are prefixed 'sadm train: error:', not "
+                          "'sadm: error:' as the CLI promises", strict=True)
+def test_bad_flag_value_gives_sadm_error_prefix(carphone, tmp_path, capsys):
+    code, stdout, stderr = _run_main(["train", carphone.path, "-o", str(tmp_path / "out.npz"),
+                                      "--regressor", "forest"], capsys)
+    assert code != 0 and stdout == ""
+    assert os.listdir(tmp_path) == []
+    assert len(stderr.splitlines()) == 1 and stderr.startswith("sadm: error: ")
+
+
+@pytest.mark.xfail(reason="a model file with damaged compressed data raises zlib.error: traceback, not "
+                          "'sadm: error:'", strict=True)
+def test_damaged_model_gives_one_line_error(carphone, tmp_path):
+    import io
+    import struct
+    import zipfile
+
+    raw = open(carphone.model_path, "rb").read()
+    info = zipfile.ZipFile(io.BytesIO(raw)).getinfo("texture_basis.npy")
+    name_length, extra_length = struct.unpack("<HH", raw[info.header_offset + 26 : info.header_offset + 30])
+    start = info.header_offset + 30 + name_length + extra_length
+    damaged = bytearray(raw)
+    damaged[start : start + 64] = bytes(b ^ 0xFF for b in damaged[start : start + 64])
+    (tmp_path / "damaged.npz").write_bytes(bytes(damaged))
+    result = _run_subprocess(["synth", carphone.path, "-m", "damaged.npz", "-o", "out.y4m"], tmp_path)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
+    assert result.stderr.startswith("sadm: error: ") and len(result.stderr.splitlines()) == 1
+    assert not (tmp_path / "out.y4m").exists()
+
+
+# -------------------------------------------------------------------------------------- demo
+
+
+@pytest.mark.e2e
+def test_demo_writes_its_outputs(tmp_path, capsys):
+    out = tmp_path / "demo"
+    code, stdout, stderr = _run_main(["demo", "--out", str(out)], capsys)
+    assert code == 0, stderr
+    rebuilt = read_video(out / "rebuilt.y4m")
+    assert rebuilt.frames.shape == (48, 144, 176, 3)
+    side = read_video(out / "side_by_side.mp4")
+    assert side.frames.shape[0] == 48 and side.frames.shape[2] == 3 * 176
+    assert FaceModel.load(out / "carphone.npz").meta["frames"] == "0:72"
+    assert sorted(os.listdir(out)) == ["carphone.npz", "rebuilt.y4m", "side_by_side.mp4"]
+    assert re.search(rf"^\s+sadm\s+{FLOAT}\s+{FLOAT}\s+{FLOAT}", stdout, re.MULTILINE), stdout
+    assert "SADM gain over the mean texture" in stdout
