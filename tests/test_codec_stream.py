@@ -1,0 +1,117 @@
+"""End-to-end tests of the codec on carphone: encode -> stream -> decode, exactness and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from codec.cli import main
+from codec.decoder import decode_bytes, render_clip
+from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+from codec.errors import SadmError
+from codec.video import read_video
+
+
+@pytest.fixture(scope="module")
+def coded(carphone):
+    wire = WireModel.of(carphone.model)
+    test = slice(72, 96)
+    values = analyse_frames(wire.model, carphone.frames[test], carphone.tracked.landmarks[test],
+                            carphone.tracked.found[test], texture=False)
+    data, encoded, header = encode_parameters(wire, values, EncoderSettings(), carphone.fps)
+    return wire, values, data, encoded, header
+
+
+def _first_packet_byte(data: bytes, wire) -> int:
+    """A byte inside the first packet's payload (after the parsed header)."""
+    return decode_bytes(data, wire=wire).stream.header.size + 8
+
+
+def test_decoder_reproduces_the_encoders_local_reconstruction_bit_for_bit(coded):
+    wire, values, data, encoded, _ = coded
+    clip = decode_bytes(data, wire=wire)
+    assert clip.concealed == 0
+    np.testing.assert_array_equal(clip.values, encoded.reconstruction)
+    local = render_parameters(wire.model, encoded.reconstruction, texture=False)
+    np.testing.assert_array_equal(render_clip(clip), local)
+    # Decoding twice gives the same frames.
+    np.testing.assert_array_equal(render_clip(decode_bytes(data, wire=wire)), local)
+
+
+def test_quantisation_loss_is_small(coded):
+    wire, values, _, encoded, _ = coded
+    # Steps are a quarter sigma: the reconstruction stays within half a step of the true values.
+    steps = encoded.reconstruction - values
+    assert np.abs(steps[:, 4:]).max() <= 0.5 * 0.25 * wire.model.shape.pca.sigmas.max() + 1e-9
+
+
+def test_rate_is_in_the_kilobit_range(coded, carphone):
+    _, _, data, encoded, _ = coded
+    packets = encoded.account.bits_per_frame()
+    assert packets["symbols"] + packets["framing"] < 60  # bits per frame, model and header excluded
+    assert len(data) == encoded.account.total_bytes
+
+
+def test_truncated_stream_decodes_complete_packets_and_reports_the_rest(coded):
+    wire, _, data, _, _ = coded
+    clip = decode_bytes(data[: len(data) - 40], wire=wire)
+    assert 0 < clip.received.sum() < 24
+    assert any("truncated" in str(e) for e in clip.stream.events)
+
+
+def test_corrupted_packet_is_concealed_and_one_frame_per_coded_frame_is_kept(coded):
+    wire, _, data, _, header = coded
+    damaged = bytearray(data)
+    damaged[_first_packet_byte(data, wire)] ^= 0xFF
+    clip = decode_bytes(bytes(damaged), wire=wire)
+    assert len(clip.values) == 24
+    assert clip.concealed > 0
+
+
+def test_model_that_does_not_match_the_stream_is_refused(coded, carphone):
+    _, _, data, _, _ = coded
+    other = carphone.model.refit_sadm("linear")
+    with pytest.raises(SadmError, match="does not match"):
+        decode_bytes(data, wire=WireModel.of(other))
+
+
+def test_cli_encode_info_decode_round_trip(carphone, tmp_path, capsys):
+    stream = tmp_path / "clip.sadm"
+    out = tmp_path / "out.y4m"
+    assert main(["encode", carphone.path, "-m", carphone.model_path, "-o", str(stream), "--frames", "72:84"]) == 0
+    assert main(["info", str(stream), "--json"]) == 0
+    assert '"frames": 12' in capsys.readouterr().out
+    assert main(["decode", str(stream), "-m", carphone.model_path, "-o", str(out)]) == 0
+    assert len(read_video(out).frames) == 12
+
+
+def test_cli_embedded_model_needs_no_model_file(carphone, tmp_path):
+    stream = tmp_path / "clip.sadm"
+    out = tmp_path / "out.y4m"
+    assert main(["encode", carphone.path, "-m", carphone.model_path, "-o", str(stream), "--frames", "72:78",
+                 "--embed-model"]) == 0
+    assert main(["decode", str(stream), "-o", str(out)]) == 0
+    assert len(read_video(out).frames) == 6
+
+
+@pytest.mark.parametrize("content", [b"", b"not a stream at all", b"SADM\xff" + bytes(40)])
+def test_cli_refuses_non_streams_in_one_line_and_writes_nothing(tmp_path, capsys, carphone, content):
+    stream = tmp_path / "bad.sadm"
+    stream.write_bytes(content)
+    out = tmp_path / "out.y4m"
+    assert main(["decode", str(stream), "-m", carphone.model_path, "-o", str(out)]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("sadm: error:")
+    assert not out.exists()
+
+
+def test_cli_strict_exits_non_zero_on_damage(coded, carphone, tmp_path):
+    wire, _, data, _, _ = coded
+    damaged = bytearray(data)
+    damaged[_first_packet_byte(data, wire)] ^= 0xFF
+    stream = tmp_path / "damaged.sadm"
+    stream.write_bytes(bytes(damaged))
+    out = tmp_path / "out.y4m"
+    assert main(["decode", str(stream), "-m", carphone.model_path, "-o", str(out)]) == 0
+    assert len(read_video(out).frames) == 24
+    assert main(["decode", str(stream), "-m", carphone.model_path, "-o", str(out), "--strict"]) != 0
