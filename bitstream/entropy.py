@@ -1,8 +1,8 @@
 """Range coding of DPCM symbols with constriction, one coder session (one flush) per packet.
 
-Model: each component d has two integer tables (``tables.py``, Laplace x Gaussian family), one for
-intra and one for inter symbols. Symbols within [-R, R] are coded directly; others code ESCAPE and then their value
-(``escape.py``).
+Model: each component d has two integer tables (``tables.py``, Laplace x Gaussian family), one
+for intra and one for inter symbols. Symbols within [-R, R] are coded directly; others code
+ESCAPE and then their value (``escape.py``).
 
 Why two machines agree exactly: the tables are integer weights w_i with sum(w) == 2**24 - n,
 passed to ``constriction.stream.model.Categorical(w, perfect=False)``. With ``perfect=False``
@@ -15,10 +15,14 @@ optimiser on floats and is avoided.) Escape classes use another such integer tab
 signs use constriction's integer ``Uniform``.
 
 Order of a packet's symbols: for each component d, its intra symbols, then its inter symbols (one
-vectorised call each, frames in time order); then all escape fields. Flush: constriction seals with
-one or two whole 32-bit words. ``encode_group`` then keeps the shortest byte prefix (rounded up,
-see ``_trim``) that still decodes to the same symbols when the decoder pads it with zero bytes,
-which saves ~2-3 bytes per packet on average against whole words.
+vectorised call each, frames in time order); then all escape fields.
+
+Flush: constriction seals with one or two whole 32-bit words. The coded bits are a binary
+fraction and any fraction inside the coder's final interval decodes to the same symbols; the
+decoder zero-pads the payload, so ``encode_group`` emits the shortest byte string whose padded
+value lies in that interval (computed from the encoder state, then verified by one decode). This
+saves ~1.8 bytes per packet (bench: 29.2 -> 27.8 bits/frame at 10 frames per packet, against an
+ideal 27.5).
 """
 
 from __future__ import annotations
@@ -101,12 +105,22 @@ def _shortest_in_interval(full: bytes, n_words: int, state: tuple[int, int]) -> 
     low = value - (((point & ((1 << 64) - 1)) >> 32) << 32) + lower - (carry << 64)
     high = low + rng
     total = len(padded)
-    for m in range(total + 1):
+
+    def point(m: int) -> int | None:  # smallest m-byte value whose zero-padded fraction is >= low
         shift = 8 * (total - m)
         v = (low + (1 << shift) - 1) >> shift
-        if (v << shift) < high and v < (1 << (8 * m)):
-            return v.to_bytes(m, "big") if m else b""
-    return None
+        return v if (v << shift) < high and v < (1 << (8 * m)) else None
+
+    if low < 0 or point(total) is None:
+        return None
+    lo, hi = 0, total  # a point that works for m bytes works for m + 1: binary search
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if point(mid) is None:
+            lo = mid + 1
+        else:
+            hi = mid
+    return point(hi).to_bytes(hi, "big")
 
 
 def _to_words(data: bytes) -> np.ndarray:

@@ -29,8 +29,10 @@ Packet (the unit for files and sockets alike; 7 bytes of framing for a typical i
                  bit1 first-frame index present, bit2 capture timestamp present,
                  bit3 frame count present (else the header's frames per packet),
                  bits4-7 reserved (0)
-      [v5] first frame index (a writer always sends it on intra packets and after a discontinuity,
-           so a reader can place frames again after losses)
+      [v5] first frame index: sent on intra packets, on the first packet and after skipped frames;
+           otherwise the reader infers previous first frame + count (saves 2-3 bytes on most
+           packets, ~1 bit/frame at 10 frames/packet); after a loss it is unknown until the next
+           intra packet, which is also where DPCM decoding can resume
       [v2] frame count (1..255)
       [v8] capture timestamp (microseconds, for streaming latency)
        v3  payload length (bytes, <= payload_bound(frames, D) <= MAX_PAYLOAD)
@@ -65,6 +67,7 @@ import numpy as np
 
 from .checksum import FINGERPRINT_BYTES, crc16, crc32
 from .errors import BitstreamError
+from .quant import QuantizerSteps
 from .tables import ScaleTables
 from .varint import BoundedVarInt
 
@@ -249,6 +252,10 @@ class StreamHeader:
     def texture_present(self) -> bool:
         """Whether frames carry a texture group."""
         return self.n_texture > 0
+
+    def quantizer_steps(self) -> QuantizerSteps:
+        """The steps split into groups (pose, shape, texture)."""
+        return QuantizerSteps.from_vector(self.steps, self.counts)
 
     @property
     def frame_rate(self) -> Fraction:

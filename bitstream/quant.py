@@ -28,8 +28,12 @@ MAX_SYMBOL = 1 << 30
 N_POSE = 4
 """Pose components: log-scale, rotation (rad), tx (px), ty (px)."""
 
-DEFAULT_POSE_STEPS = (0.004, 0.004, 0.5, 0.5)
-"""Pose steps at quality 50: log-scale (0.4 % size), rotation (rad, ~0.23 deg), tx and ty (px)."""
+DEFAULT_POSE_STEPS = (0.016, 0.016, 0.5, 0.5)
+"""Pose steps at quality 50: log-scale (1.6 % size), rotation (rad, ~0.9 deg), tx and ty (px).
+
+At a face's RMS radius of ~20 px (carphone) the scale and rotation steps move a landmark ~0.3 px,
+about as far as the translation step: finer steps were spent on tracking jitter (measured on
+carphone 72:120: 0.004 cost 4.6 bits/frame more for -0.02 dB face PSNR)."""
 
 DEFAULT_SHAPE_STEP_SIGMAS = 0.25
 """Shape step at quality 50, in units of each component's sigma = sqrt(eigenvalue)."""
@@ -109,6 +113,8 @@ def steps_for_quality(
     quality: int,
     shape_sigmas: object,
     texture_sigmas: object | None = None,
+    *,
+    shape_min_step: float = 0.0,
 ) -> QuantizerSteps:
     """Quantiser steps for a quality level 0 (coarsest) .. 100 (finest).
 
@@ -117,19 +123,25 @@ def steps_for_quality(
     ========  ==========  ============  =========  ==============  ================
     quality   f           log-scale     rotation   tx, ty          shape, texture
     ========  ==========  ============  =========  ==============  ================
-    0         4           0.016         0.016 rad  2.0 px          1.0 sigma
-    25        2           0.008         0.008 rad  1.0 px          0.5 sigma
-    50        1           0.004         0.004 rad  0.5 px          0.25 sigma
-    75        1/2         0.002         0.002 rad  0.25 px         0.125 sigma
-    100       1/4         0.001         0.001 rad  0.125 px        0.0625 sigma
+    0         4           0.064         0.064 rad  2.0 px          1.0 sigma
+    25        2           0.032         0.032 rad  1.0 px          0.5 sigma
+    50        1           0.016         0.016 rad  0.5 px          0.25 sigma
+    75        1/2         0.008         0.008 rad  0.25 px         0.125 sigma
+    100       1/4         0.004         0.004 rad  0.125 px        0.0625 sigma
     ========  ==========  ============  =========  ==============  ================
 
     ``shape_sigmas`` / ``texture_sigmas`` are each component's standard deviation sqrt(eigenvalue)
     in parameter units. Halving every step costs about one bit per component per frame once the
     residuals are several steps wide, and much less while most residuals are 0.
+
+    ``shape_min_step`` (parameter units, at quality 50; scaled by f like the rest) is a floor under the
+    shape steps: the smallest shape components are mostly measurement jitter, and a step of a
+    quarter of their sigma spends bits on it (carphone: a floor worth 0.25 px of RMS landmark motion
+    saved 6.7 bits/frame at an unchanged face PSNR).
     """
     f = quality_factor(quality)
-    shape = np.asarray(shape_sigmas, dtype=np.float64).reshape(-1)
+    shape = np.maximum(np.asarray(shape_sigmas, dtype=np.float64).reshape(-1) * DEFAULT_SHAPE_STEP_SIGMAS,
+                       float(shape_min_step)) / DEFAULT_SHAPE_STEP_SIGMAS
     tex = np.zeros(0) if texture_sigmas is None else np.asarray(texture_sigmas, dtype=np.float64).reshape(-1)
     return QuantizerSteps(
         pose=np.asarray(DEFAULT_POSE_STEPS) * f,

@@ -323,8 +323,9 @@ class StreamReader:
             for i in range(0, len(view), self.chunk_size):
                 yield from self._parser.feed(view[i : i + self.chunk_size])
         else:
+            read = getattr(self.source, "read1", self.source.read)  # read1: return what has arrived
             while True:
-                chunk = self.source.read(self.chunk_size)
+                chunk = read(self.chunk_size)
                 if not chunk:
                     break
                 yield from self._parser.feed(chunk)
@@ -336,17 +337,24 @@ class StreamWriter:
 
     Call ``write_header`` once, optionally ``write_model``, then ``write_packet`` per packet and
     ``close`` to append the end marker (the file object itself is left open). ``account`` keeps the
-    byte totals. Every method returns what it wrote (bytes count or PacketStats).
+    byte totals. Every method returns what it wrote (bytes count or PacketStats). For live streams
+    pass ``flush=True`` so a buffered file object sends each packet as soon as it is written.
     """
 
-    def __init__(self, fileobj: BinaryIO, *, index_every_packet: bool = False):
+    def __init__(self, fileobj: BinaryIO, *, index_every_packet: bool = False, flush: bool = False):
         self.fileobj = fileobj
         self.index_every_packet = index_every_packet
+        self.flush = flush
         self.header: StreamHeader | None = None
         self.account = StreamAccount()
         self._seq = 0
         self._next_frame = 0
         self._closed = False
+
+    def _write(self, data: bytes) -> None:
+        self.fileobj.write(data)
+        if self.flush and hasattr(self.fileobj, "flush"):
+            self.fileobj.flush()
 
     def _need_header(self) -> StreamHeader:
         if self.header is None:
@@ -360,7 +368,7 @@ class StreamWriter:
         if self.header is not None:
             raise BitstreamError("stream writer: header already written")
         data = encode_header(header)
-        self.fileobj.write(data)
+        self._write(data)
         self.header = header
         self.account.header_bytes += len(data)
         return len(data)
@@ -370,7 +378,7 @@ class StreamWriter:
         self._need_header()
         n = 0
         for chunk in encode_model_chunks(bytes(model), chunk_bytes):
-            self.fileobj.write(chunk)
+            self._write(chunk)
             n += len(chunk)
         self.account.model_bytes += n
         return n
@@ -401,7 +409,7 @@ class StreamWriter:
             first_frame=first if send_index else None, timestamp_us=timestamp_us,
             default_frames=header.frames_per_packet, n_components=header.n_components,
         )
-        self.fileobj.write(data)
+        self._write(data)
         stats = PacketStats(self._seq, first, n_frames, len(data), len(payload))
         self.account.add_packet(stats, ideal_bits)
         self._seq = (self._seq + 1) % 256
@@ -412,7 +420,7 @@ class StreamWriter:
         """Append the end marker (total frames, packets); returns the final account."""
         self._need_header()
         data = encode_end(self._next_frame, self.account.n_packets)
-        self.fileobj.write(data)
+        self._write(data)
         self.account.end_bytes += len(data)
         self._closed = True
         return self.account

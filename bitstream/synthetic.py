@@ -8,7 +8,13 @@ jitter dominates frame-to-frame residuals, as it does with real landmark trackin
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from .format import StreamHeader
+    from .pipeline import EncodedStream
 
 DEFAULT_SHAPE_SIGMAS = (1.0, 0.62, 0.45, 0.36, 0.3)
 """sqrt(eigenvalue) of 5 shape components (arbitrary units; only ratios to steps matter)."""
@@ -56,7 +62,7 @@ def example_header(
     intra_period: int = 30,
     seed: int = 1,
     model: bytes | None = None,
-):
+) -> StreamHeader:
     """A StreamHeader with scales trained on a synthetic track (a different seed than the data)."""
     from . import quant
     from .checksum import model_fingerprint
@@ -86,7 +92,7 @@ def example_stream(
     seed: int = 1,
     model: bytes | None = None,
     timestamps: bool = False,
-):
+) -> tuple[bytes, EncodedStream, np.ndarray]:
     """(stream bytes, EncodedStream, values) of a synthetic pose + 5 shape track."""
     import io
 

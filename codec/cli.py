@@ -25,7 +25,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse that reports a bad flag in one line (plus a hint), not a usage dump."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        sys.stderr.write(f"sadm: error: {message} (see '{self.prog} --help')\n")
         raise SystemExit(EXIT_ERROR)
 
 
@@ -113,6 +113,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from codec.video import read_video
 
     started = time.perf_counter()
+    if not args.output.endswith(".npz"):
+        raise SadmError(f"{args.output}: model files must end in .npz")
     clip = read_video(args.video, args.frames)
     tracked = track_clip(clip.frames, float(clip.fps))
     if not tracked.found.any():

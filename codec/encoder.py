@@ -26,6 +26,9 @@ from codec.errors import SadmError
 from codec.model import FaceModel
 
 DEFAULT_QUALITY = 50
+#: Floor under the shape steps at quality 50, as RMS landmark motion in pixels (a unit-norm shape
+#: basis vector moves each of the N points by 1/sqrt(N) on average, hence the sqrt(N) factor).
+SHAPE_MIN_STEP_PX = 0.25
 #: Frames per packet: 10 frames (333 ms at 30 fps) keeps framing + flush under ~1 kbit/s overhead
 #: share while the grouping delay stays a third of a second.
 DEFAULT_FRAMES_PER_PACKET = 10
@@ -103,7 +106,8 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps) -> StreamHeader
     if model.training is None:
         raise SadmError("model holds no training parameters, needed to fit the entropy coder's tables")
     texture_sigmas = model.texture.pca.sigmas if settings.texture else None
-    steps = quant.steps_for_quality(settings.quality, model.shape.pca.sigmas, texture_sigmas).vector()
+    steps = quant.steps_for_quality(settings.quality, model.shape.pca.sigmas, texture_sigmas,
+                                    shape_min_step=SHAPE_MIN_STEP_PX * np.sqrt(model.shape.mean.shape[0])).vector()
     intra_period = settings.intra_period if settings.intra_period is not None else max(1, round(float(fps)))
     data = model.training
     training = parameter_vectors(model, data.poses, data.shape_params,

@@ -124,7 +124,21 @@ def read_video(path: str | os.PathLike, frame_range: str | None = None) -> Clip:
     return Clip(frames=np.ascontiguousarray(frames[start:stop]), fps=fps, path=path)
 
 
+def _probe_container(path: str) -> None:
+    """Check with PyAV (whose FFmpeg logging is silent) that ``path`` holds a video stream, so that a
+    bad file gives our one-line error instead of FFmpeg's own messages from OpenCV's backend."""
+    import av
+
+    try:
+        with av.open(path) as container:
+            if not container.streams.video:
+                raise SadmError(f"{path}: holds no video stream")
+    except av.FFmpegError as exc:
+        raise SadmError(f"{path}: not a readable video ({exc.strerror or type(exc).__name__})") from None
+
+
 def _read_container(path: str) -> tuple[np.ndarray, Fraction]:
+    _probe_container(path)
     capture = cv2.VideoCapture(path)
     try:
         if not capture.isOpened():
@@ -342,7 +356,11 @@ class VideoWriter:
             self._container.mux(packet)
 
     def close(self) -> None:
-        """Finish the file and move it under the requested name."""
+        """Finish the file and move it under the requested name (refused when no frame was written:
+        an empty file would pass for a video)."""
+        if self.count == 0:
+            self.abort()
+            raise SadmError(f"{self.target}: no frames to write")
         if self._handle is not None:
             self._handle.close()
         if self._container is not None:

@@ -233,3 +233,25 @@ def test_scale_tables_validation():
     assert ScaleTables.from_array(t.as_array()) == t and t.as_array().shape == (4, 4)
     assert ScaleTables.constant(4, inter=(17, 0)) != t
     assert ScaleTables(np.array([3, 4]), np.array([5, 6])).pairs(True) == [(3, 0), (4, 0)]
+
+
+def test_exact_flush_trimming_needs_no_fallback(monkeypatch):
+    """The interval computed from constriction's state gives the shortest payload directly (each
+    result is still verified by one decode); the slower search is only a safety net."""
+    coder, sym, mask = _coder(3000, seed=8)
+    searched = {}
+
+    def no_search(self, full, symbols, m):
+        raise AssertionError("fallback search used")
+
+    original = EntropyCoder._trim_by_search
+    for f in (1, 4, 10, 30):
+        for s in range(0, 600, f):
+            block, m = sym[s : s + f].astype(np.int64), mask[s : s + f]
+            full = coder._encode(block, m).get_compressed().astype(">u4").tobytes()
+            searched[(f, s)] = original(coder, full, block, m)
+    monkeypatch.setattr(EntropyCoder, "_trim_by_search", no_search)
+    for (f, s), ref in searched.items():
+        data = coder.encode_group(sym[s : s + f], mask[s : s + f])
+        assert len(data) <= len(ref)
+        assert np.array_equal(coder.decode_group(data, *sym[s : s + f].shape, mask[s : s + f]), sym[s : s + f])

@@ -15,7 +15,7 @@ def _track(t: int, d: int, seed: int = 0) -> np.ndarray:
 
 def test_quality_50_is_the_documented_default():
     s = steps_for_quality(50, SIGMAS)
-    np.testing.assert_allclose(s.pose, [0.004, 0.004, 0.5, 0.5], rtol=1e-6)
+    np.testing.assert_allclose(s.pose, [0.016, 0.016, 0.5, 0.5], rtol=1e-6)
     np.testing.assert_allclose(s.shape, 0.25 * SIGMAS, rtol=1e-6)
     assert s.texture.size == 0 and s.counts == (4, 5, 0)
 

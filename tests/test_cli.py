@@ -31,9 +31,8 @@ def _run_main(argv, capsys):
 
 
 def _run_subprocess(argv, cwd):
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
     return subprocess.run([sys.executable, "-m", "codec.cli", *argv], cwd=cwd, capture_output=True, text=True,
-                          timeout=300, env=env)
+                          timeout=300)
 
 
 # ------------------------------------------------------------------------------------- train
@@ -143,14 +142,10 @@ def test_not_a_video_gives_an_error_and_no_file(carphone, bad_inputs):
     _check_one_line_error(carphone, bad_inputs, "not a video", one_line=False)
 
 
-@pytest.mark.xfail(reason="OpenCV's FFmpeg backend prints its own line ('moov atom not found') to stderr "
-                          "before 'sadm: error: ...'", strict=True)
 def test_not_a_video_gives_only_one_line(carphone, bad_inputs):
     _check_one_line_error(carphone, bad_inputs, "not a video")
 
 
-@pytest.mark.xfail(reason="argparse errors inside a sub-command are prefixed 'sadm train: error:', not "
-                          "'sadm: error:' as the CLI promises", strict=True)
 def test_bad_flag_value_gives_sadm_error_prefix(carphone, tmp_path, capsys):
     code, stdout, stderr = _run_main(["train", carphone.path, "-o", str(tmp_path / "out.npz"),
                                       "--regressor", "forest"], capsys)
@@ -159,8 +154,6 @@ def test_bad_flag_value_gives_sadm_error_prefix(carphone, tmp_path, capsys):
     assert len(stderr.splitlines()) == 1 and stderr.startswith("sadm: error: ")
 
 
-@pytest.mark.xfail(reason="a model file with damaged compressed data raises zlib.error: traceback, not "
-                          "'sadm: error:'", strict=True)
 def test_damaged_model_gives_one_line_error(carphone, tmp_path):
     import io
     import struct
@@ -193,6 +186,8 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
     side = read_video(out / "side_by_side.mp4")
     assert side.frames.shape[0] == 48 and side.frames.shape[2] == 3 * 176
     assert FaceModel.load(out / "carphone.npz").meta["frames"] == "0:72"
-    assert sorted(os.listdir(out)) == ["carphone.npz", "rebuilt.y4m", "side_by_side.mp4"]
+    names = os.listdir(out)
+    assert {"carphone.npz", "rebuilt.y4m", "side_by_side.mp4"} <= set(names)
+    assert not [n for n in names if n.startswith(".")]  # no temporary files left
     assert re.search(rf"^\s+sadm\s+{FLOAT}\s+{FLOAT}\s+{FLOAT}", stdout, re.MULTILINE), stdout
     assert "SADM gain over the mean texture" in stdout

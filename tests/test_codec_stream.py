@@ -39,10 +39,10 @@ def test_decoder_reproduces_the_encoders_local_reconstruction_bit_for_bit(coded)
 
 
 def test_quantisation_loss_is_small(coded):
-    wire, values, _, encoded, _ = coded
-    # Steps are a quarter sigma: the reconstruction stays within half a step of the true values.
-    steps = encoded.reconstruction - values
-    assert np.abs(steps[:, 4:]).max() <= 0.5 * 0.25 * wire.model.shape.pca.sigmas.max() + 1e-9
+    _, values, _, encoded, header = coded
+    # Closed-loop DPCM: every reconstructed value stays within half a step of the true one.
+    error = np.abs(encoded.reconstruction - values)
+    assert np.all(error <= 0.5 * header.steps + 1e-9)
 
 
 def test_rate_is_in_the_kilobit_range(coded, carphone):

@@ -153,11 +153,14 @@ def _corrupt_member(raw: bytes, member: str) -> bytes:
     return bytes(blob)
 
 
-def test_damaged_compressed_data_is_refused(carphone, tmp_path):
+@pytest.mark.parametrize("member", ["texture_basis.npy", "neutral_frame.npy", "shape_mean.npy"])
+def test_damaged_compressed_data_is_refused(carphone, tmp_path, member):
+    """Damage inside one member's deflate stream (zip directory intact) makes numpy raise zlib.error."""
     path = tmp_path / "damaged.npz"
-    path.write_bytes(_corrupt_member(open(carphone.model_path, "rb").read(), "texture_basis.npy"))
-    with pytest.raises(SadmError):
+    path.write_bytes(_corrupt_member(open(carphone.model_path, "rb").read(), member))
+    with pytest.raises(SadmError) as info:
         FaceModel.load(path)
+    assert str(path) in str(info.value)
 
 
 def test_save_needs_npz_suffix(carphone, tmp_path):

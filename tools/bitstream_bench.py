@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--frames", type=int, default=9000, help="frames per synthetic clip (default 5 min)")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
-    packet_sizes = [1, 5, 10, 15, 30]
+    packet_sizes = [1, 5, 6, 10, 15, 30]
     rate_table(args.frames, [0, 25, 50, 75, 100], packet_sizes, 30)
     rate_table(args.frames, [50], [10, 30], 60)
     rate_table(args.frames, [50], [10, 30], 0)

@@ -237,15 +237,18 @@ def console_report(results: list[ProtocolResult], regressors: list[str], noise: 
     lines.append("")
     lines.append("Table 2: mean face PSNR (dB) with Gaussian landmark noise sigma (px); columns: protocol, sigma")
     width = 6 * len(noise) - 1
-    lines.append(f"{'':<16}" + "".join(f" | {key + ' sigma':^{width}}" for key in keys))
-    lines.append(f"{'regressor':<16}" + " | ".join([""] + [" ".join(f"{s:>5g}" for s in noise)] * len(results)))
-    paper = " ".join(f"{_fmt(PAPER_TABLE2.get(s, float('nan')), 1):>5}" for s in noise)
-    lines.append(f"{'paper':<16}" + " | ".join([""] + [paper] * len(results)))
+    names = {}
     for label in results[0].table2:
         kinds = [result.kinds.get(label, label) for result in results]
-        name = label if all(k == label for k in kinds) else f"{label} ({'/'.join(kinds)})"
+        names[label] = label if all(k == label for k in kinds) else f"{label} ({'/'.join(kinds)})"
+    col = max(10, *(len(n) for n in names.values()))
+    lines.append(f"{'':<{col}}" + "".join(f" | {key + ' sigma':^{width}}" for key in keys))
+    lines.append(f"{'regressor':<{col}}" + " | ".join([""] + [" ".join(f"{s:>5g}" for s in noise)] * len(results)))
+    paper = " ".join(f"{_fmt(PAPER_TABLE2.get(s, float('nan')), 1):>5}" for s in noise)
+    lines.append(f"{'paper':<{col}}" + " | ".join([""] + [paper] * len(results)))
+    for label, name in names.items():
         cells = [" ".join(f"{_fmt(result.table2[label][s], 2):>5}" for s in noise) for result in results]
-        lines.append(f"{name:<16}" + " | ".join([""] + cells))
+        lines.append(f"{name:<{col}}" + " | ".join([""] + cells))
     lines.append("")
     for key, result in zip(keys, results, strict=True):
         refs = ", ".join(f"{variant} {_fmt(v, 2)}" for variant, v in result.references.items())
