@@ -287,15 +287,22 @@ class EntropyCoder:
 
         ``8 * len(encode_group(...)) - information_bits(...)`` is the flush/termination overhead.
         """
+        return float(self.component_bits(symbols, intra_mask).sum())
+
+    def component_bits(self, symbols: object, intra_mask: object) -> np.ndarray:
+        """Ideal code length (bits) of each component's symbols in the block, (D,): where the bits
+        go (pose, shape, texture) for the accounting."""
         s = np.asarray(symbols, dtype=np.int64)
         mask = self._check(s.shape[0], s.shape[1] if s.ndim == 2 else -1, intra_mask)
+        d = s.shape[1]
         lay = self._layout(mask)
         flat = s.reshape(-1)[lay.order]
+        component = (np.arange(s.size) % d)[lay.order]
         out = np.abs(flat) > lay.half_range
         idx = np.where(out, lay.escape_index, flat + lay.half_range)
-        bits = 0.0
+        element_bits = np.zeros(flat.size)
         for tab, a, b in lay.tables:
-            bits += float(tab.bits[idx[a:b]].sum())
-        for v, r in zip(flat[out], lay.half_range[out], strict=True):
-            bits += escape.escape_value_bits(abs(int(v)) - int(r) - 1)
-        return bits
+            element_bits[a:b] = tab.bits[idx[a:b]]
+        for i in np.flatnonzero(out):
+            element_bits[i] += escape.escape_value_bits(abs(int(flat[i])) - int(lay.half_range[i]) - 1)
+        return np.bincount(component, weights=element_bits, minlength=d)

@@ -3,7 +3,7 @@
 Stream layout: ``header, [model chunk]*, packet*, end``. Multi-byte integers are big-endian unless
 stated; "varint" is LEB128 with a per-field byte limit (``varint.py``).
 
-Stream header (once; 40 + 12 D bytes, + 4 D with intra offsets)::
+Stream header (once; 40 + 6 D bytes, + 2 D with intra offsets)::
 
     0   4  magic b"SADM"
     4   1  format version (uint8); a reader refuses versions above FORMAT_VERSION
@@ -15,10 +15,13 @@ Stream header (once; 40 + 12 D bytes, + 4 D with intra offsets)::
        v3  intra period (frames; 0 = only frame 0 is intra)
         1  frames per packet (uint8, 1..MAX_FRAMES_PER_PACKET): the count a packet has by default
        16  model fingerprint (checksum.model_fingerprint of the model bytes)
-      4 D  quantiser steps, float32 little-endian, D = sum of counts
-     [4 D] intra offsets, float32 little-endian (flag bit2)
-      8 D  model parameters (tables.ScaleTables), uint16 little-endian, 1/16 step: D intra Laplace
-           scales, D intra Gaussian sigmas, D inter Laplace scales, D inter Gaussian sigmas
+      2 D  quantiser steps, float16 little-endian, D = sum of counts (both ends use the float16
+           value: steps are rounded to it before anything is coded)
+     [2 D] intra offsets, float16 little-endian (flag bit2; rounded the same way)
+      4 D  model parameters (tables.ScaleTables), one byte each on the code ladder of
+           ``tables.SCALE_CODE_VALUES`` (1/16 step units): D intra Laplace scales, D intra Gaussian
+           sigmas, D inter Laplace scales, D inter Gaussian sigmas. Half-size fields keep the
+           header at 94 bytes for pose + 5 shape components, 0.5 kbit/s on a 1.6 s clip.
         4  CRC-32 of every byte above
 
 Packet (the unit for files and sockets alike; 7 bytes of framing for a typical inter packet)::
@@ -68,12 +71,12 @@ import numpy as np
 from .checksum import FINGERPRINT_BYTES, crc16, crc32
 from .errors import BitstreamError
 from .quant import QuantizerSteps
-from .tables import ScaleTables
+from .tables import SCALE_CODE_VALUES, ScaleTables, scale_codes
 from .varint import BoundedVarInt
 
 MAGIC = b"SADM"
-FORMAT_VERSION = 1
-"""Current format version; readers refuse anything newer."""
+FORMAT_VERSION = 2
+"""Current format version; readers refuse any other (version 1 had float32/uint16 header fields)."""
 
 MAX_COMPONENTS = 255
 """Most components per group (pose, shape, texture)."""
@@ -196,13 +199,14 @@ class StreamHeader:
     size: int = field(default=0, compare=False)
 
     def __post_init__(self) -> None:
-        steps = np.asarray(self.steps, dtype=np.float32).reshape(-1).astype(np.float64)
+        steps = np.asarray(self.steps, dtype=np.float16).reshape(-1).astype(np.float64)
         object.__setattr__(self, "steps", steps)
         if self.intra_offsets is not None:
-            off = np.asarray(self.intra_offsets, dtype=np.float32).reshape(-1).astype(np.float64)
+            off = np.asarray(self.intra_offsets, dtype=np.float16).reshape(-1).astype(np.float64)
             object.__setattr__(self, "intra_offsets", off)
         if not isinstance(self.scales, ScaleTables):
             object.__setattr__(self, "scales", ScaleTables.from_array(self.scales))
+        object.__setattr__(self, "scales", self.scales.snapped())
         self.validate()
 
     def __eq__(self, other: object) -> bool:
@@ -272,10 +276,10 @@ def encode_header(h: StreamHeader) -> bytes:
              n_pose=h.n_pose, n_shape=h.n_shape, n_texture=h.n_texture, intra_period=h.intra_period,
              frames_per_packet=h.frames_per_packet, fingerprint=bytes(h.fingerprint))
     )
-    parts = [MAGIC, bytes([FORMAT_VERSION]), body, h.steps.astype("<f4").tobytes()]
+    parts = [MAGIC, bytes([FORMAT_VERSION]), body, h.steps.astype("<f2").tobytes()]
     if h.intra_offsets is not None:
-        parts.append(h.intra_offsets.astype("<f4").tobytes())
-    parts.append(h.scales.as_array().astype("<u2").tobytes())
+        parts.append(h.intra_offsets.astype("<f2").tobytes())
+    parts.append(scale_codes(h.scales.as_array()).tobytes())
     data = b"".join(parts)
     return data + crc32(data).to_bytes(4, "big")
 
@@ -308,8 +312,11 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
             f"byte {offset + 4}: format version {version} is newer than this reader's {FORMAT_VERSION}; "
             "upgrade sadm to read it"
         )
-    if version == 0:
-        raise BitstreamError(f"byte {offset + 4}: invalid format version 0")
+    if version != FORMAT_VERSION:
+        raise BitstreamError(
+            f"byte {offset + 4}: format version {version} is older than this reader's {FORMAT_VERSION}; "
+            "re-encode the clip with this sadm"
+        )
     try:
         body = _HEADER_BODY.parse(bytes(buf[5 : 5 + _HEADER_BODY_MAX]))
     except cs.StreamError:
@@ -322,19 +329,19 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
     d = body.n_pose + body.n_shape + body.n_texture
     has_off = bool(body.flags & _FLAG_OFFSETS)
     pos = 5 + body_len
-    size = pos + 4 * d * (2 if has_off else 1) + 8 * d + 4
+    size = pos + 2 * d * (2 if has_off else 1) + 4 * d + 4
     if len(buf) < size:
         raise IncompleteError(size)
     raw = bytes(buf[:size])
     if crc32(raw[:-4]) != int.from_bytes(raw[-4:], "big"):
         raise BitstreamError(f"stream header at byte {offset}: CRC mismatch")
-    steps = np.frombuffer(raw, dtype="<f4", count=d, offset=pos)
-    pos += 4 * d
+    steps = np.frombuffer(raw, dtype="<f2", count=d, offset=pos)
+    pos += 2 * d
     offsets = None
     if has_off:
-        offsets = np.frombuffer(raw, dtype="<f4", count=d, offset=pos)
-        pos += 4 * d
-    scales = np.frombuffer(raw, dtype="<u2", count=4 * d, offset=pos).reshape(4, d)
+        offsets = np.frombuffer(raw, dtype="<f2", count=d, offset=pos)
+        pos += 2 * d
+    scales = SCALE_CODE_VALUES[np.frombuffer(raw, dtype=np.uint8, count=4 * d, offset=pos)].reshape(4, d)
     if bool(body.flags & _FLAG_TEXTURE) != (body.n_texture > 0):
         raise BitstreamError(f"stream header at byte {offset}: texture flag disagrees with {body.n_texture} components")
     try:

@@ -220,6 +220,35 @@ def _integer_descent(start: tuple[int, int], keys: np.ndarray, counts: np.ndarra
     return best
 
 
+def _scale_code_values() -> np.ndarray:
+    """The 256 parameter values a stream header can carry in one byte each: 0, then a geometric
+    ladder (ratio 2**(1/15), about 4.7 % per code: a parameter off by half a rung costs < 0.1 % in
+    coded size) that reaches SCALE_MAX."""
+    values = [0]
+    for code in range(1, 256):
+        values.append(min(SCALE_MAX, max(values[-1] + 1, round(2.0 ** (code / 15.0)))))
+    return np.array(values, dtype=np.int64)
+
+
+SCALE_CODE_VALUES = _scale_code_values()
+"""Value of each one-byte scale code (non-decreasing; codes past SCALE_MAX repeat it)."""
+
+
+def scale_codes(values: object) -> np.ndarray:
+    """One-byte codes (uint8) of the representable value nearest to each parameter (in log terms;
+    0 stays 0)."""
+    v = np.asarray(values, dtype=np.int64)
+    ladder = np.log(np.maximum(SCALE_CODE_VALUES[1:], 1)).astype(np.float64)
+    logs = np.log(np.maximum(v, 1)).astype(np.float64)
+    nearest = np.abs(logs[..., None] - ladder).argmin(axis=-1) + 1
+    return np.where(v == 0, 0, nearest).astype(np.uint8)
+
+
+def snap_scales(values: object) -> np.ndarray:
+    """Parameters rounded to what one-byte codes can carry (see `scale_codes`)."""
+    return SCALE_CODE_VALUES[scale_codes(values)].astype(np.uint16)
+
+
 @dataclass(frozen=True, eq=False)
 class ScaleTables:
     """Stored model parameters, uint16 in 1/16 step: ``intra`` and ``inter``, each (2, D).
@@ -254,6 +283,10 @@ class ScaleTables:
     def n_components(self) -> int:
         """D, the number of components the tables cover."""
         return int(self.intra.shape[1])
+
+    def snapped(self) -> ScaleTables:
+        """The same tables with every parameter on the one-byte code ladder (as headers carry them)."""
+        return ScaleTables(snap_scales(self.intra), snap_scales(self.inter))
 
     def pairs(self, intra: bool) -> list[tuple[int, int]]:
         """(lap, gau) per component for intra or inter symbols."""

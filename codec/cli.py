@@ -104,6 +104,12 @@ def _add_codec_commands(sub) -> None:
     except ImportError:
         return
     codec_cli.add_commands(sub)
+    from codec import stream_cli
+
+    stream_cli.add_commands(sub)
+    from tools import rd_bench
+
+    rd_bench.add_commands(sub)
 
 
 # ------------------------------------------------------------------------------------------ train

@@ -183,6 +183,7 @@ def stream_info(data: bytes, where: str) -> dict:
 def _group_split(stream, data: bytes) -> dict[str, float]:
     """Payload bits per frame attributed to pose / shape / texture by their ideal code lengths."""
     from bitstream.entropy import EntropyCoder
+    from bitstream.errors import BitstreamError
     from bitstream.format import Packet
     from bitstream.stream import StreamReader
 
@@ -196,11 +197,9 @@ def _group_split(stream, data: bytes) -> dict[str, float]:
         if isinstance(item, Packet):
             try:
                 symbols = coder.decode_group(item.payload, item.n_frames, d, item.intra_mask)
-            except Exception:  # noqa: BLE001 - damaged packets are reported as events already
+            except BitstreamError:  # damaged packets are reported as events already
                 continue
-            for c in range(d):
-                per_component[c] += coder.component_bits(symbols[:, c], item.intra_mask, c) \
-                    if hasattr(coder, "component_bits") else 0.0
+            per_component += coder.component_bits(symbols, item.intra_mask)
             payload_bits += 8 * len(item.payload)
             frames += item.n_frames
     frames = max(frames, 1)

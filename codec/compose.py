@@ -84,7 +84,7 @@ def bounding_box(points: np.ndarray, width: int, height: int, margin: int = 0) -
 
 def warp_region(source: np.ndarray, source_points: np.ndarray, target_points: np.ndarray,
                 triangles: np.ndarray, box: tuple[int, int, int, int], *, border_value: float | None = None,
-                keep_missing: bool = False) -> np.ndarray:
+                keep_missing: bool = False, coverage: bool = False):
     """Piecewise-affine warp of ``source`` onto the box (x0, y0, x1, y1) of a frame whose mesh lies at
     ``target_points``: returns the box's pixels. Pixels outside every triangle sample ``border_value``
     (replicated edge when None), or, with ``keep_missing``, stay where they are.
@@ -97,9 +97,11 @@ def warp_region(source: np.ndarray, source_points: np.ndarray, target_points: np
         ys, xs = np.nonzero(ids < 0)
         map_x[ys, xs], map_y[ys, xs] = xs + x0, ys + y0
     if border_value is None:
-        return cv2.remap(source, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return cv2.remap(source, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                     borderValue=(border_value,) * 4)
+        warped = cv2.remap(source, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    else:
+        warped = cv2.remap(source, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                           borderValue=(border_value,) * 4)
+    return (warped, ids >= 0) if coverage else warped
 
 
 def head_layer_alpha(band: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -144,7 +146,7 @@ def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, 
     """
     h, w = neutral.shape[:2]
     if mode == "static":
-        return neutral
+        return neutral  # callers paste onto a copy (`paste_face` copies)
     if mode == "warp":
         return warp_region(neutral, mesh.neutral_points, target, mesh.triangles, (0, 0, w, h), keep_missing=True)
     band = mesh.band_points(target)
@@ -153,8 +155,10 @@ def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, 
     out = plate.copy()
     if x1 <= x0 or y1 <= y0:
         return out
-    head = warp_region(neutral, mesh.neutral_points, target, mesh.head_triangles, box)
-    beta = head_layer_alpha(band - (x0, y0), (y1 - y0, x1 - x0))[..., None]
+    head, covered = warp_region(neutral, mesh.neutral_points, target, mesh.head_triangles, box, coverage=True)
+    # The feathered edge reaches a little outside the band's triangles: there the head layer has no
+    # pixels, so it must not weigh in (it would blend in whatever the map's border value is).
+    beta = (head_layer_alpha(band - (x0, y0), (y1 - y0, x1 - x0)) * covered)[..., None]
     region = out[y0:y1, x0:x1]
     out[y0:y1, x0:x1] = (region * (1.0 - beta) + head * beta + 0.5).astype(np.uint8)
     return out

@@ -67,15 +67,22 @@ def test_header_round_trip(kw):
     assert back.scales == h.scales
 
 
-def test_header_size_is_40_plus_12_bytes_per_component():
-    assert len(encode_header(_header())) == 40 + 12 * 9
-    assert len(encode_header(_header(intra_offsets=np.zeros(9)))) == 40 + 16 * 9
+def test_header_size_is_40_plus_6_bytes_per_component():
+    assert len(encode_header(_header())) == 40 + 6 * 9
+    assert len(encode_header(_header(intra_offsets=np.zeros(9)))) == 40 + 8 * 9
 
 
 def test_newer_version_is_refused_clearly():
     data = bytearray(encode_header(_header()))
     data[4] = FORMAT_VERSION + 1
-    with pytest.raises(BitstreamError, match=r"byte 4: format version 2 is newer .* upgrade"):
+    with pytest.raises(BitstreamError, match=rf"byte 4: format version {FORMAT_VERSION + 1} is newer .* upgrade"):
+        parse_header(bytes(data))
+
+
+def test_older_version_is_refused_clearly():
+    data = bytearray(encode_header(_header()))
+    data[4] = FORMAT_VERSION - 1
+    with pytest.raises(BitstreamError, match=rf"byte 4: format version {FORMAT_VERSION - 1} is older .* re-encode"):
         parse_header(bytes(data))
 
 
