@@ -36,20 +36,28 @@ class PacketPlan:
     intra: bool
 
 
-def intra_mask_for(n_frames: int, intra_period: int) -> np.ndarray:
-    """(T,) bool: frame 0 and every ``intra_period``-th frame are intra (period 0: only frame 0)."""
+def intra_mask_for(n_frames: int, intra_period: int, extra_intra: object | None = None) -> np.ndarray:
+    """(T,) bool: frame 0 and every ``intra_period``-th frame are intra (period 0: only frame 0),
+    plus the frames flagged in ``extra_intra`` ((T,) bool, e.g. shot changes)."""
     mask = np.zeros(int(n_frames), dtype=bool)
     if n_frames:
         mask[:: intra_period if intra_period > 0 else max(int(n_frames), 1)] = True
+    if extra_intra is not None:
+        extra = np.asarray(extra_intra, dtype=bool).reshape(-1)
+        if extra.size != mask.size:
+            raise BitstreamError(f"extra intra flags: {extra.size} for {mask.size} frames")
+        mask |= extra
     return mask
 
 
-def plan_packets(n_frames: int, frames_per_packet: int, intra_period: int) -> list[PacketPlan]:
+def plan_packets(n_frames: int, frames_per_packet: int, intra_period: int,
+                 extra_intra: object | None = None) -> list[PacketPlan]:
     """Split T frames into packets of <= ``frames_per_packet`` that each start at an intra frame or
-    continue an intra run; an intra frame always starts a new packet."""
+    continue an intra run; an intra frame always starts a new packet (packets are restarted, with an
+    explicit frame count, at the ``extra_intra`` frames too)."""
     if not 1 <= frames_per_packet <= MAX_FRAMES_PER_PACKET:
         raise BitstreamError(f"frames per packet {frames_per_packet} outside 1..{MAX_FRAMES_PER_PACKET}")
-    starts = np.flatnonzero(intra_mask_for(n_frames, intra_period)).tolist() + [int(n_frames)]
+    starts = np.flatnonzero(intra_mask_for(n_frames, intra_period, extra_intra)).tolist() + [int(n_frames)]
     plans = []
     for seg_start, seg_end in zip(starts[:-1], starts[1:], strict=True):
         for s in range(seg_start, seg_end, frames_per_packet):
@@ -73,16 +81,18 @@ def encode_stream(
     *,
     model: bytes | None = None,
     timestamps_us: object | None = None,
+    extra_intra: object | None = None,
 ) -> EncodedStream:
     """Quantise, code and write (T, D) ``values`` as a complete stream (header .. end marker).
 
     ``timestamps_us`` (T,) optional capture times; each packet carries its first frame's.
+    ``extra_intra`` (T,) bool: more intra frames beyond the periodic ones (shot changes).
     """
     x = np.asarray(values, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != header.n_components:
         raise BitstreamError(f"values: need shape (T, {header.n_components}), got {x.shape}")
     t = x.shape[0]
-    mask = intra_mask_for(t, header.intra_period)
+    mask = intra_mask_for(t, header.intra_period, extra_intra)
     symbols, recon = quant.encode(x, header.steps, mask, header.intra_offsets)
     coder = EntropyCoder(header.scales)
     stamps = None if timestamps_us is None else np.asarray(timestamps_us, dtype=np.int64).reshape(-1)
@@ -90,7 +100,7 @@ def encode_stream(
     writer.write_header(header)
     if model is not None:
         writer.write_model(model)
-    for plan in plan_packets(t, header.frames_per_packet, header.intra_period):
+    for plan in plan_packets(t, header.frames_per_packet, header.intra_period, extra_intra):
         block = symbols[plan.start : plan.start + plan.n_frames]
         m = mask[plan.start : plan.start + plan.n_frames]
         writer.write_packet(

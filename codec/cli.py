@@ -98,17 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_codec_commands(sub) -> None:
-    """Hook for the bitstream commands (encode, decode, info), registered when available."""
-    try:
-        from codec import codec_cli
-    except ImportError:
-        return
-    codec_cli.add_commands(sub)
-    from codec import stream_cli
-
-    stream_cli.add_commands(sub)
+    """The codec (encode, decode, info), streaming and benchmark commands, each in its own module."""
+    from codec import codec_cli, stream_cli
     from tools import rd_bench
 
+    codec_cli.add_commands(sub)
+    stream_cli.add_commands(sub)
     rd_bench.add_commands(sub)
 
 
@@ -179,7 +174,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     check_frame_size(model, clip, args.video)
     if args.regressor:
         model = model.refit_sadm(args.regressor, args.model)
-    tracked = track_clip(clip.frames, float(clip.fps))
+    tracked = track_clip(clip.frames, float(clip.fps), model=model)
     if not tracked.found.any():
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
     result = run_and_write(model, clip, tracked, args.output, args.side_by_side, noise=args.noise,

@@ -88,14 +88,15 @@ def cmd_encode(args: argparse.Namespace) -> int:
     model = FaceModel.load(args.model)
     clip = read_video(args.video, args.frames)
     check_frame_size(model, clip, args.video)
-    tracked = track_clip(clip.frames, float(clip.fps))
+    tracked = track_clip(clip.frames, float(clip.fps), model=model)
     if not tracked.found.any():
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
     wire = WireModel.of(model)
     settings = EncoderSettings(quality=args.quality, texture=args.texture, intra_period=args.intra_period,
                                frames_per_packet=args.frames_per_packet, embed_model=args.embed_model)
     values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, args.texture)
-    data, encoded, header = encode_parameters(wire, values, settings, clip.fps)
+    data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
+                                              shot_changes=tracked.shot_change)
     with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
         handle.write(data)
     coded_seconds = time.perf_counter() - started

@@ -149,13 +149,18 @@ def analyse_frames(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, 
 
 
 def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps,
-                      timestamps_us: np.ndarray | None = None) -> tuple[bytes, EncodedStream, StreamHeader]:
+                      timestamps_us: np.ndarray | None = None,
+                      shot_changes: np.ndarray | None = None) -> tuple[bytes, EncodedStream, StreamHeader]:
     """Code (T, D) parameter vectors as a complete stream; returns its bytes, the writer's
-    account and reconstruction (what the decoder will see), and the header."""
+    account and reconstruction (what the decoder will see), and the header.
+
+    ``shot_changes`` (T,) bool: frames that start a new shot get an intra frame (and a new packet),
+    so prediction never crosses a cut and a receiver can join there.
+    """
     header = make_header(wire, settings, fps)
     buffer = io.BytesIO()
     encoded = encode_stream(buffer, header, values, model=wire.data if settings.embed_model else None,
-                            timestamps_us=timestamps_us)
+                            timestamps_us=timestamps_us, extra_intra=shot_changes)
     return buffer.getvalue(), encoded, header
 
 

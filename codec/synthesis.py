@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from codec.landmarks import TrackedLandmarks, track_frames
+from codec.landmarks import TrackedLandmarks, landmark_box, track_frames
 from codec.metrics import frame_scores
 from codec.model import FaceModel
 
@@ -52,9 +52,15 @@ def progress(iterable, total: int, what: str):
 SMOOTH_LANDMARKS = False
 
 
-def track_clip(frames: np.ndarray, fps: float, *, smooth: bool = SMOOTH_LANDMARKS) -> TrackedLandmarks:
-    """Track the 68 landmarks through YCrCb frames (luma only)."""
-    return track_frames(frames[..., 0], float(fps), smooth=smooth, progress=True)
+def track_clip(frames: np.ndarray, fps: float, *, smooth: bool = SMOOTH_LANDMARKS,
+               model: FaceModel | None = None) -> TrackedLandmarks:
+    """Track the 68 landmarks through YCrCb frames (luma only).
+
+    With a ``model``, a re-detection among several faces picks the one that best matches the
+    model's face (its neutral frame's face box: size and position).
+    """
+    reference = landmark_box(model.neutral_landmarks) if model is not None else None
+    return track_frames(frames[..., 0], float(fps), smooth=smooth, progress=True, reference_box=reference)
 
 
 def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, *,

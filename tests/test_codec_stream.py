@@ -115,3 +115,23 @@ def test_cli_strict_exits_non_zero_on_damage(coded, carphone, tmp_path):
     assert main(["decode", str(stream), "-m", carphone.model_path, "-o", str(out)]) == 0
     assert len(read_video(out).frames) == 24
     assert main(["decode", str(stream), "-m", carphone.model_path, "-o", str(out), "--strict"]) != 0
+
+
+def test_shot_changes_get_intra_frames_and_decode_exactly(carphone):
+    wire = WireModel.of(carphone.model)
+    test = slice(72, 96)
+    values = analyse_frames(wire.model, carphone.frames[test], carphone.tracked.landmarks[test],
+                            carphone.tracked.found[test], texture=False)
+    cuts = np.zeros(24, bool)
+    cuts[7] = True
+    data, encoded, _ = encode_parameters(wire, values, EncoderSettings(), carphone.fps, shot_changes=cuts)
+    clip = decode_bytes(data, wire=wire)
+    np.testing.assert_array_equal(clip.values, encoded.reconstruction)
+    # Frame 7 is coded absolutely (intra) and starts a packet; without the cut it is predicted.
+    from bitstream.format import Packet
+    from bitstream.stream import StreamReader
+
+    packets = [item for item in StreamReader(data) if isinstance(item, Packet)]
+    assert [(p.first_frame, p.intra) for p in packets][:2] == [(0, True), (7, True)]
+    plain, _, _ = encode_parameters(wire, values, EncoderSettings(), carphone.fps)
+    assert [p.first_frame for p in StreamReader(plain) if isinstance(p, Packet)][:2] == [0, 10]
