@@ -99,12 +99,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_codec_commands(sub) -> None:
     """The codec (encode, decode, info), streaming and benchmark commands, each in its own module."""
-    from codec import codec_cli, stream_cli
+    from codec import codec_cli
     from tools import rd_bench
 
     codec_cli.add_commands(sub)
-    stream_cli.add_commands(sub)
     rd_bench.add_commands(sub)
+    try:
+        from codec import stream_cli
+    except ModuleNotFoundError as exc:  # pragma: no cover - only while the streaming module is absent
+        if exc.name != "codec.stream_cli":
+            raise
+        return
+    stream_cli.add_commands(sub)
 
 
 # ------------------------------------------------------------------------------------------ train
