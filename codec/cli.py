@@ -104,13 +104,11 @@ def _add_codec_commands(sub) -> None:
 
     codec_cli.add_commands(sub)
     rd_bench.add_commands(sub)
-    try:
-        from codec import stream_cli
-    except ModuleNotFoundError as exc:  # pragma: no cover - only while the streaming module is absent
-        if exc.name != "codec.stream_cli":
-            raise
-        return
-    stream_cli.add_commands(sub)
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec("codec.stream_cli") is not None:  # the live streaming commands
+        importlib.import_module("codec.stream_cli").add_commands(sub)
 
 
 # ------------------------------------------------------------------------------------------ train
