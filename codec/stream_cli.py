@@ -1,0 +1,209 @@
+"""`sadm stream send` and `sadm stream receive`: a live call over TCP or UDP (see `codec.live`).
+
+Registered into the main parser by `codec.cli`. Every failure the user can cause ends in one line
+``sadm: error: ...``; Ctrl-C on either end closes the stream (sender: end marker) or the output
+(receiver) cleanly, then exits with status 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from codec.errors import SadmError
+
+
+def _drop(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a fraction in [0, 1), e.g. 0.05 for 5 %")
+    return value
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < value <= 3600.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in (0, 3600] seconds")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def _port(text: str) -> int:
+    value = _count(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a port in 0..65535")
+    return value
+
+
+def _positive(text: str) -> int:
+    value = _count(text)
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in 1..255")
+    return value
+
+
+def _quality(text: str) -> int:
+    value = _count(text)
+    if value > 100:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in 0..100")
+    return value
+
+
+def _period(text: str) -> int:
+    value = _count(text)
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in 1..65535")
+    return value
+
+
+def add_commands(sub) -> None:
+    """Add ``stream send`` and ``stream receive`` to the main parser's subcommands."""
+    from bitstream.transport import DEFAULT_TIMEOUT_S
+    from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY
+
+    stream = sub.add_parser("stream", help="a live call: send or receive over TCP or UDP")
+    actions = stream.add_subparsers(dest="stream_command", required=True, parser_class=type(stream))
+
+    send = actions.add_parser("send", help="track, code and send a clip or a camera live")
+    source = send.add_mutually_exclusive_group(required=True)
+    source.add_argument("video", nargs="?", help="clip to send (.mp4, .y4m or a PNG folder)")
+    source.add_argument("--camera", type=_count, metavar="N", help="send camera N instead of a clip")
+    send.add_argument("-m", "--model", required=True, help="the sender's model (.npz)")
+    send.add_argument("--to", required=True, metavar="HOST:PORT", help="where the receiver listens")
+    send.add_argument("--udp", action="store_true", help="one packet per datagram (handshake over TCP)")
+    send.add_argument("--quality", type=_quality, default=DEFAULT_QUALITY,
+                      help=f"0 (fewest bits) .. 100 (finest steps), default {DEFAULT_QUALITY}")
+    pace = send.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", dest="realtime", action="store_true", default=True,
+                      help="pace frames at the clip's frame rate, stamp capture times (default)")
+    pace.add_argument("--fast", dest="realtime", action="store_false",
+                      help="send as fast as tracking allows (no timestamps, no latency figures)")
+    send.add_argument("--drop", type=_drop, default=0.0, metavar="P",
+                      help="drop this fraction of datagrams at random (UDP; seeded by --seed)")
+    send.add_argument("--seed", type=int, default=0, help="seed of --drop (default 0)")
+    send.add_argument("--frames", help="half-open frame range A:B (default: all)")
+    send.add_argument("--frames-per-packet", type=_positive, default=DEFAULT_FRAMES_PER_PACKET,
+                      help=f"frames grouped per packet (default {DEFAULT_FRAMES_PER_PACKET}; each extra frame "
+                           "adds one frame time of latency)")
+    send.add_argument("--intra-period", type=_period,
+                      help="frames between intra frames (default: 1 s over TCP, every packet over UDP)")
+    send.add_argument("--timeout", type=_seconds, default=DEFAULT_TIMEOUT_S,
+                      help=f"seconds to wait for the receiver (default {DEFAULT_TIMEOUT_S:g})")
+    send.add_argument("--json", action="store_true", help="figures and results as JSON lines on stdout")
+    send.set_defaults(handler=cmd_send)
+
+    receive = actions.add_parser("receive", help="wait for a sender, decode live, write and/or show the video")
+    receive.add_argument("--listen", required=True, metavar="HOST:PORT", help="address to listen on (port 0: any)")
+    receive.add_argument("--udp", action="store_true", help="packets by UDP datagram (handshake on TCP, same port)")
+    models = receive.add_mutually_exclusive_group()
+    models.add_argument("-m", "--model", help="a model already held (.npz): no transfer if the sender uses it")
+    models.add_argument("--model-cache", metavar="DIR", help="folder of models held; received models are kept there")
+    receive.add_argument("-o", "--output", help=".y4m (lossless), .mp4, or a folder for PNGs")
+    receive.add_argument("--view", type=_port, metavar="HTTP_PORT", help="serve a live view on this port")
+    receive.add_argument("--view-host", default="127.0.0.1", help="address of the live view (default 127.0.0.1)")
+    receive.add_argument("--sessions", type=_count, default=1,
+                         help="stop after this many completed sessions (0: run until Ctrl-C; default 1)")
+    receive.add_argument("--timeout", type=_seconds, default=DEFAULT_TIMEOUT_S,
+                         help=f"drop a peer silent for this many seconds (default {DEFAULT_TIMEOUT_S:g})")
+    receive.add_argument("--json", action="store_true", help="figures and results as JSON lines on stdout")
+    receive.set_defaults(handler=cmd_receive)
+
+
+def _address(text: str, flag: str) -> tuple[str, int]:
+    from bitstream.transport import TransportError, parse_address
+
+    try:
+        return parse_address(text, flag)
+    except TransportError as exc:
+        raise SadmError(str(exc)) from None
+
+
+def cmd_send(args: argparse.Namespace) -> int:
+    from codec.encoder import WireModel
+    from codec.live import CameraSource, ClipSource, FigurePrinter, SendOptions, run_sender, sender_record, sender_text
+    from codec.model import FaceModel
+
+    host, port = _address(args.to, "--to")
+    if port == 0:
+        raise SadmError(f"--to {args.to}: give the receiver's port")
+    if args.drop and not args.udp:
+        raise SadmError("--drop needs --udp (TCP does not lose packets)")
+    wire = WireModel.of(FaceModel.load(args.model))
+    source = CameraSource(args.camera, args.frames) if args.camera is not None else ClipSource(args.video, args.frames)
+    options = SendOptions(host=host, port=port, udp=args.udp, quality=args.quality, realtime=args.realtime,
+                          drop=args.drop, seed=args.seed, frames_per_packet=args.frames_per_packet,
+                          intra_period=args.intra_period, timeout=args.timeout)
+    printer = FigurePrinter(args.json)
+    transport = "udp" if args.udp else "tcp"
+    try:
+        report = run_sender(wire, source, options, printer=printer)
+    except KeyboardInterrupt as stop:
+        report = getattr(stop, "report", None)
+        if report is not None:
+            printer.result(sender_text(report, transport) + "\n  (interrupted: the stream was closed cleanly)",
+                           sender_record(report, transport))
+        raise
+    printer.result(sender_text(report, transport), sender_record(report, transport))
+    return 0
+
+
+def cmd_receive(args: argparse.Namespace) -> int:
+    from codec.encoder import WireModel
+    from codec.live import FigurePrinter, ModelStore, OutputSink, ReceiveOptions, Receiver
+    from codec.model import FaceModel
+
+    host, port = _address(args.listen, "--listen")
+    output = OutputSink(args.output) if args.output else None
+    wire = WireModel.of(FaceModel.load(args.model)) if args.model else None
+    store = ModelStore(wire, args.model_cache)
+    printer = FigurePrinter(args.json)
+    options = ReceiveOptions(host=host, port=port, udp=args.udp, sessions=args.sessions, timeout=args.timeout)
+    view = None
+    if args.view is not None:
+        from codec.live_view import LiveView
+
+        view = LiveView(args.view, args.view_host).start()
+    try:
+        receiver = Receiver(options, store, output=output, view=view, printer=printer)
+    except Exception:
+        if view is not None:
+            view.close()
+        raise
+    bound = f"{receiver.address[0]}:{receiver.address[1]}"
+    via = "UDP (handshake on TCP)" if args.udp else "TCP"
+    printer.result(f"listening on {bound} ({via})" + (f"; live view at {view.url}" if view else ""),
+                   {"type": "listening", "host": receiver.address[0], "port": receiver.address[1],
+                    "transport": "udp" if args.udp else "tcp", "view": view.url if view else None})
+    interrupted = False
+    try:
+        receiver.serve()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        frames = output.close() if output is not None else 0
+        if view is not None:
+            view.close()
+    if output is not None:
+        text = (f"wrote {frames} frames to {args.output}" if frames else
+                f"no frame received: {args.output} not written")
+        printer.result(text + (" (interrupted)" if interrupted else ""),
+                       {"type": "output", "path": args.output, "frames": frames, "interrupted": interrupted})
+    if interrupted:
+        raise KeyboardInterrupt
+    sys.stdout.flush()
+    return 0

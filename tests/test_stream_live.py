@@ -1,0 +1,222 @@
+"""Live streaming end to end on carphone over real sockets on 127.0.0.1 (ephemeral ports).
+
+Every socket has a timeout and every thread is joined with one, so a hang fails the test instead of
+blocking the suite. Most senders use precomputed parameters instead of the live tracker (the
+tracker itself is covered once, in the bit-exactness test).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import threading
+import urllib.request
+
+import numpy as np
+import pytest
+
+from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+from codec.live import (
+    ClipSource,
+    FigurePrinter,
+    ModelStore,
+    OutputSink,
+    ReceiveOptions,
+    Receiver,
+    SendOptions,
+    run_sender,
+)
+from codec.video import read_video
+
+JOIN_S = 20.0
+
+
+@pytest.fixture(scope="module")
+def wire(carphone):
+    return WireModel.of(carphone.model)
+
+
+@pytest.fixture(scope="module")
+def values(carphone, wire):
+    """Parameters of every carphone frame, as the live sender's tracker computes them."""
+    t = carphone.tracked
+    return analyse_frames(wire.model, carphone.frames, t.landmarks, t.found, texture=False)
+
+
+class ArraySource:
+    """Frames from memory (the sender paces them itself)."""
+
+    realtime_capable = False
+
+    def __init__(self, frames, fps):
+        self.frames, self.fps, self.path = frames, fps, "array"
+
+    @property
+    def size(self):
+        return int(self.frames.shape[2]), int(self.frames.shape[1])
+
+    def __iter__(self):
+        return iter(self.frames)
+
+    def close(self):
+        pass
+
+
+class Precomputed:
+    """An analyser that returns precomputed parameters in order (no tracking)."""
+
+    def __init__(self, values):
+        self.values, self.i, self.seconds = values, 0, 0.0
+
+    def __call__(self, frame):
+        self.i += 1
+        return self.values[self.i - 1]
+
+
+@contextlib.contextmanager
+def receiving(wire=None, *, udp=False, timeout=3.0, sessions=1, output=None, cache=None, view=None,
+              printer=None, on_frame=None):
+    """A Receiver serving in a thread; yields (receiver, result dict, thread); always stopped."""
+    rx = Receiver(ReceiveOptions("127.0.0.1", 0, udp=udp, sessions=sessions, timeout=timeout),
+                  ModelStore(wire, cache), output=output, view=view, printer=printer, on_frame=on_frame)
+    result = {}
+
+    def run():
+        try:
+            result["report"] = rx.serve()
+        except BaseException as exc:  # noqa: BLE001 - reported to the test
+            result["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield rx, result, thread
+    finally:
+        rx.stop()
+        thread.join(JOIN_S)
+        assert not thread.is_alive(), "receiver thread did not stop"
+
+
+def finish(result, thread):
+    thread.join(JOIN_S)
+    assert not thread.is_alive(), "receiver did not finish"
+    assert "error" not in result, result.get("error")
+    return result["report"]
+
+
+def send(wire, rx, frames, fps, vals, printer=None, **options):
+    """Stream ``frames`` (parameters ``vals``) to ``rx``; options as SendOptions (default --fast)."""
+    opts = SendOptions("127.0.0.1", rx.address[1], **{"realtime": False, "timeout": 5.0, **options})
+    return run_sender(wire, ArraySource(frames, fps), opts, printer=printer, analyser=Precomputed(vals))
+
+
+def test_tcp_stream_matches_sadm_encode_bit_for_bit_then_skips_the_model(carphone, wire, values):
+    from codec.synthesis import track_clip
+
+    clip = read_video(carphone.path, "72:96")
+    tracked = track_clip(clip.frames, float(clip.fps), model=wire.model)  # what `sadm encode` does
+    expected_values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, texture=False)
+    _, encoded, _ = encode_parameters(wire, expected_values, EncoderSettings(), clip.fps,
+                                      shot_changes=tracked.shot_change)
+    shown = []
+    with receiving(sessions=2, on_frame=lambda i, f, ok: shown.append(f)) as (rx, result, thread):
+        first = run_sender(wire, ClipSource(carphone.path, "72:96"), SendOptions("127.0.0.1", rx.address[1],
+                                                                                  realtime=False, timeout=5.0))
+        second = send(wire, rx, carphone.frames[72:82], carphone.fps, values[72:82])
+        report = finish(result, thread)
+    a, b = report.sessions
+    assert first.model_needed and first.model_bytes > 0 and a.model_bytes == first.model_bytes
+    assert not second.model_needed and second.model_bytes == 0 and b.model_held and b.model_bytes == 0
+    assert first.receiver_frames == 24 and a.completed and a.received.all()
+    np.testing.assert_array_equal(a.values, encoded.reconstruction)  # same tracker, DPCM, packets
+    np.testing.assert_array_equal(first.reconstruction, encoded.reconstruction)
+    np.testing.assert_array_equal(np.stack(shown[:24]), render_parameters(wire.model, encoded.reconstruction, False))
+    assert len(shown) == 34
+
+
+@pytest.mark.parametrize("intra_period", [None, 30])
+def test_udp_loss_is_concealed_and_recovered_at_intra_frames(carphone, wire, values, intra_period):
+    with receiving(udp=True) as (rx, result, thread):
+        sent = send(wire, rx, carphone.frames, carphone.fps, values, udp=True, drop=0.2, seed=4,
+                    intra_period=intra_period)
+        report = finish(result, thread)
+    s = report.sessions[0]
+    assert sent.figures["dropped_datagrams"] >= 2
+    assert len(s.values) == 120 and s.completed  # no frame missing: concealed ones count
+    assert 0 < s.figures["concealed_frames"] == int((~s.received).sum())
+    np.testing.assert_array_equal(s.values[s.received], sent.reconstruction[s.received])
+    # Each concealed run starts at a packet boundary and lasts until an intra frame (or the end).
+    runs, start = [], None
+    for i, ok in enumerate(list(s.received) + [True]):
+        if not ok and start is None:
+            start = i
+        elif ok and start is not None:
+            runs.append((start, i))
+            start = None
+    assert sent.intra_period == (intra_period or 10)  # UDP default: every packet starts with an intra frame
+    for a, b in runs:
+        assert a % 10 == 0 and (b % sent.intra_period == 0 or b == 120), runs
+        held = s.values[a:b]
+        assert (held == held[0]).all()  # the last parameters, held
+    assert s.recoveries_frames == [b - a for a, b in runs if b < 120]
+
+
+@pytest.mark.parametrize("udp, frames_per_packet", [(False, 10), (True, 1)])
+def test_realtime_latency_rate_and_json_figures(carphone, wire, values, udp, frames_per_packet):
+    out_rx, out_tx = io.StringIO(), io.StringIO()
+    with receiving(udp=udp, printer=FigurePrinter(True, out=out_rx)) as (rx, result, thread):
+        send(wire, rx, carphone.frames[72:112], carphone.fps, values[72:112], udp=udp, realtime=True,
+             frames_per_packet=frames_per_packet, printer=FigurePrinter(True, out=out_tx))
+        report = finish(result, thread)
+    f = report.sessions[0].figures
+    grouping = (frames_per_packet - 1) / float(carphone.fps) * 1000
+    assert f["frames"] == 40 and f["concealed_frames"] == 0
+    assert f["beyond_grouping_ms"] < 50  # capture -> display beyond the grouping delay, mean over frames
+    assert f["grouping_ms"] == pytest.approx(grouping, abs=40)
+    assert f["kbps_payload"] < 1.5 < f["kbps_wire"]
+    lines = [json.loads(x) for x in out_rx.getvalue().splitlines()]
+    kinds = {x["type"] for x in lines}
+    assert {"figures", "session"} <= kinds
+    figures = [x for x in lines if x["type"] == "figures"]
+    assert {"kbps_payload", "kbps_wire", "fps", "lost_packets", "concealed_frames", "latency_ms"} <= set(figures[0])
+    assert any(json.loads(x)["type"] == "figures" for x in out_tx.getvalue().splitlines())
+
+
+def test_model_cache_keeps_received_models(carphone, wire, values, tmp_path):
+    cache = str(tmp_path / "models")
+    for expect_transfer in (True, False):
+        with receiving(cache=cache) as (rx, result, thread):
+            sent = send(wire, rx, carphone.frames[72:82], carphone.fps, values[72:82])
+            report = finish(result, thread)
+        assert sent.model_needed is expect_transfer
+        assert report.sessions[0].model_held is not expect_transfer
+    assert (tmp_path / "models" / (wire.fingerprint.hex() + ".sadmw")).read_bytes() == wire.data
+
+
+def test_output_file_and_live_view(carphone, wire, values, tmp_path):
+    from codec.live_view import LiveView
+
+    out = str(tmp_path / "live.y4m")
+    view = LiveView(0).start()
+    try:
+        assert view._server.server_address[0] == "127.0.0.1"
+        with receiving(output=OutputSink(out), view=view) as (rx, result, thread):
+            send(wire, rx, carphone.frames[72:92], carphone.fps, values[72:92])
+            report = finish(result, thread)
+        assert report.output_frames == 20
+        with urllib.request.urlopen(view.url, timeout=5) as page:
+            assert b'src="/stream.mjpg"' in page.read()
+        with urllib.request.urlopen(view.url + "frame.jpg", timeout=5) as jpeg:
+            assert jpeg.headers["Content-Type"] == "image/jpeg" and jpeg.read(2) == b"\xff\xd8"
+        with urllib.request.urlopen(view.url + "figures.json", timeout=5) as figures:
+            assert json.loads(figures.read())["frames"] == 20
+        with urllib.request.urlopen(view.url + "stream.mjpg", timeout=5) as mjpeg:
+            assert "multipart/x-mixed-replace" in mjpeg.headers["Content-Type"]
+            assert mjpeg.read(64).startswith(b"--sadmframe\r\nContent-Type: image/jpeg")
+    finally:
+        view.close()
+    rx.output.close()
+    clip = read_video(out)
+    assert len(clip.frames) == 20
+    np.testing.assert_array_equal(clip.frames, render_parameters(wire.model, report.sessions[0].values, False))
