@@ -99,16 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_codec_commands(sub) -> None:
     """The codec (encode, decode, info), streaming and benchmark commands, each in its own module."""
-    from codec import codec_cli
+    from codec import codec_cli, stream_cli
     from tools import rd_bench
 
     codec_cli.add_commands(sub)
+    stream_cli.add_commands(sub)
     rd_bench.add_commands(sub)
-    import importlib
-    import importlib.util
-
-    if importlib.util.find_spec("codec.stream_cli") is not None:  # the live streaming commands
-        importlib.import_module("codec.stream_cli").add_commands(sub)
 
 
 # ------------------------------------------------------------------------------------------ train
