@@ -15,10 +15,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from codec.argtypes import real_number, whole_number
 from codec.errors import SadmError
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
+
+_positive_int = whole_number(1)
+_fraction = real_number(0.0, 1.0, include_lo=False)
+_non_negative = real_number(0.0)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -27,36 +32,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
         sys.stderr.write(f"sadm: error: {message} (see '{self.prog} --help')\n")
         raise SystemExit(EXIT_ERROR)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
-    return value
-
-
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in (0, 1]")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if value < 0 or not np.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:

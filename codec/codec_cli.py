@@ -14,29 +14,13 @@ import time
 
 import numpy as np
 
+from codec.argtypes import whole_number
 from codec.errors import SadmError
 
 CALL_SECONDS = 600.0  # the "10-minute call" the model's cost is amortised over
 
-
-def _quality(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if not 0 <= value <= 100:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in 0..100")
-    return value
-
-
-def _period(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in 1..65535")
-    return value
+_quality = whole_number(0, 100)
+_period = whole_number(1, 65535)
 
 
 def add_commands(sub) -> None:

@@ -10,65 +10,16 @@ from __future__ import annotations
 import argparse
 import sys
 
+from codec.argtypes import real_number, whole_number
 from codec.errors import SadmError
 
-
-def _drop(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a fraction in [0, 1), e.g. 0.05 for 5 %")
-    return value
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 < value <= 3600.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in (0, 3600] seconds")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
-
-
-def _port(text: str) -> int:
-    value = _count(text)
-    if value > 65535:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a port in 0..65535")
-    return value
-
-
-def _positive(text: str) -> int:
-    value = _count(text)
-    if not 1 <= value <= 255:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in 1..255")
-    return value
-
-
-def _quality(text: str) -> int:
-    value = _count(text)
-    if value > 100:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in 0..100")
-    return value
-
-
-def _period(text: str) -> int:
-    value = _count(text)
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in 1..65535")
-    return value
+_drop = real_number(0.0, 1.0, include_hi=False, hint=", e.g. 0.05 for 5 %")
+_seconds = real_number(0.0, 3600.0, include_lo=False)
+_count = whole_number(0)
+_port = whole_number(0, 65535)
+_positive = whole_number(1, 255)
+_quality = whole_number(0, 100)
+_period = whole_number(1, 65535)
 
 
 def add_commands(sub) -> None:

@@ -191,3 +191,20 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
     assert not [n for n in names if n.startswith(".")]  # no temporary files left
     assert re.search(rf"^\s+sadm\s+{FLOAT}\s+{FLOAT}\s+{FLOAT}", stdout, re.MULTILINE), stdout
     assert "SADM gain over the mean texture" in stdout
+
+
+def test_argument_types_name_the_value_and_its_range():
+    import argparse
+
+    from codec.argtypes import real_number, whole_number
+
+    assert whole_number(1, 3)("2") == 2
+    for bad in ("0", "4", "x", "1.5"):
+        with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
+            whole_number(1, 3)(bad)
+    assert real_number(0.0, 1.0, include_hi=False)("0.25") == 0.25
+    for bad in ("1", "-0.1", "nan", "inf", "a"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            real_number(0.0, 1.0, include_hi=False)(bad)
+    with pytest.raises(argparse.ArgumentTypeError, match=">= 0"):
+        real_number(0.0)("-1")

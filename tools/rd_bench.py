@@ -60,6 +60,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from codec.argtypes import whole_number
 from codec.errors import SadmError
 
 #: The "10-minute call" the model is amortised over, seconds.
@@ -136,15 +137,7 @@ def _regressors(text: str) -> list[str]:
         raise argparse.ArgumentTypeError(f"unknown regressor {bad[0]!r}; choose from {', '.join(known)} or all")
     return names
 
-
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
-    return value
+_jobs = whole_number(1)
 
 
 def default_jobs() -> int:
