@@ -289,7 +289,21 @@ def test_cli_refuses_bad_flags_in_one_line(carphone, capsys):
     assert code == 2 and "expected HOST:PORT" in capsys.readouterr().err
 
 
-def test_ctrl_c_on_the_sender_closes_the_stream_cleanly(wire, carphone, values, tmp_path):
+@pytest.fixture
+def sigint_raises():
+    """Python's own SIGINT handler for the test: a CI shell that starts jobs in the background
+    hands them SIGINT ignored, and then Ctrl-C could not be tested at all."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def _sigint_default() -> None:
+    """In the child, before exec: SIGINT back to the default, so Python installs its handler."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def test_ctrl_c_on_the_sender_closes_the_stream_cleanly(wire, carphone, values, tmp_path, sigint_raises):
     out = str(tmp_path / "out.y4m")
     with receiving(wire, output=OutputSink(out)) as (rx, result, thread):
         with pytest.raises(KeyboardInterrupt) as stop:
@@ -306,7 +320,8 @@ def test_ctrl_c_on_the_sender_closes_the_stream_cleanly(wire, carphone, values, 
 def test_ctrl_c_on_the_receiver_leaves_a_valid_file(wire, carphone, values, tmp_path):
     out = tmp_path / "out.y4m"
     proc = subprocess.Popen([sys.executable, "-m", "codec.cli", "stream", "receive", "--listen", "127.0.0.1:0",
-                             "--json", "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--json", "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_sigint_default)
     try:
         import json
 
