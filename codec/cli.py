@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from bitstream.errors import BitstreamError
 from codec.argtypes import real_number, whole_number
 from codec.errors import SadmError
 
@@ -95,18 +96,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     tracked = track_clip(clip.frames, float(clip.fps))
     if not tracked.found.any():
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
-    config = TrainConfig(
-        shape_components=args.shape_components if args.shape_variance is None else None,
-        shape_variance=args.shape_variance,
-        texture_components=args.texture_components if args.texture_variance is None else None,
-        texture_variance=args.texture_variance,
-        regressor=args.regressor,
-        pose_input=not args.no_pose_input,
-    )
-    if config.shape_components is None and config.shape_variance is None:
-        config.shape_components = TrainConfig.shape_components
-    if config.texture_components is None and config.texture_variance is None:
-        config.texture_components = TrainConfig.texture_components
+    config = TrainConfig(regressor=args.regressor, pose_input=not args.no_pose_input)
+    # Each count/variance pair is mutually exclusive on the command line; unset keeps the default count.
+    if args.shape_variance is not None:
+        config.shape_components, config.shape_variance = None, args.shape_variance
+    elif args.shape_components is not None:
+        config.shape_components = args.shape_components
+    if args.texture_variance is not None:
+        config.texture_components, config.texture_variance = None, args.texture_variance
+    elif args.texture_components is not None:
+        config.texture_components = args.texture_components
     meta = {"source": os.path.basename(args.video), "frames": args.frames or ":"}
     model, report, _ = train(clip.frames, tracked.landmarks, clip.fps, config, meta=meta)
     size = model.save(args.output)
@@ -116,6 +115,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def print_train_report(report, model, size: int, path: str, seconds: float, skipped: int = 0) -> None:
+    from codec.sadm import CV_BLOCKS
+
     print(f"trained on {report.frames} frames" + (f" ({skipped} without a face left out)" if skipped else ""))
     print(f"  shape:   {report.shape_components} components, {100 * report.shape_variance_kept:.1f}% of variance")
     print(f"  texture: {report.texture_components} components, {100 * report.texture_variance_kept:.1f}% of "
@@ -124,7 +125,7 @@ def print_train_report(report, model, size: int, path: str, seconds: float, skip
     print(f"  SADM:    {report.regressor} (inputs {inputs})")
     if report.selection is not None:
         size_g = model.texture.space.size
-        print("  cross-validated on 4 contiguous blocks (texture PSNR of the predicted b_g, dB):")
+        print(f"  cross-validated on {CV_BLOCKS} contiguous blocks (texture PSNR of the predicted b_g, dB):")
         for kind, error in sorted(report.selection.scores.items(), key=lambda kv: kv[1]):
             psnr = 10 * np.log10(255.0**2 / max(error / size_g, 1e-12))
             mark = "  <- chosen" if kind == report.regressor else ""
@@ -179,16 +180,13 @@ def run_and_write(model, clip, tracked, output: str, side_by_side_path: str | No
 
 
 def print_synth_report(result, output: str, count: int) -> None:
-    from codec.synthesis import REFERENCES
+    from codec.synthesis import score_rows
 
     missing = int(result.missing.sum())
     print(f"wrote {count} frames to {output}" + (f" ({missing} without a face held the last parameters)"
                                                  if missing else ""))
     print("mean luma PSNR, dB          face    head    full")
-    for name, text in REFERENCES.items():
-        if name in result.scores:
-            print(f"  {name:22s} {result.mean(name, 'face_psnr'):6.2f}  {result.mean(name, 'head_psnr'):6.2f}  "
-                  f"{result.mean(name, 'full_psnr'):6.2f}   ({text})")
+    print("\n".join(score_rows(result, describe=True)))
     if missing:
         sys.stderr.write(f"sadm: warning: no face found on {missing} of {count} frames\n")
 
@@ -209,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler = COMMANDS.get(args.command) or getattr(args, "handler", None)
     try:
         return int(handler(args) or 0)
-    except SadmError as exc:
+    except (SadmError, BitstreamError) as exc:  # bad input, from the face model or the bitstream layer
         sys.stderr.write(f"sadm: error: {exc}\n")
         return EXIT_ERROR
     except KeyboardInterrupt:
@@ -217,18 +215,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         return EXIT_ERROR
-    except _user_errors() as exc:
-        sys.stderr.write(f"sadm: error: {exc}\n")
-        return EXIT_ERROR
-
-
-def _user_errors() -> tuple[type[BaseException], ...]:
-    """Error types from the bitstream layer that describe bad input, not bugs."""
-    try:
-        from bitstream.errors import BitstreamError
-    except ImportError:
-        return (SadmError,)
-    return (BitstreamError,)
 
 
 if __name__ == "__main__":

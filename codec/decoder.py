@@ -15,7 +15,7 @@ import numpy as np
 
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
-from codec.encoder import WireModel, render_parameters
+from codec.encoder import WireModel, neutral_vector, render_parameters
 from codec.errors import SadmError
 from codec.model import FaceModel
 
@@ -59,7 +59,7 @@ def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
 def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.ndarray:
     """Fill lost rows by holding the last received parameters (the neutral frame's before any)."""
     out = values.copy()
-    last = np.concatenate([wire.model.neutral_pose, np.zeros(values.shape[1] - 4)])
+    last = neutral_vector(wire.model, values.shape[1] - 4 - wire.model.shape.n_components)
     for i in range(len(out)):
         if received[i]:
             last = out[i]

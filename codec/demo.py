@@ -12,7 +12,7 @@ import time
 
 from codec.errors import SadmError
 from codec.model import TrainConfig, train
-from codec.synthesis import side_by_side, synthesise, track_clip
+from codec.synthesis import score_rows, side_by_side, synthesise, track_clip
 from codec.video import read_video, write_video
 
 TRAIN = (0, 72)
@@ -46,9 +46,7 @@ def run_demo(out_dir: str) -> int:
                 (side_by_side(o, r) for o, r in zip(clip.frames[test_slice], held_out.frames, strict=True)), clip.fps)
     print(f"rebuilt held-out frames {TEST[0]}:{TEST[1]} from landmarks alone (mean luma PSNR, dB):")
     print("                          face    head    full")
-    for name in ("sadm", "mean_texture", "true_texture", "static_paste"):
-        print(f"  {name:22s} {held_out.mean(name, 'face_psnr'):6.2f}  {held_out.mean(name, 'head_psnr'):6.2f}  "
-              f"{held_out.mean(name, 'full_psnr'):6.2f}")
+    print("\n".join(score_rows(held_out)))
     gain = held_out.mean("sadm", "face_psnr") - held_out.mean("mean_texture", "face_psnr")
     print(f"  SADM gain over the mean texture: {gain:+.2f} dB (face)")
     print(f"  train = test (frames {TRAIN[0]}:{TRAIN[1]}, flatters the method): SADM face "

@@ -22,6 +22,7 @@ from bitstream.checksum import model_fingerprint
 from bitstream.format import StreamHeader
 from bitstream.pipeline import EncodedStream, encode_stream, intra_mask_for
 from bitstream.tables import fit_scales_from
+from codec.compact import from_compact_bytes, to_compact_bytes
 from codec.errors import SadmError
 from codec.model import FaceModel
 
@@ -44,33 +45,14 @@ class WireModel:
 
     @classmethod
     def of(cls, model: FaceModel) -> WireModel:
-        data = _to_wire_bytes(model)
-        rebuilt = _from_wire_bytes(data, "model")
+        data = to_compact_bytes(model)
+        rebuilt = from_compact_bytes(data, "model")
         rebuilt.training = model.training  # the sender keeps its training parameters (entropy tables)
         return cls(data=data, fingerprint=model_fingerprint(data), model=rebuilt)
 
     @classmethod
     def from_bytes(cls, data: bytes, where: str = "stream") -> WireModel:
-        return cls(data=data, fingerprint=model_fingerprint(data), model=_from_wire_bytes(data, where))
-
-
-def _to_wire_bytes(model: FaceModel) -> bytes:
-    try:
-        from codec.compact import to_compact_bytes
-    except ImportError:  # pragma: no cover - the compact form is part of the package
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, **model.decoder_arrays())
-        return buffer.getvalue()
-    return to_compact_bytes(model)
-
-
-def _from_wire_bytes(data: bytes, where: str) -> FaceModel:
-    try:
-        from codec.compact import from_compact_bytes
-    except ImportError:  # pragma: no cover
-        with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
-            return FaceModel.from_arrays({k: arrays[k] for k in arrays.files}, where)
-    return from_compact_bytes(data, where)
+        return cls(data=data, fingerprint=model_fingerprint(data), model=from_compact_bytes(data, where))
 
 
 @dataclass
@@ -89,6 +71,12 @@ def parameter_vectors(model: FaceModel, poses: np.ndarray, shape_params: np.ndar
     """Rows [pose, b_s(, b_g)] per frame: the (T, D) vectors the bitstream codes."""
     parts = [poses, shape_params] + ([texture_params] if texture_params is not None else [])
     return np.hstack(parts).astype(np.float64)
+
+
+def neutral_vector(model: FaceModel, n_texture: int = 0) -> np.ndarray:
+    """The parameter vector of the neutral frame: its pose, zero b_s (and zero b_g). What a
+    receiver shows, and a sender codes, before the first face or the first received packet."""
+    return np.concatenate([model.neutral_pose, np.zeros(model.shape.n_components + n_texture)])
 
 
 def split_vectors(model: FaceModel, values: np.ndarray,
@@ -142,8 +130,7 @@ def analyse_frames(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, 
                 parts.append(model.texture.pca.project(model.texture.space.sample(frame, face)))
             previous = np.concatenate(parts)
         elif previous is None:
-            n_g = model.texture.n_components if texture else 0
-            previous = np.concatenate([model.neutral_pose, np.zeros(model.shape.n_components + n_g)])
+            previous = neutral_vector(model, model.texture.n_components if texture else 0)
         rows.append(previous)
     return np.stack(rows)
 

@@ -85,7 +85,14 @@ from bitstream.transport import (
     parse_datagram,
     recv_control,
 )
-from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, EncoderSettings, WireModel, make_header
+from codec.encoder import (
+    DEFAULT_FRAMES_PER_PACKET,
+    DEFAULT_QUALITY,
+    EncoderSettings,
+    WireModel,
+    make_header,
+    neutral_vector,
+)
 from codec.errors import SadmError
 
 MAX_JUMP_FRAMES = 36000
@@ -407,7 +414,7 @@ class FrameAnalyser:
             self.previous = np.concatenate([pose, shape_params])
             self.faces += 1
         elif self.previous is None:
-            self.previous = np.concatenate([self.model.neutral_pose, np.zeros(self.model.shape.n_components)])
+            self.previous = neutral_vector(self.model)
         self.seconds += time.perf_counter() - started
         return self.previous
 

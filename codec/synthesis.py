@@ -99,6 +99,18 @@ def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, foun
     return SynthResult(frames=np.stack(outputs["sadm"]), scores=scores, missing=~found, variants=stacked)
 
 
+def score_rows(result: SynthResult, *, describe: bool = False) -> list[str]:
+    """One line per scored variant: mean face, head and full-frame luma PSNR (dB), aligned under a
+    ``face    head    full`` heading; ``describe`` appends what each variant is."""
+    rows = []
+    for name, text in REFERENCES.items():
+        if name in result.scores:
+            row = (f"  {name:22s} {result.mean(name, 'face_psnr'):6.2f}  {result.mean(name, 'head_psnr'):6.2f}  "
+                   f"{result.mean(name, 'full_psnr'):6.2f}")
+            rows.append(f"{row}   ({text})" if describe else row)
+    return rows
+
+
 def side_by_side(original: np.ndarray, rebuilt: np.ndarray, *, labels: bool = True) -> np.ndarray:
     """One YCrCb frame: original | rebuilt | 4x absolute luma difference (mid-grey = no error)."""
     import cv2

@@ -14,7 +14,7 @@ import importlib.util
 import os
 import shutil
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -399,8 +399,3 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Frac
         writer.write_all(frames)
         return writer.count
 
-
-def iter_chunks(n: int, size: int) -> Iterator[slice]:
-    """Slices of ``size`` covering range(n)."""
-    for start in range(0, n, size):
-        yield slice(start, min(n, start + size))
