@@ -419,6 +419,19 @@ class FrameAnalyser:
         return self.previous
 
 
+class ReplayAnalyser:
+    """An analyser that returns precomputed parameter vectors in order, instead of tracking: for
+    benchmarks and tests that stream the same parameters several times."""
+
+    def __init__(self, values: np.ndarray):
+        self.values, self.index, self.seconds = values, 0, 0.0
+        self.shot_change = False
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        self.index += 1
+        return self.values[self.index - 1]
+
+
 class ClipSource:
     """Frames of a video file (YCrCb), paced by the caller; ``fps`` is the clip's frame rate."""
 
@@ -431,6 +444,13 @@ class ClipSource:
         self.frames = clip.frames
         self.fps = clip.fps
         self.path = path
+
+    @classmethod
+    def from_frames(cls, frames: np.ndarray, fps, name: str = "array") -> ClipSource:
+        """A source over frames already in memory (YCrCb, (N, H, W, 3))."""
+        source = cls.__new__(cls)
+        source.frames, source.fps, source.path = frames, fps, name
+        return source
 
     @property
     def size(self) -> tuple[int, int]:

@@ -7,29 +7,24 @@ tracker itself is covered once, in the bit-exactness test).
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
-import threading
 import urllib.request
 
 import numpy as np
 import pytest
+from stream_helpers import finish, receiving
 
 from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
 from codec.live import (
     ClipSource,
     FigurePrinter,
-    ModelStore,
     OutputSink,
-    ReceiveOptions,
-    Receiver,
+    ReplayAnalyser,
     SendOptions,
     run_sender,
 )
 from codec.video import read_video
-
-JOIN_S = 20.0
 
 
 @pytest.fixture(scope="module")
@@ -44,71 +39,10 @@ def values(carphone, wire):
     return analyse_frames(wire.model, carphone.frames, t.landmarks, t.found, texture=False)
 
 
-class ArraySource:
-    """Frames from memory (the sender paces them itself)."""
-
-    realtime_capable = False
-
-    def __init__(self, frames, fps):
-        self.frames, self.fps, self.path = frames, fps, "array"
-
-    @property
-    def size(self):
-        return int(self.frames.shape[2]), int(self.frames.shape[1])
-
-    def __iter__(self):
-        return iter(self.frames)
-
-    def close(self):
-        pass
-
-
-class Precomputed:
-    """An analyser that returns precomputed parameters in order (no tracking)."""
-
-    def __init__(self, values):
-        self.values, self.i, self.seconds = values, 0, 0.0
-
-    def __call__(self, frame):
-        self.i += 1
-        return self.values[self.i - 1]
-
-
-@contextlib.contextmanager
-def receiving(wire=None, *, udp=False, timeout=3.0, sessions=1, output=None, cache=None, view=None,
-              printer=None, on_frame=None):
-    """A Receiver serving in a thread; yields (receiver, result dict, thread); always stopped."""
-    rx = Receiver(ReceiveOptions("127.0.0.1", 0, udp=udp, sessions=sessions, timeout=timeout),
-                  ModelStore(wire, cache), output=output, view=view, printer=printer, on_frame=on_frame)
-    result = {}
-
-    def run():
-        try:
-            result["report"] = rx.serve()
-        except BaseException as exc:  # noqa: BLE001 - reported to the test
-            result["error"] = exc
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    try:
-        yield rx, result, thread
-    finally:
-        rx.stop()
-        thread.join(JOIN_S)
-        assert not thread.is_alive(), "receiver thread did not stop"
-
-
-def finish(result, thread):
-    thread.join(JOIN_S)
-    assert not thread.is_alive(), "receiver did not finish"
-    assert "error" not in result, result.get("error")
-    return result["report"]
-
-
 def send(wire, rx, frames, fps, vals, printer=None, **options):
     """Stream ``frames`` (parameters ``vals``) to ``rx``; options as SendOptions (default --fast)."""
     opts = SendOptions("127.0.0.1", rx.address[1], **{"realtime": False, "timeout": 5.0, **options})
-    return run_sender(wire, ArraySource(frames, fps), opts, printer=printer, analyser=Precomputed(vals))
+    return run_sender(wire, ClipSource.from_frames(frames, fps), opts, printer=printer, analyser=ReplayAnalyser(vals))
 
 
 def test_tcp_stream_matches_sadm_encode_bit_for_bit_then_skips_the_model(carphone, wire, values):

@@ -7,7 +7,6 @@ active gets a BUSY message and is disconnected (see ``codec.live``).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import socket
@@ -18,6 +17,7 @@ import time
 
 import numpy as np
 import pytest
+from stream_helpers import JOIN_S, finish, receiving
 
 from bitstream.format import Packet, StreamHeader, encode_model_chunks
 from bitstream.stream import EndMarker, StreamReader
@@ -25,10 +25,9 @@ from bitstream.transport import ControlKind, ControlParser, recv_control
 from codec.cli import main
 from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
 from codec.errors import SadmError
-from codec.live import ModelStore, OutputSink, ReceiveOptions, Receiver, SendOptions, run_sender
+from codec.live import ClipSource, OutputSink, ReplayAnalyser, SendOptions, run_sender
 from codec.video import read_video
 
-JOIN_S = 20.0
 SOCK_S = 5.0
 
 
@@ -53,63 +52,17 @@ def pieces(carphone, wire, values):
     return {"header": cut[0], "packets": cut[1:4], "end": cut[4], "reconstruction": encoded.reconstruction}
 
 
-class ArraySource:
-    realtime_capable = False
+class InterruptingSource(ClipSource):
+    """Frames from memory that deliver a real Ctrl-C before frame ``interrupt_after``."""
 
     def __init__(self, frames, fps, interrupt_after=None):
         self.frames, self.fps, self.path, self.interrupt_after = frames, fps, "array", interrupt_after
-
-    @property
-    def size(self):
-        return int(self.frames.shape[2]), int(self.frames.shape[1])
 
     def __iter__(self):
         for i, frame in enumerate(self.frames):
             if i == self.interrupt_after:
                 signal.raise_signal(signal.SIGINT)  # a real Ctrl-C, delivered to this (main) thread
             yield frame
-
-    def close(self):
-        pass
-
-
-class Precomputed:
-    def __init__(self, values):
-        self.values, self.i, self.seconds = values, 0, 0.0
-
-    def __call__(self, frame):
-        self.i += 1
-        return self.values[self.i - 1]
-
-
-@contextlib.contextmanager
-def receiving(wire=None, *, udp=False, timeout=3.0, sessions=1, output=None):
-    rx = Receiver(ReceiveOptions("127.0.0.1", 0, udp=udp, sessions=sessions, timeout=timeout),
-                  ModelStore(wire), output=output)
-    result = {}
-
-    def run():
-        try:
-            result["report"] = rx.serve()
-        except BaseException as exc:  # noqa: BLE001 - reported to the test
-            result["error"] = exc
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    try:
-        yield rx, result, thread
-    finally:
-        rx.stop()
-        thread.join(JOIN_S)
-        assert not thread.is_alive(), "receiver thread did not stop"
-
-
-def finish(result, thread):
-    thread.join(JOIN_S)
-    assert not thread.is_alive(), "receiver did not finish"
-    assert "error" not in result, result.get("error")
-    return result["report"]
-
 
 def client(rx) -> socket.socket:
     return socket.create_connection(("127.0.0.1", rx.address[1]), timeout=SOCK_S)
@@ -134,8 +87,8 @@ def closed_by_peer(sock) -> bool:
 
 def good_session(wire, rx, carphone, values, n=20):
     opts = SendOptions("127.0.0.1", rx.address[1], realtime=False, timeout=SOCK_S)
-    return run_sender(wire, ArraySource(carphone.frames[72 : 72 + n], carphone.fps), opts,
-                      analyser=Precomputed(values[72 : 72 + n]))
+    return run_sender(wire, InterruptingSource(carphone.frames[72 : 72 + n], carphone.fps), opts,
+                      analyser=ReplayAnalyser(values[72 : 72 + n]))
 
 
 def test_garbage_client_is_dropped_and_the_next_sender_is_served(wire, carphone, values):
@@ -273,8 +226,8 @@ def _free_port() -> int:
 def test_sender_without_a_receiver_fails_in_one_line(wire, carphone, values, capsys):
     port = _free_port()
     with pytest.raises(SadmError, match=f"nothing listens on 127.0.0.1:{port}"):
-        run_sender(wire, ArraySource(carphone.frames[72:74], carphone.fps),
-                   SendOptions("127.0.0.1", port, realtime=False, timeout=2.0), analyser=Precomputed(values[72:]))
+        run_sender(wire, InterruptingSource(carphone.frames[72:74], carphone.fps),
+                   SendOptions("127.0.0.1", port, realtime=False, timeout=2.0), analyser=ReplayAnalyser(values[72:]))
     code = main(["stream", "send", carphone.path, "-m", carphone.model_path, "--to", f"127.0.0.1:{port}",
                  "--udp", "--frames", "72:74"])
     err = capsys.readouterr().err.strip().splitlines()
@@ -307,9 +260,9 @@ def test_ctrl_c_on_the_sender_closes_the_stream_cleanly(wire, carphone, values, 
     out = str(tmp_path / "out.y4m")
     with receiving(wire, output=OutputSink(out)) as (rx, result, thread):
         with pytest.raises(KeyboardInterrupt) as stop:
-            run_sender(wire, ArraySource(carphone.frames[72:120], carphone.fps, interrupt_after=15),
+            run_sender(wire, InterruptingSource(carphone.frames[72:120], carphone.fps, interrupt_after=15),
                        SendOptions("127.0.0.1", rx.address[1], realtime=False, timeout=SOCK_S),
-                       analyser=Precomputed(values[72:120]))
+                       analyser=ReplayAnalyser(values[72:120]))
         report = finish(result, thread)
     assert stop.value.report.interrupted and stop.value.report.receiver_frames == 15
     assert report.sessions[0].completed and len(report.sessions[0].values) == 15
@@ -330,9 +283,9 @@ def test_ctrl_c_on_the_receiver_leaves_a_valid_file(wire, carphone, values, tmp_
 
         def stream():
             try:
-                run_sender(wire, ArraySource(carphone.frames, carphone.fps),
+                run_sender(wire, InterruptingSource(carphone.frames, carphone.fps),
                            SendOptions("127.0.0.1", port, realtime=True, timeout=SOCK_S),
-                           analyser=Precomputed(values))
+                           analyser=ReplayAnalyser(values))
             except SadmError as exc:  # the receiver goes away mid-stream
                 errors.append(str(exc))
 

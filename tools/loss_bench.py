@@ -40,25 +40,6 @@ import numpy as np
 DROPS = (0.0, 0.01, 0.05, 0.10, 0.20)
 
 
-class _Frames:
-    """The clip as a live source (the sender paces nothing with --fast)."""
-
-    realtime_capable = False
-
-    def __init__(self, frames, fps):
-        self.frames, self.fps, self.path = frames, fps, "carphone"
-
-    @property
-    def size(self):
-        return int(self.frames.shape[2]), int(self.frames.shape[1])
-
-    def __iter__(self):
-        return iter(self.frames)
-
-    def close(self):
-        pass
-
-
 class _Recording:
     """The live tracker, keeping what it produced for the later runs."""
 
@@ -75,21 +56,10 @@ class _Recording:
         return values
 
 
-class _Replay:
-    """Parameters recorded from the first run's live tracker, replayed in order."""
-
-    def __init__(self, values):
-        self.values, self.i, self.seconds = values, 0, 0.0
-
-    def __call__(self, frame):
-        self.i += 1
-        return self.values[self.i - 1]
-
-
 def stream_once(wire, frames, fps, drop: float, seed: int, analyser, *, intra_period=None,
                 frames_per_packet=10, timeout: float = 30.0):
     """One UDP session on loopback; returns (sender report, session report, output frames)."""
-    from codec.live import ModelStore, ReceiveOptions, Receiver, SendOptions, run_sender
+    from codec.live import ClipSource, ModelStore, ReceiveOptions, Receiver, SendOptions, run_sender
 
     shown: list[np.ndarray] = []
     rx = Receiver(ReceiveOptions("127.0.0.1", 0, udp=True, sessions=1, timeout=timeout), ModelStore(wire),
@@ -107,7 +77,7 @@ def stream_once(wire, frames, fps, drop: float, seed: int, analyser, *, intra_pe
     try:
         options = SendOptions("127.0.0.1", rx.address[1], udp=True, realtime=False, drop=drop, seed=seed,
                               intra_period=intra_period, frames_per_packet=frames_per_packet, timeout=timeout)
-        sent = run_sender(wire, _Frames(frames, fps), options, analyser=analyser)
+        sent = run_sender(wire, ClipSource.from_frames(frames, fps, "carphone"), options, analyser=analyser)
         thread.join(timeout)
     finally:
         rx.stop()
@@ -128,7 +98,7 @@ def face_psnr(originals, outputs, landmarks, found) -> np.ndarray:
 def run(model_path: str | None, repeats: int, frame_range: str, intra_period: int | None,
         frames_per_packet: int, log=sys.stderr) -> dict:
     from codec.encoder import WireModel
-    from codec.live import FrameAnalyser
+    from codec.live import FrameAnalyser, ReplayAnalyser
     from codec.model import FaceModel, TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, parse_frame_range, read_video
@@ -151,7 +121,7 @@ def run(model_path: str | None, repeats: int, frame_range: str, intra_period: in
         began = time.perf_counter()
         for seed in range(repeats if drop > 0 else 1):
             live = recorded is None
-            analyser = _Recording(FrameAnalyser(wire.model, float(clip.fps))) if live else _Replay(recorded)
+            analyser = _Recording(FrameAnalyser(wire.model, float(clip.fps))) if live else ReplayAnalyser(recorded)
             sent, session, shown = stream_once(wire, frames, clip.fps, drop, seed, analyser,
                                                intra_period=intra_period, frames_per_packet=frames_per_packet)
             if recorded is None:

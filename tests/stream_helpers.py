@@ -1,0 +1,43 @@
+"""Shared by the streaming tests: a receiver served in a thread, always stopped and joined."""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+
+from codec.live import ModelStore, ReceiveOptions, Receiver
+
+JOIN_S = 20.0
+"""Longest wait (seconds) for a receiver thread: a hang fails the test instead of blocking the suite."""
+
+
+@contextlib.contextmanager
+def receiving(wire=None, *, udp=False, timeout=3.0, sessions=1, output=None, cache=None, view=None,
+              printer=None, on_frame=None):
+    """A Receiver serving in a thread; yields (receiver, result dict, thread); always stopped."""
+    rx = Receiver(ReceiveOptions("127.0.0.1", 0, udp=udp, sessions=sessions, timeout=timeout),
+                  ModelStore(wire, cache), output=output, view=view, printer=printer, on_frame=on_frame)
+    result = {}
+
+    def run():
+        try:
+            result["report"] = rx.serve()
+        except BaseException as exc:  # noqa: BLE001 - reported to the test
+            result["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield rx, result, thread
+    finally:
+        rx.stop()
+        thread.join(JOIN_S)
+        assert not thread.is_alive(), "receiver thread did not stop"
+
+
+def finish(result, thread):
+    """The receiver's report once it has finished by itself (and had no error)."""
+    thread.join(JOIN_S)
+    assert not thread.is_alive(), "receiver did not finish"
+    assert "error" not in result, result.get("error")
+    return result["report"]
