@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bitstream.format import parse_header
 from codec.cli import main
 from codec.decoder import decode_bytes, render_clip
 from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
@@ -22,9 +23,9 @@ def coded(carphone):
     return wire, values, data, encoded, header
 
 
-def _first_packet_byte(data: bytes, wire) -> int:
+def _first_packet_byte(data: bytes) -> int:
     """A byte inside the first packet's payload (after the parsed header)."""
-    return decode_bytes(data, wire=wire).stream.header.size + 8
+    return parse_header(data).size + 8
 
 
 def test_decoder_reproduces_the_encoders_local_reconstruction_bit_for_bit(coded):
@@ -62,7 +63,7 @@ def test_truncated_stream_decodes_complete_packets_and_reports_the_rest(coded):
 def test_corrupted_packet_is_concealed_and_one_frame_per_coded_frame_is_kept(coded):
     wire, _, data, _, header = coded
     damaged = bytearray(data)
-    damaged[_first_packet_byte(data, wire)] ^= 0xFF
+    damaged[_first_packet_byte(data)] ^= 0xFF
     clip = decode_bytes(bytes(damaged), wire=wire)
     assert len(clip.values) == 24
     assert clip.concealed > 0
@@ -108,7 +109,7 @@ def test_cli_refuses_non_streams_in_one_line_and_writes_nothing(tmp_path, capsys
 def test_cli_strict_exits_non_zero_on_damage(coded, carphone, tmp_path):
     wire, _, data, _, _ = coded
     damaged = bytearray(data)
-    damaged[_first_packet_byte(data, wire)] ^= 0xFF
+    damaged[_first_packet_byte(data)] ^= 0xFF
     stream = tmp_path / "damaged.sadm"
     stream.write_bytes(bytes(damaged))
     out = tmp_path / "out.y4m"
