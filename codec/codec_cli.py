@@ -75,7 +75,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
     tracked = track_clip(clip.frames, float(clip.fps), model=model)
     if not tracked.found.any():
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
-    wire = WireModel.of(model)
+    wire = WireModel.for_stream(model, args.embed_model)
     settings = EncoderSettings(quality=args.quality, texture=args.texture, intra_period=args.intra_period,
                                frames_per_packet=args.frames_per_packet, embed_model=args.embed_model)
     values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, args.texture)

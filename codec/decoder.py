@@ -37,7 +37,8 @@ class DecodedClip:
 def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
                   wire: WireModel | None = None) -> WireModel:
     """The model to decode with: the embedded one, else ``wire`` or ``-m MODEL`` if its fingerprint
-    matches the stream's."""
+    matches the stream's (the model file itself, or its compact form for a stream that was sent
+    with, or live against, the compact model)."""
     expected = stream.header.fingerprint
     if stream.model is not None and stream.model.fingerprint_ok:
         return WireModel.from_bytes(stream.model.data, where)
@@ -49,7 +50,10 @@ def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
         if stream.header.model_embedded:
             raise SadmError(f"{where}: the embedded model is damaged or missing; pass -m MODEL.npz")
         raise SadmError(f"{where}: no model in the stream; pass -m MODEL.npz")
-    wire = WireModel.of(FaceModel.load(model_path))
+    model = FaceModel.load(model_path)
+    wire = WireModel.exact_of(model)
+    if wire.fingerprint != expected:
+        wire = WireModel.of(model)
     if wire.fingerprint != expected:
         raise SadmError(f"{model_path}: model does not match the stream (fingerprint "
                         f"{wire.fingerprint.hex()[:12]} vs {expected.hex()[:12]} in {where})")

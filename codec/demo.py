@@ -64,7 +64,7 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
 
-    wire = WireModel.of(model)
+    wire = WireModel.exact_of(model)  # as `sadm encode -m model.npz`: the receiver holds the model file
     frames, landmarks, found = clip.frames[test_slice], tracked.landmarks[test_slice], tracked.found[test_slice]
     values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
     data, encoded, _ = encode_parameters(wire, values, EncoderSettings(), clip.fps)
@@ -78,4 +78,4 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
     print(f"coded as a stream ({stream_path}, quality 50): {len(data)} bytes, {bits['total']:.1f} bits/frame = "
           f"{bits['total'] * fps / 1000:.2f} kbit/s (packets only: {(bits['symbols'] + bits['framing']):.1f} "
           f"bits/frame = {(bits['symbols'] + bits['framing']) * fps / 1000:.2f} kbit/s), model excluded "
-          f"({len(wire.data)} bytes compact); decoded face PSNR {np.mean(scores['face_psnr']):.2f} dB")
+          f"({len(WireModel.of(model).data)} bytes compact); decoded face PSNR {np.mean(scores['face_psnr']):.2f} dB")

@@ -5,9 +5,16 @@ Per frame the encoder sends the pose (4 values) and b_s (n_s values); with the t
 frame's true b_g. Quantisation, closed-loop prediction, range coding and framing are the
 `bitstream` package's; this module only decides what the vectors are.
 
-Both ends render with the WIRE model — the compact form that ``--embed-model`` puts in the stream
-(`codec.compact`) — so a decoder holding the ``.npz`` and one that received the model in the
-stream produce the same frames, bit for bit, as the encoder's local reconstruction.
+Both ends render with the same WIRE model, named by the fingerprint in the stream header:
+
+* the model file itself (``WireModel.exact``) when the receiver holds the ``.npz`` (``sadm encode``
+  without ``--embed-model``): no compaction loss, the decoded frames are the ones ``sadm synth``
+  would make from the same quantised parameters;
+* its compact form (``WireModel.of``, `codec.compact`, 37 kB on carphone) when the model travels
+  with the stream (``--embed-model``) or over a live connection; a receiver holding the ``.npz``
+  rebuilds the same compact form from it.
+
+Either way the decoder's frames equal the encoder's local reconstruction, bit for bit.
 """
 
 from __future__ import annotations
@@ -37,14 +44,32 @@ DEFAULT_FRAMES_PER_PACKET = 10
 
 @dataclass
 class WireModel:
-    """The model as both ends use it: its compact bytes, their fingerprint and the rebuilt model."""
+    """The model as both ends use it: its fingerprint, the model, and (compact form only) the
+    bytes that ``--embed-model`` or a live handshake sends (``None`` for the exact form)."""
 
-    data: bytes
+    data: bytes | None
     fingerprint: bytes
     model: FaceModel
 
+    @property
+    def exact(self) -> bool:
+        """True when this is the model file itself rather than its compact form."""
+        return self.data is None
+
+    @classmethod
+    def exact_of(cls, model: FaceModel) -> WireModel:
+        """The model file as it is (fingerprint `FaceModel.fingerprint`): for streams whose receiver
+        holds the ``.npz``; nothing to embed."""
+        return cls(data=None, fingerprint=model.fingerprint(), model=model)
+
+    @classmethod
+    def for_stream(cls, model: FaceModel, embed: bool) -> WireModel:
+        """The compact form when the model goes in the stream, else the exact model file."""
+        return cls.of(model) if embed else cls.exact_of(model)
+
     @classmethod
     def of(cls, model: FaceModel) -> WireModel:
+        """The compact form (what ``--embed-model`` and live handshakes send)."""
         data = to_compact_bytes(model)
         rebuilt = from_compact_bytes(data, "model")
         rebuilt.training = model.training  # the sender keeps its training parameters (entropy tables)
@@ -144,6 +169,8 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
     ``shot_changes`` (T,) bool: frames that start a new shot get an intra frame (and a new packet),
     so prediction never crosses a cut and a receiver can join there.
     """
+    if settings.embed_model and wire.exact:
+        raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
     header = make_header(wire, settings, fps)
     buffer = io.BytesIO()
     encoded = encode_stream(buffer, header, values, model=wire.data if settings.embed_model else None,

@@ -136,3 +136,40 @@ def test_shot_changes_get_intra_frames_and_decode_exactly(carphone):
     assert [(p.first_frame, p.intra) for p in packets][:2] == [(0, True), (7, True)]
     plain, _, _ = encode_parameters(wire, values, EncoderSettings(), carphone.fps)
     assert [p.first_frame for p in StreamReader(plain) if isinstance(p, Packet)][:2] == [0, 10]
+
+
+def test_stream_for_a_receiver_holding_the_model_file_uses_the_exact_model(carphone):
+    """Without --embed-model the stream names the .npz itself: decoding with -m renders with the model
+    file (no compaction loss), bit for bit what the encoder reconstructed."""
+    from codec.model import FaceModel
+
+    loaded = FaceModel.load(carphone.model_path)
+    exact = WireModel.for_stream(loaded, embed=False)
+    assert exact.exact and exact.fingerprint == loaded.fingerprint()
+    test = slice(72, 80)
+    values = analyse_frames(loaded, carphone.frames[test], carphone.tracked.landmarks[test],
+                            carphone.tracked.found[test], texture=False)
+    data, encoded, header = encode_parameters(exact, values, EncoderSettings(), carphone.fps)
+    assert header.fingerprint == loaded.fingerprint()[: len(header.fingerprint)]
+    clip = decode_bytes(data, model_path=carphone.model_path)
+    assert clip.wire.exact
+    local = render_parameters(loaded, encoded.reconstruction, texture=False)
+    np.testing.assert_array_equal(render_clip(clip), local)
+    compact_frames = render_parameters(WireModel.of(loaded).model, encoded.reconstruction, texture=False)
+    assert not np.array_equal(compact_frames, local)  # the two forms really differ
+    with pytest.raises(SadmError, match="cannot embed"):
+        encode_parameters(exact, values, EncoderSettings(embed_model=True), carphone.fps)
+
+
+def test_stream_coded_against_the_compact_model_decodes_with_the_model_file(carphone):
+    """A live or embedded stream names the compact form; a receiver with the .npz rebuilds it."""
+    from codec.model import FaceModel
+
+    compact = WireModel.for_stream(FaceModel.load(carphone.model_path), embed=True)
+    test = slice(72, 80)
+    values = analyse_frames(compact.model, carphone.frames[test], carphone.tracked.landmarks[test],
+                            carphone.tracked.found[test], texture=False)
+    data, encoded, _ = encode_parameters(compact, values, EncoderSettings(), carphone.fps)
+    clip = decode_bytes(data, model_path=carphone.model_path)
+    assert not clip.wire.exact and clip.wire.fingerprint == compact.fingerprint
+    np.testing.assert_array_equal(render_clip(clip), render_parameters(compact.model, encoded.reconstruction, False))

@@ -510,11 +510,12 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
     frames, landmarks, found = clip.frames, tracked.landmarks, tracked.found
     n, fps = len(frames), clip.fps
     loaded = FaceModel.load(model_path)  # exactly what `sadm encode -m model.npz` would use
-    wire = WireModel.of(loaded)
+    compact = WireModel.of(loaded)  # what --embed-model would send: its size is amortised below
+    wire = WireModel.exact_of(loaded)  # what `sadm encode -m model.npz` codes against
     streams = os.path.join(out, "streams")
     os.makedirs(streams, exist_ok=True)
-    _write(os.path.join(streams, "model.wire"), wire.data)
-    info = {"model_file_bytes": os.path.getsize(model_path), "model_wire_bytes": len(wire.data),
+    _write(os.path.join(streams, "model.wire"), compact.data)
+    info = {"model_file_bytes": os.path.getsize(model_path), "model_wire_bytes": len(compact.data),
             "regressor": loaded.sadm.kind, "shape_components": loaded.shape.n_components,
             "texture_components": loaded.texture.n_components,
             "texture_grid": [loaded.texture.space.layout.width, loaded.texture.space.layout.height]}
@@ -523,7 +524,7 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
 
     def measure(method, family, label, settings, files, n_bytes, steady_bytes, decoded, encode_ms, decode_ms):
         scores = score_frames(frames, decoded, landmarks, found)
-        rates = rate_measures(n_bytes, n, fps, len(wire.data))
+        rates = rate_measures(n_bytes, n, fps, len(compact.data))
         rates["kbps_steady"] = 8.0 * steady_bytes / (n / float(fps)) / 1000.0
         point = Point(method=method, family=family, label=label, settings=settings, rates=rates,
                       psnr=scores["means"], per_frame_face=scores["per_frame_face"], encode_ms=encode_ms,
@@ -550,7 +551,7 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
             settings = {"quality": quality, "texture": texture, "regressor": wire_model.model.sadm.kind,
                         "intra_period": header.intra_period, "frames_per_packet": header.frames_per_packet,
                         "stream_bytes": len(data), "header_and_end_bytes": encoded.account.header_bytes
-                        + encoded.account.end_bytes, "model_wire_bytes": len(wire_model.data)}
+                        + encoded.account.end_bytes, "model_wire_bytes": len(compact.data)}
             measure(method, "texture" if texture else "sadm", f"q{quality}", settings, [f"streams/{name}"],
                     os.path.getsize(os.path.join(streams, name)), encoded.account.packet_bytes, decoded,
                     encode_ms, decode_ms)
@@ -563,7 +564,7 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
                 info.setdefault("notes", []).append(f"sadm-{kind} is the default curve 'sadm' (not repeated)")
                 progress.add(-len(args.qualities))
                 continue
-            parametric(f"sadm-{kind}", WireModel.of(loaded.refit_sadm(kind, model_path)), texture=False)
+            parametric(f"sadm-{kind}", WireModel.exact_of(loaded.refit_sadm(kind, model_path)), texture=False)
     if "texture" in args.methods:
         parametric("texture", wire, texture=True)
     for fmt in ("jpeg", "webp"):
