@@ -6,8 +6,8 @@ import binascii
 import hashlib
 import zlib
 
-FINGERPRINT_BYTES = 16
-"""Length of a model fingerprint (bytes)."""
+FINGERPRINT_BYTES = 8
+"""Length of a model fingerprint (bytes): 2**-64 chance that two models collide."""
 
 
 def crc16(data: bytes | bytearray | memoryview) -> int:
@@ -26,7 +26,7 @@ def crc32(data: bytes | bytearray | memoryview) -> int:
 
 
 def model_fingerprint(model_bytes: bytes | bytearray | memoryview) -> bytes:
-    """16-byte BLAKE2b digest of the serialised model, as stored in the stream header.
+    """8-byte BLAKE2b digest of the serialised model, as stored in the stream header.
 
     A receiver holding a cached model file compares this with the header's fingerprint to know the
     stream was coded against the same model; an embedded model is checked against it on arrival.

@@ -3,26 +3,32 @@
 Stream layout: ``header, [model chunk]*, packet*, end``. Multi-byte integers are big-endian unless
 stated; "varint" is LEB128 with a per-field byte limit (``varint.py``).
 
-Stream header (once; 40 + 6 D bytes, + 2 D with intra offsets)::
+Stream header (once; 27 + 4 D bytes for the common frame rates, + 2 D with intra offsets)::
 
     0   4  magic b"SADM"
-    4   1  format version (uint8); a reader refuses versions above FORMAT_VERSION
+    4   1  format version (uint8); a reader refuses any other version
     5   1  flags: bit0 texture layer present, bit1 model embedded, bit2 intra offsets present
            (other bits reserved, must be 0)
-       v5  frame rate numerator, v5 denominator (frames per second = num / den)
+    6   1  frame-rate code: 1..len(COMMON_FRAME_RATES) names one of ``COMMON_FRAME_RATES``;
+           0 = explicit, followed by v5 numerator, v5 denominator (frames per second = num / den)
        v3  frame width, v3 frame height (pixels)
         3  component counts: pose, shape, texture (uint8 each, <= MAX_COMPONENTS)
        v3  intra period (frames; 0 = only frame 0 is intra)
         1  frames per packet (uint8, 1..MAX_FRAMES_PER_PACKET): the count a packet has by default
-       16  model fingerprint (checksum.model_fingerprint of the model bytes)
-      2 D  quantiser steps, float16 little-endian, D = sum of counts (both ends use the float16
-           value: steps are rounded to it before anything is coded)
+        8  model fingerprint (the first 8 bytes of the model's digest: 2**-64 chance that two
+           models collide, ample for telling a receiver's cached models apart)
+        D  quantiser steps, one byte each: code c (1..255) stands for 2 ** ((c - 100) / 12)
+           (``STEP_CODE_VALUES``: 1/12 octave, 5.9 % per code, 0.0033 .. 7600 units); both ends use
+           the ladder value, steps are snapped to it before anything is coded
      [2 D] intra offsets, float16 little-endian (flag bit2; rounded the same way)
-      4 D  model parameters (tables.ScaleTables), one byte each on the code ladder of
-           ``tables.SCALE_CODE_VALUES`` (1/16 step units): D intra Laplace scales, D intra Gaussian
-           sigmas, D inter Laplace scales, D inter Gaussian sigmas. Half-size fields keep the
-           header at 94 bytes for pose + 5 shape components, 0.5 kbit/s on a 1.6 s clip.
-        4  CRC-32 of every byte above
+      3 D  model parameters (tables.ScaleTables), one byte each on the code ladder of
+           ``tables.SCALE_CODE_VALUES`` (1/16 step units): D intra Laplace scales (intra frames are
+           one a second: a Laplace is enough), D inter Laplace scales, D inter Gaussian sigmas
+        2  CRC-16/CCITT-FALSE of every byte above
+
+    Pose + 5 shape components at 29.97 fps: 63 bytes (format v2 took 112: float16 steps and
+    offsets, 16-byte fingerprint, intra Gaussians, CRC-32). On a 48-frame clip that is 10.5
+    instead of 18.7 bits/frame.
 
 Packet (the unit for files and sockets alike; 7 bytes of framing for a typical inter packet)::
 
@@ -75,8 +81,17 @@ from .tables import SCALE_CODE_VALUES, ScaleTables, scale_codes
 from .varint import BoundedVarInt
 
 MAGIC = b"SADM"
-FORMAT_VERSION = 2
-"""Current format version; readers refuse any other (version 1 had float32/uint16 header fields)."""
+FORMAT_VERSION = 3
+"""Current format version; readers refuse any other (version 1 had float32/uint16 header fields,
+version 2 float16 steps, a 16-byte fingerprint, intra Gaussians and a CRC-32: 112 bytes)."""
+
+COMMON_FRAME_RATES = (Fraction(30000, 1001), Fraction(30), Fraction(25), Fraction(24000, 1001), Fraction(24),
+                      Fraction(60000, 1001), Fraction(60), Fraction(50), Fraction(15), Fraction(10))
+"""Frame rates the header names with one byte (code = index + 1); any other is written out."""
+
+STEP_CODE_BIAS, STEP_CODES_PER_OCTAVE = 100, 12
+STEP_CODE_VALUES = np.r_[np.nan, 2.0 ** ((np.arange(1, 256) - STEP_CODE_BIAS) / STEP_CODES_PER_OCTAVE)]
+"""Value of each one-byte step code (code 0 is invalid)."""
 
 MAX_COMPONENTS = 255
 """Most components per group (pose, shape, texture)."""
@@ -93,7 +108,7 @@ MAX_TIMESTAMP_US = (1 << 56) - 1
 MAX_INTRA_PERIOD = 65535
 MAX_FRAME_RATE_TERM = (1 << 32) - 1
 MAX_DIMENSION = 65535
-MAX_HEADER_BYTES = 64 + 16 * 3 * MAX_COMPONENTS
+MAX_HEADER_BYTES = 64 + 8 * 3 * MAX_COMPONENTS
 """Upper bound on the header size (bytes), for incremental readers."""
 
 SYNC = 0xA5
@@ -107,8 +122,9 @@ _KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS
 
 _HEADER_BODY = cs.Struct(
     "flags" / cs.Int8ub,
-    "fps_num" / BoundedVarInt(5),
-    "fps_den" / BoundedVarInt(5),
+    "rate_code" / cs.Int8ub,
+    "fps_num" / cs.If(cs.this.rate_code == 0, BoundedVarInt(5)),
+    "fps_den" / cs.If(cs.this.rate_code == 0, BoundedVarInt(5)),
     "width" / BoundedVarInt(3),
     "height" / BoundedVarInt(3),
     "n_pose" / cs.Int8ub,
@@ -167,6 +183,29 @@ def payload_bound(n_frames: int, n_components: int) -> int:
     return min(MAX_PAYLOAD, 9 * int(n_frames) * int(n_components) + 16)
 
 
+def step_codes(steps: object) -> np.ndarray:
+    """One-byte codes (uint8) of the ladder value nearest (in log terms) to each step; refuses steps
+    off the ladder's ends (BitstreamError)."""
+    v = np.asarray(steps, dtype=np.float64).reshape(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        codes = np.rint(np.log2(v) * STEP_CODES_PER_OCTAVE) + STEP_CODE_BIAS
+    bad = ~((codes >= 1) & (codes <= 255))
+    if bad.any():
+        d = int(np.flatnonzero(bad)[0])
+        raise BitstreamError(f"step {v[d]!r} of component {d} is outside "
+                             f"{STEP_CODE_VALUES[1]:.4g}..{STEP_CODE_VALUES[255]:.4g}")
+    return codes.astype(np.uint8)
+
+
+def snap_steps(steps: object) -> np.ndarray:
+    """Steps rounded to what the header carries (see ``step_codes``)."""
+    return STEP_CODE_VALUES[step_codes(steps)]
+
+
+def _rate_code(rate: Fraction) -> int:
+    return COMMON_FRAME_RATES.index(rate) + 1 if rate in COMMON_FRAME_RATES else 0
+
+
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[-1] if text else type(exc).__name__
@@ -199,7 +238,9 @@ class StreamHeader:
     size: int = field(default=0, compare=False)
 
     def __post_init__(self) -> None:
-        steps = np.asarray(self.steps, dtype=np.float16).reshape(-1).astype(np.float64)
+        steps = np.asarray(self.steps, dtype=np.float64).reshape(-1)
+        if np.all(np.isfinite(steps)) and np.all(steps > 0):
+            steps = snap_steps(steps)
         object.__setattr__(self, "steps", steps)
         if self.intra_offsets is not None:
             off = np.asarray(self.intra_offsets, dtype=np.float16).reshape(-1).astype(np.float64)
@@ -233,6 +274,7 @@ class StreamHeader:
             (bool(np.all(np.isfinite(self.steps)) and np.all(self.steps > 0)), "steps must be finite and > 0"),
             (self.scales.n_components == self.n_components,
              f"{self.scales.n_components} scale columns for {self.n_components} components"),
+            (not np.any(self.scales.intra[1]), "intra scales: the header carries Laplace scales only"),
             (self.intra_offsets is None or (self.intra_offsets.size == self.n_components
                                             and bool(np.all(np.isfinite(self.intra_offsets)))),
              "intra offsets must be D finite values"),
@@ -271,17 +313,19 @@ def encode_header(h: StreamHeader) -> bytes:
     """Serialise a stream header (magic .. CRC-32)."""
     flags = (_FLAG_TEXTURE if h.texture_present else 0) | (_FLAG_MODEL if h.model_embedded else 0)
     flags |= _FLAG_OFFSETS if h.intra_offsets is not None else 0
+    rate_code = _rate_code(h.frame_rate)
     body = _HEADER_BODY.build(
-        dict(flags=flags, fps_num=h.fps_num, fps_den=h.fps_den, width=h.width, height=h.height,
+        dict(flags=flags, rate_code=rate_code, fps_num=h.fps_num if rate_code == 0 else None,
+             fps_den=h.fps_den if rate_code == 0 else None, width=h.width, height=h.height,
              n_pose=h.n_pose, n_shape=h.n_shape, n_texture=h.n_texture, intra_period=h.intra_period,
              frames_per_packet=h.frames_per_packet, fingerprint=bytes(h.fingerprint))
     )
-    parts = [MAGIC, bytes([FORMAT_VERSION]), body, h.steps.astype("<f2").tobytes()]
+    parts = [MAGIC, bytes([FORMAT_VERSION]), body, step_codes(h.steps).tobytes()]
     if h.intra_offsets is not None:
         parts.append(h.intra_offsets.astype("<f2").tobytes())
-    parts.append(scale_codes(h.scales.as_array()).tobytes())
+    parts.append(scale_codes(np.concatenate([h.scales.intra[:1], h.scales.inter])).tobytes())
     data = b"".join(parts)
-    return data + crc32(data).to_bytes(4, "big")
+    return data + crc16(data).to_bytes(2, "big")
 
 
 class IncompleteError(Exception):
@@ -325,23 +369,32 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
         raise BitstreamError(f"stream header at byte {offset}: {_one_line(exc)}") from None
     if body.flags & ~_KNOWN_FLAGS:
         raise BitstreamError(f"stream header at byte {offset + 5}: unknown flag bits 0x{body.flags:02x}")
+    if body.rate_code > len(COMMON_FRAME_RATES):
+        raise BitstreamError(f"stream header at byte {offset + 6}: unknown frame-rate code {body.rate_code}")
     body_len = body.end
     d = body.n_pose + body.n_shape + body.n_texture
     has_off = bool(body.flags & _FLAG_OFFSETS)
     pos = 5 + body_len
-    size = pos + 2 * d * (2 if has_off else 1) + 4 * d + 4
+    size = pos + d + (2 * d if has_off else 0) + 3 * d + 2
     if len(buf) < size:
         raise IncompleteError(size)
     raw = bytes(buf[:size])
-    if crc32(raw[:-4]) != int.from_bytes(raw[-4:], "big"):
+    if crc16(raw[:-2]) != int.from_bytes(raw[-2:], "big"):
         raise BitstreamError(f"stream header at byte {offset}: CRC mismatch")
-    steps = np.frombuffer(raw, dtype="<f2", count=d, offset=pos)
-    pos += 2 * d
+    codes = np.frombuffer(raw, dtype=np.uint8, count=d, offset=pos)
+    if not codes.all():
+        raise BitstreamError(f"stream header at byte {offset + pos}: step code 0 is invalid")
+    steps = STEP_CODE_VALUES[codes]
+    pos += d
     offsets = None
     if has_off:
         offsets = np.frombuffer(raw, dtype="<f2", count=d, offset=pos)
         pos += 2 * d
-    scales = SCALE_CODE_VALUES[np.frombuffer(raw, dtype=np.uint8, count=4 * d, offset=pos)].reshape(4, d)
+    stored = SCALE_CODE_VALUES[np.frombuffer(raw, dtype=np.uint8, count=3 * d, offset=pos)].reshape(3, d)
+    scales = np.concatenate([stored[:1], np.zeros((1, d), dtype=stored.dtype), stored[1:]])
+    if body.rate_code:
+        rate = COMMON_FRAME_RATES[body.rate_code - 1]
+        body.fps_num, body.fps_den = rate.numerator, rate.denominator
     if bool(body.flags & _FLAG_TEXTURE) != (body.n_texture > 0):
         raise BitstreamError(f"stream header at byte {offset}: texture flag disagrees with {body.n_texture} components")
     try:
@@ -357,7 +410,7 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
         raise BitstreamError(f"{exc} (at byte {offset})") from None
 
 
-_HEADER_BODY_MAX = 1 + 5 + 5 + 3 + 3 + 3 + 3 + 1 + FINGERPRINT_BYTES
+_HEADER_BODY_MAX = 1 + 1 + 5 + 5 + 3 + 3 + 3 + 3 + 1 + FINGERPRINT_BYTES
 
 
 # ---------------------------------------------------------------------------------------- items

@@ -82,9 +82,12 @@ def encode_stream(
     model: bytes | None = None,
     timestamps_us: object | None = None,
     extra_intra: object | None = None,
+    rounding: float = quant.DEFAULT_ROUNDING,
 ) -> EncodedStream:
     """Quantise, code and write (T, D) ``values`` as a complete stream (header .. end marker).
 
+    ``rounding``: the encoder's dead-zone rounding offset (``quant.DEFAULT_ROUNDING``; 0.5 = round to
+    nearest); decoders need not know it.
     ``timestamps_us`` (T,) optional capture times; each packet carries its first frame's.
     ``extra_intra`` (T,) bool: more intra frames beyond the periodic ones (shot changes).
     """
@@ -93,7 +96,7 @@ def encode_stream(
         raise BitstreamError(f"values: need shape (T, {header.n_components}), got {x.shape}")
     t = x.shape[0]
     mask = intra_mask_for(t, header.intra_period, extra_intra)
-    symbols, recon = quant.encode(x, header.steps, mask, header.intra_offsets)
+    symbols, recon = quant.encode(x, header.steps, mask, header.intra_offsets, rounding)
     coder = EntropyCoder(header.scales)
     stamps = None if timestamps_us is None else np.asarray(timestamps_us, dtype=np.int64).reshape(-1)
     writer = StreamWriter(fileobj)

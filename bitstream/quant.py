@@ -1,13 +1,16 @@
 """Uniform quantisers with per-component steps, and the closed-loop DPCM that uses them.
 
 Units: a *step* is in the unit of its component (log-scale units, radians, pixels, or shape/texture
-parameter units); a *symbol* is an integer count of steps. Every step and intra offset is rounded to
-float32 once, here, because the stream header stores them as float32: the encoder then quantises
-with exactly the numbers every decoder reads back, so reconstructions agree bit for bit.
+parameter units); a *symbol* is an integer count of steps. The encoder quantises with exactly the
+steps every decoder reads back from the stream header (`bitstream.format` snaps them to its
+one-byte ladder first), so reconstructions agree bit for bit.
 
-Closed loop: an inter frame codes ``round((x - prev) / step)`` where ``prev`` is the previous
-*reconstructed* frame, so quantisation error never accumulates (|x - recon| <= step / 2 on every
-frame, forever). An intra frame codes ``round((x - offset) / step)`` and depends on nothing before it.
+Closed loop: an inter frame codes ``q((x - prev) / step)`` where ``prev`` is the previous
+*reconstructed* frame, so quantisation error never accumulates (|x - recon| <= (1 - rounding) * step
+on every frame, forever). An intra frame codes ``q((x - offset) / step)`` and depends on nothing before
+it. ``q`` is ``sign(r) * floor(|r| + rounding)``, round-to-nearest at the default 0.5 and a dead zone
+below (``DEFAULT_ROUNDING``): only the encoder uses it, the decoder just multiplies, so it is no part
+of the format.
 Reconstruction is always ``base + symbol * step`` in float64 with ``base`` the offset (intra) or the
 previous reconstruction (inter); encoder, batch decoder and streaming decoder perform exactly these
 IEEE operations in this order, which is what makes them agree bit for bit on any machine.
@@ -40,6 +43,14 @@ DEFAULT_SHAPE_STEP_SIGMAS = 0.25
 
 DEFAULT_TEXTURE_STEP_SIGMAS = 0.25
 """Texture step at quality 50, in units of each component's sigma."""
+
+DEFAULT_ROUNDING = 0.5
+"""Rounding offset of the encoder's quantiser: 0.5 rounds to nearest; below 0.5 is a dead zone (a
+residual must reach 1 - rounding of a step before it is sent), as H.264 encoders use for
+coefficients. Measured on carphone (``tools/quant_sweep.py``, two held-out splits, qualities 40-65):
+0.35 saves 0.5-2.5 bits/frame at a given quality but loses face PSNR about as fast as a coarser
+quality would; at equal rate it won on one split and lost on the other. So the default stays at
+round-to-nearest, and the offset is a setting (``EncoderSettings.rounding``)."""
 
 QUALITY_STEPS_PER_OCTAVE = 25
 """Quality points per halving of every step (geometric interpolation)."""
@@ -166,10 +177,19 @@ def _offsets_vector(offsets: object | None, d: int) -> np.ndarray:
     return vec
 
 
-def _quantise(delta: np.ndarray, steps: np.ndarray, where: str) -> np.ndarray:
-    """round(delta / steps) as int32, refusing non-finite or out-of-range results."""
+def _check_rounding(rounding: float) -> float:
+    rounding = float(rounding)
+    if not 0.0 <= rounding <= 0.5:
+        raise BitstreamError(f"rounding offset {rounding} outside 0..0.5")
+    return rounding
+
+
+def _quantise(delta: np.ndarray, steps: np.ndarray, where: str, rounding: float = DEFAULT_ROUNDING) -> np.ndarray:
+    """sign(r) * floor(|r| + rounding) of r = delta / steps as int32 (0.5: round half away from 0),
+    refusing non-finite or out-of-range results."""
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        q = np.rint(delta / steps)
+        r = delta / steps
+        q = np.sign(r) * np.floor(np.abs(r) + rounding)
     bad = ~(np.abs(q) <= MAX_SYMBOL)
     if bad.any():
         d = int(np.flatnonzero(bad)[0])
@@ -184,9 +204,10 @@ class DpcmEncoder:
     of the batch ``encode``. The first frame must be intra (there is nothing to predict from).
     """
 
-    def __init__(self, steps: object, offsets: object | None = None):
+    def __init__(self, steps: object, offsets: object | None = None, rounding: float = DEFAULT_ROUNDING):
         self.steps = _steps_vector(steps)
         self.offsets = _offsets_vector(offsets, self.steps.size)
+        self.rounding = _check_rounding(rounding)
         self.prev: np.ndarray | None = None
         self.frame = 0
 
@@ -198,7 +219,7 @@ class DpcmEncoder:
         if not intra and self.prev is None:
             raise BitstreamError(f"frame {self.frame}: first frame must be intra")
         base = self.offsets if intra else self.prev
-        q = _quantise(x - base, self.steps, f"frame {self.frame}")
+        q = _quantise(x - base, self.steps, f"frame {self.frame}", self.rounding)
         recon = base + q.astype(np.float64) * self.steps
         self.prev = recon
         self.frame += 1
@@ -248,16 +269,17 @@ def _check_batch(values: np.ndarray, steps: np.ndarray, intra_mask: object, what
 
 
 def encode(
-    values: object, steps: object, intra_mask: object, offsets: object | None = None
+    values: object, steps: object, intra_mask: object, offsets: object | None = None,
+    rounding: float = DEFAULT_ROUNDING,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop DPCM of (T, D) ``values``: returns (symbols (T, D) int32, reconstruction (T, D)).
 
-    Intra frames (``intra_mask[t]``) code round((x - offsets) / steps); inter frames code
-    round((x - recon[t-1]) / steps). Frame 0 must be intra. The recursion through the reconstruction
-    is inherently sequential over frames, so this loops over T with vector operations over D.
+    Intra frames (``intra_mask[t]``) code q((x - offsets) / steps); inter frames code
+    q((x - recon[t-1]) / steps), q the rounding of the module docstring. Frame 0 must be intra. The
+    recursion through the reconstruction is inherently sequential over frames, so this loops over T with vector operations over D.
     """
     x = np.asarray(values, dtype=np.float64)
-    enc = DpcmEncoder(steps, offsets)
+    enc = DpcmEncoder(steps, offsets, rounding)
     mask = _check_batch(x, enc.steps, intra_mask, "values")
     symbols = np.empty(x.shape, dtype=np.int32)
     recon = np.empty(x.shape, dtype=np.float64)
@@ -289,8 +311,9 @@ def decode(symbols: object, steps: object, intra_mask: object, offsets: object |
     return recon
 
 
-def intra_symbols(values: object, steps: object, offsets: object | None = None) -> np.ndarray:
-    """round((x - offsets) / steps) for every frame: the symbols each frame would get if intra.
+def intra_symbols(values: object, steps: object, offsets: object | None = None,
+                  rounding: float = DEFAULT_ROUNDING) -> np.ndarray:
+    """q((x - offsets) / steps) for every frame: the symbols each frame would get if intra.
 
     For training intra scales on all frames rather than on the few intra frames of a short clip.
     """
@@ -301,5 +324,5 @@ def intra_symbols(values: object, steps: object, offsets: object | None = None) 
         raise BitstreamError(f"values: need shape (T, {step_vec.size}), got {x.shape}")
     out = np.empty(x.shape, dtype=np.int32)
     for t in range(x.shape[0]):
-        out[t] = _quantise(x[t] - off, step_vec, f"frame {t}")
+        out[t] = _quantise(x[t] - off, step_vec, f"frame {t}", _check_rounding(rounding))
     return out

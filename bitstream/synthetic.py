@@ -65,12 +65,12 @@ def example_header(
 ) -> StreamHeader:
     """A StreamHeader with scales trained on a synthetic track (a different seed than the data)."""
     from . import quant
-    from .checksum import model_fingerprint
-    from .format import StreamHeader
+    from .checksum import FINGERPRINT_BYTES, model_fingerprint
+    from .format import StreamHeader, snap_steps
     from .pipeline import intra_mask_for
     from .tables import fit_scales_from
 
-    steps = quant.steps_for_quality(quality, DEFAULT_SHAPE_SIGMAS)
+    steps = snap_steps(quant.steps_for_quality(quality, DEFAULT_SHAPE_SIGMAS).vector())  # as the header carries them
     offsets = np.r_[0.0, 0.0, 88.0, 72.0, np.zeros(len(DEFAULT_SHAPE_SIGMAS))]
     train = talking_head_track(max(n_frames, 300), seed=seed + 1000)
     mask = intra_mask_for(train.shape[0], intra_period)
@@ -78,9 +78,9 @@ def example_header(
     tables = fit_scales_from(quant.intra_symbols(train, steps, offsets), sym[~mask])
     return StreamHeader(
         fps_num=30000, fps_den=1001, width=176, height=144, n_pose=4, n_shape=len(DEFAULT_SHAPE_SIGMAS),
-        n_texture=0, steps=steps.vector(), scales=tables, intra_period=intra_period,
+        n_texture=0, steps=steps, scales=tables, intra_period=intra_period,
         frames_per_packet=frames_per_packet, intra_offsets=offsets,
-        fingerprint=model_fingerprint(model) if model else bytes(16), model_embedded=model is not None,
+        fingerprint=model_fingerprint(model) if model else bytes(FINGERPRINT_BYTES), model_embedded=model is not None,
     )
 
 

@@ -160,8 +160,9 @@ def _to_param(x: float) -> int:
     return int(min(max(round(x), 1), SCALE_MAX))
 
 
-def best_params(values: object) -> tuple[int, int]:
-    """Stored (lap, gau) minimising the exact coded size of integer ``values`` (a 1-D array).
+def best_params(values: object, *, laplace_only: bool = False) -> tuple[int, int]:
+    """Stored (lap, gau) minimising the exact coded size of integer ``values`` (a 1-D array);
+    ``laplace_only`` keeps gau = 0 (what the header stores for intra symbols).
 
     Training only (floats are fine: the result is stored as integers). A float grid over the
     Laplace rate u = 1/b and the Gaussian rate v = 1/(2 sigma^2), each including "term off", is
@@ -180,18 +181,20 @@ def best_params(values: object) -> tuple[int, int]:
     mean_abs = max(float((np.abs(fkeys) * fcounts).sum() / fcounts.sum()), 0.05)
     var = max(float((fkeys.astype(np.float64) ** 2 * fcounts).sum() / fcounts.sum()), 0.05)
     u_grid = np.r_[0.0, np.geomspace(0.02, 50.0, 18) / mean_abs]
-    v_grid = np.r_[0.0, np.geomspace(0.01, 50.0, 18) / var]
+    v_grid = np.zeros(1) if laplace_only else np.r_[0.0, np.geomspace(0.01, 50.0, 18) / var]
     costs = _float_costs(fkeys, fcounts, u_grid, v_grid)
     costs[0, 0] = np.inf
     i, j = np.unravel_index(int(np.argmin(costs)), costs.shape)
     u_ref = np.r_[0.0, u_grid[i] * np.geomspace(0.7, 1.43, 9)] if u_grid[i] else np.r_[0.0, u_grid[1:3]]
     v_ref = np.r_[0.0, v_grid[j] * np.geomspace(0.7, 1.43, 9)] if v_grid[j] else np.r_[0.0, v_grid[1:3]]
+    if laplace_only:
+        v_ref = np.zeros(1)
     costs = _float_costs(fkeys, fcounts, u_ref, v_ref)
     costs[0, 0] = np.inf
     i, j = np.unravel_index(int(np.argmin(costs)), costs.shape)
     lap0 = _to_param(SCALE_UNIT / u_ref[i]) if u_ref[i] else 0
     gau0 = _to_param(SCALE_UNIT / np.sqrt(2 * v_ref[j])) if v_ref[j] else 0
-    return _integer_descent((lap0, gau0), keys, counts)
+    return _integer_descent((lap0, gau0), keys, counts, laplace_only=laplace_only)
 
 
 def _neighbours(x: int) -> set[int]:
@@ -199,7 +202,8 @@ def _neighbours(x: int) -> set[int]:
     return {v for v in out if 0 <= v <= SCALE_MAX}
 
 
-def _integer_descent(start: tuple[int, int], keys: np.ndarray, counts: np.ndarray) -> tuple[int, int]:
+def _integer_descent(start: tuple[int, int], keys: np.ndarray, counts: np.ndarray, *,
+                     laplace_only: bool = False) -> tuple[int, int]:
     """Greedy descent on the exact integer-table cost from ``start`` (moves of +-1 and +-6..25 %)."""
 
     def cost(p: tuple[int, int]) -> float:
@@ -212,6 +216,8 @@ def _integer_descent(start: tuple[int, int], keys: np.ndarray, counts: np.ndarra
             moves += [(a, best[1]) for a in (SCALE_UNIT, 4 * SCALE_UNIT, 16 * SCALE_UNIT)]
         if best[1] == 0:
             moves += [(best[0], b) for b in (SCALE_UNIT, 4 * SCALE_UNIT, 16 * SCALE_UNIT)]
+        if laplace_only:
+            moves = [m for m in moves if m[1] == 0]
         cand = min(sorted(set(moves)), key=cost)
         cand_cost = cost(cand)
         if not cand_cost < best_cost - 1e-9:
@@ -316,7 +322,8 @@ def fit_scales_from(intra_symbols: object, inter_symbols: object) -> ScaleTables
     """Fit intra and inter parameters from separate (N, D) symbol sets (either may have N = 0).
 
     A component with no training symbols in a set gets the untrained default (Laplace 16 steps
-    intra, 1 step inter).
+    intra, 1 step inter). Intra parameters are Laplace only: intra frames come once a second, so the
+    Gaussian term would buy a fraction of a bit per second for a header byte per component.
     """
     a = np.asarray(intra_symbols)
     b = np.asarray(inter_symbols)
@@ -324,7 +331,7 @@ def fit_scales_from(intra_symbols: object, inter_symbols: object) -> ScaleTables
         raise BitstreamError(f"training symbols: need (N, D) arrays with equal D, got {a.shape}, {b.shape}")
     d = a.shape[1]
     default = ScaleTables.constant(d)
-    intra = [best_params(a[:, i]) if a.shape[0] else default.pairs(True)[i] for i in range(d)]
+    intra = [best_params(a[:, i], laplace_only=True) if a.shape[0] else default.pairs(True)[i] for i in range(d)]
     inter = [best_params(b[:, i]) if b.shape[0] else default.pairs(False)[i] for i in range(d)]
     return ScaleTables(
         np.array(intra, dtype=np.uint16).T.reshape(2, d), np.array(inter, dtype=np.uint16).T.reshape(2, d)

@@ -20,13 +20,13 @@ Either way the decoder's frames equal the encoder's local reconstruction, bit fo
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from bitstream import quant
 from bitstream.checksum import model_fingerprint
-from bitstream.format import StreamHeader
+from bitstream.format import StreamHeader, snap_steps
 from bitstream.pipeline import EncodedStream, encode_stream, intra_mask_for
 from bitstream.tables import fit_scales_from
 from codec.compact import from_compact_bytes, to_compact_bytes
@@ -89,6 +89,7 @@ class EncoderSettings:
     intra_period: int | None = None  # frames; None = one second
     frames_per_packet: int = DEFAULT_FRAMES_PER_PACKET
     embed_model: bool = False
+    rounding: float = quant.DEFAULT_ROUNDING  # dead-zone rounding offset (0.5 = round to nearest)
 
 
 def parameter_vectors(model: FaceModel, poses: np.ndarray, shape_params: np.ndarray,
@@ -102,6 +103,14 @@ def neutral_vector(model: FaceModel, n_texture: int = 0) -> np.ndarray:
     """The parameter vector of the neutral frame: its pose, zero b_s (and zero b_g). What a
     receiver shows, and a sender codes, before the first face or the first received packet."""
     return np.concatenate([model.neutral_pose, np.zeros(model.shape.n_components + n_texture)])
+
+
+def coding_origin(model: FaceModel, n_components: int) -> np.ndarray:
+    """What the bitstream's vectors are relative to: the neutral frame's parameters (its pose, zero
+    b_s and b_g). Intra frames then code how far the face is from where the neutral frame has it
+    (a few steps), not the absolute pose (hundreds), and the stream needs no offsets of its own:
+    the receiver has the model, and so the neutral pose."""
+    return neutral_vector(model, n_components - 4 - model.shape.n_components)
 
 
 def split_vectors(model: FaceModel, values: np.ndarray,
@@ -125,18 +134,18 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps) -> StreamHeader
     data = model.training
     training = parameter_vectors(model, data.poses, data.shape_params,
                                  data.texture_params if settings.texture else None)
-    offsets = np.zeros(training.shape[1])
-    offsets[:4] = model.neutral_pose  # intra frames code the pose relative to the neutral frame's
+    training = training - coding_origin(model, training.shape[1])
+    steps = snap_steps(steps)  # fit the tables to the steps the header will carry
     mask = intra_mask_for(len(training), intra_period)
-    symbols, _ = quant.encode(training, steps, mask, offsets)
-    scales = fit_scales_from(quant.intra_symbols(training, steps, offsets), symbols[~mask])
+    symbols, _ = quant.encode(training, steps, mask, rounding=settings.rounding)
+    scales = fit_scales_from(quant.intra_symbols(training, steps, rounding=settings.rounding), symbols[~mask])
     fps_fraction = model.fps if fps is None else fps
     return StreamHeader(
         fps_num=fps_fraction.numerator, fps_den=fps_fraction.denominator, width=model.width,
         height=model.height, n_pose=4, n_shape=model.shape.n_components,
         n_texture=model.texture.n_components if settings.texture else 0, steps=steps, scales=scales,
         intra_period=intra_period, frames_per_packet=settings.frames_per_packet,
-        fingerprint=wire.fingerprint, intra_offsets=offsets, model_embedded=settings.embed_model,
+        fingerprint=wire.fingerprint, model_embedded=settings.embed_model,
     )
 
 
@@ -164,7 +173,8 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
                       timestamps_us: np.ndarray | None = None,
                       shot_changes: np.ndarray | None = None) -> tuple[bytes, EncodedStream, StreamHeader]:
     """Code (T, D) parameter vectors as a complete stream; returns its bytes, the writer's
-    account and reconstruction (what the decoder will see), and the header.
+    account and reconstruction (what the decoder will see, in parameter units: the coded vectors
+    are relative to `coding_origin`), and the header.
 
     ``shot_changes`` (T,) bool: frames that start a new shot get an intra frame (and a new packet),
     so prediction never crosses a cut and a receiver can join there.
@@ -173,9 +183,11 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
         raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
     header = make_header(wire, settings, fps)
     buffer = io.BytesIO()
-    encoded = encode_stream(buffer, header, values, model=wire.data if settings.embed_model else None,
-                            timestamps_us=timestamps_us, extra_intra=shot_changes)
-    return buffer.getvalue(), encoded, header
+    origin = coding_origin(wire.model, header.n_components)
+    encoded = encode_stream(buffer, header, np.asarray(values, dtype=np.float64) - origin,
+                            model=wire.data if settings.embed_model else None,
+                            timestamps_us=timestamps_us, extra_intra=shot_changes, rounding=settings.rounding)
+    return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin), header
 
 
 def render_parameters(model: FaceModel, values: np.ndarray, texture: bool) -> np.ndarray:

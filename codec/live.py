@@ -90,6 +90,7 @@ from codec.encoder import (
     DEFAULT_QUALITY,
     EncoderSettings,
     WireModel,
+    coding_origin,
     make_header,
     neutral_vector,
 )
@@ -330,9 +331,12 @@ class LiveEncoder:
     whose packet would be longer; it never happens at normal rates (a packet is ~30-60 bytes).
     """
 
-    def __init__(self, header: StreamHeader, writer: StreamWriter, *, max_packet_bytes: int | None = None):
+    def __init__(self, header: StreamHeader, writer: StreamWriter, *, max_packet_bytes: int | None = None,
+                 origin: np.ndarray | None = None):
         self.header = header
         self.writer = writer
+        #: what the coded vectors are relative to (`codec.encoder.coding_origin`; zero: code as given)
+        self.origin = np.zeros(header.n_components) if origin is None else np.asarray(origin, dtype=np.float64)
         self.max_packet_bytes = max_packet_bytes
         self.coder = EntropyCoder(header.scales)
         self.dpcm = quant.DpcmEncoder(header.steps, header.intra_offsets)
@@ -357,8 +361,8 @@ class LiveEncoder:
         """
         intra = self.is_intra(self.frame) or bool(shot_change)
         out = self.flush() if intra and self._symbols else []
-        q, recon = self.dpcm.encode_frame(values, intra)
-        self.reconstruction.append(recon)
+        q, recon = self.dpcm.encode_frame(np.asarray(values, dtype=np.float64) - self.origin, intra)
+        self.reconstruction.append(recon + self.origin)
         if not self._symbols:
             self._first, self._intra, self._stamp = self.frame, intra, timestamp_us
         self._symbols.append(q)
@@ -616,7 +620,8 @@ def run_sender(wire: WireModel, source, options: SendOptions, *, printer: Figure
         printer.notice(f"streaming to {where} over {via}: header {writer.account.header_bytes} bytes, model "
                        f"{model_bytes} bytes " + ("(the receiver lacked it)" if needed else
                                                   "(the receiver already holds it)"))
-        encoder = LiveEncoder(header, writer, max_packet_bytes=MAX_DATAGRAM_BYTES if options.udp else None)
+        encoder = LiveEncoder(header, writer, max_packet_bytes=MAX_DATAGRAM_BYTES if options.udp else None,
+                              origin=coding_origin(wire.model, header.n_components))
         interrupted = False
         try:
             _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps)
@@ -844,6 +849,7 @@ class Playout:
         self.decoder = PacketDecoder(header)
         self.next_frame = 0
         self.last = np.concatenate([np.asarray(neutral_pose, dtype=np.float64), np.zeros(header.n_components - 4)])
+        self.origin = self.last.copy()  # the coded vectors are relative to the neutral frame's (coding_origin)
         self.queue: collections.deque[_Entry] = collections.deque()
         self._last_due = 0.0
         self.implausible = 0
@@ -878,6 +884,7 @@ class Playout:
             self.implausible += 1
             return
         frames, values = self.decoder.decode(pkt)
+        values = values + self.origin
         if first is None or first + pkt.n_frames <= self.next_frame:
             return  # not placeable (after a loss, until the next intra packet), or already shown
         self._conceal_to(first, now)

@@ -22,6 +22,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from bitstream.checksum import FINGERPRINT_BYTES
 from codec.compose import (
     BACKGROUNDS,
     SEAMS,
@@ -174,13 +175,14 @@ class FaceModel:
         return {k: v for k, v in self.to_arrays().items() if not k.startswith("train_")}
 
     def fingerprint(self) -> bytes:
-        """16-byte SHA-256 prefix over every array (name, dtype, shape, bytes): the stream's model id."""
+        """SHA-256 prefix (``FINGERPRINT_BYTES``, 8) over every array (name, dtype, shape, bytes): the
+        model's id in a stream header."""
         digest = hashlib.sha256()
         for name, value in sorted(self.decoder_arrays().items()):
             value = np.ascontiguousarray(value)
             digest.update(f"{name}|{value.dtype.str}|{value.shape}".encode())
             digest.update(value.tobytes())
-        return digest.digest()[:16]
+        return digest.digest()[:FINGERPRINT_BYTES]
 
     def size_report(self) -> dict[str, int]:
         """Uncompressed bytes by part: shape, texture, sadm, images (neutral frame + plate), mesh,

@@ -36,7 +36,7 @@ def _header(**kw) -> StreamHeader:
     base = dict(
         fps_num=30000, fps_den=1001, width=176, height=144, n_pose=4, n_shape=5, n_texture=0,
         steps=np.r_[0.004, 0.004, 0.5, 0.5, np.full(5, 0.1)], scales=ScaleTables.constant(9),
-        intra_period=30, frames_per_packet=10, fingerprint=bytes(range(16)),
+        intra_period=30, frames_per_packet=10, fingerprint=bytes(range(8)),
     )
     base.update(kw)
     return StreamHeader(**base)
@@ -67,9 +67,44 @@ def test_header_round_trip(kw):
     assert back.scales == h.scales
 
 
-def test_header_size_is_40_plus_6_bytes_per_component():
-    assert len(encode_header(_header())) == 40 + 6 * 9
-    assert len(encode_header(_header(intra_offsets=np.zeros(9)))) == 40 + 8 * 9
+def test_header_size_is_26_plus_4_bytes_per_component():
+    assert len(encode_header(_header())) == 26 + 4 * 9  # 62 bytes for pose + 5 shape at 29.97 fps
+    assert len(encode_header(_header(intra_offsets=np.zeros(9)))) == 26 + 6 * 9
+    # A frame rate off the common list is written out (code 0 + two varints).
+    assert len(encode_header(_header(fps_num=7, fps_den=1))) == 26 + 4 * 9 + 2
+
+
+@pytest.mark.parametrize("rate", [(7, 1), (30000, 1001), (25, 2), (120000, 1001)])
+def test_frame_rates_round_trip_named_or_written_out(rate):
+    back = parse_header(encode_header(_header(fps_num=rate[0], fps_den=rate[1])))
+    assert (back.fps_num, back.fps_den) == rate
+
+
+def test_steps_are_snapped_to_the_one_byte_ladder_on_both_ends():
+    from bitstream.format import STEP_CODE_VALUES, snap_steps, step_codes
+
+    steps = np.r_[0.004, 0.016, 0.5, 0.5, 2.06, 2.06, 0.3, 440.0, 7000.0]
+    h = _header(steps=steps)
+    assert np.all(np.abs(np.log2(h.steps / steps)) <= 1 / 24 + 1e-12)  # within half a 1/12-octave rung
+    np.testing.assert_array_equal(parse_header(encode_header(h)).steps, h.steps)
+    np.testing.assert_array_equal(snap_steps(h.steps), h.steps)  # snapping is idempotent
+    assert step_codes(STEP_CODE_VALUES[1:]).tolist() == list(range(1, 256))
+    with pytest.raises(BitstreamError, match="outside"):
+        step_codes([1e-4])
+    with pytest.raises(BitstreamError, match="outside"):
+        step_codes([1e5])
+
+
+def test_header_refuses_intra_gaussian_scales_and_unknown_codes():
+    intra = np.array([[16] * 9, [16] + [0] * 8], dtype=np.uint16)
+    with pytest.raises(BitstreamError, match="Laplace scales only"):
+        _header(scales=ScaleTables(intra, intra))
+    for pos, value, what in ((6, 200, "frame-rate code"), (26, 0, "step code 0")):
+        data = bytearray(encode_header(_header()))
+        data[pos] = value
+        data[-2:] = crc16(bytes(data[:-2])).to_bytes(2, "big")
+        with pytest.raises(BitstreamError, match=what):
+            parse_header(bytes(data))
 
 
 def test_newer_version_is_refused_clearly():
@@ -117,7 +152,7 @@ def test_truncated_header_asks_for_more():
 def test_unknown_header_flags_are_refused():
     data = bytearray(encode_header(_header()))
     data[5] |= 0x80
-    data[-4:] = crc32(bytes(data[:-4])).to_bytes(4, "big")
+    data[-2:] = crc16(bytes(data[:-2])).to_bytes(2, "big")
     with pytest.raises(BitstreamError, match="flag"):
         parse_header(bytes(data))
 

@@ -147,3 +147,32 @@ def test_intra_symbols_match_intra_coding():
     s_all = quant.intra_symbols(x, steps, off)
     s, _ = quant.encode(x, steps, np.ones(50, dtype=bool), off)
     assert np.array_equal(s_all, s)
+
+
+@pytest.mark.parametrize("rounding", [0.5, 0.35, 0.0])
+def test_dead_zone_rounding_bounds_the_error_and_needs_no_decoder_change(rounding):
+    x = _track(500, 6, seed=3)
+    steps = np.full(6, 0.7)
+    mask = intra_mask_for(500, 30)
+    symbols, recon = quant.encode(x, steps, mask, rounding=rounding)
+    # Closed loop: the error never exceeds (1 - rounding) steps and never accumulates.
+    assert np.all(np.abs(recon - x) <= (1.0 - rounding) * steps + 1e-9)
+    # The decoder knows nothing of the rounding: plain multiply-and-add gives the same values.
+    np.testing.assert_array_equal(quant.decode(symbols, steps, mask), recon)
+    # A residual under 1 - rounding steps is sent as 0.
+    one, _ = quant.encode(np.array([[0.0], [0.6 * 0.7]]), [0.7], [True, False], rounding=rounding)
+    assert one[1, 0] == (1 if rounding > 0.4 else 0)
+
+
+def test_dead_zone_sends_fewer_nonzero_symbols_than_rounding_to_nearest():
+    x = _track(300, 5, seed=4)
+    mask = intra_mask_for(300, 30)
+    nearest, _ = quant.encode(x, np.full(5, 2.0), mask)
+    dead, _ = quant.encode(x, np.full(5, 2.0), mask, rounding=0.3)
+    assert np.count_nonzero(dead) < np.count_nonzero(nearest)
+
+
+@pytest.mark.parametrize("rounding", [-0.1, 0.6, float("nan")])
+def test_rounding_outside_0_to_half_is_refused(rounding):
+    with pytest.raises(BitstreamError, match="rounding"):
+        quant.DpcmEncoder([1.0], rounding=rounding)

@@ -223,7 +223,7 @@ def test_model_fingerprint_mismatch_is_reported(stream):
     h = _items(data)[0]
     other = StreamHeader(**{**{f: getattr(h, f) for f in (
         "fps_num", "fps_den", "width", "height", "n_pose", "n_shape", "n_texture", "steps", "scales",
-        "intra_period", "frames_per_packet", "intra_offsets", "model_embedded")}, "fingerprint": b"\1" * 16})
+        "intra_period", "frames_per_packet", "intra_offsets", "model_embedded")}, "fingerprint": b"\1" * 8})
     bad = encode_header(other) + data[h.size :]
     items = _items(bad)
     model = next(i for i in items if isinstance(i, ModelData))

@@ -70,7 +70,7 @@ def test_load_save_load_is_stable(carphone, loaded, tmp_path, test_params):
 
 def test_fingerprint_is_stable_across_save_and_load(carphone, loaded):
     fingerprint = carphone.model.fingerprint()
-    assert isinstance(fingerprint, bytes) and len(fingerprint) == 16
+    assert isinstance(fingerprint, bytes) and len(fingerprint) == 8
     assert loaded.fingerprint() == fingerprint
     assert carphone.model.fingerprint() == fingerprint  # and deterministic
 

@@ -1,0 +1,116 @@
+"""Quantiser sweep: bits per frame (headers included) and face-PSNR loss against `sadm synth`.
+
+Why: the bitstream issue's bar is one operating point with two numbers, <= 36 bits/frame with every
+byte of the stream counted (header, packets, CRCs, flushes, intra frames, end marker; model
+excluded) AND a decoded face PSNR within 0.15 dB of what `sadm synth` makes from the unquantised
+parameters. One held-out split of 48 frames is a noisy judge of a quantiser (a step change can move
+its face PSNR by +-0.03 dB either way), so this sweeps two held-out splits of the same clip.
+
+Per split (train on the first range, code the second, which the model never saw): train and save
+a model as ``sadm train`` does, track the test frames as ``sadm encode`` does, then for every
+quality and dead-zone rounding offset encode (without ``--embed-model``: the receiver holds the
+``.npz``, so no compaction loss), decode, and score the decoded frames against the originals.
+The reference is the same model rendering the same tracked parameters unquantised (what
+``sadm synth`` prints for these frames). Prints one row per setting; nothing is asserted.
+
+Run ``python3 -m tools.quant_sweep [CLIP] [--splits 0:72/72:120 48:120/0:48] [--qualities 40,50,60]
+[--roundings 0.5,0.35]``. CLIP defaults to the bundled carphone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+
+def _floats(text: str) -> list[float]:
+    return [float(v) for v in text.split(",") if v]
+
+
+def _ints(text: str) -> list[int]:
+    return [int(v) for v in text.split(",") if v]
+
+
+def _split(text: str) -> tuple[str, str]:
+    train, sep, test = text.partition("/")
+    if not sep or not train or not test:
+        raise argparse.ArgumentTypeError(f"split {text!r}: expected TRAIN/TEST, e.g. 0:72/72:120")
+    return train, test
+
+
+def sweep_split(path: str, train_range: str, test_range: str, qualities: list[int], roundings: list[float],
+                workdir: str) -> list[dict]:
+    """Rows (one per quality x rounding) for one train/test split of the clip at ``path``."""
+    from codec.decoder import decode_bytes, render_clip
+    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+    from codec.metrics import clip_scores
+    from codec.model import FaceModel, TrainConfig, train
+    from codec.synthesis import track_clip
+    from codec.video import read_video
+
+    clip = read_video(path, train_range)
+    tracked = track_clip(clip.frames, float(clip.fps))
+    trained, _, _ = train(clip.frames, tracked.landmarks, clip.fps, TrainConfig(), meta={"frames": train_range})
+    model_path = os.path.join(workdir, f"model_{train_range.replace(':', '-')}.npz")
+    trained.save(model_path)
+    model = FaceModel.load(model_path)  # what `sadm encode -m` works with
+    test = read_video(path, test_range)
+    tracked = track_clip(test.frames, float(test.fps), model=model)
+    found = tracked.found
+    wire = WireModel.exact_of(model)
+    values = analyse_frames(model, test.frames, tracked.landmarks, found, texture=False)
+    reference = render_parameters(model, values, texture=False)
+    synth = float(clip_scores(test.frames[found], reference[found], tracked.landmarks[found])["face_psnr"].mean())
+    rows = []
+    for quality in qualities:
+        for rounding in roundings:
+            settings = EncoderSettings(quality=quality, rounding=rounding)
+            data, encoded, _ = encode_parameters(wire, values, settings, test.fps, shot_changes=tracked.shot_change)
+            decoded = render_clip(decode_bytes(data, wire=wire, where="sweep"))
+            face = float(clip_scores(test.frames[found], decoded[found], tracked.landmarks[found])["face_psnr"].mean())
+            bits = encoded.account.bits_per_frame()
+            rows.append({"split": f"{train_range}/{test_range}", "quality": quality, "rounding": rounding,
+                         "frames": len(values), "bytes": len(data), "packets_bits": bits["symbols"] + bits["framing"],
+                         "header_end_bits": bits["stream"], "total_bits": bits["total"],
+                         "kbps": bits["total"] * float(test.fps) / 1000.0, "face_db": face, "synth_db": synth,
+                         "loss_db": synth - face})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python3 -m tools.quant_sweep", description=__doc__.splitlines()[0])
+    parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
+    parser.add_argument("--splits", nargs="+", type=_split, default=[("0:72", "72:120"), ("48:120", "0:48")],
+                        help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
+    parser.add_argument("--qualities", type=_ints, default=[40, 50, 60])
+    parser.add_argument("--roundings", type=_floats, default=[0.5, 0.35],
+                        help="dead-zone rounding offsets (0.5 = round to nearest)")
+    args = parser.parse_args(argv)
+    from codec.errors import SadmError
+    from codec.video import carphone_path
+
+    started = time.perf_counter()
+    try:
+        path = args.clip or carphone_path()
+        with tempfile.TemporaryDirectory() as workdir:
+            rows = [row for train_range, test_range in args.splits
+                    for row in sweep_split(path, train_range, test_range, args.qualities, args.roundings, workdir)]
+    except SadmError as exc:
+        sys.stderr.write(f"quant_sweep: error: {exc}\n")
+        return 1
+    print(f"# quantiser sweep on {os.path.basename(path)} (model excluded; decoded with the .npz model)")
+    print("split          quality rounding  packets  header+end  total bits/frame  kbit/s   face dB  synth dB  loss dB")
+    for r in rows:
+        print(f"{r['split']:14s} {r['quality']:7d} {r['rounding']:8.2f} {r['packets_bits']:8.1f}"
+              f" {r['header_end_bits']:11.1f} {r['total_bits']:17.1f} {r['kbps']:7.3f} {r['face_db']:9.2f}"
+              f" {r['synth_db']:9.2f} {r['loss_db']:8.3f}")
+    print("bar: total <= 36 bits/frame and loss <= 0.15 dB at the default quality (50); "
+          f"{time.perf_counter() - started:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
