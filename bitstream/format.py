@@ -3,7 +3,8 @@
 Stream layout: ``header, [model chunk]*, packet*, end``. Multi-byte integers are big-endian unless
 stated; "varint" is LEB128 with a per-field byte limit (``varint.py``).
 
-Stream header (once; 27 + 4 D bytes for the common frame rates, + 2 D with intra offsets)::
+Stream header (once; 26 + 4 D bytes for a common frame rate, frames 128..16383 pixels a side and an
+intra period under 128, + 2 D with intra offsets)::
 
     0   4  magic b"SADM"
     4   1  format version (uint8); a reader refuses any other version
@@ -26,8 +27,8 @@ Stream header (once; 27 + 4 D bytes for the common frame rates, + 2 D with intra
            one a second: a Laplace is enough), D inter Laplace scales, D inter Gaussian sigmas
         2  CRC-16/CCITT-FALSE of every byte above
 
-    Pose + 5 shape components at 29.97 fps: 63 bytes (format v2 took 112: float16 steps and
-    offsets, 16-byte fingerprint, intra Gaussians, CRC-32). On a 48-frame clip that is 10.5
+    Pose + 5 shape components at 29.97 fps: 62 bytes (format v2 took 112: float16 steps and
+    offsets, 16-byte fingerprint, intra Gaussians, CRC-32). On a 48-frame clip that is 10.3
     instead of 18.7 bits/frame.
 
 Packet (the unit for files and sockets alike; 7 bytes of framing for a typical inter packet)::

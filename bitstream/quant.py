@@ -276,7 +276,8 @@ def encode(
 
     Intra frames (``intra_mask[t]``) code q((x - offsets) / steps); inter frames code
     q((x - recon[t-1]) / steps), q the rounding of the module docstring. Frame 0 must be intra. The
-    recursion through the reconstruction is inherently sequential over frames, so this loops over T with vector operations over D.
+    recursion through the reconstruction is inherently sequential over frames, so this loops over T
+    with vector operations over D.
     """
     x = np.asarray(values, dtype=np.float64)
     enc = DpcmEncoder(steps, offsets, rounding)
