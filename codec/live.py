@@ -332,14 +332,14 @@ class LiveEncoder:
     """
 
     def __init__(self, header: StreamHeader, writer: StreamWriter, *, max_packet_bytes: int | None = None,
-                 origin: np.ndarray | None = None):
+                 origin: np.ndarray | None = None, rounding: float = quant.DEFAULT_ROUNDING):
         self.header = header
         self.writer = writer
         #: what the coded vectors are relative to (`codec.encoder.coding_origin`; zero: code as given)
         self.origin = np.zeros(header.n_components) if origin is None else np.asarray(origin, dtype=np.float64)
         self.max_packet_bytes = max_packet_bytes
         self.coder = EntropyCoder(header.scales)
-        self.dpcm = quant.DpcmEncoder(header.steps, header.intra_offsets)
+        self.dpcm = quant.DpcmEncoder(header.steps, header.intra_offsets, rounding)
         self.frame = 0
         self._symbols: list[np.ndarray] = []
         self._first = 0
@@ -621,7 +621,7 @@ def run_sender(wire: WireModel, source, options: SendOptions, *, printer: Figure
                        f"{model_bytes} bytes " + ("(the receiver lacked it)" if needed else
                                                   "(the receiver already holds it)"))
         encoder = LiveEncoder(header, writer, max_packet_bytes=MAX_DATAGRAM_BYTES if options.udp else None,
-                              origin=coding_origin(wire.model, header.n_components))
+                              origin=coding_origin(wire.model, header.n_components), rounding=settings.rounding)
         interrupted = False
         try:
             _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps)

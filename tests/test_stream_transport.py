@@ -267,6 +267,34 @@ def test_live_encoder_writes_the_same_bytes_as_the_batch_encoder(frames_per_pack
     np.testing.assert_array_equal(np.array(encoder.reconstruction), expected.reconstruction)
 
 
+def test_live_encoder_with_a_dead_zone_matches_the_batch_encoder():
+    import io
+
+    import numpy as np
+
+    from bitstream.pipeline import encode_stream
+    from bitstream.synthetic import talking_head_track
+    from codec.live import LiveEncoder
+
+    header = example_header()
+    values = talking_head_track(40, seed=5)
+    batch = io.BytesIO()
+    expected = encode_stream(batch, header, values, rounding=0.35)
+    nearest = io.BytesIO()
+    encode_stream(nearest, header, values)
+    assert nearest.getvalue() != batch.getvalue()  # the dead zone changes the symbols
+    live = io.BytesIO()
+    writer = StreamWriter(live)
+    writer.write_header(header)
+    encoder = LiveEncoder(header, writer, rounding=0.35)
+    for row in values:
+        encoder.push(row)
+    encoder.flush()
+    writer.close()
+    assert live.getvalue() == batch.getvalue()
+    np.testing.assert_array_equal(np.array(encoder.reconstruction), expected.reconstruction)
+
+
 def test_live_encoder_splits_packets_that_would_not_fit_a_datagram():
     import io
 
