@@ -141,6 +141,10 @@ def steps_for_quality(
     100       1/4         0.004         0.004 rad  0.125 px        0.0625 sigma
     ========  ==========  ============  =========  ==============  ================
 
+    A stream header carries each step as one byte on a 1/12-octave ladder (``format.snap_steps``):
+    the coded steps are these rounded to within 3 %, so neighbouring quality values (25 per octave)
+    can share a ladder rung.
+
     ``shape_sigmas`` / ``texture_sigmas`` are each component's standard deviation sqrt(eigenvalue)
     in parameter units. Halving every step costs about one bit per component per frame once the
     residuals are several steps wide, and much less while most residuals are 0.
