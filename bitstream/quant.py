@@ -327,7 +327,8 @@ def intra_symbols(values: object, steps: object, offsets: object | None = None,
     off = _offsets_vector(offsets, step_vec.size)
     if x.ndim != 2 or x.shape[1] != step_vec.size:
         raise BitstreamError(f"values: need shape (T, {step_vec.size}), got {x.shape}")
+    rounding = _check_rounding(rounding)
     out = np.empty(x.shape, dtype=np.int32)
     for t in range(x.shape[0]):
-        out[t] = _quantise(x[t] - off, step_vec, f"frame {t}", _check_rounding(rounding))
+        out[t] = _quantise(x[t] - off, step_vec, f"frame {t}", rounding)
     return out

@@ -187,8 +187,6 @@ def best_params(values: object, *, laplace_only: bool = False) -> tuple[int, int
     i, j = np.unravel_index(int(np.argmin(costs)), costs.shape)
     u_ref = np.r_[0.0, u_grid[i] * np.geomspace(0.7, 1.43, 9)] if u_grid[i] else np.r_[0.0, u_grid[1:3]]
     v_ref = np.r_[0.0, v_grid[j] * np.geomspace(0.7, 1.43, 9)] if v_grid[j] else np.r_[0.0, v_grid[1:3]]
-    if laplace_only:
-        v_ref = np.zeros(1)
     costs = _float_costs(fkeys, fcounts, u_ref, v_ref)
     costs[0, 0] = np.inf
     i, j = np.unravel_index(int(np.argmin(costs)), costs.shape)

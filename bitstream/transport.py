@@ -245,15 +245,25 @@ def listen_tcp(host: str, port: int, backlog: int = 8) -> socket.socket:
     return sock
 
 
-def bind_udp(host: str, port: int) -> socket.socket:
-    """A UDP socket bound to (host, port), for receiving datagrams."""
+def _udp_socket(host: str, port: int, *, bind: bool) -> socket.socket:
+    """A UDP socket for (host, port): bound to it (receiving) or connected to it (sending); any OS
+    error becomes one TransportError line and the half-made socket is closed."""
+    sock = None
     try:
         family = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0][0]
         sock = socket.socket(family, socket.SOCK_DGRAM)
-        sock.bind((host, port))
+        (sock.bind if bind else sock.connect)((host, port))
     except OSError as exc:
-        raise TransportError(f"cannot receive UDP on {host}:{port}: {describe_socket_error(exc)}") from None
+        if sock is not None:
+            sock.close()
+        what = "receive UDP on" if bind else "send UDP to"
+        raise TransportError(f"cannot {what} {host}:{port}: {describe_socket_error(exc)}") from None
     return sock
+
+
+def bind_udp(host: str, port: int) -> socket.socket:
+    """A UDP socket bound to (host, port), for receiving datagrams."""
+    return _udp_socket(host, port, bind=True)
 
 
 def listen_tcp_and_udp(host: str, port: int, attempts: int = 20) -> tuple[socket.socket, socket.socket]:
@@ -282,13 +292,7 @@ def connect_tcp(host: str, port: int, timeout: float) -> socket.socket:
 def connect_udp(host: str, port: int) -> socket.socket:
     """A UDP socket connected to (host, port): ``send`` needs no address, and an ICMP "port
     unreachable" surfaces as ConnectionRefusedError on a later send."""
-    try:
-        family = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0][0]
-        sock = socket.socket(family, socket.SOCK_DGRAM)
-        sock.connect((host, port))
-    except OSError as exc:
-        raise TransportError(f"cannot send UDP to {host}:{port}: {describe_socket_error(exc)}") from None
-    return sock
+    return _udp_socket(host, port, bind=False)
 
 
 # ------------------------------------------------------------------------------------------- sinks
