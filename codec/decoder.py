@@ -15,7 +15,7 @@ import numpy as np
 
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
-from codec.encoder import WireModel, coding_origin, neutral_vector, render_parameters
+from codec.encoder import WireModel, neutral_vector, render_parameters
 from codec.errors import SadmError
 from codec.model import FaceModel
 
@@ -82,7 +82,7 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
     if header.n_shape != model.shape.n_components or header.n_texture not in (0, model.texture.n_components):
         raise SadmError(f"{where}: stream component counts {header.counts} do not fit the model")
     values, received = stream.dense()
-    values = values + coding_origin(model, header.n_components)  # lost rows stay NaN until concealed
+    values = values + neutral_vector(model, header.n_texture)  # the coded origin; lost rows stay NaN
     return DecodedClip(values=conceal(values, received, wire), received=received, stream=stream, wire=wire)
 
 

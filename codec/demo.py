@@ -60,6 +60,7 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
     """Encode and decode the held-out frames as a real stream and print its rate and quality."""
     import numpy as np
 
+    from codec.compact import to_compact_bytes
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
@@ -78,4 +79,4 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
     print(f"coded as a stream ({stream_path}, quality 50): {len(data)} bytes, {bits['total']:.1f} bits/frame = "
           f"{bits['total'] * fps / 1000:.2f} kbit/s (packets only: {(bits['symbols'] + bits['framing']):.1f} "
           f"bits/frame = {(bits['symbols'] + bits['framing']) * fps / 1000:.2f} kbit/s), model excluded "
-          f"({len(WireModel.of(model).data)} bytes compact); decoded face PSNR {np.mean(scores['face_psnr']):.2f} dB")
+          f"({len(to_compact_bytes(model))} bytes compact); decoded face PSNR {np.mean(scores['face_psnr']):.2f} dB")

@@ -101,16 +101,13 @@ def parameter_vectors(model: FaceModel, poses: np.ndarray, shape_params: np.ndar
 
 def neutral_vector(model: FaceModel, n_texture: int = 0) -> np.ndarray:
     """The parameter vector of the neutral frame: its pose, zero b_s (and zero b_g). What a
-    receiver shows, and a sender codes, before the first face or the first received packet."""
+    receiver shows, and a sender codes, before the first face or the first received packet.
+
+    It is also what the bitstream's vectors are relative to (both ends subtract / add it): intra
+    frames then code how far the face is from where the neutral frame has it (a few steps), not the
+    absolute pose (hundreds), and the stream needs no offsets of its own, since the receiver has the
+    model and so the neutral pose."""
     return np.concatenate([model.neutral_pose, np.zeros(model.shape.n_components + n_texture)])
-
-
-def coding_origin(model: FaceModel, n_components: int) -> np.ndarray:
-    """What the bitstream's vectors are relative to: the neutral frame's parameters (its pose, zero
-    b_s and b_g). Intra frames then code how far the face is from where the neutral frame has it
-    (a few steps), not the absolute pose (hundreds), and the stream needs no offsets of its own:
-    the receiver has the model, and so the neutral pose."""
-    return neutral_vector(model, n_components - 4 - model.shape.n_components)
 
 
 def split_vectors(model: FaceModel, values: np.ndarray,
@@ -130,12 +127,13 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps) -> StreamHeader
     texture_sigmas = model.texture.pca.sigmas if settings.texture else None
     steps = quant.steps_for_quality(settings.quality, model.shape.pca.sigmas, texture_sigmas,
                                     shape_min_step=SHAPE_MIN_STEP_PX * np.sqrt(model.shape.mean.shape[0])).vector()
+    steps = snap_steps(steps)  # fit the tables to the steps the header will carry
+    n_texture = model.texture.n_components if settings.texture else 0
     intra_period = settings.intra_period if settings.intra_period is not None else max(1, round(float(fps)))
     data = model.training
     training = parameter_vectors(model, data.poses, data.shape_params,
                                  data.texture_params if settings.texture else None)
-    training = training - coding_origin(model, training.shape[1])
-    steps = snap_steps(steps)  # fit the tables to the steps the header will carry
+    training = training - neutral_vector(model, n_texture)
     mask = intra_mask_for(len(training), intra_period)
     symbols, _ = quant.encode(training, steps, mask, rounding=settings.rounding)
     scales = fit_scales_from(quant.intra_symbols(training, steps, rounding=settings.rounding), symbols[~mask])
@@ -143,7 +141,7 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps) -> StreamHeader
     return StreamHeader(
         fps_num=fps_fraction.numerator, fps_den=fps_fraction.denominator, width=model.width,
         height=model.height, n_pose=4, n_shape=model.shape.n_components,
-        n_texture=model.texture.n_components if settings.texture else 0, steps=steps, scales=scales,
+        n_texture=n_texture, steps=steps, scales=scales,
         intra_period=intra_period, frames_per_packet=settings.frames_per_packet,
         fingerprint=wire.fingerprint, model_embedded=settings.embed_model,
     )
@@ -174,7 +172,7 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
                       shot_changes: np.ndarray | None = None) -> tuple[bytes, EncodedStream, StreamHeader]:
     """Code (T, D) parameter vectors as a complete stream; returns its bytes, the writer's
     account and reconstruction (what the decoder will see, in parameter units: the coded vectors
-    are relative to `coding_origin`), and the header.
+    are relative to `neutral_vector`), and the header.
 
     ``shot_changes`` (T,) bool: frames that start a new shot get an intra frame (and a new packet),
     so prediction never crosses a cut and a receiver can join there.
@@ -183,7 +181,7 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
         raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
     header = make_header(wire, settings, fps)
     buffer = io.BytesIO()
-    origin = coding_origin(wire.model, header.n_components)
+    origin = neutral_vector(wire.model, header.n_texture)
     encoded = encode_stream(buffer, header, np.asarray(values, dtype=np.float64) - origin,
                             model=wire.data if settings.embed_model else None,
                             timestamps_us=timestamps_us, extra_intra=shot_changes, rounding=settings.rounding)

@@ -90,7 +90,6 @@ from codec.encoder import (
     DEFAULT_QUALITY,
     EncoderSettings,
     WireModel,
-    coding_origin,
     make_header,
     neutral_vector,
 )
@@ -335,7 +334,7 @@ class LiveEncoder:
                  origin: np.ndarray | None = None, rounding: float = quant.DEFAULT_ROUNDING):
         self.header = header
         self.writer = writer
-        #: what the coded vectors are relative to (`codec.encoder.coding_origin`; zero: code as given)
+        #: what the coded vectors are relative to (`codec.encoder.neutral_vector`; zero: code as given)
         self.origin = np.zeros(header.n_components) if origin is None else np.asarray(origin, dtype=np.float64)
         self.max_packet_bytes = max_packet_bytes
         self.coder = EntropyCoder(header.scales)
@@ -621,7 +620,7 @@ def run_sender(wire: WireModel, source, options: SendOptions, *, printer: Figure
                        f"{model_bytes} bytes " + ("(the receiver lacked it)" if needed else
                                                   "(the receiver already holds it)"))
         encoder = LiveEncoder(header, writer, max_packet_bytes=MAX_DATAGRAM_BYTES if options.udp else None,
-                              origin=coding_origin(wire.model, header.n_components), rounding=settings.rounding)
+                              origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
         interrupted = False
         try:
             _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps)
@@ -849,7 +848,7 @@ class Playout:
         self.decoder = PacketDecoder(header)
         self.next_frame = 0
         self.last = np.concatenate([np.asarray(neutral_pose, dtype=np.float64), np.zeros(header.n_components - 4)])
-        self.origin = self.last.copy()  # the coded vectors are relative to the neutral frame's (coding_origin)
+        self.origin = self.last.copy()  # the coded vectors are relative to the neutral frame's (neutral_vector)
         self.queue: collections.deque[_Entry] = collections.deque()
         self._last_due = 0.0
         self.implausible = 0
