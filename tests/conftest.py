@@ -75,3 +75,20 @@ def carphone(tmp_path_factory) -> Carphone:
     model.save(model_path)
     return Carphone(frames=clip.frames, fps=clip.fps, path=path, tracked=tracked, model=model, report=report,
                     training=training, model_path=model_path)
+
+
+@pytest.fixture(scope="session")
+def wire(carphone):
+    """The carphone model's compact wire form: what a live stream sends and both ends render with."""
+    from codec.encoder import WireModel
+
+    return WireModel.of(carphone.model)
+
+
+@pytest.fixture(scope="session")
+def values(carphone, wire):
+    """Parameters of every carphone frame, as the live sender's tracker computes them."""
+    from codec.encoder import analyse_frames
+
+    t = carphone.tracked
+    return analyse_frames(wire.model, carphone.frames, t.landmarks, t.found, texture=False)

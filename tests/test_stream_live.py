@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from stream_helpers import finish, receiving
 
-from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+from codec.encoder import EncoderSettings, analyse_frames, encode_parameters, render_parameters
 from codec.live import (
     ClipSource,
     FigurePrinter,
@@ -25,18 +25,6 @@ from codec.live import (
     run_sender,
 )
 from codec.video import read_video
-
-
-@pytest.fixture(scope="module")
-def wire(carphone):
-    return WireModel.of(carphone.model)
-
-
-@pytest.fixture(scope="module")
-def values(carphone, wire):
-    """Parameters of every carphone frame, as the live sender's tracker computes them."""
-    t = carphone.tracked
-    return analyse_frames(wire.model, carphone.frames, t.landmarks, t.found, texture=False)
 
 
 def send(wire, rx, frames, fps, vals, printer=None, **options):

@@ -23,23 +23,12 @@ from bitstream.format import Packet, StreamHeader, encode_model_chunks
 from bitstream.stream import EndMarker, StreamReader
 from bitstream.transport import ControlKind, ControlParser, recv_control
 from codec.cli import main
-from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
+from codec.encoder import EncoderSettings, encode_parameters
 from codec.errors import SadmError
 from codec.live import ClipSource, OutputSink, ReplayAnalyser, SendOptions, run_sender
 from codec.video import read_video
 
 SOCK_S = 5.0
-
-
-@pytest.fixture(scope="module")
-def wire(carphone):
-    return WireModel.of(carphone.model)
-
-
-@pytest.fixture(scope="module")
-def values(carphone, wire):
-    t = carphone.tracked
-    return analyse_frames(wire.model, carphone.frames, t.landmarks, t.found, texture=False)
 
 
 @pytest.fixture(scope="module")
