@@ -24,7 +24,7 @@ _period = whole_number(1, 65535)
 
 
 def add_commands(sub) -> None:
-    from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY
+    from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, TABLE_SOURCES
 
     encode = sub.add_parser("encode", help="code a clip as a .sadm stream")
     encode.add_argument("video")
@@ -38,6 +38,8 @@ def add_commands(sub) -> None:
     encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
     encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,
                         help=f"frames grouped per packet (default {DEFAULT_FRAMES_PER_PACKET})")
+    encode.add_argument("--tables", choices=TABLE_SOURCES, default=TABLE_SOURCES[0],
+                        help="fit the entropy tables to this clip (default; two passes) or to the training frames")
     encode.set_defaults(handler=cmd_encode)
 
     decode = sub.add_parser("decode", help="decode a .sadm stream to video")
@@ -77,7 +79,8 @@ def cmd_encode(args: argparse.Namespace) -> int:
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
     wire = WireModel.for_stream(model, args.embed_model)
     settings = EncoderSettings(quality=args.quality, texture=args.texture, intra_period=args.intra_period,
-                               frames_per_packet=args.frames_per_packet, embed_model=args.embed_model)
+                               frames_per_packet=args.frames_per_packet, embed_model=args.embed_model,
+                               tables=args.tables)
     values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, args.texture)
     data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
                                               shot_changes=tracked.shot_change)

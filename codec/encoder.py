@@ -40,6 +40,11 @@ SHAPE_MIN_STEP_PX = 0.25
 #: Frames per packet: 10 frames (333 ms at 30 fps) keeps framing + flush under ~1 kbit/s overhead
 #: share while the grouping delay stays a third of a second.
 DEFAULT_FRAMES_PER_PACKET = 10
+#: Where the entropy coder's scale tables come from (`EncoderSettings.tables`).
+TABLE_SOURCES = ("clip", "training")
+#: Fewest frames a clip needs before its own residuals, rather than the training frames', fit the
+#: tables (below this a per-clip fit is guesswork from a handful of samples).
+MIN_CLIP_FRAMES_FOR_TABLES = 16
 
 
 @dataclass
@@ -90,6 +95,11 @@ class EncoderSettings:
     frames_per_packet: int = DEFAULT_FRAMES_PER_PACKET
     embed_model: bool = False
     rounding: float = quant.DEFAULT_ROUNDING  # dead-zone rounding offset (0.5 = round to nearest)
+    tables: str = "clip"  # fit the entropy tables to the coded clip's residuals, or to the training frames'
+
+    def __post_init__(self) -> None:
+        if self.tables not in TABLE_SOURCES:
+            raise SadmError(f"entropy tables from {self.tables!r}: choose one of {', '.join(TABLE_SOURCES)}")
 
 
 def parameter_vectors(model: FaceModel, poses: np.ndarray, shape_params: np.ndarray,
@@ -118,25 +128,40 @@ def split_vectors(model: FaceModel, values: np.ndarray,
     return poses, shape, (values[:, 4 + n_s :] if texture else None)
 
 
-def make_header(wire: WireModel, settings: EncoderSettings, fps) -> StreamHeader:
-    """The stream header: steps from the quality, scale tables fitted on the training frames'
-    own DPCM residuals (so encoder and decoder share one integer probability model)."""
+def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarray | None = None,
+                extra_intra: np.ndarray | None = None) -> StreamHeader:
+    """The stream header: steps from the quality, and the entropy coder's scale tables (so encoder
+    and decoder share one integer probability model).
+
+    The tables are fitted to DPCM residuals at the header's steps. With ``settings.tables ==
+    "clip"`` and the whole clip known in advance (``clip``: its (T, D) parameter vectors, at least
+    `MIN_CLIP_FRAMES_FOR_TABLES` frames; ``extra_intra``: its shot changes), they are fitted to the
+    clip's own residuals, as JPEG's optimised Huffman tables are to the image: the header costs the
+    same and the decoder reads the tables from it either way. Carphone, held out, quality 50: 21.8
+    -> 19.7 bits/frame of symbols (the test frames move more than the training frames). Otherwise
+    (live streams, whose future is unknown, short clips, ``tables == "training"``) they are fitted
+    to the training frames' residuals, kept in the model for this.
+    """
     model = wire.model
-    if model.training is None:
-        raise SadmError("model holds no training parameters, needed to fit the entropy coder's tables")
     texture_sigmas = model.texture.pca.sigmas if settings.texture else None
     steps = quant.steps_for_quality(settings.quality, model.shape.pca.sigmas, texture_sigmas,
                                     shape_min_step=SHAPE_MIN_STEP_PX * np.sqrt(model.shape.mean.shape[0])).vector()
     steps = snap_steps(steps)  # fit the tables to the steps the header will carry
     n_texture = model.texture.n_components if settings.texture else 0
     intra_period = settings.intra_period if settings.intra_period is not None else max(1, round(float(fps)))
-    data = model.training
-    training = parameter_vectors(model, data.poses, data.shape_params,
-                                 data.texture_params if settings.texture else None)
-    training = training - neutral_vector(model, n_texture)
-    mask = intra_mask_for(len(training), intra_period)
-    symbols, _ = quant.encode(training, steps, mask, rounding=settings.rounding)
-    scales = fit_scales_from(quant.intra_symbols(training, steps, rounding=settings.rounding), symbols[~mask])
+    if settings.tables == "clip" and clip is not None and len(clip) >= MIN_CLIP_FRAMES_FOR_TABLES:
+        fit_values, fit_extra = np.asarray(clip, dtype=np.float64), extra_intra
+    else:
+        if model.training is None:
+            raise SadmError("model holds no training parameters, needed to fit the entropy coder's tables")
+        data = model.training
+        fit_values = parameter_vectors(model, data.poses, data.shape_params,
+                                       data.texture_params if settings.texture else None)
+        fit_extra = None
+    fit_values = fit_values - neutral_vector(model, n_texture)
+    mask = intra_mask_for(len(fit_values), intra_period, fit_extra)
+    symbols, _ = quant.encode(fit_values, steps, mask, rounding=settings.rounding)
+    scales = fit_scales_from(quant.intra_symbols(fit_values, steps, rounding=settings.rounding), symbols[~mask])
     fps_fraction = model.fps if fps is None else fps
     return StreamHeader(
         fps_num=fps_fraction.numerator, fps_den=fps_fraction.denominator, width=model.width,
@@ -179,10 +204,11 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
     """
     if settings.embed_model and wire.exact:
         raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
-    header = make_header(wire, settings, fps)
+    values = np.asarray(values, dtype=np.float64)
+    header = make_header(wire, settings, fps, clip=values, extra_intra=shot_changes)
     buffer = io.BytesIO()
     origin = neutral_vector(wire.model, header.n_texture)
-    encoded = encode_stream(buffer, header, np.asarray(values, dtype=np.float64) - origin,
+    encoded = encode_stream(buffer, header, values - origin,
                             model=wire.data if settings.embed_model else None,
                             timestamps_us=timestamps_us, extra_intra=shot_changes, rounding=settings.rounding)
     return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin), header

@@ -173,3 +173,26 @@ def test_stream_coded_against_the_compact_model_decodes_with_the_model_file(carp
     clip = decode_bytes(data, model_path=carphone.model_path)
     assert not clip.wire.exact and clip.wire.fingerprint == compact.fingerprint
     np.testing.assert_array_equal(render_clip(clip), render_parameters(compact.model, encoded.reconstruction, False))
+
+
+def test_tables_fitted_to_the_clip_cost_fewer_bits_and_decode_exactly(carphone):
+    """`tables="clip"` (the default for whole clips) fits the header's entropy tables to the coded
+    frames' own residuals: fewer symbol bits than the training frames' tables on held-out frames,
+    the same header size, and the decoder reads them from the header like any others."""
+    wire = WireModel.exact_of(carphone.model)
+    test = slice(72, 120)
+    values = analyse_frames(wire.model, carphone.frames[test], carphone.tracked.landmarks[test],
+                            carphone.tracked.found[test], texture=False)
+    own, own_encoded, own_header = encode_parameters(wire, values, EncoderSettings(tables="clip"), carphone.fps)
+    base, base_encoded, base_header = encode_parameters(wire, values, EncoderSettings(tables="training"),
+                                                        carphone.fps)
+    assert own_header.scales != base_header.scales and own_header.size == base_header.size
+    np.testing.assert_array_equal(own_encoded.reconstruction, base_encoded.reconstruction)  # same quantiser
+    assert own_encoded.account.payload_bytes < base_encoded.account.payload_bytes
+    np.testing.assert_array_equal(decode_bytes(own, wire=wire).values, own_encoded.reconstruction)
+    # A clip too short to fit its own tables falls back to the training frames'.
+    _, _, short_header = encode_parameters(wire, values[:8], EncoderSettings(tables="clip"), carphone.fps)
+    _, _, short_base = encode_parameters(wire, values[:8], EncoderSettings(tables="training"), carphone.fps)
+    assert short_header.scales == short_base.scales
+    with pytest.raises(SadmError, match="entropy tables"):
+        EncoderSettings(tables="guess")
