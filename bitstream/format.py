@@ -3,17 +3,18 @@
 Stream layout: ``header, [model chunk]*, packet*, end``. Multi-byte integers are big-endian unless
 stated; "varint" is LEB128 with a per-field byte limit (``varint.py``).
 
-Stream header (once; 26 + 4 D bytes for a common frame rate, frames 128..16383 pixels a side and an
-intra period under 128, + 2 D with intra offsets)::
+Stream header (once; 21 + 3 D + ceil(D / 2) bytes for a common frame rate and size and an intra
+period under 128; + ceil(D / 2) with momentum, + 1 with the texture layer, + 2 D with intra offsets)::
 
     0   4  magic b"SADM"
     4   1  format version (uint8); a reader refuses any other version
-    5   1  flags: bit0 texture layer present, bit1 model embedded, bit2 intra offsets present
-           (other bits reserved, must be 0)
-    6   1  frame-rate code: 1..len(COMMON_FRAME_RATES) names one of ``COMMON_FRAME_RATES``;
-           0 = explicit, followed by v5 numerator, v5 denominator (frames per second = num / den)
-       v3  frame width, v3 frame height (pixels)
-        3  component counts: pose, shape, texture (uint8 each, <= MAX_COMPONENTS)
+    5   1  flags: bit0 texture layer present, bit1 model embedded, bit2 intra offsets present,
+           bit3 momentum coefficients present (other bits reserved, must be 0)
+    6   1  frame-rate code (bits 0-3): 1..len(COMMON_FRAME_RATES) names one of ``COMMON_FRAME_RATES``,
+           0 = explicit, followed by v5 numerator, v5 denominator (frames per second = num / den);
+           frame-size code (bits 4-7): 1..len(COMMON_FRAME_SIZES) names one of ``COMMON_FRAME_SIZES``,
+           0 = explicit, followed by v3 width, v3 height (pixels)
+       2/3 component counts: pose, shape[, texture only with flag bit0] (uint8 each, <= MAX_COMPONENTS)
        v3  intra period (frames; 0 = only frame 0 is intra)
         1  frames per packet (uint8, 1..MAX_FRAMES_PER_PACKET): the count a packet has by default
         8  model fingerprint (the first 8 bytes of the model's digest: 2**-64 chance that two
@@ -22,23 +23,26 @@ intra period under 128, + 2 D with intra offsets)::
            (``STEP_CODE_VALUES``: 1/12 octave, 5.9 % per code, 0.0033 .. 7600 units); both ends use
            the ladder value, steps are snapped to it before anything is coded
      [2 D] intra offsets, float16 little-endian (flag bit2; rounded the same way)
-      3 D  model parameters (tables.ScaleTables), one byte each on the code ladder of
-           ``tables.SCALE_CODE_VALUES`` (1/16 step units): D intra Laplace scales (intra frames are
-           one a second: a Laplace is enough), D inter Laplace scales, D inter Gaussian sigmas
+   [D / 2] momentum coefficients (flag bit3), 4 bits each, component 0 in the high nibble of the
+           first byte, a zero nibble padding an odd D: code c stands for (c - 6) / 8
+           (``prediction.MOMENTUM_CODE_VALUES``); absent = 0 for every component
+     D / 2 intra Laplace scales, 4 bits each in the same order (``tables.INTRA_SCALE_CODE_VALUES``,
+           a half-octave ladder: intra symbols are one frame a second, a coarse scale is enough)
+      2 D  inter model parameters, one byte each on the code ladder of ``tables.SCALE_CODE_VALUES``
+           (1/16 step units; 0 = term off): D Laplace scales, then D Gaussian sigmas
         2  CRC-16/CCITT-FALSE of every byte above
 
-    Pose + 5 shape components at 29.97 fps: 62 bytes (format v2 took 112: float16 steps and
-    offsets, 16-byte fingerprint, intra Gaussians, CRC-32). On a 48-frame clip that is 10.3
-    instead of 18.7 bits/frame.
+    Pose + 5 shape components, QCIF at 29.97 fps: 53 bytes, 58 with momentum (format v3 took 62:
+    one-byte intra scales, explicit frame size, a texture count byte always; v2 112).
 
-Packet (the unit for files and sockets alike; 7 bytes of framing for a typical inter packet)::
+Packet (the unit for files and sockets alike; 6 bytes of framing for a typical inter packet)::
 
-    0   2  sync A5 5A
+    0   1  sync A5
+    1   1  kind: high nibble 5 (packet), low nibble the flags: bit0 intra (the first frame is
+           intra, the others inter), bit1 first-frame index present, bit2 capture timestamp
+           present, bit3 frame count present (else the header's frames per packet). So any of
+           A5 50 .. A5 5F starts a packet (format v3 spent a separate byte on these flags).
     2   1  sequence number (uint8, wraps at 256; a reader reports gaps)
-    3   1  info: bit0 intra (the first frame is intra, the others inter),
-                 bit1 first-frame index present, bit2 capture timestamp present,
-                 bit3 frame count present (else the header's frames per packet),
-                 bits4-7 reserved (0)
       [v5] first frame index: sent on intra packets, on the first packet and after skipped frames;
            otherwise the reader infers previous first frame + count (saves 2-3 bytes on most
            packets, ~1 bit/frame at 10 frames/packet); after a loss it is unknown until the next
@@ -77,18 +81,25 @@ import numpy as np
 
 from .checksum import FINGERPRINT_BYTES, crc16, crc32
 from .errors import BitstreamError
+from .prediction import MOMENTUM_CODE_VALUES, momentum_codes
 from .quant import QuantizerSteps
-from .tables import SCALE_CODE_VALUES, ScaleTables, scale_codes
+from .tables import INTRA_SCALE_CODE_VALUES, SCALE_CODE_VALUES, ScaleTables, intra_scale_codes, scale_codes
 from .varint import BoundedVarInt
 
 MAGIC = b"SADM"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 """Current format version; readers refuse any other (version 1 had float32/uint16 header fields,
-version 2 float16 steps, a 16-byte fingerprint, intra Gaussians and a CRC-32: 112 bytes)."""
+version 2 float16 steps, a 16-byte fingerprint, intra Gaussians and a CRC-32: 112 bytes; version 3
+one-byte intra scales, explicit frame sizes, no momentum and a packet flag byte of its own)."""
 
 COMMON_FRAME_RATES = (Fraction(30000, 1001), Fraction(30), Fraction(25), Fraction(24000, 1001), Fraction(24),
                       Fraction(60000, 1001), Fraction(60), Fraction(50), Fraction(15), Fraction(10))
-"""Frame rates the header names with one byte (code = index + 1); any other is written out."""
+"""Frame rates the header names with a 4-bit code (code = index + 1); any other is written out."""
+
+COMMON_FRAME_SIZES = ((176, 144), (352, 288), (128, 96), (704, 576), (160, 120), (320, 240), (640, 480),
+                      (720, 576), (720, 480), (1280, 720), (1920, 1080))
+"""Frame sizes (width, height) the header names with a 4-bit code (code = index + 1): QCIF, CIF,
+SQCIF, 4CIF, QQVGA, QVGA, VGA, PAL, NTSC, 720p, 1080p; any other is written out."""
 
 STEP_CODE_BIAS, STEP_CODES_PER_OCTAVE = 100, 12
 STEP_CODE_VALUES = np.r_[np.nan, 2.0 ** ((np.arange(1, 256) - STEP_CODE_BIAS) / STEP_CODES_PER_OCTAVE)]
@@ -113,24 +124,41 @@ MAX_HEADER_BYTES = 64 + 8 * 3 * MAX_COMPONENTS
 """Upper bound on the header size (bytes), for incremental readers."""
 
 SYNC = 0xA5
-PACKET_SYNC = b"\xa5\x5a"
+PACKET_KIND = 0x50
+"""High nibble of a packet's second byte; its low nibble holds the packet's flags."""
+PACKET_SYNC = bytes([SYNC, PACKET_KIND])
+"""The first packet kind (an inter packet with no optional field); packets use A5 50 .. A5 5F."""
 MODEL_SYNC = b"\xa5\x4d"
 END_SYNC = b"\xa5\x45"
-ITEM_SYNCS = (PACKET_SYNC, MODEL_SYNC, END_SYNC)
+ITEM_SYNCS = frozenset([bytes([SYNC, PACKET_KIND | f]) for f in range(16)] + [MODEL_SYNC, END_SYNC])
+"""Every two-byte marker that starts an item (what a reader resynchronises on)."""
 
-_FLAG_TEXTURE, _FLAG_MODEL, _FLAG_OFFSETS = 1, 2, 4
-_KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS
+_FLAG_TEXTURE, _FLAG_MODEL, _FLAG_OFFSETS, _FLAG_MOMENTUM = 1, 2, 4, 8
+_KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS | _FLAG_MOMENTUM
+
+
+def item_kind_of(marker: bytes) -> str | None:
+    """"packet", "model" or "end" for an item's first two bytes; None if they start no item."""
+    marker = bytes(marker[:2])
+    if marker == MODEL_SYNC:
+        return "model"
+    if marker == END_SYNC:
+        return "end"
+    if len(marker) == 2 and marker[0] == SYNC and marker[1] & 0xF0 == PACKET_KIND:
+        return "packet"
+    return None
+
 
 _HEADER_BODY = cs.Struct(
     "flags" / cs.Int8ub,
-    "rate_code" / cs.Int8ub,
-    "fps_num" / cs.If(cs.this.rate_code == 0, BoundedVarInt(5)),
-    "fps_den" / cs.If(cs.this.rate_code == 0, BoundedVarInt(5)),
-    "width" / BoundedVarInt(3),
-    "height" / BoundedVarInt(3),
+    "codes" / cs.BitStruct("size_code" / cs.BitsInteger(4), "rate_code" / cs.BitsInteger(4)),
+    "fps_num" / cs.If(cs.this.codes.rate_code == 0, BoundedVarInt(5)),
+    "fps_den" / cs.If(cs.this.codes.rate_code == 0, BoundedVarInt(5)),
+    "width" / cs.If(cs.this.codes.size_code == 0, BoundedVarInt(3)),
+    "height" / cs.If(cs.this.codes.size_code == 0, BoundedVarInt(3)),
     "n_pose" / cs.Int8ub,
     "n_shape" / cs.Int8ub,
-    "n_texture" / cs.Int8ub,
+    "n_texture" / cs.If(cs.this.flags & _FLAG_TEXTURE != 0, cs.Int8ub),
     "intra_period" / BoundedVarInt(3),
     "frames_per_packet" / cs.Int8ub,
     "fingerprint" / cs.Bytes(FINGERPRINT_BYTES),
@@ -138,16 +166,16 @@ _HEADER_BODY = cs.Struct(
 )
 
 _PACKET_PREFIX = cs.Struct(
-    "sync" / cs.Const(PACKET_SYNC),
-    "seq" / cs.Int8ub,
+    "sync" / cs.Const(bytes([SYNC])),
     "info"
     / cs.BitStruct(
-        "reserved" / cs.BitsInteger(4),
+        "kind" / cs.Const(PACKET_KIND >> 4, cs.BitsInteger(4)),
         "has_count" / cs.Flag,
         "has_timestamp" / cs.Flag,
         "has_index" / cs.Flag,
         "intra" / cs.Flag,
     ),
+    "seq" / cs.Int8ub,
     "first_frame" / cs.If(cs.this.info.has_index, BoundedVarInt(5)),
     "n_frames" / cs.If(cs.this.info.has_count, BoundedVarInt(2)),
     "timestamp_us" / cs.If(cs.this.info.has_timestamp, BoundedVarInt(8)),
@@ -171,7 +199,7 @@ _END_PREFIX = cs.Struct(
     "end" / cs.Tell,
 )
 
-MAX_PREFIX_BYTES = 2 + 1 + 1 + 5 + 2 + 8 + 3
+MAX_PREFIX_BYTES = 2 + 1 + 5 + 2 + 8 + 3
 """Longest item prefix (the packet's) before its payload."""
 
 
@@ -207,6 +235,28 @@ def _rate_code(rate: Fraction) -> int:
     return COMMON_FRAME_RATES.index(rate) + 1 if rate in COMMON_FRAME_RATES else 0
 
 
+def _size_code(width: int, height: int) -> int:
+    size = (int(width), int(height))
+    return COMMON_FRAME_SIZES.index(size) + 1 if size in COMMON_FRAME_SIZES else 0
+
+
+def _pack_nibbles(codes: np.ndarray) -> bytes:
+    """4-bit codes, two per byte, the first in the high nibble; a zero nibble pads an odd count."""
+    c = np.asarray(codes, dtype=np.uint8)
+    if c.size % 2:
+        c = np.append(c, np.uint8(0))
+    return ((c[0::2] << 4) | c[1::2]).astype(np.uint8).tobytes()
+
+
+def _unpack_nibbles(raw: bytes, count: int) -> np.ndarray:
+    b = np.frombuffer(raw, dtype=np.uint8)
+    return np.stack([b >> 4, b & 0x0F], axis=1).reshape(-1)[:count]
+
+
+def _nibble_bytes(count: int) -> int:
+    return (count + 1) // 2
+
+
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[-1] if text else type(exc).__name__
@@ -234,6 +284,7 @@ class StreamHeader:
     fingerprint: bytes = bytes(FINGERPRINT_BYTES)
     intra_offsets: np.ndarray | None = None
     model_embedded: bool = False
+    momentum: np.ndarray | None = None
     version: int = FORMAT_VERSION
     offset: int = field(default=0, compare=False)
     size: int = field(default=0, compare=False)
@@ -246,6 +297,9 @@ class StreamHeader:
         if self.intra_offsets is not None:
             off = np.asarray(self.intra_offsets, dtype=np.float16).reshape(-1).astype(np.float64)
             object.__setattr__(self, "intra_offsets", off)
+        if self.momentum is not None:
+            mom = np.asarray(self.momentum, dtype=np.float64).reshape(-1)
+            object.__setattr__(self, "momentum", None if mom.size and not mom.any() else mom)
         if not isinstance(self.scales, ScaleTables):
             object.__setattr__(self, "scales", ScaleTables.from_array(self.scales))
         object.__setattr__(self, "scales", self.scales.snapped())
@@ -279,6 +333,9 @@ class StreamHeader:
             (self.intra_offsets is None or (self.intra_offsets.size == self.n_components
                                             and bool(np.all(np.isfinite(self.intra_offsets)))),
              "intra offsets must be D finite values"),
+            (self.momentum is None or (self.momentum.size == self.n_components
+                                       and bool(np.all(np.isin(self.momentum, MOMENTUM_CODE_VALUES)))),
+             "momentum must be D coefficients in eighths from -0.75 to 1.125"),
             (1 <= self.version <= FORMAT_VERSION, f"version {self.version}"),
         ]
         for ok, what in checks:
@@ -300,6 +357,11 @@ class StreamHeader:
         """Whether frames carry a texture group."""
         return self.n_texture > 0
 
+    @property
+    def prediction(self) -> np.ndarray:
+        """Momentum coefficients (D,) of the DPCM prediction (zeros when the header has none)."""
+        return np.zeros(self.n_components) if self.momentum is None else self.momentum
+
     def quantizer_steps(self) -> QuantizerSteps:
         """The steps split into groups (pose, shape, texture)."""
         return QuantizerSteps.from_vector(self.steps, self.counts)
@@ -311,20 +373,26 @@ class StreamHeader:
 
 
 def encode_header(h: StreamHeader) -> bytes:
-    """Serialise a stream header (magic .. CRC-32)."""
+    """Serialise a stream header (magic .. CRC-16)."""
     flags = (_FLAG_TEXTURE if h.texture_present else 0) | (_FLAG_MODEL if h.model_embedded else 0)
     flags |= _FLAG_OFFSETS if h.intra_offsets is not None else 0
+    flags |= _FLAG_MOMENTUM if h.momentum is not None else 0
     rate_code = _rate_code(h.frame_rate)
+    size_code = _size_code(h.width, h.height)
     body = _HEADER_BODY.build(
-        dict(flags=flags, rate_code=rate_code, fps_num=h.fps_num if rate_code == 0 else None,
-             fps_den=h.fps_den if rate_code == 0 else None, width=h.width, height=h.height,
-             n_pose=h.n_pose, n_shape=h.n_shape, n_texture=h.n_texture, intra_period=h.intra_period,
-             frames_per_packet=h.frames_per_packet, fingerprint=bytes(h.fingerprint))
+        dict(flags=flags, codes=dict(size_code=size_code, rate_code=rate_code),
+             fps_num=h.fps_num if rate_code == 0 else None, fps_den=h.fps_den if rate_code == 0 else None,
+             width=h.width if size_code == 0 else None, height=h.height if size_code == 0 else None,
+             n_pose=h.n_pose, n_shape=h.n_shape, n_texture=h.n_texture if h.texture_present else None,
+             intra_period=h.intra_period, frames_per_packet=h.frames_per_packet, fingerprint=bytes(h.fingerprint))
     )
     parts = [MAGIC, bytes([FORMAT_VERSION]), body, step_codes(h.steps).tobytes()]
     if h.intra_offsets is not None:
         parts.append(h.intra_offsets.astype("<f2").tobytes())
-    parts.append(scale_codes(np.concatenate([h.scales.intra[:1], h.scales.inter])).tobytes())
+    if h.momentum is not None:
+        parts.append(_pack_nibbles(momentum_codes(h.momentum)))
+    parts.append(_pack_nibbles(intra_scale_codes(h.scales.intra[0])))
+    parts.append(scale_codes(h.scales.inter).tobytes())
     data = b"".join(parts)
     return data + crc16(data).to_bytes(2, "big")
 
@@ -370,13 +438,17 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
         raise BitstreamError(f"stream header at byte {offset}: {_one_line(exc)}") from None
     if body.flags & ~_KNOWN_FLAGS:
         raise BitstreamError(f"stream header at byte {offset + 5}: unknown flag bits 0x{body.flags:02x}")
-    if body.rate_code > len(COMMON_FRAME_RATES):
-        raise BitstreamError(f"stream header at byte {offset + 6}: unknown frame-rate code {body.rate_code}")
+    if body.codes.rate_code > len(COMMON_FRAME_RATES):
+        raise BitstreamError(f"stream header at byte {offset + 6}: unknown frame-rate code {body.codes.rate_code}")
+    if body.codes.size_code > len(COMMON_FRAME_SIZES):
+        raise BitstreamError(f"stream header at byte {offset + 6}: unknown frame-size code {body.codes.size_code}")
     body_len = body.end
-    d = body.n_pose + body.n_shape + body.n_texture
+    n_texture = body.n_texture if body.flags & _FLAG_TEXTURE else 0
+    d = body.n_pose + body.n_shape + n_texture
     has_off = bool(body.flags & _FLAG_OFFSETS)
+    has_mom = bool(body.flags & _FLAG_MOMENTUM)
     pos = 5 + body_len
-    size = pos + d + (2 * d if has_off else 0) + 3 * d + 2
+    size = pos + d + (2 * d if has_off else 0) + (_nibble_bytes(d) if has_mom else 0) + _nibble_bytes(d) + 2 * d + 2
     if len(buf) < size:
         raise IncompleteError(size)
     raw = bytes(buf[:size])
@@ -391,20 +463,32 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
     if has_off:
         offsets = np.frombuffer(raw, dtype="<f2", count=d, offset=pos)
         pos += 2 * d
-    stored = SCALE_CODE_VALUES[np.frombuffer(raw, dtype=np.uint8, count=3 * d, offset=pos)].reshape(3, d)
-    scales = np.concatenate([stored[:1], np.zeros((1, d), dtype=stored.dtype), stored[1:]])
-    if body.rate_code:
-        rate = COMMON_FRAME_RATES[body.rate_code - 1]
+    momentum = None
+    if has_mom:  # all 16 codes are valid coefficients
+        momentum = MOMENTUM_CODE_VALUES[_unpack_nibbles(raw[pos : pos + _nibble_bytes(d)], d)]
+        pos += _nibble_bytes(d)
+    intra_codes = _unpack_nibbles(raw[pos : pos + _nibble_bytes(d)], d)
+    if not intra_codes.all():
+        raise BitstreamError(f"stream header at byte {offset + pos}: intra scale code 0 is invalid")
+    pos += _nibble_bytes(d)
+    stored = SCALE_CODE_VALUES[np.frombuffer(raw, dtype=np.uint8, count=2 * d, offset=pos)].reshape(2, d)
+    scales = np.concatenate([INTRA_SCALE_CODE_VALUES[intra_codes][None], np.zeros((1, d), dtype=np.int64),
+                             stored])
+    if body.codes.rate_code:
+        rate = COMMON_FRAME_RATES[body.codes.rate_code - 1]
         body.fps_num, body.fps_den = rate.numerator, rate.denominator
-    if bool(body.flags & _FLAG_TEXTURE) != (body.n_texture > 0):
-        raise BitstreamError(f"stream header at byte {offset}: texture flag disagrees with {body.n_texture} components")
+    if body.codes.size_code:
+        body.width, body.height = COMMON_FRAME_SIZES[body.codes.size_code - 1]
+    if bool(body.flags & _FLAG_TEXTURE) != (n_texture > 0):
+        raise BitstreamError(f"stream header at byte {offset}: texture flag disagrees with {n_texture} components")
     try:
         return StreamHeader(
             fps_num=body.fps_num, fps_den=body.fps_den, width=body.width, height=body.height,
-            n_pose=body.n_pose, n_shape=body.n_shape, n_texture=body.n_texture, steps=steps,
+            n_pose=body.n_pose, n_shape=body.n_shape, n_texture=n_texture, steps=steps,
             scales=ScaleTables.from_array(scales), intra_period=body.intra_period,
             frames_per_packet=body.frames_per_packet, fingerprint=bytes(body.fingerprint),
-            intra_offsets=offsets, model_embedded=bool(body.flags & _FLAG_MODEL), version=version,
+            intra_offsets=offsets, model_embedded=bool(body.flags & _FLAG_MODEL), momentum=momentum,
+            version=version,
             offset=offset, size=size,
         )
     except BitstreamError as exc:
@@ -494,7 +578,7 @@ def encode_packet(
     prefix = _PACKET_PREFIX.build(
         dict(
             seq=seq,
-            info=dict(reserved=0, has_count=has_count, has_timestamp=timestamp_us is not None,
+            info=dict(has_count=has_count, has_timestamp=timestamp_us is not None,
                       has_index=first_frame is not None, intra=bool(intra)),
             first_frame=first_frame,
             n_frames=n_frames if has_count else None,
@@ -554,11 +638,12 @@ def parse_item(buf: memoryview, pos: int, header: StreamHeader, offset: int) -> 
     if len(buf) - pos < 2:
         raise IncompleteError(2)
     marker = bytes(buf[pos : pos + 2])
-    if marker == PACKET_SYNC:
+    kind = item_kind_of(marker)
+    if kind == "packet":
         return _parse_packet(buf, pos, header, offset)
-    if marker == MODEL_SYNC:
+    if kind == "model":
         return _parse_model(buf, pos, offset)
-    if marker == END_SYNC:
+    if kind == "end":
         return _parse_end(buf, pos, offset)
     raise InvalidItemError(f"no sync marker (found {marker.hex()})")
 
@@ -571,8 +656,6 @@ def _check_crc(buf: memoryview, start: int, end: int, n_crc: int, what: str) -> 
 
 def _parse_packet(buf: memoryview, pos: int, header: StreamHeader, offset: int) -> Packet:
     p = _prefix(_PACKET_PREFIX, buf, pos, "packet")
-    if p.info.reserved:
-        raise InvalidItemError(f"packet reserved flag bits 0x{p.info.reserved:x} set")
     n_frames = p.n_frames if p.info.has_count else header.frames_per_packet
     if not 1 <= n_frames <= MAX_FRAMES_PER_PACKET:
         raise InvalidItemError(f"packet frame count {n_frames} outside 1..{MAX_FRAMES_PER_PACKET}")

@@ -96,7 +96,7 @@ def encode_stream(
         raise BitstreamError(f"values: need shape (T, {header.n_components}), got {x.shape}")
     t = x.shape[0]
     mask = intra_mask_for(t, header.intra_period, extra_intra)
-    symbols, recon = quant.encode(x, header.steps, mask, header.intra_offsets, rounding)
+    symbols, recon = quant.encode(x, header.steps, mask, header.intra_offsets, rounding, header.momentum)
     coder = EntropyCoder(header.scales)
     stamps = None if timestamps_us is None else np.asarray(timestamps_us, dtype=np.int64).reshape(-1)
     writer = StreamWriter(fileobj)
@@ -124,7 +124,7 @@ class PacketDecoder:
     def __init__(self, header: StreamHeader):
         self.header = header
         self.coder = EntropyCoder(header.scales)
-        self.dpcm = quant.DpcmDecoder(header.steps, header.intra_offsets)
+        self.dpcm = quant.DpcmDecoder(header.steps, header.intra_offsets, header.momentum)
         self._next: int | None = None
         self.events: list[Event] = []
 

@@ -12,8 +12,14 @@ it. ``q`` is ``sign(r) * floor(|r| + rounding)``, round-to-nearest at the defaul
 below (``DEFAULT_ROUNDING``): only the encoder uses it, the decoder just multiplies, so it is no part
 of the format.
 Reconstruction is always ``base + symbol * step`` in float64 with ``base`` the offset (intra) or the
-previous reconstruction (inter); encoder, batch decoder and streaming decoder perform exactly these
-IEEE operations in this order, which is what makes them agree bit for bit on any machine.
+prediction (inter); encoder, batch decoder and streaming decoder perform exactly these IEEE
+operations in this order, which is what makes them agree bit for bit on any machine.
+
+Prediction (inter frames): ``prev + a * (prev - prev2)`` from the two previous reconstructions, with a
+per-component momentum ``a`` (0 = plain previous-frame DPCM; the stream header carries it on a 1/8
+grid, see `bitstream.prediction`); ``prev`` alone on the first inter frame after an intra frame.
+Head motion is smooth over a few frames, so part of each frame's change is the previous change
+continued: carphone's pose residuals shrink by 20-35 % at a = 0.5-0.9.
 """
 
 from __future__ import annotations
@@ -181,6 +187,15 @@ def _offsets_vector(offsets: object | None, d: int) -> np.ndarray:
     return vec
 
 
+def _momentum_vector(momentum: object | None, d: int) -> np.ndarray:
+    if momentum is None:
+        return np.zeros(d)
+    vec = np.asarray(momentum, dtype=np.float64).reshape(-1)
+    if vec.size != d or not np.all(np.isfinite(vec)):
+        raise BitstreamError(f"momentum: need {d} finite values, got {vec.size}")
+    return vec
+
+
 def _check_rounding(rounding: float) -> float:
     rounding = float(rounding)
     if not 0.0 <= rounding <= 0.5:
@@ -208,11 +223,15 @@ class DpcmEncoder:
     of the batch ``encode``. The first frame must be intra (there is nothing to predict from).
     """
 
-    def __init__(self, steps: object, offsets: object | None = None, rounding: float = DEFAULT_ROUNDING):
+    def __init__(self, steps: object, offsets: object | None = None, rounding: float = DEFAULT_ROUNDING,
+                 momentum: object | None = None):
         self.steps = _steps_vector(steps)
         self.offsets = _offsets_vector(offsets, self.steps.size)
+        self.momentum = _momentum_vector(momentum, self.steps.size)
+        self.has_momentum = bool(self.momentum.any())
         self.rounding = _check_rounding(rounding)
         self.prev: np.ndarray | None = None
+        self.prev2: np.ndarray | None = None
         self.frame = 0
 
     def encode_frame(self, values: object, intra: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -222,12 +241,27 @@ class DpcmEncoder:
             raise BitstreamError(f"frame {self.frame}: {x.size} values for {self.steps.size} components")
         if not intra and self.prev is None:
             raise BitstreamError(f"frame {self.frame}: first frame must be intra")
-        base = self.offsets if intra else self.prev
+        base = _prediction(self, intra)
         q = _quantise(x - base, self.steps, f"frame {self.frame}", self.rounding)
         recon = base + q.astype(np.float64) * self.steps
-        self.prev = recon
-        self.frame += 1
+        _advance(self, recon, intra)
         return q, recon
+
+
+def _prediction(state: DpcmEncoder | DpcmDecoder, intra: bool) -> np.ndarray:
+    """The base a frame is coded against: the offsets (intra), the previous reconstruction (the
+    first inter frame of a run) or prev + momentum * (prev - prev2)."""
+    if intra:
+        return state.offsets
+    if state.prev2 is None or not state.has_momentum:
+        return state.prev
+    return state.prev + state.momentum * (state.prev - state.prev2)
+
+
+def _advance(state: DpcmEncoder | DpcmDecoder, recon: np.ndarray, intra: bool) -> None:
+    state.prev2 = None if intra else state.prev
+    state.prev = recon
+    state.frame += 1
 
 
 class DpcmDecoder:
@@ -237,15 +271,18 @@ class DpcmDecoder:
     (decoding them against a wrong reference would silently drift).
     """
 
-    def __init__(self, steps: object, offsets: object | None = None):
+    def __init__(self, steps: object, offsets: object | None = None, momentum: object | None = None):
         self.steps = _steps_vector(steps)
         self.offsets = _offsets_vector(offsets, self.steps.size)
+        self.momentum = _momentum_vector(momentum, self.steps.size)
+        self.has_momentum = bool(self.momentum.any())
         self.prev: np.ndarray | None = None
+        self.prev2: np.ndarray | None = None
         self.frame = 0
 
     def reset(self) -> None:
-        """Forget the reference frame (after a gap); the next frame must be intra."""
-        self.prev = None
+        """Forget the reference frames (after a gap); the next frame must be intra."""
+        self.prev = self.prev2 = None
 
     def decode_frame(self, symbols: object, intra: bool) -> np.ndarray:
         """Reconstruct one (D,) frame from its symbols (float64)."""
@@ -254,10 +291,8 @@ class DpcmDecoder:
             raise BitstreamError(f"frame {self.frame}: {q.size} symbols for {self.steps.size} components")
         if not intra and self.prev is None:
             raise BitstreamError(f"frame {self.frame}: inter frame without a reference (need an intra frame)")
-        base = self.offsets if intra else self.prev
-        recon = base + q.astype(np.float64) * self.steps
-        self.prev = recon
-        self.frame += 1
+        recon = _prediction(self, intra) + q.astype(np.float64) * self.steps
+        _advance(self, recon, intra)
         return recon
 
 
@@ -274,17 +309,18 @@ def _check_batch(values: np.ndarray, steps: np.ndarray, intra_mask: object, what
 
 def encode(
     values: object, steps: object, intra_mask: object, offsets: object | None = None,
-    rounding: float = DEFAULT_ROUNDING,
+    rounding: float = DEFAULT_ROUNDING, momentum: object | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop DPCM of (T, D) ``values``: returns (symbols (T, D) int32, reconstruction (T, D)).
 
     Intra frames (``intra_mask[t]``) code q((x - offsets) / steps); inter frames code
-    q((x - recon[t-1]) / steps), q the rounding of the module docstring. Frame 0 must be intra. The
-    recursion through the reconstruction is inherently sequential over frames, so this loops over T
-    with vector operations over D.
+    q((x - prediction) / steps), the prediction of the module docstring (``momentum`` (D,), default
+    0: the previous reconstruction), q the rounding of the module docstring. Frame 0 must be intra.
+    The recursion through the reconstruction is inherently sequential over frames, so this loops
+    over T with vector operations over D.
     """
     x = np.asarray(values, dtype=np.float64)
-    enc = DpcmEncoder(steps, offsets, rounding)
+    enc = DpcmEncoder(steps, offsets, rounding, momentum)
     mask = _check_batch(x, enc.steps, intra_mask, "values")
     symbols = np.empty(x.shape, dtype=np.int32)
     recon = np.empty(x.shape, dtype=np.float64)
@@ -293,19 +329,26 @@ def encode(
     return symbols, recon
 
 
-def decode(symbols: object, steps: object, intra_mask: object, offsets: object | None = None) -> np.ndarray:
+def decode(symbols: object, steps: object, intra_mask: object, offsets: object | None = None,
+           momentum: object | None = None) -> np.ndarray:
     """Reconstruction (T, D) float64 from DPCM ``symbols``, bit-identical to ``encode``'s.
 
-    Vectorised per run of frames between intra frames: the run starts at offsets + q * step, and
-    ``np.add.accumulate`` adds q * step sequentially, the same multiply-then-add in the same order as
-    the encoder's ``prev + q * step`` (accumulate is a left-to-right loop, never pairwise).
+    Without momentum, vectorised per run of frames between intra frames: the run starts at
+    offsets + q * step, and ``np.add.accumulate`` adds q * step sequentially, the same
+    multiply-then-add in the same order as the encoder's ``prev + q * step`` (accumulate is a
+    left-to-right loop, never pairwise). With momentum, frame by frame as the streaming decoder.
     """
     step_vec = _steps_vector(steps)
     off = _offsets_vector(offsets, step_vec.size)
+    mom = _momentum_vector(momentum, step_vec.size)
     q = np.asarray(symbols)
     if q.ndim != 2 or not np.issubdtype(q.dtype, np.integer):
         raise BitstreamError(f"symbols: need a 2-D integer array, got {q.dtype} {q.shape}")
     mask = _check_batch(q, step_vec, intra_mask, "symbols")
+    if mom.any():
+        dec = DpcmDecoder(step_vec, off, mom)
+        return np.stack([dec.decode_frame(q[t], bool(mask[t])) for t in range(q.shape[0])]) if q.shape[0] \
+            else np.zeros(q.shape)
     inc = q.astype(np.float64) * step_vec
     recon = np.empty_like(inc)
     starts = np.flatnonzero(mask)

@@ -237,6 +237,12 @@ def _scale_code_values() -> np.ndarray:
 SCALE_CODE_VALUES = _scale_code_values()
 """Value of each one-byte scale code (non-decreasing; codes past SCALE_MAX repeat it)."""
 
+INTRA_SCALE_CODE_VALUES = np.r_[0, np.round(2.0 ** (np.arange(1, 16) / 2.0 + 2.0))].astype(np.int64)
+"""Value of each 4-bit intra Laplace scale code 1..15 (code 0 is invalid: intra tables are Laplace
+only): a half-octave ladder 6 .. 724, i.e. 0.35 .. 45 steps. Intra frames come once a second, so a
+scale off by up to a quarter octave costs ~0.02 bits per intra symbol, under 0.01 bits/frame, for
+half the header bytes of one-byte codes."""
+
 
 def scale_codes(values: object) -> np.ndarray:
     """One-byte codes (uint8) of the representable value nearest to each parameter (in log terms;
@@ -251,6 +257,16 @@ def scale_codes(values: object) -> np.ndarray:
 def snap_scales(values: object) -> np.ndarray:
     """Parameters rounded to what one-byte codes can carry (see `scale_codes`)."""
     return SCALE_CODE_VALUES[scale_codes(values)].astype(np.uint16)
+
+
+def intra_scale_codes(values: object) -> np.ndarray:
+    """4-bit codes (uint8, 1..15) of the intra ladder value nearest (in log terms) to each Laplace
+    scale; refuses 0 (an intra table must have its Laplace term)."""
+    v = np.asarray(values, dtype=np.int64)
+    if np.any(v <= 0):
+        raise BitstreamError("intra scales: every component needs a Laplace scale > 0")
+    ladder = np.log(INTRA_SCALE_CODE_VALUES[1:].astype(np.float64))
+    return (np.abs(np.log(v.astype(np.float64))[..., None] - ladder).argmin(axis=-1) + 1).astype(np.uint8)
 
 
 @dataclass(frozen=True, eq=False)
@@ -289,8 +305,13 @@ class ScaleTables:
         return int(self.intra.shape[1])
 
     def snapped(self) -> ScaleTables:
-        """The same tables with every parameter on the one-byte code ladder (as headers carry them)."""
-        return ScaleTables(snap_scales(self.intra), snap_scales(self.inter))
+        """The same tables as headers carry them: inter parameters on the one-byte ladder, intra
+        Laplace scales on the 4-bit ladder (`INTRA_SCALE_CODE_VALUES`; intra Gaussians are not
+        carried and must be 0)."""
+        if np.any(self.intra[1]):
+            raise BitstreamError("intra scales: the header carries Laplace scales only")
+        intra = np.stack([INTRA_SCALE_CODE_VALUES[intra_scale_codes(self.intra[0])], self.intra[1]])
+        return ScaleTables(intra.astype(np.uint16), snap_scales(self.inter))
 
     def pairs(self, intra: bool) -> list[tuple[int, int]]:
         """(lap, gau) per component for intra or inter symbols."""

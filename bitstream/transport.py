@@ -50,16 +50,14 @@ from dataclasses import dataclass
 from .checksum import crc16
 from .errors import BitstreamError
 from .format import (
-    END_SYNC,
     MAGIC,
-    MODEL_SYNC,
-    PACKET_SYNC,
     EndMarker,
     IncompleteError,
     InvalidItemError,
     ModelChunk,
     Packet,
     StreamHeader,
+    item_kind_of,
     parse_item,
 )
 
@@ -301,8 +299,7 @@ def item_kind(data: bytes) -> str:
     head = bytes(data[:4])
     if head == MAGIC:
         return "header"
-    marker = head[:2]
-    return {MODEL_SYNC: "model", PACKET_SYNC: "packet", END_SYNC: "end"}.get(marker, "?")
+    return item_kind_of(head[:2]) or "?"
 
 
 class TcpSink:

@@ -28,6 +28,7 @@ from bitstream import quant
 from bitstream.checksum import model_fingerprint
 from bitstream.format import StreamHeader, snap_steps
 from bitstream.pipeline import EncodedStream, encode_stream, intra_mask_for
+from bitstream.prediction import fit_momentum
 from bitstream.tables import fit_scales_from
 from codec.compact import from_compact_bytes, to_compact_bytes
 from codec.errors import SadmError
@@ -96,6 +97,7 @@ class EncoderSettings:
     embed_model: bool = False
     rounding: float = quant.DEFAULT_ROUNDING  # dead-zone rounding offset (0.5 = round to nearest)
     tables: str = "clip"  # fit the entropy tables to the coded clip's residuals, or to the training frames'
+    momentum: bool = True  # predict with per-component momentum fitted like the tables (else plain DPCM)
 
     def __post_init__(self) -> None:
         if self.tables not in TABLE_SOURCES:
@@ -160,7 +162,8 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarra
         fit_extra = None
     fit_values = fit_values - neutral_vector(model, n_texture)
     mask = intra_mask_for(len(fit_values), intra_period, fit_extra)
-    symbols, _ = quant.encode(fit_values, steps, mask, rounding=settings.rounding)
+    momentum = fit_momentum(fit_values, steps, mask, settings.rounding) if settings.momentum else None
+    symbols, _ = quant.encode(fit_values, steps, mask, rounding=settings.rounding, momentum=momentum)
     scales = fit_scales_from(quant.intra_symbols(fit_values, steps, rounding=settings.rounding), symbols[~mask])
     fps_fraction = model.fps if fps is None else fps
     return StreamHeader(
@@ -168,7 +171,7 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarra
         height=model.height, n_pose=4, n_shape=model.shape.n_components,
         n_texture=n_texture, steps=steps, scales=scales,
         intra_period=intra_period, frames_per_packet=settings.frames_per_packet,
-        fingerprint=wire.fingerprint, model_embedded=settings.embed_model,
+        fingerprint=wire.fingerprint, model_embedded=settings.embed_model, momentum=momentum,
     )
 
 

@@ -338,7 +338,7 @@ class LiveEncoder:
         self.origin = np.zeros(header.n_components) if origin is None else np.asarray(origin, dtype=np.float64)
         self.max_packet_bytes = max_packet_bytes
         self.coder = EntropyCoder(header.scales)
-        self.dpcm = quant.DpcmEncoder(header.steps, header.intra_offsets, rounding)
+        self.dpcm = quant.DpcmEncoder(header.steps, header.intra_offsets, rounding, header.momentum)
         self.frame = 0
         self._symbols: list[np.ndarray] = []
         self._first = 0

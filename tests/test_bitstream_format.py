@@ -54,6 +54,9 @@ def test_crc_check_values():
         dict(intra_offsets=np.arange(9) * 1.5),
         dict(n_texture=20, steps=np.full(29, 0.3), scales=ScaleTables.constant(29), model_embedded=True),
         dict(n_shape=255, steps=np.full(259, 0.3), scales=ScaleTables.constant(259), intra_period=0),
+        dict(momentum=np.array([0.75, -0.75, 1.125, 0, 0.125, -0.5, 0.25, 0.375, 0.5])),
+        dict(n_shape=4, steps=np.full(8, 0.3), scales=ScaleTables.constant(8), momentum=np.full(8, 0.5)),
+        dict(width=200, height=100, fps_num=7, fps_den=1),
     ],
 )
 def test_header_round_trip(kw):
@@ -64,14 +67,41 @@ def test_header_round_trip(kw):
     assert back.texture_present == (h.n_texture > 0)
     assert back.frame_rate == h.frame_rate
     np.testing.assert_array_equal(back.steps, h.steps)
+    np.testing.assert_array_equal(back.prediction, h.prediction)
     assert back.scales == h.scales
+    assert (back.width, back.height) == (h.width, h.height)
 
 
-def test_header_size_is_26_plus_4_bytes_per_component():
-    assert len(encode_header(_header())) == 26 + 4 * 9  # 62 bytes for pose + 5 shape at 29.97 fps
-    assert len(encode_header(_header(intra_offsets=np.zeros(9)))) == 26 + 6 * 9
-    # A frame rate off the common list is written out (code 0 + two varints).
-    assert len(encode_header(_header(fps_num=7, fps_den=1))) == 26 + 4 * 9 + 2
+def test_header_size_is_21_plus_3_5_bytes_per_component():
+    assert len(encode_header(_header())) == 21 + 3 * 9 + 5  # 53 bytes for pose + 5 shape, QCIF at 29.97 fps
+    assert len(encode_header(_header(momentum=np.full(9, 0.5)))) == 53 + 5  # 4-bit coefficients
+    assert len(encode_header(_header(momentum=np.zeros(9)))) == 53  # all-zero momentum is not sent
+    assert len(encode_header(_header(intra_offsets=np.zeros(9)))) == 53 + 2 * 9
+    texture = _header(n_texture=1, steps=np.ones(10), scales=ScaleTables.constant(10))
+    assert len(encode_header(texture)) == 21 + 1 + 3 * 10 + 5  # the texture count only with the layer
+    # A frame rate or size off the common lists is written out (code 0 + two varints each).
+    assert len(encode_header(_header(fps_num=7, fps_den=1))) == 53 + 2
+    assert len(encode_header(_header(width=200, height=100))) == 53 + 3
+
+
+def test_intra_scales_travel_as_4_bit_codes_on_a_half_octave_ladder():
+    from bitstream.tables import INTRA_SCALE_CODE_VALUES
+
+    intra = np.array([[5, 6, 16, 100, 256, 500, 724, 5000, 40], [0] * 9], dtype=np.uint16)
+    tables = ScaleTables(intra, np.full((2, 9), 16, dtype=np.uint16))
+    h = _header(scales=tables)
+    carried = h.scales.intra[0].astype(np.float64)
+    inside = (intra[0] >= 6) & (intra[0] <= 724)
+    assert np.all(np.abs(np.log2(carried[inside] / intra[0][inside])) <= 0.25 + 1e-9)  # a quarter octave
+    assert carried[0] == INTRA_SCALE_CODE_VALUES[1] and carried[7] == INTRA_SCALE_CODE_VALUES[15]  # clipped
+    assert parse_header(encode_header(h)).scales == h.scales
+    np.testing.assert_array_equal(h.scales.inter, tables.inter)  # inter parameters keep one byte each
+
+
+def test_momentum_must_be_in_eighths_within_the_code_range():
+    for bad in (0.1, 1.25, -0.875):
+        with pytest.raises(BitstreamError, match="momentum"):
+            _header(momentum=np.r_[bad, np.zeros(8)])
 
 
 @pytest.mark.parametrize("rate", [(7, 1), (30000, 1001), (25, 2), (120000, 1001)])
@@ -99,7 +129,8 @@ def test_header_refuses_intra_gaussian_scales_and_unknown_codes():
     intra = np.array([[16] * 9, [16] + [0] * 8], dtype=np.uint16)
     with pytest.raises(BitstreamError, match="Laplace scales only"):
         _header(scales=ScaleTables(intra, intra))
-    for pos, value, what in ((6, 200, "frame-rate code"), (26, 0, "step code 0")):
+    for pos, value, what in ((6, 0x0F, "frame-rate code"), (6, 0xF1, "frame-size code"), (19, 0, "step code 0"),
+                             (28, 0x05, "intra scale code 0")):
         data = bytearray(encode_header(_header()))
         data[pos] = value
         data[-2:] = crc16(bytes(data[:-2])).to_bytes(2, "big")
@@ -188,11 +219,26 @@ def test_packet_round_trip(first_frame, timestamp, n_frames):
     assert pkt.intra_mask.sum() == int(first_frame == 0)
 
 
-def test_inter_packet_framing_is_seven_bytes():
+def test_inter_packet_framing_is_six_bytes():
     data = encode_packet(5, b"x" * 30, 10, intra=False, default_frames=10)
-    assert len(data) - 30 == 7
+    assert len(data) - 30 == 6  # sync + kind/flags, sequence, length, CRC-16
     pkt = _parse(data)
-    assert pkt.framing_bytes == 7 and pkt.first_frame is None and not pkt.has_index
+    assert pkt.framing_bytes == 6 and pkt.first_frame is None and not pkt.has_index
+
+
+def test_every_packet_kind_byte_starts_a_packet_and_nothing_else_does():
+    from bitstream.format import ITEM_SYNCS, item_kind_of
+
+    for intra in (False, True):
+        for first in (None, 3):
+            for stamp in (None, 7):
+                for count in (10, 4):
+                    data = encode_packet(1, b"ab", count, intra, first_frame=first, timestamp_us=stamp,
+                                         default_frames=10)
+                    assert item_kind_of(data) == "packet" and data[:2] in ITEM_SYNCS
+    assert len({bytes([0xA5, 0x50 | f]) for f in range(16)} & ITEM_SYNCS) == 16
+    assert item_kind_of(b"\xa5\x4d") == "model" and item_kind_of(b"\xa5\x45") == "end"
+    assert item_kind_of(b"\xa5\x60") is None and item_kind_of(b"\xa4\x50") is None
 
 
 def test_packet_field_bounds_are_enforced_when_building():
@@ -214,18 +260,14 @@ def _with_crc(body: bytes) -> bytes:
 
 def test_absurd_payload_length_is_refused_before_waiting_for_it():
     # valid CRC over a prefix claiming a 60000-byte payload for 10 frames x 9 components
-    body = b"\xa5\x5a\x00\x00" + encode_varint(60000)
+    body = b"\xa5\x50\x00" + encode_varint(60000)
     with pytest.raises(InvalidItemError, match="exceeds bound"):
         _parse(body)
     assert payload_bound(10, 9) < 1000
 
 
-def test_reserved_bits_and_bad_crc_are_invalid():
+def test_bad_crc_is_invalid():
     data = bytearray(encode_packet(1, b"abc", 10, False, default_frames=10))
-    bad = bytearray(data)
-    bad[3] |= 0x80
-    with pytest.raises(InvalidItemError, match="reserved"):
-        _parse(bytes(bad))
     bad = bytearray(data)
     bad[-3] ^= 1
     with pytest.raises(InvalidItemError, match="CRC"):
@@ -241,7 +283,7 @@ def test_truncated_packet_asks_for_more():
 
 def test_overlong_varint_is_invalid():
     with pytest.raises(InvalidItemError, match="varint"):
-        _parse(b"\xa5\x5a\x00\x02" + b"\xff" * 10)
+        _parse(b"\xa5\x50\x00" + b"\xff" * 10)
     assert BoundedVarInt(3).parse(b"\xff\xff\x7f") == (1 << 21) - 1
 
 

@@ -10,7 +10,7 @@ from bitstream import BitstreamError, PacketParser, decode_stream
 from bitstream.synthetic import example_stream
 
 BASE, _, _ = example_stream(40, model=bytes(range(200)), timestamps=True)
-HEADER_BYTES = 80  # the synthetic example carries intra offsets (26 + 6 D bytes)
+HEADER_BYTES = 71  # the synthetic example carries intra offsets (21 + 3 D + ceil(D / 2) + 2 D bytes)
 """Size of BASE's stream header: half the inputs leave it intact so the damage reaches the packets."""
 TIME_LIMIT_S = 1.0
 """Per input; a clean decode of BASE takes ~2 ms."""

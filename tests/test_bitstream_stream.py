@@ -268,7 +268,7 @@ def test_writer_checks_order_and_sends_index_after_skips():
         w.write_packet(b"", n_frames=10, intra=False, first_frame=10)
     account = w.close()
     assert (s0.first_frame, s1.first_frame, s2.first_frame) == (0, 10, 40)
-    assert s1.framing_bytes == 7 and s2.framing_bytes == 8
+    assert s1.framing_bytes == 6 and s2.framing_bytes == 7
     packets = [i for i in _items(buf.getvalue()) if isinstance(i, Packet)]
     assert [p.first_frame for p in packets] == [0, 10, 40]
     assert account.n_frames == 30 and account.n_packets == 3

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bitstream.format import parse_header
+from bitstream.format import encode_header, parse_header
 from codec.cli import main
 from codec.decoder import decode_bytes, render_clip
 from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
@@ -183,9 +183,10 @@ def test_tables_fitted_to_the_clip_cost_fewer_bits_and_decode_exactly(carphone):
     test = slice(72, 120)
     values = analyse_frames(wire.model, carphone.frames[test], carphone.tracked.landmarks[test],
                             carphone.tracked.found[test], texture=False)
-    own, own_encoded, own_header = encode_parameters(wire, values, EncoderSettings(tables="clip"), carphone.fps)
-    base, base_encoded, base_header = encode_parameters(wire, values, EncoderSettings(tables="training"),
-                                                        carphone.fps)
+    own, own_encoded, own_header = encode_parameters(wire, values, EncoderSettings(tables="clip", momentum=False),
+                                                     carphone.fps)
+    base, base_encoded, base_header = encode_parameters(wire, values, EncoderSettings(tables="training",
+                                                                                      momentum=False), carphone.fps)
     assert own_header.scales != base_header.scales and own_header.size == base_header.size
     np.testing.assert_array_equal(own_encoded.reconstruction, base_encoded.reconstruction)  # same quantiser
     assert own_encoded.account.payload_bytes < base_encoded.account.payload_bytes
@@ -194,5 +195,24 @@ def test_tables_fitted_to_the_clip_cost_fewer_bits_and_decode_exactly(carphone):
     _, _, short_header = encode_parameters(wire, values[:8], EncoderSettings(tables="clip"), carphone.fps)
     _, _, short_base = encode_parameters(wire, values[:8], EncoderSettings(tables="training"), carphone.fps)
     assert short_header.scales == short_base.scales
+    np.testing.assert_array_equal(short_header.prediction, short_base.prediction)
     with pytest.raises(SadmError, match="entropy tables"):
         EncoderSettings(tables="guess")
+
+
+def test_momentum_prediction_is_fitted_sent_and_saves_bits_on_carphone(carphone):
+    """The default header carries per-component momentum coefficients fitted to the clip; pose
+    motion on carphone is smooth enough that they pay for their header bytes many times over."""
+    wire = WireModel.exact_of(carphone.model)
+    test = slice(72, 120)
+    values = analyse_frames(wire.model, carphone.frames[test], carphone.tracked.landmarks[test],
+                            carphone.tracked.found[test], texture=False)
+    data, encoded, header = encode_parameters(wire, values, EncoderSettings(), carphone.fps)
+    plain, plain_encoded, plain_header = encode_parameters(wire, values, EncoderSettings(momentum=False),
+                                                           carphone.fps)
+    assert header.momentum is not None and plain_header.momentum is None
+    assert np.all(header.prediction[:4] > 0)  # the pose components continue their motion
+    assert len(encode_header(header)) == len(encode_header(plain_header)) + 5  # nine 4-bit coefficients
+    assert len(data) < len(plain) - 5
+    np.testing.assert_array_equal(decode_bytes(data, wire=wire).values, encoded.reconstruction)
+    assert np.all(np.abs(encoded.reconstruction - values) <= 0.5 * header.steps + 1e-9)

@@ -39,7 +39,8 @@ def test_tcp_stream_matches_sadm_encode_bit_for_bit_then_skips_the_model(carphon
     clip = read_video(carphone.path, "72:96")
     tracked = track_clip(clip.frames, float(clip.fps), model=wire.model)  # what `sadm encode` does
     expected_values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, texture=False)
-    _, encoded, _ = encode_parameters(wire, expected_values, EncoderSettings(), clip.fps,
+    # A live sender cannot see the clip ahead, so it codes what `sadm encode --tables training` codes.
+    _, encoded, _ = encode_parameters(wire, expected_values, EncoderSettings(tables="training"), clip.fps,
                                       shot_changes=tracked.shot_change)
     shown = []
     with receiving(sessions=2, on_frame=lambda i, f, ok: shown.append(f)) as (rx, result, thread):

@@ -96,7 +96,7 @@ def test_absurd_length_field_is_skipped_without_allocating(wire, pieces):
         c.sendall(pieces["header"])
         assert answer(c).kind == ControlKind.HAVE_MODEL
         # A packet prefix claiming 2**21 - 1 payload bytes, then the real stream.
-        c.sendall(b"\xa5\x5a\x00\x02\x00\xff\xff\x7f" + b"\x00" * 100)
+        c.sendall(b"\xa5\x52\x00\x00\xff\xff\x7f" + b"\x00" * 100)
         c.sendall(b"".join(pieces["packets"]) + pieces["end"])
         assert answer(c).kind == ControlKind.BYE
         report = finish(result, thread)

@@ -113,8 +113,8 @@ def test_parse_datagram_accepts_exactly_one_item():
 
 
 def test_absurd_length_field_in_a_datagram_is_refused_without_waiting():
-    # sync, seq, info (index), first frame 0, length 2**21 - 1: far above the payload bound.
-    data = b"\xa5\x5a\x00\x02\x00" + b"\xff\xff\x7f" + b"\x00\x00"
+    # sync + kind (index present), seq, first frame 0, length 2**21 - 1: far above the payload bound.
+    data = b"\xa5\x52\x00\x00" + b"\xff\xff\x7f" + b"\x00\x00"
     got = parse_datagram(data, HEADER)
     assert got.item is None and "exceeds bound" in got.reason
 
