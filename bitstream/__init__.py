@@ -2,7 +2,8 @@
 
 This package knows vectors and bytes, never faces: it must not import anything from `codec`.
 
-Modules: ``quant`` (steps, quality mapping, closed-loop DPCM), ``tables`` (integer scale tables and
+Modules: ``quant`` (steps, quality mapping, closed-loop DPCM), ``prediction`` (momentum
+coefficients of the DPCM prediction: header codes and the encoder's fit), ``tables`` (integer scale tables and
 the probability tables derived from them), ``entropy`` (range coder), ``escape`` (out-of-range
 values), ``format`` (wire format), ``stream`` (writer, reader, incremental parser),
 ``accounting`` (bits per frame), ``pipeline`` (values <-> stream end to end).
@@ -38,6 +39,7 @@ from .pipeline import (
     intra_mask_for,
     plan_packets,
 )
+from .prediction import fit_momentum
 from .quant import DpcmDecoder, DpcmEncoder, QuantizerSteps, steps_for_quality
 from .stream import Event, EventKind, ModelData, PacketParser, StreamReader, StreamWriter
 from .tables import ScaleTables, fit_scales, fit_scales_from
@@ -78,6 +80,7 @@ __all__ = [
     "encode_model_chunks",
     "encode_packet",
     "encode_stream",
+    "fit_momentum",
     "fit_scales",
     "fit_scales_from",
     "intra_mask_for",

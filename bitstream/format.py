@@ -19,8 +19,8 @@ period under 128; + ceil(D / 2) with momentum, + 1 with the texture layer, + 2 D
         1  frames per packet (uint8, 1..MAX_FRAMES_PER_PACKET): the count a packet has by default
         8  model fingerprint (the first 8 bytes of the model's digest: 2**-64 chance that two
            models collide, ample for telling a receiver's cached models apart)
-        D  quantiser steps, one byte each: code c (1..255) stands for 2 ** ((c - 100) / 12)
-           (``STEP_CODE_VALUES``: 1/12 octave, 5.9 % per code, 0.0033 .. 7600 units); both ends use
+        D  quantiser steps, one byte each: code c (1..255) stands for 2 ** ((c - 110) / 12)
+           (``STEP_CODE_VALUES``: 1/12 octave, 5.9 % per code, 0.0018 .. 4360 units); both ends use
            the ladder value, steps are snapped to it before anything is coded
      [2 D] intra offsets, float16 little-endian (flag bit2; rounded the same way)
    [D / 2] momentum coefficients (flag bit3), 4 bits each, component 0 in the high nibble of the
@@ -101,7 +101,7 @@ COMMON_FRAME_SIZES = ((176, 144), (352, 288), (128, 96), (704, 576), (160, 120),
 """Frame sizes (width, height) the header names with a 4-bit code (code = index + 1): QCIF, CIF,
 SQCIF, 4CIF, QQVGA, QVGA, VGA, PAL, NTSC, 720p, 1080p; any other is written out."""
 
-STEP_CODE_BIAS, STEP_CODES_PER_OCTAVE = 100, 12
+STEP_CODE_BIAS, STEP_CODES_PER_OCTAVE = 110, 12
 STEP_CODE_VALUES = np.r_[np.nan, 2.0 ** ((np.arange(1, 256) - STEP_CODE_BIAS) / STEP_CODES_PER_OCTAVE)]
 """Value of each one-byte step code (code 0 is invalid)."""
 

@@ -44,9 +44,12 @@ def momentum_codes(momentum: object) -> np.ndarray:
 
 
 def fit_momentum(values: object, steps: object, intra_mask: object,
-                 rounding: float = quant.DEFAULT_ROUNDING) -> np.ndarray:
+                 rounding: float = quant.DEFAULT_ROUNDING, *, worth_bits: float = 0.0) -> np.ndarray:
     """Coefficients (D,) on the code grid that code (T, D) ``values`` in the fewest bits with the
-    given steps and intra frames (ties go to the smaller |a|, then to 0)."""
+    given steps and intra frames (ties go to the smaller |a|, then to 0).
+
+    ``worth_bits``: all zeros unless the coefficients save more than this many bits on ``values``
+    (what sending them costs, when ``values`` is the whole clip to be coded)."""
     x = np.asarray(values, dtype=np.float64)
     step_vec = quant._steps_vector(steps)
     mask = np.asarray(intra_mask, dtype=bool).reshape(-1)
@@ -65,13 +68,16 @@ def fit_momentum(values: object, steps: object, intra_mask: object,
     inter_symbols = symbols[inter]
     rough = _laplace_bits(inter_symbols).reshape(d, k)
     costs = np.full((d, k), np.inf)
-    for c in range(d):  # the exact table cost of the few best by the closed-form estimate
-        for j in np.argsort(rough[c], kind="stable")[:SHORTLIST]:
+    zero = int(np.flatnonzero(MOMENTUM_CODE_VALUES == 0.0)[0])
+    for c in range(d):  # the exact table cost of plain DPCM and of the few best by the closed-form estimate
+        for j in {zero, *np.argsort(rough[c], kind="stable")[:SHORTLIST].tolist()}:
             column = inter_symbols[:, c * k + j]
             keys, counts = np.unique(column, return_counts=True)
             costs[c, j] = table_cost_bits(*best_params(column), keys, counts.astype(np.float64))
     order = np.argsort(np.abs(MOMENTUM_CODE_VALUES), kind="stable")  # 0 first, then +-1/8, ...
     best = order[np.argmin(costs[:, order], axis=1)]  # the first of equal costs: the smallest |a|
+    if float((costs[:, zero] - costs[np.arange(d), best]).sum()) <= worth_bits:
+        return np.zeros(d)
     return MOMENTUM_CODE_VALUES[best]
 
 

@@ -58,8 +58,11 @@ coefficients. Measured on carphone (``tools/quant_sweep.py``, two held-out split
 quality would; at equal rate it won on one split and lost on the other. So the default stays at
 round-to-nearest, and the offset is a setting (``EncoderSettings.rounding``)."""
 
-QUALITY_STEPS_PER_OCTAVE = 25
-"""Quality points per halving of every step (geometric interpolation)."""
+QUALITY_OCTAVES = 3
+"""Octaves between quality 50 and either end: steps are 8x the reference at quality 0 and 1/8 at
+100, geometric in between (every 50/3 quality points halve them). The coarse end is for links of a
+few hundred bits per second: at quality 0 carphone's stream takes ~20 bits/frame all-in, about half
+of it header and framing on a 48-frame clip."""
 
 
 def as_float32_exact(values: object, name: str = "steps") -> np.ndarray:
@@ -120,10 +123,10 @@ class QuantizerSteps:
 
 
 def quality_factor(quality: int) -> float:
-    """Step multiplier for ``quality`` (0..100): 2 ** ((50 - quality) / 25), i.e. 4 .. 1 .. 1/4."""
+    """Step multiplier for ``quality`` (0..100): 8 ** ((50 - quality) / 50), i.e. 8 .. 1 .. 1/8."""
     if isinstance(quality, bool) or not isinstance(quality, (int, np.integer)) or not 0 <= quality <= 100:
         raise BitstreamError(f"quality must be an integer in 0..100, got {quality!r}")
-    return float(2.0 ** ((50 - int(quality)) / QUALITY_STEPS_PER_OCTAVE))
+    return float(2.0 ** (QUALITY_OCTAVES * (50 - int(quality)) / 50))
 
 
 def steps_for_quality(
@@ -135,21 +138,22 @@ def steps_for_quality(
 ) -> QuantizerSteps:
     """Quantiser steps for a quality level 0 (coarsest) .. 100 (finest).
 
-    Mapping (geometric: every step halves each 25 quality points, f = 2 ** ((50 - q) / 25)):
+    Mapping (geometric: f = 8 ** ((50 - q) / 50), every step halves each 50/3 quality points; the
+    reference steps are those of quality 50):
 
     ========  ==========  ============  =========  ==============  ================
     quality   f           log-scale     rotation   tx, ty          shape, texture
     ========  ==========  ============  =========  ==============  ================
-    0         4           0.064         0.064 rad  2.0 px          1.0 sigma
-    25        2           0.032         0.032 rad  1.0 px          0.5 sigma
+    0         8           0.128         0.128 rad  4.0 px          2.0 sigma
+    25        2.83        0.045         0.045 rad  1.41 px         0.71 sigma
     50        1           0.016         0.016 rad  0.5 px          0.25 sigma
-    75        1/2         0.008         0.008 rad  0.25 px         0.125 sigma
-    100       1/4         0.004         0.004 rad  0.125 px        0.0625 sigma
+    75        0.35        0.0057        0.0057 rad 0.18 px         0.088 sigma
+    100       1/8         0.002         0.002 rad  0.0625 px       0.031 sigma
     ========  ==========  ============  =========  ==============  ================
 
     A stream header carries each step as one byte on a 1/12-octave ladder (``format.snap_steps``):
-    the coded steps are these rounded to within 3 %, so neighbouring quality values (25 per octave)
-    can share a ladder rung.
+    the coded steps are these rounded to within 3 %, so neighbouring quality values (16.7 per
+    octave) can share a ladder rung.
 
     ``shape_sigmas`` / ``texture_sigmas`` are each component's standard deviation sqrt(eigenvalue)
     in parameter units. Halving every step costs about one bit per component per frame once the

@@ -68,7 +68,8 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
     wire = WireModel.exact_of(model)  # as `sadm encode -m model.npz`: the receiver holds the model file
     frames, landmarks, found = clip.frames[test_slice], tracked.landmarks[test_slice], tracked.found[test_slice]
     values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
-    data, encoded, _ = encode_parameters(wire, values, EncoderSettings(), clip.fps)
+    settings = EncoderSettings()
+    data, encoded, _ = encode_parameters(wire, values, settings, clip.fps)
     stream_path = os.path.join(out_dir, "held_out.sadm")
     with open(stream_path, "wb") as handle:
         handle.write(data)
@@ -76,7 +77,8 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
     scores = clip_scores(frames[found], decoded[found], landmarks[found])
     bits = encoded.account.bits_per_frame()
     fps = float(clip.fps)
-    print(f"coded as a stream ({stream_path}, quality 50): {len(data)} bytes, {bits['total']:.1f} bits/frame = "
-          f"{bits['total'] * fps / 1000:.2f} kbit/s (packets only: {(bits['symbols'] + bits['framing']):.1f} "
-          f"bits/frame = {(bits['symbols'] + bits['framing']) * fps / 1000:.2f} kbit/s), model excluded "
+    packets = bits["symbols"] + bits["framing"]
+    print(f"coded as a stream ({stream_path}, quality {settings.quality}): {len(data)} bytes, "
+          f"{bits['total']:.1f} bits/frame = {bits['total'] * fps / 1000:.2f} kbit/s (packets only: "
+          f"{packets:.1f} bits/frame = {packets * fps / 1000:.2f} kbit/s), model excluded "
           f"({len(to_compact_bytes(model))} bytes compact); decoded face PSNR {np.mean(scores['face_psnr']):.2f} dB")

@@ -34,7 +34,10 @@ from codec.compact import from_compact_bytes, to_compact_bytes
 from codec.errors import SadmError
 from codec.model import FaceModel
 
-DEFAULT_QUALITY = 50
+#: Default quality: measured with ``tools/quant_sweep.py`` on carphone's two held-out splits, the
+#: coarsest quality whose decoded face stays within 0.15 dB of `sadm synth` on both (52: 34.5 and
+#: 29.3 bits/frame all-in, 0.11 and 0.14 dB); quality 50 lost 0.19 and 0.22 dB.
+DEFAULT_QUALITY = 52
 #: Floor under the shape steps at quality 50, as RMS landmark motion in pixels (a unit-norm shape
 #: basis vector moves each of the N points by 1/sqrt(N) on average, hence the sqrt(N) factor).
 SHAPE_MIN_STEP_PX = 0.25
@@ -143,6 +146,9 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarra
     -> 19.7 bits/frame of symbols (the test frames move more than the training frames). Otherwise
     (live streams, whose future is unknown, short clips, ``tables == "training"``) they are fitted
     to the training frames' residuals, kept in the model for this.
+
+    The DPCM momentum coefficients (`bitstream.prediction`) are fitted on the same vectors; on a
+    whole clip they are sent only when they save more than their header bytes.
     """
     model = wire.model
     texture_sigmas = model.texture.pca.sigmas if settings.texture else None
@@ -151,7 +157,8 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarra
     steps = snap_steps(steps)  # fit the tables to the steps the header will carry
     n_texture = model.texture.n_components if settings.texture else 0
     intra_period = settings.intra_period if settings.intra_period is not None else max(1, round(float(fps)))
-    if settings.tables == "clip" and clip is not None and len(clip) >= MIN_CLIP_FRAMES_FOR_TABLES:
+    whole_clip = settings.tables == "clip" and clip is not None and len(clip) >= MIN_CLIP_FRAMES_FOR_TABLES
+    if whole_clip:
         fit_values, fit_extra = np.asarray(clip, dtype=np.float64), extra_intra
     else:
         if model.training is None:
@@ -162,7 +169,10 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarra
         fit_extra = None
     fit_values = fit_values - neutral_vector(model, n_texture)
     mask = intra_mask_for(len(fit_values), intra_period, fit_extra)
-    momentum = fit_momentum(fit_values, steps, mask, settings.rounding) if settings.momentum else None
+    momentum = None
+    if settings.momentum:  # on a whole clip, only if it saves more than its header bytes
+        worth = 8.0 * ((len(steps) + 1) // 2) if whole_clip else 0.0
+        momentum = fit_momentum(fit_values, steps, mask, settings.rounding, worth_bits=worth)
     symbols, _ = quant.encode(fit_values, steps, mask, rounding=settings.rounding, momentum=momentum)
     scales = fit_scales_from(quant.intra_symbols(fit_values, steps, rounding=settings.rounding), symbols[~mask])
     fps_fraction = model.fps if fps is None else fps

@@ -113,7 +113,7 @@ def test_frame_rates_round_trip_named_or_written_out(rate):
 def test_steps_are_snapped_to_the_one_byte_ladder_on_both_ends():
     from bitstream.format import STEP_CODE_VALUES, snap_steps, step_codes
 
-    steps = np.r_[0.004, 0.016, 0.5, 0.5, 2.06, 2.06, 0.3, 440.0, 7000.0]
+    steps = np.r_[0.002, 0.016, 0.5, 0.5, 2.06, 2.06, 0.3, 440.0, 4000.0]
     h = _header(steps=steps)
     assert np.all(np.abs(np.log2(h.steps / steps)) <= 1 / 24 + 1e-12)  # within half a 1/12-octave rung
     np.testing.assert_array_equal(parse_header(encode_header(h)).steps, h.steps)

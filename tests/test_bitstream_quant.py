@@ -13,7 +13,7 @@ def _track(t: int, d: int, seed: int = 0) -> np.ndarray:
     return np.cumsum(rng.laplace(0.0, 1.0, (t, d)), axis=0) * rng.uniform(0.1, 3.0, d) + rng.normal(0, 50, d)
 
 
-def test_quality_50_is_the_documented_default():
+def test_quality_50_gives_the_reference_steps():
     s = steps_for_quality(50, SIGMAS)
     np.testing.assert_allclose(s.pose, [0.016, 0.016, 0.5, 0.5], rtol=1e-6)
     np.testing.assert_allclose(s.shape, 0.25 * SIGMAS, rtol=1e-6)
@@ -22,10 +22,12 @@ def test_quality_50_is_the_documented_default():
 
 def test_quality_mapping_is_geometric_and_monotone():
     coarse, fine = steps_for_quality(0, SIGMAS), steps_for_quality(100, SIGMAS)
-    np.testing.assert_allclose(coarse.vector() / steps_for_quality(50, SIGMAS).vector(), 4.0, rtol=1e-6)
-    np.testing.assert_allclose(fine.vector() / steps_for_quality(50, SIGMAS).vector(), 0.25, rtol=1e-6)
-    np.testing.assert_allclose(coarse.pose[2], 2.0, rtol=1e-6)
-    np.testing.assert_allclose(coarse.shape, SIGMAS, rtol=1e-6)
+    np.testing.assert_allclose(coarse.vector() / steps_for_quality(50, SIGMAS).vector(), 8.0, rtol=1e-6)
+    np.testing.assert_allclose(fine.vector() / steps_for_quality(50, SIGMAS).vector(), 0.125, rtol=1e-6)
+    np.testing.assert_allclose(coarse.pose[2], 4.0, rtol=1e-6)
+    np.testing.assert_allclose(coarse.shape, 2 * SIGMAS, rtol=1e-6)
+    # 50/3 quality points per octave
+    np.testing.assert_allclose(steps_for_quality(0, SIGMAS).pose / steps_for_quality(50, SIGMAS).pose, 2.0 ** 3)
     prev = np.inf
     for q in range(101):
         v = steps_for_quality(q, SIGMAS, texture_sigmas=[2.0, 1.0]).vector()

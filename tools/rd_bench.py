@@ -61,11 +61,12 @@ from fractions import Fraction
 import numpy as np
 
 from codec.argtypes import whole_number
+from codec.encoder import DEFAULT_QUALITY
 from codec.errors import SadmError
 
 #: The "10-minute call" the model is amortised over, seconds.
 CALL_SECONDS = 600.0
-DEFAULT_QUALITIES = (0, 25, 50, 75, 100)
+DEFAULT_QUALITIES = (0, 25, DEFAULT_QUALITY, 75, 100)
 DEFAULT_IMAGE_QUALITIES = (5, 10, 20, 40, 70)
 #: Conventional targets, as multiples of the codec's floor (the floor itself is always a point).
 DEFAULT_RATE_STEPS = (1.5, 2.5, 4.0, 6.5, 10.0)
@@ -85,7 +86,7 @@ OVERLAP_LABEL = "train = test"
 #: Upscaling of the side-by-side still (nearest neighbour: the pixels as decoded).
 STILL_SCALE = 3
 #: The SADM quality the still, the per-frame plot and the payoff statement use (the nearest given).
-REFERENCE_QUALITY = 50
+REFERENCE_QUALITY = DEFAULT_QUALITY
 
 
 # ----------------------------------------------------------------------------------------------
