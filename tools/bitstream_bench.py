@@ -107,6 +107,14 @@ def speed(n_frames: int, frames_per_packet: int, repeats: int) -> None:
     quant.decode(symbols, header.steps, mask, header.intra_offsets)
     t2 = time.perf_counter()
     print(f"DPCM quantiser: encode {n_frames / (t1 - t0):10.0f} frames/s, decode {n_frames / (t2 - t1):10.0f} frames/s")
+    momentum = np.full(header.n_components, 0.5)  # second-order prediction: decoded frame by frame
+    t0 = time.perf_counter()
+    mom_symbols, _ = quant.encode(values, header.steps, mask, header.intra_offsets, momentum=momentum)
+    t1 = time.perf_counter()
+    quant.decode(mom_symbols, header.steps, mask, header.intra_offsets, momentum=momentum)
+    t2 = time.perf_counter()
+    print(f"DPCM with momentum: encode {n_frames / (t1 - t0):10.0f} frames/s, decode {n_frames / (t2 - t1):10.0f} "
+          "frames/s")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -13,7 +13,7 @@ quality and dead-zone rounding offset encode (without ``--embed-model``: the rec
 The reference is the same model rendering the same tracked parameters unquantised (what
 ``sadm synth`` prints for these frames). Prints one row per setting; nothing is asserted.
 
-Run ``python3 -m tools.quant_sweep [CLIP] [--splits 0:72/72:120 48:120/0:48] [--qualities 40,50,60]
+Run ``python3 -m tools.quant_sweep [CLIP] [--splits 0:72/72:120 48:120/0:48] [--qualities 0,50,52]
 [--roundings 0.5,0.35]``. CLIP defaults to the bundled carphone.
 """
 
@@ -85,10 +85,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
     parser.add_argument("--splits", nargs="+", type=_split, default=[("0:72", "72:120"), ("48:120", "0:48")],
                         help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
-    parser.add_argument("--qualities", type=_ints, default=[40, 50, 60])
+    parser.add_argument("--qualities", type=_ints, default=[0, 40, 50, 52, 55, 60, 100])
     parser.add_argument("--roundings", type=_floats, default=[0.5, 0.35],
                         help="dead-zone rounding offsets (0.5 = round to nearest)")
     args = parser.parse_args(argv)
+    from codec.encoder import DEFAULT_QUALITY
     from codec.errors import SadmError
     from codec.video import carphone_path
 
@@ -107,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['split']:14s} {r['quality']:7d} {r['rounding']:8.2f} {r['packets_bits']:8.1f}"
               f" {r['header_end_bits']:11.1f} {r['total_bits']:17.1f} {r['kbps']:7.3f} {r['face_db']:9.2f}"
               f" {r['synth_db']:9.2f} {r['loss_db']:8.3f}")
-    print("bar: total <= 36 bits/frame and loss <= 0.15 dB at the default quality (50); "
-          f"{time.perf_counter() - started:.0f} s")
+    print(f"bar: total <= 36 bits/frame and loss <= 0.15 dB at the default quality ({DEFAULT_QUALITY}), "
+          f"total <= 20 bits/frame at quality 0; {time.perf_counter() - started:.0f} s")
     return 0
 
 
