@@ -216,3 +216,23 @@ def test_momentum_prediction_is_fitted_sent_and_saves_bits_on_carphone(carphone)
     assert len(data) < len(plain) - 5
     np.testing.assert_array_equal(decode_bytes(data, wire=wire).values, encoded.reconstruction)
     assert np.all(np.abs(encoded.reconstruction - values) <= 0.5 * header.steps + 1e-9)
+
+
+def test_default_stream_meets_the_bitstream_bar_on_held_out_carphone(carphone):
+    """The issue's bar as a regression guard (the figures themselves come from tools/quant_sweep):
+    carphone 72:120 at the default quality takes <= 36 bits/frame with every byte counted and
+    decodes within 0.15 dB face PSNR of the unquantised synthesis; quality 0 takes <= 20."""
+    from codec.metrics import clip_scores
+
+    wire = WireModel.exact_of(carphone.model)
+    test = carphone.TEST
+    frames, landmarks, found = carphone.frames[test], carphone.tracked.landmarks[test], carphone.tracked.found[test]
+    values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
+    synth = clip_scores(frames[found], render_parameters(wire.model, values, False)[found], landmarks[found])
+    data, encoded, _ = encode_parameters(wire, values, EncoderSettings(), carphone.fps)
+    decoded = render_clip(decode_bytes(data, wire=wire))
+    face = clip_scores(frames[found], decoded[found], landmarks[found])
+    assert 8 * len(data) / len(frames) <= 36.0
+    assert synth["face_psnr"].mean() - face["face_psnr"].mean() <= 0.15
+    lowest, _, _ = encode_parameters(wire, values, EncoderSettings(quality=0), carphone.fps)
+    assert 8 * len(lowest) / len(frames) <= 20.0
