@@ -4,12 +4,14 @@ Stream layout: ``header, [model chunk]*, packet*, end``. Multi-byte integers are
 stated; "varint" is LEB128 with a per-field byte limit (``varint.py``).
 
 Stream header (once; 21 + 3 D + ceil(D / 2) bytes for a common frame rate and size and an intra
-period under 128; + ceil(D / 2) with momentum, + 1 with the texture layer, + 2 D with intra offsets)::
+period under 128; + ceil(D / 2) with momentum, + 1 with the texture layer, + 1-3 with the total
+frame count, + 2 D with intra offsets)::
 
     0   4  magic b"SADM"
     4   1  format version (uint8); a reader refuses any other version
     5   1  flags: bit0 texture layer present, bit1 model embedded, bit2 intra offsets present,
-           bit3 momentum coefficients present (other bits reserved, must be 0)
+           bit3 momentum coefficients present, bit4 total frame count present (other bits
+           reserved, must be 0)
     6   1  frame-rate code (bits 0-3): 1..len(COMMON_FRAME_RATES) names one of ``COMMON_FRAME_RATES``,
            0 = explicit, followed by v5 numerator, v5 denominator (frames per second = num / den);
            frame-size code (bits 4-7): 1..len(COMMON_FRAME_SIZES) names one of ``COMMON_FRAME_SIZES``,
@@ -17,6 +19,9 @@ period under 128; + ceil(D / 2) with momentum, + 1 with the texture layer, + 2 D
        2/3 component counts: pose, shape[, texture only with flag bit0] (uint8 each, <= MAX_COMPONENTS)
        v3  intra period (frames; 0 = only frame 0 is intra)
         1  frames per packet (uint8, 1..MAX_FRAMES_PER_PACKET): the count a packet has by default
+      [v5] total frames (flag bit4): written when the whole clip is coded at once, so that a reader
+           of a stream cut short (no end marker) can say how many frames are missing; absent on
+           live streams, whose length nobody knows in advance
         8  model fingerprint (the first 8 bytes of the model's digest: 2**-64 chance that two
            models collide, ample for telling a receiver's cached models apart)
         D  quantiser steps, one byte each: code c (1..255) stands for 2 ** ((c - 110) / 12)
@@ -32,7 +37,8 @@ period under 128; + ceil(D / 2) with momentum, + 1 with the texture layer, + 2 D
            (1/16 step units; 0 = term off): D Laplace scales, then D Gaussian sigmas
         2  CRC-16/CCITT-FALSE of every byte above
 
-    Pose + 5 shape components, QCIF at 29.97 fps: 53 bytes, 58 with momentum (format v3 took 62:
+    Pose + 5 shape components, QCIF at 29.97 fps: 53 bytes, 58 with momentum, 59 with a total
+    under 128 frames as well (format v3 took 62:
     one-byte intra scales, explicit frame size, a texture count byte always; v2 112).
 
 Packet (the unit for files and sockets alike; 6 bytes of framing for a typical inter packet)::
@@ -133,8 +139,8 @@ END_SYNC = b"\xa5\x45"
 ITEM_SYNCS = frozenset([bytes([SYNC, PACKET_KIND | f]) for f in range(16)] + [MODEL_SYNC, END_SYNC])
 """Every two-byte marker that starts an item (what a reader resynchronises on)."""
 
-_FLAG_TEXTURE, _FLAG_MODEL, _FLAG_OFFSETS, _FLAG_MOMENTUM = 1, 2, 4, 8
-_KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS | _FLAG_MOMENTUM
+_FLAG_TEXTURE, _FLAG_MODEL, _FLAG_OFFSETS, _FLAG_MOMENTUM, _FLAG_TOTAL = 1, 2, 4, 8, 16
+_KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS | _FLAG_MOMENTUM | _FLAG_TOTAL
 
 
 def item_kind_of(marker: bytes) -> str | None:
@@ -161,6 +167,7 @@ _HEADER_BODY = cs.Struct(
     "n_texture" / cs.If(cs.this.flags & _FLAG_TEXTURE != 0, cs.Int8ub),
     "intra_period" / BoundedVarInt(3),
     "frames_per_packet" / cs.Int8ub,
+    "total_frames" / cs.If(cs.this.flags & _FLAG_TOTAL != 0, BoundedVarInt(5)),
     "fingerprint" / cs.Bytes(FINGERPRINT_BYTES),
     "end" / cs.Tell,
 )
@@ -285,6 +292,7 @@ class StreamHeader:
     intra_offsets: np.ndarray | None = None
     model_embedded: bool = False
     momentum: np.ndarray | None = None
+    total_frames: int | None = None
     version: int = FORMAT_VERSION
     offset: int = field(default=0, compare=False)
     size: int = field(default=0, compare=False)
@@ -324,6 +332,8 @@ class StreamHeader:
             (self.n_components >= 1, "no components"),
             (0 <= self.intra_period <= MAX_INTRA_PERIOD, f"intra period {self.intra_period}"),
             (1 <= self.frames_per_packet <= MAX_FRAMES_PER_PACKET, f"frames per packet {self.frames_per_packet}"),
+            (self.total_frames is None or 0 <= self.total_frames <= MAX_FRAME_INDEX,
+             f"total frame count {self.total_frames}"),
             (len(self.fingerprint) == FINGERPRINT_BYTES, f"fingerprint of {len(self.fingerprint)} bytes"),
             (self.steps.size == self.n_components, f"{self.steps.size} steps for {self.n_components} components"),
             (bool(np.all(np.isfinite(self.steps)) and np.all(self.steps > 0)), "steps must be finite and > 0"),
@@ -377,6 +387,7 @@ def encode_header(h: StreamHeader) -> bytes:
     flags = (_FLAG_TEXTURE if h.texture_present else 0) | (_FLAG_MODEL if h.model_embedded else 0)
     flags |= _FLAG_OFFSETS if h.intra_offsets is not None else 0
     flags |= _FLAG_MOMENTUM if h.momentum is not None else 0
+    flags |= _FLAG_TOTAL if h.total_frames is not None else 0
     rate_code = _rate_code(h.frame_rate)
     size_code = _size_code(h.width, h.height)
     body = _HEADER_BODY.build(
@@ -384,7 +395,8 @@ def encode_header(h: StreamHeader) -> bytes:
              fps_num=h.fps_num if rate_code == 0 else None, fps_den=h.fps_den if rate_code == 0 else None,
              width=h.width if size_code == 0 else None, height=h.height if size_code == 0 else None,
              n_pose=h.n_pose, n_shape=h.n_shape, n_texture=h.n_texture if h.texture_present else None,
-             intra_period=h.intra_period, frames_per_packet=h.frames_per_packet, fingerprint=bytes(h.fingerprint))
+             intra_period=h.intra_period, frames_per_packet=h.frames_per_packet, total_frames=h.total_frames,
+             fingerprint=bytes(h.fingerprint))
     )
     parts = [MAGIC, bytes([FORMAT_VERSION]), body, step_codes(h.steps).tobytes()]
     if h.intra_offsets is not None:
@@ -488,14 +500,14 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
             scales=ScaleTables.from_array(scales), intra_period=body.intra_period,
             frames_per_packet=body.frames_per_packet, fingerprint=bytes(body.fingerprint),
             intra_offsets=offsets, model_embedded=bool(body.flags & _FLAG_MODEL), momentum=momentum,
-            version=version,
+            total_frames=body.total_frames, version=version,
             offset=offset, size=size,
         )
     except BitstreamError as exc:
         raise BitstreamError(f"{exc} (at byte {offset})") from None
 
 
-_HEADER_BODY_MAX = 1 + 1 + 5 + 5 + 3 + 3 + 3 + 3 + 1 + FINGERPRINT_BYTES
+_HEADER_BODY_MAX = 1 + 1 + 5 + 5 + 3 + 3 + 3 + 3 + 1 + 5 + FINGERPRINT_BYTES
 
 
 # ---------------------------------------------------------------------------------------- items

@@ -163,6 +163,14 @@ class DecodedStream:
     account: StreamAccount | None = None
 
     @property
+    def expected_frames(self) -> int | None:
+        """Frames the stream says it has: the end marker's count, else the header's (when the
+        encoder knew it), else None (a live stream cut short)."""
+        if self.end is not None:
+            return self.end.total_frames
+        return self.header.total_frames
+
+    @property
     def n_frames(self) -> int:
         """Frames the stream should have: the end marker's count, else one past the last decoded."""
         if self.end is not None:

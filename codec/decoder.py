@@ -97,5 +97,10 @@ def damage_report(clip: DecodedClip) -> list[str]:
     if clip.concealed:
         lines.append(f"{clip.concealed} of {len(clip.values)} frames concealed (held the last parameters)")
     if any(e.kind == EventKind.TRUNCATED for e in clip.stream.events) and clip.stream.end is None:
-        lines.append("the stream is truncated: frames after the last complete packet are missing")
+        expected, have = clip.stream.expected_frames, len(clip.values)
+        if expected is not None and expected > have:
+            lines.append(f"the stream is truncated: {expected - have} of {expected} frames are missing "
+                         f"(frames {have}..{expected - 1}, after the last complete packet)")
+        else:
+            lines.append("the stream is truncated: frames after the last complete packet are missing")
     return lines

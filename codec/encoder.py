@@ -218,7 +218,9 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
     if settings.embed_model and wire.exact:
         raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
     values = np.asarray(values, dtype=np.float64)
-    header = make_header(wire, settings, fps, clip=values, extra_intra=shot_changes)
+    # The whole clip is known: say how long it is, so a reader of a cut-short copy can count what is missing.
+    header = replace(make_header(wire, settings, fps, clip=values, extra_intra=shot_changes),
+                     total_frames=len(values))
     buffer = io.BytesIO()
     origin = neutral_vector(wire.model, header.n_texture)
     encoded = encode_stream(buffer, header, values - origin,

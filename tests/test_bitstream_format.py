@@ -57,6 +57,8 @@ def test_crc_check_values():
         dict(momentum=np.array([0.75, -0.75, 1.125, 0, 0.125, -0.5, 0.25, 0.375, 0.5])),
         dict(n_shape=4, steps=np.full(8, 0.3), scales=ScaleTables.constant(8), momentum=np.full(8, 0.5)),
         dict(width=200, height=100, fps_num=7, fps_den=1),
+        dict(total_frames=48),
+        dict(total_frames=10**9, momentum=np.full(9, 0.25)),
     ],
 )
 def test_header_round_trip(kw):
@@ -68,6 +70,7 @@ def test_header_round_trip(kw):
     assert back.frame_rate == h.frame_rate
     np.testing.assert_array_equal(back.steps, h.steps)
     np.testing.assert_array_equal(back.prediction, h.prediction)
+    assert back.total_frames == h.total_frames
     assert back.scales == h.scales
     assert (back.width, back.height) == (h.width, h.height)
 
@@ -82,6 +85,7 @@ def test_header_size_is_21_plus_3_5_bytes_per_component():
     # A frame rate or size off the common lists is written out (code 0 + two varints each).
     assert len(encode_header(_header(fps_num=7, fps_den=1))) == 53 + 2
     assert len(encode_header(_header(width=200, height=100))) == 53 + 3
+    assert len(encode_header(_header(total_frames=48))) == 53 + 1  # the clip's length, when known
 
 
 def test_intra_scales_travel_as_4_bit_codes_on_a_half_octave_ladder():

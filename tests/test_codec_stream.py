@@ -58,6 +58,12 @@ def test_truncated_stream_decodes_complete_packets_and_reports_the_rest(coded):
     clip = decode_bytes(data[: len(data) - 40], wire=wire)
     assert 0 < clip.received.sum() < 24
     assert any("truncated" in str(e) for e in clip.stream.events)
+    # The header says how long the clip is, so the report can count the missing tail.
+    from codec.decoder import damage_report
+
+    have = len(clip.values)
+    assert parse_header(data).total_frames == 24
+    assert f"{24 - have} of 24 frames are missing (frames {have}..23" in " ".join(damage_report(clip))
 
 
 def test_corrupted_packet_is_concealed_and_one_frame_per_coded_frame_is_kept(coded):
