@@ -30,6 +30,10 @@ MOMENTUM_CODE_VALUES = (np.arange(MOMENTUM_CODES) - MOMENTUM_CODE_BIAS) / 8.0
 MIN_FIT_INTER_FRAMES = 8
 """Fewest inter frames worth fitting coefficients on; with fewer every coefficient stays 0."""
 
+SHORTLIST = 4
+"""Coefficients per component whose exact coded size is computed (the best by `_laplace_bits`,
+plus 0); the closed-form estimate ranks them, the integer tables decide."""
+
 
 def momentum_codes(momentum: object) -> np.ndarray:
     """4-bit codes (uint8, 0..15) of coefficients on the grid; refuses values off it."""
@@ -80,9 +84,6 @@ def fit_momentum(values: object, steps: object, intra_mask: object,
         return np.zeros(d)
     return MOMENTUM_CODE_VALUES[best]
 
-
-SHORTLIST = 4
-"""Coefficients per component whose exact coded size is computed (the best by `_laplace_bits`)."""
 
 
 def _laplace_bits(symbols: np.ndarray) -> np.ndarray:
