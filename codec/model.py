@@ -112,11 +112,14 @@ class FaceModel:
         return self.sadm.predict(shape_params, pose if self.sadm.uses_pose else None)
 
     def render(self, pose: np.ndarray, shape_params: np.ndarray, texture_params: np.ndarray | None = None,
-               *, seam: str = "feather", background: str = "layered") -> np.ndarray:
+               *, seam: str = "feather", background: str = "layered",
+               texture_vector: np.ndarray | None = None) -> np.ndarray:
         """The decoded frame (H, W, 3) uint8 YCrCb.
 
         ``texture_params`` (b_g) replaces the SADM prediction when given (texture updating); pass
-        zeros for the mean texture only. ``background``: ``layered`` (default) moves the neutral
+        zeros for the mean texture only. ``texture_vector`` (a whole shape-normalised texture,
+        ``texture.space.size`` values) bypasses the texture PCA altogether: a diagnostic, for the
+        ceiling of warping and pasting. ``background``: ``layered`` (default) moves the neutral
         frame's head with the pose over the person-free plate; ``warp`` warps the whole neutral
         frame (drags scenery near the head along); ``static`` pastes on the unmoved neutral frame
         (the ghost-head baseline).
@@ -126,9 +129,12 @@ class FaceModel:
         if background not in BACKGROUNDS:
             raise SadmError(f"--background {background!r}: choose one of {', '.join(BACKGROUNDS)}")
         face = self.face_points(pose, shape_params)
-        if texture_params is None:
-            texture_params = self.texture_params(shape_params, pose)
-        g = self.texture.reconstruct(texture_params)
+        if texture_vector is not None:
+            g = np.asarray(texture_vector, dtype=np.float32)
+        else:
+            if texture_params is None:
+                texture_params = self.texture_params(shape_params, pose)
+            g = self.texture.reconstruct(texture_params)
         rgba = np.dstack([self.texture.space.to_image(g), self.texture.space.alpha])
         target = self.frame_mesh.target_points(face, pose)
         canvas = compose_background(self.neutral_frame, self.plate, self.frame_mesh, target, background)

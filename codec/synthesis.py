@@ -23,6 +23,7 @@ REFERENCES = {
     "sadm": "SADM (texture predicted from shape)",
     "mean_texture": "mean texture only (b_g = 0)",
     "true_texture": "true b_g of each frame (texture sent)",
+    "own_texture": "each frame's own texture, no PCA (ceiling of warp + paste)",
     "static_paste": "SADM on the static neutral frame",
 }
 
@@ -87,8 +88,11 @@ def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, foun
         if references:
             zeros = np.zeros(model.texture.n_components)
             rendered["mean_texture"] = model.render(pose, shape_params, zeros, seam=seam, background=background)
-            true_g = model.texture.pca.project(model.texture.space.sample(frame, model.face_points(pose, shape_params)))
-            rendered["true_texture"] = model.render(pose, shape_params, true_g, seam=seam, background=background)
+            own = model.texture.space.sample(frame, model.face_points(pose, shape_params))
+            rendered["true_texture"] = model.render(pose, shape_params, model.texture.pca.project(own), seam=seam,
+                                                    background=background)
+            rendered["own_texture"] = model.render(pose, shape_params, seam=seam, background=background,
+                                                   texture_vector=own)
             rendered["static_paste"] = model.render(pose, shape_params, seam=seam, background="static")
         for name in variants:
             outputs[name].append(rendered[name])

@@ -72,7 +72,7 @@ def test_synth_writes_the_frames_and_reports_psnr(carphone, tmp_path, capsys):
     assert f"wrote 8 frames to {out}" in stdout
     assert re.search(r"face\s+head\s+full", stdout)
     scores = {}
-    for name in ("sadm", "mean_texture", "true_texture", "static_paste"):
+    for name in ("sadm", "mean_texture", "true_texture", "own_texture", "static_paste"):
         match = re.search(rf"^\s+{name}\s+({FLOAT})\s+({FLOAT})\s+({FLOAT})", stdout, re.MULTILINE)
         assert match, (name, stdout)
         scores[name] = [float(v) for v in match.groups()]

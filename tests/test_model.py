@@ -226,7 +226,9 @@ def test_held_out_face_psnr(held_out):
     assert held_out.frames.shape == (48, 144, 176, 3)
     assert held_out.mean("sadm", "face_psnr") > 20.0
     assert held_out.mean("true_texture", "face_psnr") >= held_out.mean("mean_texture", "face_psnr")
-    for name in ("sadm", "mean_texture", "true_texture", "static_paste"):
+    # The frame's own texture, no PCA, bounds what any texture model can give through warp and paste.
+    assert held_out.mean("own_texture", "face_psnr") > held_out.mean("true_texture", "face_psnr") + 3.0
+    for name in ("sadm", "mean_texture", "true_texture", "own_texture", "static_paste"):
         for measure in ("face_psnr", "head_psnr", "full_psnr"):
             values = held_out.scores[name][measure]
             assert values.shape == (48,) and np.all((values > 10) & (values < 99))
