@@ -111,9 +111,17 @@ def head_layer_alpha(band: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return cv2.GaussianBlur(mask, (0, 0), BAND_FEATHER_PX)
 
 
+#: Margin (pixels) added around the head band before a training frame counts as showing the scene
+#: behind it. Ears and hair reach a few pixels past the band: with 2 px the plate kept a pink smear
+#: of skin beside carphone's jaw, which showed wherever the head moved away; 4 px removes it (held
+#: out 72:120: head PSNR +0.11 dB, full +0.09 dB; on 0:48 -0.02 dB).
+PLATE_MARGIN_PX = 4
+
+
 def background_plate(frames: np.ndarray, bands: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     """The scene without the person: per pixel, the median of the training frames in which the head
-    band (dilated) does not cover it. Pixels no frame shows are inpainted from their neighbours.
+    band (dilated by `PLATE_MARGIN_PX`) does not cover it. Pixels no frame shows are inpainted from
+    their neighbours.
 
     Compositing the moving head over this plate (not over the neutral frame itself) is what keeps
     the neutral frame's own head from showing as a ghost where the head has moved away.
@@ -122,7 +130,7 @@ def background_plate(frames: np.ndarray, bands: np.ndarray, fallback: np.ndarray
     covered = np.zeros((len(frames), h, w), np.uint8)
     for index, band in enumerate(bands):
         cv2.fillPoly(covered[index], [np.round(band * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
-        covered[index] = cv2.dilate(covered[index], np.ones((5, 5), np.uint8))
+        covered[index] = cv2.dilate(covered[index], np.ones((2 * PLATE_MARGIN_PX + 1,) * 2, np.uint8))
     stack = frames.astype(np.float32)
     stack[covered.astype(bool)] = np.nan
     with np.errstate(all="ignore"), warnings.catch_warnings():
