@@ -51,13 +51,15 @@ def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
             raise SadmError(f"{where}: the embedded model is damaged or missing; pass -m MODEL.npz")
         raise SadmError(f"{where}: no model in the stream; pass -m MODEL.npz")
     model = FaceModel.load(model_path)
-    wire = WireModel.exact_of(model)
-    if wire.fingerprint != expected:
-        wire = WireModel.of(model)
-    if wire.fingerprint != expected:
-        raise SadmError(f"{model_path}: model does not match the stream (fingerprint "
-                        f"{wire.fingerprint.hex()[:12]} vs {expected.hex()[:12]} in {where})")
-    return wire
+    exact = WireModel.exact_of(model)
+    if exact.fingerprint == expected:
+        return exact
+    compact = WireModel.of(model)
+    if compact.fingerprint != expected:
+        raise SadmError(f"{model_path}: model does not match the stream ({where} names model "
+                        f"{expected.hex()}; this file is {exact.fingerprint.hex()}, its compact form "
+                        f"{compact.fingerprint.hex()})")
+    return compact
 
 
 def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.ndarray:

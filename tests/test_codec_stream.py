@@ -242,3 +242,20 @@ def test_default_stream_meets_the_bitstream_bar_on_held_out_carphone(carphone):
     assert synth["face_psnr"].mean() - face["face_psnr"].mean() <= 0.15
     lowest, _, _ = encode_parameters(wire, values, EncoderSettings(quality=0), carphone.fps)
     assert 8 * len(lowest) / len(frames) <= 20.0
+
+
+def test_model_file_that_does_not_match_names_all_three_fingerprints(coded, carphone, tmp_path):
+    """With -m, a mismatch says which model the stream wants and what the file (and its compact
+    form) are, so a user can tell which .npz to fetch."""
+    _, _, data, _, header = coded
+    other = carphone.model.refit_sadm("linear")
+    path = str(tmp_path / "other.npz")
+    other.save(path)
+    from codec.model import FaceModel
+
+    with pytest.raises(SadmError) as info:
+        decode_bytes(data, model_path=path, where="clip.sadm")
+    message = str(info.value)
+    wanted = header.fingerprint.hex()
+    assert message.startswith(f"{path}: model does not match the stream (clip.sadm names model {wanted}")
+    assert FaceModel.load(path).fingerprint().hex() in message and "\n" not in message
