@@ -152,6 +152,8 @@ def stream_info(data: bytes, where: str) -> dict:
         "model_fingerprint": header.fingerprint.hex(),
         "model_embedded": header.model_embedded,
         "frames": n_frames,
+        "frames_expected": stream.expected_frames,
+        "momentum": header.prediction.tolist(),
         "duration_s": duration,
         "bytes": {"total": len(data), "header": account.header_bytes, "model": model_bytes,
                   "packets": account.packet_bytes, "end": account.end_bytes},
@@ -213,6 +215,10 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"  {info['frames']} frames ({info['duration_s']:.2f} s) in {info['packets']} packets; components "
           f"pose {info['components']['pose']}, shape {info['components']['shape']}, texture "
           f"{info['components']['texture']}; intra every {info['intra_period']} frames")
+    if info["frames_expected"] is not None and info["frames_expected"] != info["frames"]:
+        print(f"  the stream says it has {info['frames_expected']} frames: it is cut short")
+    if any(info["momentum"]):
+        print("  prediction momentum per component: " + " ".join(f"{a:g}" for a in info["momentum"]))
     print(f"  bytes: header {info['bytes']['header']}, model {info['bytes']['model']}, packets "
           f"{info['bytes']['packets']}, end {info['bytes']['end']}, total {info['bytes']['total']}")
     split = ", ".join(f"{name} {b[name]:.1f}" for name in ("pose", "shape", "texture", "symbols") if name in b)

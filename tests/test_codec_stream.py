@@ -259,3 +259,21 @@ def test_model_file_that_does_not_match_names_all_three_fingerprints(coded, carp
     wanted = header.fingerprint.hex()
     assert message.startswith(f"{path}: model does not match the stream (clip.sadm names model {wanted}")
     assert FaceModel.load(path).fingerprint().hex() in message and "\n" not in message
+
+
+def test_info_shows_momentum_and_a_stream_cut_short(coded, tmp_path, capsys):
+    _, _, data, _, header = coded
+    whole, cut = tmp_path / "whole.sadm", tmp_path / "cut.sadm"
+    whole.write_bytes(data)
+    cut.write_bytes(data[: len(data) - 40])
+    assert main(["info", str(whole)]) == 0
+    text = capsys.readouterr().out
+    assert "prediction momentum per component: " + " ".join(f"{a:g}" for a in header.prediction) in text
+    assert "cut short" not in text
+    assert main(["info", str(cut), "--json"]) == 0
+    import json
+
+    info = json.loads(capsys.readouterr().out)
+    assert info["frames_expected"] == 24 and info["frames"] < 24
+    assert main(["info", str(cut)]) == 0
+    assert "the stream says it has 24 frames: it is cut short" in capsys.readouterr().out
