@@ -35,8 +35,8 @@ from codec.errors import SadmError
 from codec.model import FaceModel
 
 #: Default quality: measured with ``tools/quant_sweep.py`` on carphone's two held-out splits, the
-#: coarsest quality whose decoded face stays within 0.15 dB of `sadm synth` on both (52: 34.5 and
-#: 29.3 bits/frame all-in, 0.11 and 0.14 dB); quality 50 lost 0.19 and 0.22 dB.
+#: coarsest quality whose decoded face stays within 0.15 dB of `sadm synth` on both (52: 34.7 and
+#: 29.5 bits/frame all-in, 0.11 and 0.14 dB); quality 51 lost 0.17 dB on the second, 50 lost 0.18 and 0.23.
 DEFAULT_QUALITY = 52
 #: Floor under the shape steps at quality 50, as RMS landmark motion in pixels (a unit-norm shape
 #: basis vector moves each of the N points by 1/sqrt(N) on average, hence the sqrt(N) factor).
