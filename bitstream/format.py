@@ -38,8 +38,8 @@ frame count, + 2 D with intra offsets)::
         2  CRC-16/CCITT-FALSE of every byte above
 
     Pose + 5 shape components, QCIF at 29.97 fps: 53 bytes, 58 with momentum, 59 with a total
-    under 128 frames as well (format v3 took 62:
-    one-byte intra scales, explicit frame size, a texture count byte always; v2 112).
+    under 128 frames as well (format v3 took 62: one-byte intra scales, an explicit frame size, a
+    texture count byte always; v2 took 112).
 
 Packet (the unit for files and sockets alike; 6 bytes of framing for a typical inter packet)::
 
