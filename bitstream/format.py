@@ -136,8 +136,11 @@ PACKET_SYNC = bytes([SYNC, PACKET_KIND])
 """The first packet kind (an inter packet with no optional field); packets use A5 50 .. A5 5F."""
 MODEL_SYNC = b"\xa5\x4d"
 END_SYNC = b"\xa5\x45"
-ITEM_SYNCS = frozenset([bytes([SYNC, PACKET_KIND | f]) for f in range(16)] + [MODEL_SYNC, END_SYNC])
-"""Every two-byte marker that starts an item (what a reader resynchronises on)."""
+ITEM_KINDS = {**{bytes([SYNC, PACKET_KIND | flags]): "packet" for flags in range(16)},
+              MODEL_SYNC: "model", END_SYNC: "end"}
+"""Every two-byte marker that starts an item, and the item it starts."""
+ITEM_SYNCS = frozenset(ITEM_KINDS)
+"""The markers a reader resynchronises on."""
 
 _FLAG_TEXTURE, _FLAG_MODEL, _FLAG_OFFSETS, _FLAG_MOMENTUM, _FLAG_TOTAL = 1, 2, 4, 8, 16
 _KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS | _FLAG_MOMENTUM | _FLAG_TOTAL
@@ -145,14 +148,7 @@ _KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS | _FLAG_MOMENTUM | _F
 
 def item_kind_of(marker: bytes) -> str | None:
     """"packet", "model" or "end" for an item's first two bytes; None if they start no item."""
-    marker = bytes(marker[:2])
-    if marker == MODEL_SYNC:
-        return "model"
-    if marker == END_SYNC:
-        return "end"
-    if len(marker) == 2 and marker[0] == SYNC and marker[1] & 0xF0 == PACKET_KIND:
-        return "packet"
-    return None
+    return ITEM_KINDS.get(bytes(marker[:2]))
 
 
 _HEADER_BODY = cs.Struct(
@@ -339,7 +335,6 @@ class StreamHeader:
             (bool(np.all(np.isfinite(self.steps)) and np.all(self.steps > 0)), "steps must be finite and > 0"),
             (self.scales.n_components == self.n_components,
              f"{self.scales.n_components} scale columns for {self.n_components} components"),
-            (not np.any(self.scales.intra[1]), "intra scales: the header carries Laplace scales only"),
             (self.intra_offsets is None or (self.intra_offsets.size == self.n_components
                                             and bool(np.all(np.isfinite(self.intra_offsets)))),
              "intra offsets must be D finite values"),

@@ -85,7 +85,6 @@ def fit_momentum(values: object, steps: object, intra_mask: object,
     return MOMENTUM_CODE_VALUES[best]
 
 
-
 def _laplace_bits(symbols: np.ndarray) -> np.ndarray:
     """Bits per column (N, C) of integer symbols under the maximum-likelihood two-sided geometric
     distribution P(k) = (1 - t) / (1 + t) * t^|k| (the table family's Laplace term, in closed form)."""

@@ -220,7 +220,35 @@ def _quantise(delta: np.ndarray, steps: np.ndarray, where: str, rounding: float 
     return q.astype(np.int32)
 
 
-class DpcmEncoder:
+class _DpcmState:
+    """What encoder and decoder both track: steps, intra offsets, momentum and the last two
+    reconstructions, and the prediction made from them (the same IEEE operations on both ends)."""
+
+    def __init__(self, steps: object, offsets: object | None, momentum: object | None):
+        self.steps = _steps_vector(steps)
+        self.offsets = _offsets_vector(offsets, self.steps.size)
+        self.momentum = _momentum_vector(momentum, self.steps.size)
+        self.has_momentum = bool(self.momentum.any())
+        self.prev: np.ndarray | None = None
+        self.prev2: np.ndarray | None = None
+        self.frame = 0
+
+    def _prediction(self, intra: bool) -> np.ndarray:
+        """The base a frame is coded against: the offsets (intra), the previous reconstruction (the
+        first inter frame of a run) or prev + momentum * (prev - prev2)."""
+        if intra:
+            return self.offsets
+        if self.prev2 is None or not self.has_momentum:
+            return self.prev
+        return self.prev + self.momentum * (self.prev - self.prev2)
+
+    def _advance(self, recon: np.ndarray, intra: bool) -> None:
+        self.prev2 = None if intra else self.prev
+        self.prev = recon
+        self.frame += 1
+
+
+class DpcmEncoder(_DpcmState):
     """Streaming closed-loop DPCM encoder: one frame at a time (live use).
 
     ``encode_frame(x, intra)`` returns the frame's symbols and its reconstruction, identical to row t
@@ -229,14 +257,8 @@ class DpcmEncoder:
 
     def __init__(self, steps: object, offsets: object | None = None, rounding: float = DEFAULT_ROUNDING,
                  momentum: object | None = None):
-        self.steps = _steps_vector(steps)
-        self.offsets = _offsets_vector(offsets, self.steps.size)
-        self.momentum = _momentum_vector(momentum, self.steps.size)
-        self.has_momentum = bool(self.momentum.any())
+        super().__init__(steps, offsets, momentum)
         self.rounding = _check_rounding(rounding)
-        self.prev: np.ndarray | None = None
-        self.prev2: np.ndarray | None = None
-        self.frame = 0
 
     def encode_frame(self, values: object, intra: bool) -> tuple[np.ndarray, np.ndarray]:
         """Quantise one (D,) frame; returns (symbols (D,) int32, reconstruction (D,) float64)."""
@@ -245,30 +267,14 @@ class DpcmEncoder:
             raise BitstreamError(f"frame {self.frame}: {x.size} values for {self.steps.size} components")
         if not intra and self.prev is None:
             raise BitstreamError(f"frame {self.frame}: first frame must be intra")
-        base = _prediction(self, intra)
+        base = self._prediction(intra)
         q = _quantise(x - base, self.steps, f"frame {self.frame}", self.rounding)
         recon = base + q.astype(np.float64) * self.steps
-        _advance(self, recon, intra)
+        self._advance(recon, intra)
         return q, recon
 
 
-def _prediction(state: DpcmEncoder | DpcmDecoder, intra: bool) -> np.ndarray:
-    """The base a frame is coded against: the offsets (intra), the previous reconstruction (the
-    first inter frame of a run) or prev + momentum * (prev - prev2)."""
-    if intra:
-        return state.offsets
-    if state.prev2 is None or not state.has_momentum:
-        return state.prev
-    return state.prev + state.momentum * (state.prev - state.prev2)
-
-
-def _advance(state: DpcmEncoder | DpcmDecoder, recon: np.ndarray, intra: bool) -> None:
-    state.prev2 = None if intra else state.prev
-    state.prev = recon
-    state.frame += 1
-
-
-class DpcmDecoder:
+class DpcmDecoder(_DpcmState):
     """Streaming DPCM decoder: ``decode_frame(symbols, intra)`` gives the encoder's reconstruction.
 
     After a lost packet call ``reset()``; inter frames are then refused until the next intra frame
@@ -276,13 +282,7 @@ class DpcmDecoder:
     """
 
     def __init__(self, steps: object, offsets: object | None = None, momentum: object | None = None):
-        self.steps = _steps_vector(steps)
-        self.offsets = _offsets_vector(offsets, self.steps.size)
-        self.momentum = _momentum_vector(momentum, self.steps.size)
-        self.has_momentum = bool(self.momentum.any())
-        self.prev: np.ndarray | None = None
-        self.prev2: np.ndarray | None = None
-        self.frame = 0
+        super().__init__(steps, offsets, momentum)
 
     def reset(self) -> None:
         """Forget the reference frames (after a gap); the next frame must be intra."""
@@ -295,8 +295,8 @@ class DpcmDecoder:
             raise BitstreamError(f"frame {self.frame}: {q.size} symbols for {self.steps.size} components")
         if not intra and self.prev is None:
             raise BitstreamError(f"frame {self.frame}: inter frame without a reference (need an intra frame)")
-        recon = _prediction(self, intra) + q.astype(np.float64) * self.steps
-        _advance(self, recon, intra)
+        recon = self._prediction(intra) + q.astype(np.float64) * self.steps
+        self._advance(recon, intra)
         return recon
 
 

@@ -148,7 +148,9 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarra
     to the training frames' residuals, kept in the model for this.
 
     The DPCM momentum coefficients (`bitstream.prediction`) are fitted on the same vectors; on a
-    whole clip they are sent only when they save more than their header bytes.
+    whole clip they are sent only when they save more than their header bytes. Whenever ``clip`` is
+    given the header also says how many frames it has, so a reader of a copy cut short can count
+    what is missing.
     """
     model = wire.model
     texture_sigmas = model.texture.pca.sigmas if settings.texture else None
@@ -182,6 +184,7 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarra
         n_texture=n_texture, steps=steps, scales=scales,
         intra_period=intra_period, frames_per_packet=settings.frames_per_packet,
         fingerprint=wire.fingerprint, model_embedded=settings.embed_model, momentum=momentum,
+        total_frames=None if clip is None else len(clip),
     )
 
 
@@ -218,9 +221,7 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
     if settings.embed_model and wire.exact:
         raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
     values = np.asarray(values, dtype=np.float64)
-    # The whole clip is known: say how long it is, so a reader of a cut-short copy can count what is missing.
-    header = replace(make_header(wire, settings, fps, clip=values, extra_intra=shot_changes),
-                     total_frames=len(values))
+    header = make_header(wire, settings, fps, clip=values, extra_intra=shot_changes)
     buffer = io.BytesIO()
     origin = neutral_vector(wire.model, header.n_texture)
     encoded = encode_stream(buffer, header, values - origin,
