@@ -12,9 +12,13 @@ How a frame is processed (all coordinates are pixels of the full-resolution luma
   are upsampled by the detector's pyramid (176x144: ``upsample_num_times=1``) and large frames are
   detected on a downscaled copy (720x528: 0.55x) - see :func:`detector_plan`.
 * **Tracking** - otherwise the 68-point predictor is fitted in a box derived from the previous
-  frame's landmarks. On each detection the offset and size of the detector's box relative to the
-  landmarks' centroid and RMS radius are calibrated, so that boxes derived from landmarks look to
+  frame's landmarks, placed and sized relative to their centroid and RMS radius by one fixed
+  :data:`BOX_CALIBRATION`: the average detector box, so that boxes derived from landmarks look to
   the predictor like the detector boxes it was trained on (otherwise tracking drifts in scale).
+  The calibration is a constant, not re-measured on each detection: dlib's points depend on the
+  box, and single detector boxes scatter by 7% in size, so a per-detection calibration gave two
+  tracks of the same frames, started at different frames, landmarks 0.5-1.2 px apart (a model
+  trained on one track then mis-registers the other's texture).
   The predictor's capture range is only ~10% of the face size, so the face's frame-to-frame motion
   is first measured by phase correlation and the box is moved by it.
 * **Canonical crop** - every fit runs on a crop warped so that the box is 128 px wide and upright
@@ -346,14 +350,21 @@ class _Frame:
         return self._thumb
 
 
-@dataclass
-class _Calibration:
-    """Detector box relative to the landmarks it produced: ``offset`` of the box centre from the
-    landmark centroid, in the face's (roll-removed) axes and units of the RMS landmark radius;
-    ``size`` = box side / RMS radius."""
+@dataclass(frozen=True)
+class BoxCalibration:
+    """A detector box relative to the landmarks fitted in it: ``offset`` (x, y) of the box centre
+    from the landmark centroid, in the face's (roll-removed) axes and units of the RMS landmark
+    radius; ``size`` = box side / RMS radius."""
 
-    offset: np.ndarray
+    offset: tuple[float, float]
     size: float
+
+
+BOX_CALIBRATION = BoxCalibration(offset=(0.0, -0.22), size=2.69)
+"""The box tracked fits use. Measured with ``detect_every_frame`` on carphone at 176x144, 352x288
+and 720x528, each also mirrored (six runs of 120 detections): per-run medians of the offset
+x -0.07..0.04 (mirroring flips its sign, so 0 by symmetry), y -0.27..-0.17 (mean -0.22), size
+2.63..2.73 (mean 2.69); single detections scatter by 0.09, 0.09 and 0.18 (standard deviations)."""
 
 
 class _Crop:
@@ -468,7 +479,6 @@ class LandmarkTracker:
         self._prev: _Frame | None = None
         self._raw: np.ndarray | None = None  # last accepted unsmoothed fit, None when lost
         self._last_box: tuple[float, float, float, float] | None = None  # of the last found face
-        self._calib: _Calibration | None = None
         self._prev_samples: np.ndarray | None = None
         self._ref_samples: np.ndarray | None = None
         self._face_px = REFERENCE_FACE_PX
@@ -504,7 +514,7 @@ class LandmarkTracker:
 
     def _acquire(self, frame: _Frame, anchor) -> tuple[np.ndarray, _Crop, np.ndarray] | None:
         """Detect, fit every candidate, keep the best match to ``anchor`` (a landmark box, or None
-        for the largest face) and calibrate on it. Returns (landmarks, crop, crop landmarks)."""
+        for the largest face). Returns (landmarks, crop, crop landmarks)."""
         boxes = self._detect(frame)
         if not boxes:
             return None
@@ -518,8 +528,6 @@ class LandmarkTracker:
             if anchor is None:
                 break  # largest face
         _, x, crop, u = best
-        c, r, th = _pose(x)
-        self._calib = _Calibration(offset=_rotation(-th) @ (crop.centre - c) / r, size=crop.side / r)
         return x, crop, u
 
     # -- tracking -----------------------------------------------------------------------------
@@ -527,8 +535,8 @@ class LandmarkTracker:
     def _follow(self, frame: _Frame) -> tuple[np.ndarray, _Crop, np.ndarray]:
         """Fit in the calibrated box of the previous landmarks, moved by the measured motion."""
         c, r, th = _pose(self._raw)
-        side = r * self._calib.size
-        centre = c + r * (_rotation(th) @ self._calib.offset)
+        side = r * BOX_CALIBRATION.size
+        centre = c + r * (_rotation(th) @ np.asarray(BOX_CALIBRATION.offset))
         crop = _Crop(frame, centre, side, th)
         if self._prev is not None and self._prev.shape == frame.shape:
             before = cv2.resize(crop.warp(self._prev), (_PC_SIZE, _PC_SIZE), interpolation=cv2.INTER_AREA)

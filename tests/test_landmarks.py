@@ -108,6 +108,19 @@ def test_tracking_agrees_with_the_detect_every_frame_mode(lumas, tracked):
     assert err.mean() < 1.5
 
 
+def test_tracks_started_on_different_frames_agree(lumas, tracked):
+    """A model trained on one track must fit another: the box convention may not depend on which
+    detection started the track. (With a box calibrated on each detection, tracks of carphone
+    started at frames 24, 48, 72 and 96 disagreed with the whole-clip track by 0.42-0.82 px on
+    average; with the fixed calibration 0.29-0.33 px.)"""
+    for start in (24, 48, 72, 96):
+        fresh = lm.track_frames(lumas[start:], CLIP_FPS, smooth=False)
+        ok = fresh.found & tracked.found[start:]
+        assert ok.sum() >= 0.9 * len(ok)
+        gap = np.linalg.norm(fresh.raw_landmarks[ok] - tracked.raw_landmarks[start:][ok], axis=2).mean()
+        assert gap < 0.4, (start, gap)
+
+
 def test_smoothing_reduces_jitter(lumas, tracked):
     assert lm.jitter(tracked.landmarks) < 0.75 * lm.jitter(tracked.raw_landmarks)
     still = lm.track_frames(still_clip(lumas[0], 40), CLIP_FPS)
