@@ -37,7 +37,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from codec.compose import BACKGROUNDS, SEAMS
-    from codec.sadm import CHOICES
+    from codec.sadm import CHOICES, DEFAULT_REGRESSOR
 
     parser = _Parser(prog="sadm", description="Model-based talking-head video codec (SADM).")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -52,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     group = train.add_mutually_exclusive_group()
     group.add_argument("--texture-components", type=_positive_int, help="texture components (default 30)")
     group.add_argument("--texture-variance", type=_fraction, help="or keep this fraction of texture variance")
-    train.add_argument("--regressor", choices=CHOICES, default="auto", help="SADM regressor (default auto)")
+    train.add_argument("--regressor", choices=CHOICES, default=DEFAULT_REGRESSOR,
+                       help=f"SADM regressor (default {DEFAULT_REGRESSOR}; auto picks by cross-validation)")
     train.add_argument("--no-pose-input", action="store_true", help="feed SADM b_s only, not the pose")
 
     synth = sub.add_parser("synth", help="rebuild a clip from its landmarks alone")
@@ -121,7 +122,8 @@ def print_train_report(report, model, size: int, path: str, seconds: float, skip
     print(f"  shape:   {report.shape_components} components, {100 * report.shape_variance_kept:.1f}% of variance")
     print(f"  texture: {report.texture_components} components, {100 * report.texture_variance_kept:.1f}% of "
           f"variance, {model.texture.space.size} samples ({model.texture.space.n_luma} luma)")
-    inputs = "b_s + pose" if model.sadm.uses_pose else "b_s"
+    names = ("scale", "roll", "x", "y")
+    inputs = f"b_s + pose {'/'.join(names[t] for t in model.sadm.pose_terms)}" if model.sadm.uses_pose else "b_s"
     print(f"  SADM:    {report.regressor} (inputs {inputs})")
     if report.selection is not None:
         size_g = model.texture.space.size

@@ -79,7 +79,7 @@ from codec.sadm import REGRESSORS
 from codec.texture import TextureLayout, TextureSpace
 
 MAGIC = b"SADMcm"
-VERSION = 1
+VERSION = 2
 #: Largest compact model accepted (as the bitstream's largest embedded model).
 MAX_BYTES = 16 * 1024 * 1024
 MAX_HEAD_BYTES = 1 << 16
@@ -215,7 +215,8 @@ class _Encoder:
             "texture_step": float(cfg.texture_step),
             "mean_step": float(cfg.mean_step),
             "jpeg": [cfg.jpeg_luma, cfg.jpeg_chroma],
-            "sadm": {"kinds": [member.kind for member in m.sadm.members], "pose": m.sadm.uses_pose},
+            "sadm": {"kinds": [member.kind for member in m.sadm.members], "pose": m.sadm.uses_pose,
+                     "pose_terms": list(m.sadm.pose_terms)},
             "arrays": {},
         }
         self._arrays("shape", self._shape_arrays())
@@ -837,6 +838,10 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
             and isinstance(sadm_head.get("pose"), bool) and 1 <= len(sadm_head["kinds"]) <= MAX_SADM_MEMBERS
             and all(k in REGRESSORS for k in sadm_head["kinds"])):
         raise SadmError("bad SADM description")
+    pose_terms = sadm_head.get("pose_terms")
+    if not (isinstance(pose_terms, list) and all(type(t) is int and 0 <= t <= 3 for t in pose_terms)
+            and len(set(pose_terms)) == len(pose_terms)):
+        raise SadmError("bad SADM pose terms")
     if not isinstance(head["arrays"], dict):
         raise SadmError("bad array lists")
     arrays: dict[str, np.ndarray] = {}
@@ -896,7 +901,7 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
     plate = _decode_image(sections["plate"], height, width, "background plate")
 
     # -- SADM
-    sadm = _sadm_arrays(arrays, sadm_head["kinds"], sadm_head["pose"], n_shape, n_texture)
+    sadm = _sadm_arrays(arrays, sadm_head["kinds"], pose_terms if sadm_head["pose"] else None, n_shape, n_texture)
 
     out = {
         "format": np.array(MODEL_FORMAT), "version": np.array(MODEL_VERSION),
@@ -939,13 +944,16 @@ def _neutral_frame(head: dict, payload: bytes, plate: np.ndarray) -> np.ndarray:
     return neutral
 
 
-def _sadm_arrays(arrays: dict[str, np.ndarray], kinds: list[str], pose: bool, n_shape: int,
+def _sadm_arrays(arrays: dict[str, np.ndarray], kinds: list[str], pose_terms: list[int] | None, n_shape: int,
                  n_texture: int) -> dict[str, np.ndarray]:
-    d_in = n_shape + (4 if pose else 0)
+    """The SADM's arrays as `Sadm.from_npz` reads them; ``pose_terms`` None when it takes no pose."""
+    d_in = n_shape + (len(pose_terms) if pose_terms is not None else 0)
     out: dict[str, np.ndarray] = {"sadm_members": np.array(len(kinds))}
-    if pose:
-        out["sadm_pose_mean"] = _need(arrays, "sadm_pose_mean", (4,)).astype(np.float64)
-        out["sadm_pose_scale"] = _need(arrays, "sadm_pose_scale", (4,)).astype(np.float64)
+    if pose_terms is not None:
+        n_pose = len(pose_terms)
+        out["sadm_pose_terms"] = np.array(pose_terms, np.int64)
+        out["sadm_pose_mean"] = _need(arrays, "sadm_pose_mean", (n_pose,)).astype(np.float64)
+        out["sadm_pose_scale"] = _need(arrays, "sadm_pose_scale", (n_pose,)).astype(np.float64)
         if (out["sadm_pose_scale"] <= 0).any():
             raise SadmError("SADM pose scale must be positive")
     table = arrays.get("sadm_support_table")

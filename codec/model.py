@@ -34,13 +34,13 @@ from codec.compose import (
 from codec.errors import SadmError
 from codec.mesh import extend_landmarks, triangulate
 from codec.pca import Pca
-from codec.sadm import Sadm, SelectionReport, fit_sadm
+from codec.sadm import DEFAULT_REGRESSOR, Sadm, SelectionReport, fit_sadm
 from codec.shape import ShapeModel, apply_pose, fit_shape_model
 from codec.texture import TextureLayout, TextureModel, TextureSpace, fit_texture_model
 from codec.video import AtomicPath
 
 MODEL_FORMAT = "sadm-model"
-MODEL_VERSION = 1
+MODEL_VERSION = 2
 DEFAULT_SHAPE_COMPONENTS = 5
 DEFAULT_TEXTURE_COMPONENTS = 30
 
@@ -53,7 +53,7 @@ class TrainConfig:
     shape_variance: float | None = None
     texture_components: int | None = DEFAULT_TEXTURE_COMPONENTS
     texture_variance: float | None = None
-    regressor: str = "auto"
+    regressor: str = DEFAULT_REGRESSOR
     #: Feed the pose to SADM as well as b_s.
     pose_input: bool = True
 

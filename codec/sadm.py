@@ -12,7 +12,10 @@ no scikit-learn object.
 
 Units: inputs are b_s divided by sqrt(lambda_s) (z-scores); the fitted maps predict b_g divided by
 sqrt(lambda_g); `Sadm.predict` undoes both and clamps to +-3 sqrt(lambda_g) (Eq. 6). Optionally
-the pose (normalised by its training mean and spread) is appended to the inputs.
+the pose's scale and position (normalised by their training mean and spread) are appended to the
+inputs (`POSE_TERMS`). Every input is clamped to +-3 training standard deviations before use, as
+the parameters are (Eq. 6): kernel and tanh members fall back towards the mean far from their
+training inputs, and linear ones extrapolate without bound.
 """
 
 from __future__ import annotations
@@ -30,8 +33,23 @@ REGRESSORS = ("linear", "poly2", "mlp", "svr", "krr")
 #: The ensemble averages the three non-linear regressors, each at its own best hyper-parameters.
 ENSEMBLE_MEMBERS = ("mlp", "svr", "krr")
 CHOICES = (*REGRESSORS, "ensemble", "auto")
+#: What `sadm train` fits unless told otherwise. Not ``auto``: with one clip's few dozen training
+#: frames the cross-validation is too noisy to choose by. On carphone (eight tracker variants and
+#: two held-out splits) it picked the linear map or kernel ridge in 6 of 8 cases, which gained
+#: -1.2 to +0.26 dB over the mean texture where the ensemble gained +0.46 to +1.5.
+DEFAULT_REGRESSOR = "ensemble"
 #: Number of contiguous blocks for cross-validation.
 CV_BLOCKS = 4
+#: Entries of the pose (log scale, roll rad, x px, y px) fed to SADM: scale and position, which on
+#: a clip lit from one side move the head through the light. Not the roll: the texture is sampled
+#: roll-free, and a training clip's roll spread is tiny (carphone 0:72: 0.03 rad), so a new roll
+#: lies many spreads away (frames 72:120: -10.7 to -1.2) and the kernel members, seeing a far-off
+#: input, fall back to the mean texture. Measured on carphone (train 0:72, test 72:120, ensemble,
+#: four tracker variants): gain over the mean texture +0.32..+0.66 dB with the roll, +0.59..+0.72
+#: without; on train 48:120 / test 0:48 +1.32..+1.47 dB either way.
+POSE_TERMS = (0, 2, 3)
+#: Regressor inputs are clamped to this many training standard deviations.
+INPUT_CLAMP = 3.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -223,15 +241,16 @@ def select(z: np.ndarray, t: np.ndarray, weights: np.ndarray, kinds: tuple[str, 
 class Sadm:
     """The mapping with its input/output scalings and the clamp of Eq. 6.
 
-    The inputs are b_s and, when ``pose_mean`` is set, the pose too (it is sent anyway; on a
-    clip lit from one side, where the head sits changes its shading).
+    The inputs are b_s and, when ``pose_mean`` is set, the pose entries ``pose_terms`` too (the
+    pose is sent anyway; on a clip lit from one side, where the head sits changes its shading).
     """
 
     shape_sigmas: np.ndarray
     texture_sigmas: np.ndarray
     members: list[ArrayMap]
-    pose_mean: np.ndarray | None = None
+    pose_mean: np.ndarray | None = None  # (len(pose_terms),)
     pose_scale: np.ndarray | None = None
+    pose_terms: tuple[int, ...] = POSE_TERMS
 
     @property
     def kind(self) -> str:
@@ -242,13 +261,14 @@ class Sadm:
         return self.pose_mean is not None
 
     def inputs(self, shape_params: np.ndarray, poses: np.ndarray | None) -> np.ndarray:
-        """Normalised regressor inputs (N, n_s [+ 4])."""
+        """Normalised regressor inputs (N, n_s [+ len(pose_terms)]), clamped to +-`INPUT_CLAMP`."""
         z = np.atleast_2d(shape_params) / self.shape_sigmas
-        if self.pose_mean is None:
-            return z
-        if poses is None:
-            raise ValueError("this SADM model needs the pose as input")
-        return np.hstack([z, (np.atleast_2d(poses) - self.pose_mean) / self.pose_scale])
+        if self.pose_mean is not None:
+            if poses is None:
+                raise ValueError("this SADM model needs the pose as input")
+            pose = np.atleast_2d(poses)[:, list(self.pose_terms)]
+            z = np.hstack([z, (pose - self.pose_mean) / self.pose_scale])
+        return np.clip(z, -INPUT_CLAMP, INPUT_CLAMP)
 
     def predict(self, shape_params: np.ndarray, poses: np.ndarray | None = None) -> np.ndarray:
         """b_g (N, n_g) or (n_g,) predicted from b_s (N, n_s) or (n_s,) [and poses], clamped to
@@ -262,6 +282,7 @@ class Sadm:
         out = {"sadm_members": np.array(len(self.members))}
         if self.pose_mean is not None:
             out["sadm_pose_mean"], out["sadm_pose_scale"] = self.pose_mean, self.pose_scale
+            out["sadm_pose_terms"] = np.array(self.pose_terms, np.int64)
         for i, member in enumerate(self.members):
             out.update(member.to_npz(f"sadm{i}_"))
         return out
@@ -272,8 +293,14 @@ class Sadm:
         if not 1 <= count <= 8:
             raise ValueError(f"{count} SADM members")
         members = [ArrayMap.from_npz(data, f"sadm{i}_") for i in range(count)]
+        pose_mean, pose_terms = data.get("sadm_pose_mean"), POSE_TERMS
+        if pose_mean is not None:
+            pose_terms = tuple(int(t) for t in np.asarray(data["sadm_pose_terms"]).ravel())
+            if len(set(pose_terms)) != len(pose_terms) or not set(pose_terms) <= {0, 1, 2, 3} \
+                    or np.shape(pose_mean) != (len(pose_terms),):
+                raise ValueError("bad SADM pose terms")
         return cls(shape_sigmas=shape_sigmas, texture_sigmas=texture_sigmas, members=members,
-                   pose_mean=data.get("sadm_pose_mean"), pose_scale=data.get("sadm_pose_scale"))
+                   pose_mean=pose_mean, pose_scale=data.get("sadm_pose_scale"), pose_terms=pose_terms)
 
 
 def fit_sadm(shape_params: np.ndarray, texture_params: np.ndarray, shape_sigmas: np.ndarray,
@@ -288,8 +315,9 @@ def fit_sadm(shape_params: np.ndarray, texture_params: np.ndarray, shape_sigmas:
         raise SadmError(f"--regressor {kind!r}: choose one of {', '.join(CHOICES)}")
     pose_mean = pose_scale = None
     if poses is not None:
-        pose_mean = poses.mean(axis=0)
-        pose_scale = poses.std(axis=0) + 1e-6
+        used = np.asarray(poses)[:, list(POSE_TERMS)]
+        pose_mean = used.mean(axis=0)
+        pose_scale = used.std(axis=0) + 1e-6
     sadm = Sadm(shape_sigmas=shape_sigmas, texture_sigmas=texture_sigmas, members=[],
                 pose_mean=pose_mean, pose_scale=pose_scale)
     z = sadm.inputs(shape_params, poses)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from codec.compact import (
+    VERSION,
     CompactConfig,
     compact_model,
     from_compact_bytes,
@@ -224,11 +225,12 @@ def test_byte_flips_behind_a_valid_crc_never_escape(blob):
 
 
 def test_other_inputs_are_refused(blob):
-    for bad in (b"", b"SADMcm", blob[:6] + bytes([2]) + blob[7:], b"PK\x03\x04" + blob[4:], bytes(len(blob))):
+    other = bytes([VERSION + 1])
+    for bad in (b"", b"SADMcm", blob[:6] + other + blob[7:], b"PK\x03\x04" + blob[4:], bytes(len(blob))):
         with pytest.raises(SadmError):
             from_compact_bytes(bad)
-    with pytest.raises(SadmError, match="version 2"):
-        from_compact_bytes(_reseal(blob[:6] + bytes([2]) + blob[7:]))
+    with pytest.raises(SadmError, match=f"version {VERSION + 1}"):
+        from_compact_bytes(_reseal(blob[:6] + other + blob[7:]))
     with pytest.raises(SadmError, match="bytes"):
         from_compact_bytes("not bytes")  # type: ignore[arg-type]
     # A section length pointing far beyond the data.

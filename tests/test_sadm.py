@@ -15,6 +15,7 @@ from codec.sadm import (
     CV_BLOCKS,
     ENSEMBLE_MEMBERS,
     GRIDS,
+    POSE_TERMS,
     ArrayMap,
     Sadm,
     contiguous_blocks,
@@ -292,6 +293,30 @@ def test_sadm_with_pose_needs_the_pose():
     with pytest.raises(ValueError):
         sadm.predict(np.zeros(2))
     assert sadm.predict(np.zeros(2), np.zeros(4)).shape == (2,)
+
+
+def test_sadm_takes_scale_and_position_but_not_roll_and_clamps_its_inputs():
+    """The pose enters as (log scale, x, y), each clamped like b_s to +-3 training spreads: a pose
+    far outside the training range predicts what the edge of the range predicts, and the roll
+    (sampled out of the texture) changes nothing."""
+    rng = np.random.default_rng(5)
+    shape_params, poses = rng.normal(size=(40, 2)), rng.normal(size=(40, 4))
+    targets = np.stack([shape_params[:, 0] + poses[:, 2], poses[:, 0] - poses[:, 3]], axis=1)
+    sadm, _ = fit_sadm(shape_params, targets, np.ones(2), np.full(2, 10.0), "linear", poses=poses)
+    assert sadm.pose_terms == POSE_TERMS == (0, 2, 3)
+    np.testing.assert_allclose(sadm.pose_mean, poses[:, [0, 2, 3]].mean(axis=0))
+    query = np.array([0.2, 0.1, -0.3, 0.4])
+    rolled = query.copy()
+    rolled[1] = 25.0
+    np.testing.assert_array_equal(sadm.predict(np.zeros(2), rolled), sadm.predict(np.zeros(2), query))
+    moved = query + [0.0, 0.0, 0.5, 0.0]  # x is an input: the map learnt d b_g / d x = (1, 0)
+    np.testing.assert_allclose(sadm.predict(np.zeros(2), moved) - sadm.predict(np.zeros(2), query), [0.5, 0.0],
+                               atol=0.05)
+    edge, beyond = query.copy(), query.copy()
+    edge[2] = sadm.pose_mean[1] + 3.0 * sadm.pose_scale[1]
+    beyond[2] = sadm.pose_mean[1] + 40.0 * sadm.pose_scale[1]
+    np.testing.assert_array_equal(sadm.predict(np.zeros(2), beyond), sadm.predict(np.zeros(2), edge))
+    assert sadm.predict(np.zeros(2), beyond)[0] > sadm.predict(np.zeros(2), query)[0] + 1.0
 
 
 @pytest.mark.parametrize("kind", ["linear", "poly2", "mlp", "svr", "krr", "ensemble"])
