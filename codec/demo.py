@@ -2,7 +2,8 @@
 
 Trains on frames 0:72, rebuilds the held-out frames 72:120 from their landmarks alone, writes the
 model, the rebuilt clip and an original | rebuilt | error video into the output folder, and prints
-the figures (held-out, and for comparison the flattering train = test figure).
+the figures (held-out, and for comparison the flattering train = test figure). ``side_by_side.png``
+holds three of those frames (`STILL_FRAMES`), original | rebuilt | 4x error, one per row.
 """
 
 from __future__ import annotations
@@ -10,13 +11,17 @@ from __future__ import annotations
 import os
 import time
 
+import numpy as np
+
 from codec.errors import SadmError
 from codec.model import TrainConfig, train
 from codec.synthesis import score_rows, side_by_side, synthesise, track_clip
-from codec.video import read_video, write_video
+from codec.video import read_video, write_png, write_video
 
 TRAIN = (0, 72)
 TEST = (72, 120)
+#: Held-out frames shown in side_by_side.png (clip frame numbers).
+STILL_FRAMES = (77, 97, 117)
 
 
 def run_demo(out_dir: str) -> int:
@@ -44,6 +49,8 @@ def run_demo(out_dir: str) -> int:
     write_video(os.path.join(out_dir, "rebuilt.y4m"), held_out.frames, clip.fps)
     write_video(os.path.join(out_dir, "side_by_side.mp4"),
                 (side_by_side(o, r) for o, r in zip(clip.frames[test_slice], held_out.frames, strict=True)), clip.fps)
+    stills = [side_by_side(clip.frames[i], held_out.frames[i - TEST[0]]) for i in STILL_FRAMES]
+    write_png(os.path.join(out_dir, "side_by_side.png"), np.vstack(stills))
     print(f"rebuilt held-out frames {TEST[0]}:{TEST[1]} from landmarks alone (mean luma PSNR, dB):")
     print("                          face    head    full")
     print("\n".join(score_rows(held_out)))
@@ -52,14 +59,13 @@ def run_demo(out_dir: str) -> int:
     print(f"  train = test (frames {TRAIN[0]}:{TRAIN[1]}, flatters the method): SADM face "
           f"{seen.mean('sadm', 'face_psnr'):.2f} dB")
     _codec_figures(model, clip, tracked, test_slice, out_dir)
-    print(f"wrote {out_dir}/carphone.npz, rebuilt.y4m, side_by_side.mp4 in {time.perf_counter() - started:.1f} s")
+    print(f"wrote {out_dir}/carphone.npz, rebuilt.y4m, side_by_side.mp4, side_by_side.png in "
+          f"{time.perf_counter() - started:.1f} s")
     return 0
 
 
 def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
     """Encode and decode the held-out frames as a real stream and print its rate and quality."""
-    import numpy as np
-
     from codec.compact import to_compact_bytes
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters

@@ -393,6 +393,15 @@ class VideoWriter:
             self.abort()
 
 
+def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
+    """Write one (H, W, 3) uint8 YCrCb image as a PNG file, atomically."""
+    ok, data = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_YCrCb2BGR))
+    if not ok:
+        raise SadmError(f"{path}: could not encode the PNG image")
+    with AtomicPath(path) as tmp, open(tmp.path, "wb") as handle:
+        handle.write(data.tobytes())
+
+
 def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: Fraction | float) -> int:
     """Write all frames; returns how many were written."""
     with VideoWriter(path, fps) as writer:

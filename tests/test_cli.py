@@ -11,6 +11,7 @@ import re
 import subprocess
 import sys
 
+import cv2
 import numpy as np
 import pytest
 
@@ -187,7 +188,9 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
     assert side.frames.shape[0] == 48 and side.frames.shape[2] == 3 * 176
     assert FaceModel.load(out / "carphone.npz").meta["frames"] == "0:72"
     names = os.listdir(out)
-    assert {"carphone.npz", "rebuilt.y4m", "side_by_side.mp4"} <= set(names)
+    assert {"carphone.npz", "rebuilt.y4m", "side_by_side.mp4", "side_by_side.png"} <= set(names)
+    still = cv2.imread(str(out / "side_by_side.png"))
+    assert still.shape == (3 * 144, 3 * 176, 3)
     assert not [n for n in names if n.startswith(".")]  # no temporary files left
     assert re.search(rf"^\s+sadm\s+{FLOAT}\s+{FLOAT}\s+{FLOAT}", stdout, re.MULTILINE), stdout
     assert "SADM gain over the mean texture" in stdout
