@@ -273,14 +273,17 @@ class FaceModel:
                    neutral_pose=a["neutral_pose"].astype(np.float64), plate=plate, frame_mesh=mesh, fps=fps,
                    meta=json.loads(str(a["meta"])), training=TrainingData.from_npz(a))
 
-    def refit_sadm(self, kind: str, where: str = "model", *, pose_input: bool | None = None) -> FaceModel:
-        """A copy whose SADM is refitted with regressor ``kind`` on the stored training parameters."""
+    def refit_sadm(self, kind: str, where: str = "model", *, pose_input: bool | None = None,
+                   pose_terms: tuple[int, ...] | None = None) -> FaceModel:
+        """A copy whose SADM is refitted with regressor ``kind`` on the stored training parameters
+        (with or without the pose as input, and which of its entries; default: as now)."""
         if self.training is None:
             raise SadmError(f"{where}: holds no training parameters, so SADM cannot be refitted")
         use_pose = self.sadm.uses_pose if pose_input is None else pose_input
         data = self.training
         sadm, _ = fit_sadm(data.shape_params, data.texture_params, self.shape.pca.sigmas,
-                           self.texture.pca.sigmas, kind, poses=data.poses if use_pose else None)
+                           self.texture.pca.sigmas, kind, poses=data.poses if use_pose else None,
+                           pose_terms=self.sadm.pose_terms if pose_terms is None else pose_terms)
         return FaceModel(**{**self.__dict__, "sadm": sadm, "meta": dict(self.meta, regressor=sadm.kind)})
 
 

@@ -34,9 +34,10 @@ REGRESSORS = ("linear", "poly2", "mlp", "svr", "krr")
 ENSEMBLE_MEMBERS = ("mlp", "svr", "krr")
 CHOICES = (*REGRESSORS, "ensemble", "auto")
 #: What `sadm train` fits unless told otherwise. Not ``auto``: with one clip's few dozen training
-#: frames the cross-validation is too noisy to choose by. On carphone (eight tracker variants and
-#: two held-out splits) it picked the linear map or kernel ridge in 6 of 8 cases, which gained
-#: -1.2 to +0.26 dB over the mean texture where the ensemble gained +0.46 to +1.5.
+#: frames the cross-validation is too noisy to choose by. On carphone (`python3 -m tools.sadm_gain`)
+#: it picked the ensemble for train 0:72 / test 72:120 but the linear map for train 48:120 / test
+#: 0:48, which lost 0.68 dB to the mean texture where the ensemble gained 1.31 dB. The ensemble
+#: also beat each of its members on the first split (+0.59 dB against +0.16..+0.19 and -0.29).
 DEFAULT_REGRESSOR = "ensemble"
 #: Number of contiguous blocks for cross-validation.
 CV_BLOCKS = 4
@@ -44,9 +45,10 @@ CV_BLOCKS = 4
 #: a clip lit from one side move the head through the light. Not the roll: the texture is sampled
 #: roll-free, and a training clip's roll spread is tiny (carphone 0:72: 0.03 rad), so a new roll
 #: lies many spreads away (frames 72:120: -10.7 to -1.2) and the kernel members, seeing a far-off
-#: input, fall back to the mean texture. Measured on carphone (train 0:72, test 72:120, ensemble,
-#: four tracker variants): gain over the mean texture +0.32..+0.66 dB with the roll, +0.59..+0.72
-#: without; on train 48:120 / test 0:48 +1.32..+1.47 dB either way.
+#: input, fall back to the mean texture. `python3 -m tools.sadm_gain` on carphone: the ensemble
+#: gains +0.59 dB over the mean texture without the roll and +0.46 with it on train 0:72 / test
+#: 72:120, +1.31 and +1.39 on train 48:120 / test 0:48 (whose test roll lies inside the training
+#: range); with no pose at all -0.50 and +0.93.
 POSE_TERMS = (0, 2, 3)
 #: Regressor inputs are clamped to this many training standard deviations.
 INPUT_CLAMP = 3.0
@@ -305,21 +307,23 @@ class Sadm:
 
 def fit_sadm(shape_params: np.ndarray, texture_params: np.ndarray, shape_sigmas: np.ndarray,
              texture_sigmas: np.ndarray, kind: str = "auto", poses: np.ndarray | None = None,
-             hyper: dict[str, dict] | None = None) -> tuple[Sadm, SelectionReport | None]:
+             hyper: dict[str, dict] | None = None,
+             pose_terms: tuple[int, ...] = POSE_TERMS) -> tuple[Sadm, SelectionReport | None]:
     """Fit the mapping (b_s[, pose]) -> b_g on training frames; ``kind='auto'`` cross-validates
     all five regressors and their ensemble and keeps the best.
 
-    ``hyper`` (kind -> parameters) fixes the hyper-parameters, skipping the search.
+    ``hyper`` (kind -> parameters) fixes the hyper-parameters, skipping the search. ``pose_terms``:
+    which pose entries are inputs when ``poses`` are given (default `POSE_TERMS`).
     """
     if kind not in CHOICES:
         raise SadmError(f"--regressor {kind!r}: choose one of {', '.join(CHOICES)}")
     pose_mean = pose_scale = None
     if poses is not None:
-        used = np.asarray(poses)[:, list(POSE_TERMS)]
+        used = np.asarray(poses)[:, list(pose_terms)]
         pose_mean = used.mean(axis=0)
         pose_scale = used.std(axis=0) + 1e-6
     sadm = Sadm(shape_sigmas=shape_sigmas, texture_sigmas=texture_sigmas, members=[],
-                pose_mean=pose_mean, pose_scale=pose_scale)
+                pose_mean=pose_mean, pose_scale=pose_scale, pose_terms=tuple(pose_terms))
     z = sadm.inputs(shape_params, poses)
     t = texture_params / texture_sigmas
     report = None

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -78,3 +79,18 @@ def test_paper_tables_smoke(tmp_path, capsys):
     assert "train = test" in markdown and "honest split" in markdown
     printed = capsys.readouterr().out
     assert "Table 1" in printed and "Table 2" in printed
+
+
+@pytest.mark.e2e
+def test_sadm_gain_tool_prints_every_row_for_a_split(capsys):
+    from tools.sadm_gain import VARIANTS, main
+
+    assert main(["--splits", "0:72/72:120"]) == 0
+    out = capsys.readouterr().out
+    rows = {line[:28].strip(): line[28:] for line in out.splitlines()[2:-1]}
+    assert {"mean texture", "true b_g (ceiling)", "ensemble (default)"} <= set(rows)
+    assert {label for label, _, _ in VARIANTS if label != "auto"} <= set(rows)
+    assert any(label.startswith("auto (picked ") for label in rows)
+    gain = float(re.search(r"\(([+-]\d+\.\d+)\)", rows["ensemble (default)"]).group(1))
+    ceiling = float(re.search(r"\(([+-]\d+\.\d+)\)", rows["true b_g (ceiling)"]).group(1))
+    assert 0.0 < gain < ceiling  # SADM helps on held-out frames, but less than the true texture

@@ -1,0 +1,107 @@
+"""What SADM gains over the mean texture, per regressor and SADM input, on held-out splits of a clip.
+
+Why: the face model's bar is a gain (SADM's face PSNR minus the mean-texture-only line), and with a
+few dozen training frames that gain depends on the regressor and on which pose entries SADM takes
+far more than on anything else. One split is a noisy judge, so this measures two (by default
+train 0:72 / test 72:120 and train 48:120 / test 0:48 of carphone), each the way `sadm train` and
+`sadm synth` run: the training and the test frames are read and tracked separately, the model is
+trained with the defaults, and the test frames are rebuilt from their landmarks alone.
+
+Rows: the mean texture (b_g = 0) and the true b_g (the texture model's ceiling) as references;
+SADM with each regressor (`codec.sadm.REGRESSORS`), the ensemble (the default), ``auto`` (which
+names what its cross-validation picked), the ensemble with the full pose including the roll as
+input, and the ensemble on b_s alone. Every figure is mean face-region luma PSNR in dB (see
+`codec.metrics`) over the test frames; "gain" is against the mean texture of the same model.
+
+Run ``python3 -m tools.sadm_gain [CLIP] [--splits 0:72/72:120 48:120/0:48] [--json FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from tools.quant_sweep import _split
+
+#: (row label, regressor, pose entries as input or None for b_s only); "default" = the model as trained.
+VARIANTS: list[tuple[str, str, tuple[int, ...] | None]] = [
+    ("linear", "linear", (0, 2, 3)),
+    ("poly2", "poly2", (0, 2, 3)),
+    ("mlp", "mlp", (0, 2, 3)),
+    ("svr", "svr", (0, 2, 3)),
+    ("krr", "krr", (0, 2, 3)),
+    ("auto", "auto", (0, 2, 3)),
+    ("ensemble + roll input", "ensemble", (0, 1, 2, 3)),
+    ("ensemble, b_s only", "ensemble", None),
+]
+
+
+def measure_split(path: str, train_range: str, test_range: str) -> dict[str, float | str]:
+    """Face PSNR (dB) of every row for one split; ``auto_choice`` names auto's pick."""
+    from codec.model import TrainConfig, train
+    from codec.synthesis import synthesise, track_clip
+    from codec.video import read_video
+
+    clip = read_video(path, train_range)
+    tracked = track_clip(clip.frames, float(clip.fps))
+    model, _, _ = train(clip.frames, tracked.landmarks, clip.fps, TrainConfig(), meta={"frames": train_range})
+    test = read_video(path, test_range)
+    seen = track_clip(test.frames, float(test.fps), model=model)
+    full = synthesise(model, test.frames, seen.landmarks, seen.found)
+    out: dict[str, float | str] = {
+        "mean texture": full.mean("mean_texture", "face_psnr"),
+        "true b_g (ceiling)": full.mean("true_texture", "face_psnr"),
+        f"{model.sadm.kind} (default)": full.mean("sadm", "face_psnr"),
+    }
+    for label, kind, terms in VARIANTS:
+        refit = model.refit_sadm(kind, pose_input=terms is not None, pose_terms=terms or (0, 2, 3))
+        result = synthesise(refit, test.frames, seen.landmarks, seen.found, references=False)
+        out[label] = result.mean("sadm", "face_psnr")
+        if kind == "auto":
+            out["auto_choice"] = refit.sadm.kind
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python3 -m tools.sadm_gain", description=__doc__.splitlines()[0])
+    parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
+    parser.add_argument("--splits", nargs="+", type=_split, default=[("0:72", "72:120"), ("48:120", "0:48")],
+                        help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
+    parser.add_argument("--json", help="also write every figure to this JSON file")
+    args = parser.parse_args(argv)
+    from codec.errors import SadmError
+    from codec.video import carphone_path
+
+    started = time.perf_counter()
+    try:
+        path = args.clip or carphone_path()
+        results = {f"{a}/{b}": measure_split(path, a, b) for a, b in args.splits}
+    except SadmError as exc:
+        sys.stderr.write(f"sadm_gain: error: {exc}\n")
+        return 1
+    splits = list(results)
+    print(f"# SADM gain over the mean texture on {os.path.basename(path)}: face PSNR, dB (gain)")
+    print(f"{'':28s}" + "".join(f"{'train ' + s.replace('/', ' / test '):>30s}" for s in splits))
+    for row in results[splits[0]]:
+        if row == "auto_choice":
+            continue
+        label = f"auto (picked {results[splits[0]]['auto_choice']}" + "".join(
+            f", {results[s]['auto_choice']}" for s in splits[1:]) + ")" if row == "auto" else row
+        cells = []
+        for s in splits:
+            value, mean = results[s][row], results[s]["mean texture"]
+            cells.append(f"{value:7.2f}" + ("" if row == "mean texture" else f" ({value - mean:+.2f})"))
+        print(f"{label:28s}" + "".join(f"{c:>30s}" for c in cells))
+    print(f"bar: the default >= 0.7 dB above the mean texture on train 0:72 / test 72:120; "
+          f"{time.perf_counter() - started:.0f} s")
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(results, handle, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
