@@ -35,9 +35,12 @@ from codec.errors import SadmError
 from codec.model import FaceModel
 
 #: Default quality: measured with ``tools/quant_sweep.py`` on carphone's two held-out splits, the
-#: coarsest quality whose decoded face stays within 0.15 dB of `sadm synth` on both (52: 34.7 and
-#: 29.5 bits/frame all-in, 0.11 and 0.14 dB); quality 51 lost 0.17 dB on the second, 50 lost 0.18 and 0.23.
-DEFAULT_QUALITY = 52
+#: one quality whose decoded face stayed within 0.15 dB of `sadm synth` on both within 36
+#: bits/frame all-in (55: 35.3 and 30.3 bits/frame, 0.13 and 0.14 dB). Coarser qualities lost more
+#: on the second split (52: 0.28 dB, 54: 0.19), 56 lost 0.20 there. What is lost is geometry: the
+#: 0.5 px translation steps misplace a face that SADM now renders sharper; quantising SADM's
+#: inputs alone costs under 0.01 dB.
+DEFAULT_QUALITY = 55
 #: Floor under the shape steps at quality 50, as RMS landmark motion in pixels (a unit-norm shape
 #: basis vector moves each of the N points by 1/sqrt(N) on average, hence the sqrt(N) factor).
 SHAPE_MIN_STEP_PX = 0.25

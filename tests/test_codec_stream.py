@@ -224,24 +224,21 @@ def test_momentum_prediction_is_fitted_sent_and_saves_bits_on_carphone(carphone)
     assert np.all(np.abs(encoded.reconstruction - values) <= 0.5 * header.steps + 1e-9)
 
 
-def test_default_stream_meets_the_bitstream_bar_on_held_out_carphone(carphone):
-    """The issue's bar as a regression guard (the figures themselves come from tools/quant_sweep):
-    carphone 72:120 at the default quality takes <= 36 bits/frame with every byte counted and
-    decodes within 0.15 dB face PSNR of the unquantised synthesis; quality 0 takes <= 20."""
-    from codec.metrics import clip_scores
+def test_default_stream_meets_the_bitstream_bar_on_held_out_carphone(carphone, tmp_path):
+    """The issue's bar as a regression guard, on both held-out splits that tools/quant_sweep
+    measures (trained and tracked as `sadm train` + `sadm encode` do): at the default quality <= 36
+    bits/frame with every byte counted and a decoded face within 0.15 dB of the unquantised
+    synthesis; quality 0 takes <= 20."""
+    from codec.encoder import DEFAULT_QUALITY
+    from tools.quant_sweep import sweep_split
 
-    wire = WireModel.exact_of(carphone.model)
-    test = carphone.TEST
-    frames, landmarks, found = carphone.frames[test], carphone.tracked.landmarks[test], carphone.tracked.found[test]
-    values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
-    synth = clip_scores(frames[found], render_parameters(wire.model, values, False)[found], landmarks[found])
-    data, encoded, _ = encode_parameters(wire, values, EncoderSettings(), carphone.fps)
-    decoded = render_clip(decode_bytes(data, wire=wire))
-    face = clip_scores(frames[found], decoded[found], landmarks[found])
-    assert 8 * len(data) / len(frames) <= 36.0
-    assert synth["face_psnr"].mean() - face["face_psnr"].mean() <= 0.15
-    lowest, _, _ = encode_parameters(wire, values, EncoderSettings(quality=0), carphone.fps)
-    assert 8 * len(lowest) / len(frames) <= 20.0
+    for train_range, test_range in (("0:72", "72:120"), ("48:120", "0:48")):
+        rows = {row["quality"]: row for row in sweep_split(carphone.path, train_range, test_range,
+                                                           [DEFAULT_QUALITY, 0], [0.5], str(tmp_path))}
+        default, lowest = rows[DEFAULT_QUALITY], rows[0]
+        assert default["total_bits"] <= 36.0, default
+        assert default["loss_db"] <= 0.15, default
+        assert lowest["total_bits"] <= 20.0, lowest
 
 
 def test_model_file_that_does_not_match_names_all_three_fingerprints(coded, carphone, tmp_path):
