@@ -2,7 +2,7 @@
 
 The float model file is ~0.4-0.75 MB, nearly all of it the texture basis (n x ~5000 float32) and
 two raw frames. A decoder needs far less precision than that; the compact form (carphone, 5/30
-components, ensemble SADM: ~37 kB; see ``python3 -m tools.compact_bench``) keeps:
+components, ensemble SADM: ~40 kB; see ``python3 -m tools.compact_bench``) keeps:
 
 * texture basis -- component i scaled by sigma_i = sqrt(lambda_i) (its typical contribution, in
   grey levels) and quantised with one uniform step (``texture_step`` grey levels) for all
@@ -119,7 +119,9 @@ class CompactConfig:
     """How coarsely to code the model (the decoder needs none of this: it reads what was used)."""
 
     #: Quantisation step of sigma_i * (basis vector i), in grey levels (all components alike).
-    texture_step: float = 3.0
+    #: `tools.compact_bench` on carphone (5/30, ensemble): 2 costs 39.6 kB and 0.06 dB of held-out
+    #: face PSNR, 3 costs 35.5 kB and 0.19 dB (SADM's sharper faces show the basis's coarseness).
+    texture_step: float = 2.0
     #: Rounding step of the mean texture, grey levels (a power of two).
     mean_step: float = 1.0
     #: JPEG quality of the luma and of the chroma planes of the neutral frame and the plate.
