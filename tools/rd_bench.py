@@ -150,7 +150,7 @@ def default_jobs() -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from codec.sadm import CHOICES
+    from codec.sadm import CHOICES, DEFAULT_REGRESSOR
 
     parser.add_argument("video", help="clip (.mp4, .y4m, PNG folder), or 'carphone' for the bundled clip")
     parser.add_argument("--train", required=True, help="half-open frame range A:B to train the model on")
@@ -163,12 +163,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-qualities", type=_int_list(1, 100), default=list(DEFAULT_IMAGE_QUALITIES),
                         help="JPEG/WebP qualities of the pixel methods (default "
                              + ",".join(map(str, DEFAULT_IMAGE_QUALITIES)) + ")")
-    parser.add_argument("--shape-quality", type=int, default=50, choices=range(0, 101), metavar="0..100",
-                        help="quality of the pose + b_s stream beside the pixel methods' images (default 50)")
+    parser.add_argument("--shape-quality", type=int, default=DEFAULT_QUALITY, choices=range(0, 101),
+                        metavar="0..100", help="quality of the pose + b_s stream beside the pixel methods' images "
+                                               f"(default {DEFAULT_QUALITY}, the codec's default)")
     parser.add_argument("--rate-steps", type=_steps, default=list(DEFAULT_RATE_STEPS),
                         help="conventional targets as multiples of each codec's floor (default "
                              + ",".join(f"{v:g}" for v in DEFAULT_RATE_STEPS) + ")")
-    parser.add_argument("--regressor", choices=CHOICES, default="auto", help="SADM regressor to train (default auto)")
+    parser.add_argument("--regressor", choices=CHOICES, default=DEFAULT_REGRESSOR,
+                        help=f"SADM regressor to train (default {DEFAULT_REGRESSOR})")
     parser.add_argument("--texture-components", type=_jobs, default=None,
                         help="texture components of the model (default 30; fewer than the training frames)")
     parser.add_argument("--regressors", type=_regressors, default=[],
@@ -1080,6 +1082,8 @@ def run_bench(args: argparse.Namespace) -> dict:
 
 def command_line(args: argparse.Namespace) -> str:
     """The ``sadm bench`` command that reproduces this run (defaults left out)."""
+    from codec.sadm import DEFAULT_REGRESSOR
+
     parts = ["sadm", "bench", args.video, "--train", args.train, "--test", args.test, "--out", args.out]
     lists = (("--methods", args.methods, list(METHODS)), ("--qualities", args.qualities, list(DEFAULT_QUALITIES)),
              ("--image-qualities", args.image_qualities, list(DEFAULT_IMAGE_QUALITIES)),
@@ -1087,11 +1091,11 @@ def command_line(args: argparse.Namespace) -> str:
     for flag, value, default in lists:
         if list(value) != default:
             parts += [flag, ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)]
-    if args.shape_quality != 50:
+    if args.shape_quality != DEFAULT_QUALITY:
         parts += ["--shape-quality", str(args.shape_quality)]
     if args.texture_components is not None:
         parts += ["--texture-components", str(args.texture_components)]
-    if args.regressor != "auto":
+    if args.regressor != DEFAULT_REGRESSOR:
         parts += ["--regressor", args.regressor]
     if args.jobs:
         parts += ["--jobs", str(args.jobs)]
