@@ -48,8 +48,9 @@ def progress(iterable, total: int, what: str):
     return tqdm(iterable, total=total, desc=what, unit="frame", leave=False, disable=not sys.stderr.isatty())
 
 
-#: Temporal smoothing of the landmarks. Off by default: on carphone (train 0:72, test 72:120) the
-#: One-Euro filter's small lag on expression changes cost SADM 0.4 dB of face PSNR (26.0 vs 26.5 dB).
+#: Temporal smoothing of the landmarks. Off by default: on carphone (train 0:72, test 72:120,
+#: `sadm demo`) the One-Euro filter's small lag on expression changes cost SADM 0.34 dB of face
+#: PSNR (26.50 against 26.84 dB).
 SMOOTH_LANDMARKS = False
 
 
