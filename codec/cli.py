@@ -130,7 +130,7 @@ def print_train_report(report, model, size: int, path: str, seconds: float, skip
         print(f"  cross-validated on {CV_BLOCKS} contiguous blocks (texture PSNR of the predicted b_g, dB):")
         for kind, error in sorted(report.selection.scores.items(), key=lambda kv: kv[1]):
             psnr = 10 * np.log10(255.0**2 / max(error / size_g, 1e-12))
-            mark = "  <- chosen" if kind == report.regressor else ""
+            mark = "  <- chosen" if kind == report.regressor and len(report.selection.scores) > 1 else ""
             print(f"    {kind:9s} {psnr:6.2f}{mark}")
     parts = model.size_report()
     split = ", ".join(f"{k} {v / 1000:.1f}" for k, v in sorted(parts.items(), key=lambda kv: -kv[1]))
