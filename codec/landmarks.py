@@ -17,7 +17,7 @@ How a frame is processed (all coordinates are pixels of the full-resolution luma
   the predictor like the detector boxes it was trained on (otherwise tracking drifts in scale).
   The calibration is a constant, not re-measured on each detection: dlib's points depend on the
   box, and single detector boxes scatter by 7% in size, so a per-detection calibration gave two
-  tracks of the same frames, started at different frames, landmarks 0.5-1.2 px apart (a model
+  tracks of carphone started at different frames landmarks 0.4-0.8 px apart on average (a model
   trained on one track then mis-registers the other's texture).
   The predictor's capture range is only ~10% of the face size, so the face's frame-to-frame motion
   is first measured by phase correlation and the box is moved by it.
@@ -361,10 +361,11 @@ class BoxCalibration:
 
 
 BOX_CALIBRATION = BoxCalibration(offset=(0.0, -0.22), size=2.69)
-"""The box tracked fits use. Measured with ``detect_every_frame`` on carphone at 176x144, 352x288
-and 720x528, each also mirrored (six runs of 120 detections): per-run medians of the offset
-x -0.07..0.04 (mirroring flips its sign, so 0 by symmetry), y -0.27..-0.17 (mean -0.22), size
-2.63..2.73 (mean 2.69); single detections scatter by 0.09, 0.09 and 0.18 (standard deviations)."""
+"""The box tracked fits use: the detector's average. `tools.landmark_bench` measures it
+(`detector_box_calibration` on every frame, median per run) on carphone at 176x144 and 720x528,
+each also mirrored: offset x -0.08..+0.04 (mirroring flips its sign, so 0 by symmetry), y
+-0.27..-0.17 (mean -0.21; -0.22 with a 352x288 run as well), size 2.63..2.74 (mean 2.69). Single
+detections scatter about these by 0.09, 0.09 and 0.13-0.19 (standard deviations)."""
 
 
 class _Crop:
@@ -660,6 +661,19 @@ def track_frames(
         marks[i], raw[i] = res.landmarks, res.raw_landmarks
         found[i], detected[i], shot[i], quality[i] = res.found, res.detected, res.shot_change, res.quality
     return TrackedLandmarks(marks, found, detected, quality, raw, shot)
+
+
+def detector_box_calibration(luma: np.ndarray) -> BoxCalibration | None:
+    """Where the detector's box lies relative to the landmarks fitted in it, on one (H, W) uint8
+    luma frame (its largest face); None when no face is found. `BOX_CALIBRATION` is the average."""
+    tracker = LandmarkTracker(smooth=False)
+    got = tracker._acquire(_Frame(np.ascontiguousarray(luma)), None)
+    if got is None:
+        return None
+    x, crop, _ = got
+    c, r, th = _pose(x)
+    offset = _rotation(-th) @ (crop.centre - c) / r
+    return BoxCalibration(offset=(float(offset[0]), float(offset[1])), size=float(crop.side / r))
 
 
 def jitter(landmarks: np.ndarray) -> float:

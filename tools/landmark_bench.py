@@ -134,11 +134,13 @@ def _timed(frames: np.ndarray, **kwargs) -> tuple[float, float, object]:
 
 def main() -> None:
     from codec.landmarks import (
+        BOX_CALIBRATION,
         DEFAULT_BETA,
         DEFAULT_D_CUTOFF,
         DEFAULT_MIN_CUTOFF,
         DEFAULT_TRANSLATION_BETA,
         LandmarkTracker,
+        detector_box_calibration,
         detector_plan,
         jitter,
     )
@@ -170,6 +172,18 @@ def main() -> None:
         diff = np.linalg.norm(res.raw_landmarks[ok] - base.landmarks[ok], axis=2)
         print(f"      tracked vs baseline landmarks: mean {diff.mean():.2f} px, 95th pct "
               f"{np.percentile(diff, 95):.2f} px, min quality {res.quality[~res.detected].min():.3f}")
+
+    print("detector box relative to its landmarks (median over the clip; offset x, y and size in RMS "
+          f"landmark radii; the tracker uses {BOX_CALIBRATION.offset[0]:.2f}, {BOX_CALIBRATION.offset[1]:.2f}, "
+          f"{BOX_CALIBRATION.size:.2f})")
+    for name, frames in (("176x144", small), ("720x528", big)):
+        for mirrored in (False, True):
+            boxes = [detector_box_calibration(f[:, ::-1] if mirrored else f) for f in frames]
+            values = np.array([[*b.offset, b.size] for b in boxes if b is not None])
+            med, spread = np.median(values, axis=0), values.std(axis=0)
+            print(f"  {name}{' mirrored' if mirrored else '         '}: x {med[0]:+.3f}  y {med[1]:+.3f}  "
+                  f"size {med[2]:.3f}  (single detections: SD {spread[0]:.3f}, {spread[1]:.3f}, {spread[2]:.3f}; "
+                  f"{len(values)} faces)")
 
     print("jitter (px, white-noise equivalent: RMS second difference / sqrt 6)")
     res = results["176x144"]
