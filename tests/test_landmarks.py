@@ -121,6 +121,15 @@ def test_tracks_started_on_different_frames_agree(lumas, tracked):
         assert gap < 0.4, (start, gap)
 
 
+def test_detector_box_calibration_is_near_the_tracker_constant(lumas):
+    boxes = [lm.detector_box_calibration(luma) for luma in lumas[::10]]
+    values = np.array([[*b.offset, b.size] for b in boxes if b is not None])
+    assert len(values) >= 10
+    expected = np.array([*lm.BOX_CALIBRATION.offset, lm.BOX_CALIBRATION.size])
+    assert np.all(np.abs(np.median(values, axis=0) - expected) < [0.1, 0.1, 0.15])
+    assert lm.detector_box_calibration(np.full((144, 176), 128, np.uint8)) is None
+
+
 def test_smoothing_reduces_jitter(lumas, tracked):
     assert lm.jitter(tracked.landmarks) < 0.75 * lm.jitter(tracked.raw_landmarks)
     still = lm.track_frames(still_clip(lumas[0], 40), CLIP_FPS)
