@@ -34,7 +34,8 @@ def _ints(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v]
 
 
-def _split(text: str) -> tuple[str, str]:
+def split_ranges(text: str) -> tuple[str, str]:
+    """argparse type: "TRAIN/TEST" frame ranges, e.g. "0:72/72:120" -> ("0:72", "72:120")."""
     train, sep, test = text.partition("/")
     if not sep or not train or not test:
         raise argparse.ArgumentTypeError(f"split {text!r}: expected TRAIN/TEST, e.g. 0:72/72:120")
@@ -83,7 +84,7 @@ def sweep_split(path: str, train_range: str, test_range: str, qualities: list[in
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.quant_sweep", description=__doc__.splitlines()[0])
     parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
-    parser.add_argument("--splits", nargs="+", type=_split, default=[("0:72", "72:120"), ("48:120", "0:48")],
+    parser.add_argument("--splits", nargs="+", type=split_ranges, default=[("0:72", "72:120"), ("48:120", "0:48")],
                         help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
     parser.add_argument("--qualities", type=_ints, default=[0, 40, 50, 52, 55, 60, 100])
     parser.add_argument("--roundings", type=_floats, default=[0.5, 0.35],

@@ -24,7 +24,7 @@ import os
 import sys
 import time
 
-from tools.quant_sweep import _split
+from tools.quant_sweep import split_ranges
 
 #: (row label, regressor, pose entries as input or None for b_s only); "default" = the model as trained.
 VARIANTS: list[tuple[str, str, tuple[int, ...] | None]] = [
@@ -68,7 +68,7 @@ def measure_split(path: str, train_range: str, test_range: str) -> dict[str, flo
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.sadm_gain", description=__doc__.splitlines()[0])
     parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
-    parser.add_argument("--splits", nargs="+", type=_split, default=[("0:72", "72:120"), ("48:120", "0:48")],
+    parser.add_argument("--splits", nargs="+", type=split_ranges, default=[("0:72", "72:120"), ("48:120", "0:48")],
                         help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
     parser.add_argument("--json", help="also write every figure to this JSON file")
     args = parser.parse_args(argv)
