@@ -75,7 +75,7 @@ import numpy as np
 from codec.errors import SadmError
 from codec.mesh import N_RING
 from codec.model import MODEL_FORMAT, MODEL_VERSION, FaceModel
-from codec.sadm import REGRESSORS
+from codec.sadm import REGRESSORS, valid_pose_terms
 from codec.texture import TextureLayout, TextureSpace
 
 MAGIC = b"SADMcm"
@@ -841,8 +841,8 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
             and all(k in REGRESSORS for k in sadm_head["kinds"])):
         raise SadmError("bad SADM description")
     pose_terms = sadm_head.get("pose_terms")
-    if not (isinstance(pose_terms, list) and all(type(t) is int and 0 <= t <= 3 for t in pose_terms)
-            and len(set(pose_terms)) == len(pose_terms)):
+    if not (isinstance(pose_terms, list) and all(type(t) is int for t in pose_terms)
+            and valid_pose_terms(pose_terms)):
         raise SadmError("bad SADM pose terms")
     if not isinstance(head["arrays"], dict):
         raise SadmError("bad array lists")

@@ -54,6 +54,11 @@ POSE_TERMS = (0, 2, 3)
 INPUT_CLAMP = 3.0
 
 
+def valid_pose_terms(terms: tuple[int, ...] | list[int]) -> bool:
+    """True when ``terms`` names pose entries (0..3: log scale, roll, x, y), each at most once."""
+    return len(set(terms)) == len(terms) and set(terms) <= {0, 1, 2, 3}
+
+
 # ----------------------------------------------------------------------------------------------
 # Arrays-only evaluators
 
@@ -298,8 +303,7 @@ class Sadm:
         pose_mean, pose_terms = data.get("sadm_pose_mean"), POSE_TERMS
         if pose_mean is not None:
             pose_terms = tuple(int(t) for t in np.asarray(data["sadm_pose_terms"]).ravel())
-            if len(set(pose_terms)) != len(pose_terms) or not set(pose_terms) <= {0, 1, 2, 3} \
-                    or np.shape(pose_mean) != (len(pose_terms),):
+            if not valid_pose_terms(pose_terms) or np.shape(pose_mean) != (len(pose_terms),):
                 raise ValueError("bad SADM pose terms")
         return cls(shape_sigmas=shape_sigmas, texture_sigmas=texture_sigmas, members=members,
                    pose_mean=pose_mean, pose_scale=data.get("sadm_pose_scale"), pose_terms=pose_terms)

@@ -24,16 +24,13 @@ import os
 import sys
 import time
 
+from codec.sadm import POSE_TERMS, REGRESSORS
 from tools.quant_sweep import split_ranges
 
-#: (row label, regressor, pose entries as input or None for b_s only); "default" = the model as trained.
+#: (row label, regressor, pose entries as input or None for b_s only), beside the model as trained.
 VARIANTS: list[tuple[str, str, tuple[int, ...] | None]] = [
-    ("linear", "linear", (0, 2, 3)),
-    ("poly2", "poly2", (0, 2, 3)),
-    ("mlp", "mlp", (0, 2, 3)),
-    ("svr", "svr", (0, 2, 3)),
-    ("krr", "krr", (0, 2, 3)),
-    ("auto", "auto", (0, 2, 3)),
+    *((kind, kind, POSE_TERMS) for kind in REGRESSORS),
+    ("auto", "auto", POSE_TERMS),
     ("ensemble + roll input", "ensemble", (0, 1, 2, 3)),
     ("ensemble, b_s only", "ensemble", None),
 ]
@@ -57,7 +54,7 @@ def measure_split(path: str, train_range: str, test_range: str) -> dict[str, flo
         f"{model.sadm.kind} (default)": full.mean("sadm", "face_psnr"),
     }
     for label, kind, terms in VARIANTS:
-        refit = model.refit_sadm(kind, pose_input=terms is not None, pose_terms=terms or (0, 2, 3))
+        refit = model.refit_sadm(kind, pose_input=terms is not None, pose_terms=terms or POSE_TERMS)
         result = synthesise(refit, test.frames, seen.landmarks, seen.found, references=False)
         out[label] = result.mean("sadm", "face_psnr")
         if kind == "auto":
