@@ -114,19 +114,38 @@ def encode_stream(
     return EncodedStream(writer.close(), symbols, recon)
 
 
+@dataclass
+class PayloadTally:
+    """Where a stream's payload bits went, summed over the packets that decoded: the coder's ideal
+    code length per component (bits, (D,)), the payload bits those packets really took (the
+    difference is the coder's flush) and the frames they carried."""
+
+    component_bits: np.ndarray
+    payload_bits: int = 0
+    frames: int = 0
+
+    def add(self, component_bits: np.ndarray, payload_bytes: int, frames: int) -> None:
+        self.component_bits += component_bits
+        self.payload_bits += 8 * payload_bytes
+        self.frames += frames
+
+
 class PacketDecoder:
     """Receiver state: turns parsed packets into reconstructed frames, resetting after losses.
 
     ``decode(packet)`` returns (frame indices (n,), values (n, D)), empty when the packet cannot be
     decoded (an inter packet after a loss, before the next intra packet, or a corrupt payload).
+    With ``tally`` it also sums each decoded packet's ideal code length per component
+    (`PayloadTally`, for `sadm info`); off by default, as a live receiver has no use for it.
     """
 
-    def __init__(self, header: StreamHeader):
+    def __init__(self, header: StreamHeader, tally: bool = False):
         self.header = header
         self.coder = EntropyCoder(header.scales)
         self.dpcm = quant.DpcmDecoder(header.steps, header.intra_offsets, header.momentum)
         self._next: int | None = None
         self.events: list[Event] = []
+        self.tally = PayloadTally(np.zeros(header.n_components)) if tally else None
 
     def decode(self, pkt: Packet) -> tuple[np.ndarray, np.ndarray]:
         """Frames of one packet (see class docstring)."""
@@ -144,6 +163,8 @@ class PacketDecoder:
             self.dpcm.reset()
             return empty
         mask = pkt.intra_mask
+        if self.tally is not None:
+            self.tally.add(self.coder.component_bits(symbols, mask), len(pkt.payload), pkt.n_frames)
         values = np.stack([self.dpcm.decode_frame(symbols[i], bool(mask[i])) for i in range(pkt.n_frames)])
         if pkt.first_frame is None:  # decodable (intra) but not placeable in time
             return empty
@@ -161,6 +182,7 @@ class DecodedStream:
     model: ModelData | None = None
     end: EndMarker | None = None
     account: StreamAccount | None = None
+    tally: PayloadTally | None = None
 
     @property
     def expected_frames(self) -> int | None:
@@ -191,16 +213,17 @@ class DecodedStream:
         return out, got
 
 
-def decode_stream(source: bytes | bytearray | memoryview | BinaryIO) -> DecodedStream:
+def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: bool = False) -> DecodedStream:
     """Read and decode a whole stream; damaged parts become events, never exceptions (except an
-    unusable stream header, which raises BitstreamError)."""
+    unusable stream header, which raises BitstreamError). ``tally``: also sum where the payload
+    bits went (`DecodedStream.tally`), in the same pass."""
     reader = StreamReader(source)
     decoder: PacketDecoder | None = None
     frames, values, events = [], [], []
     model = end = None
     for item in reader:
         if isinstance(item, StreamHeader):
-            decoder = PacketDecoder(item)
+            decoder = PacketDecoder(item, tally=tally)
         elif isinstance(item, Packet) and decoder is not None:
             f, v = decoder.decode(item)
             if f.size:
@@ -221,4 +244,5 @@ def decode_stream(source: bytes | bytearray | memoryview | BinaryIO) -> DecodedS
     if fr.size:  # a forged index could repeat frames: keep the first decode of each
         fr, first = np.unique(fr, return_index=True)
         va = va[first]
-    return DecodedStream(header, fr, va, events, model, end, reader.account)
+    return DecodedStream(header, fr, va, events, model, end, reader.account,
+                         decoder.tally if decoder is not None else None)

@@ -12,8 +12,6 @@ import os
 import sys
 import time
 
-import numpy as np
-
 from codec.argtypes import whole_number
 from codec.errors import SadmError
 
@@ -128,7 +126,7 @@ def stream_info(data: bytes, where: str) -> dict:
     """Header fields and the bit accounting of a stream, as a JSON-ready dict."""
     from bitstream.pipeline import decode_stream
 
-    stream = decode_stream(data)
+    stream = decode_stream(data, tally=True)
     header = stream.header
     account = stream.account
     n_frames = stream.n_frames
@@ -136,7 +134,7 @@ def stream_info(data: bytes, where: str) -> dict:
     duration = n_frames / fps if fps else 0.0
     n_s, n_g = header.n_shape, header.n_texture
     # Split the payload by group in proportion to the coder's ideal code lengths per component.
-    split = _group_split(stream, data)
+    split = _group_split(stream)
     bits = account.bits_per_frame()
     per_frame_total = bits["total"]
     model_bytes = account.model_bytes
@@ -170,37 +168,22 @@ def stream_info(data: bytes, where: str) -> dict:
     return info
 
 
-def _group_split(stream, data: bytes) -> dict[str, float]:
-    """Payload bits per frame attributed to pose / shape / texture by their ideal code lengths."""
-    from bitstream.entropy import EntropyCoder
-    from bitstream.errors import BitstreamError
-    from bitstream.format import Packet
-    from bitstream.stream import StreamReader
-
-    header = stream.header
-    coder = EntropyCoder(header.scales)
-    d = header.n_components
-    per_component = np.zeros(d)
-    payload_bits = 0
-    frames = 0
-    for item in StreamReader(data):
-        if isinstance(item, Packet):
-            try:
-                symbols = coder.decode_group(item.payload, item.n_frames, d, item.intra_mask)
-            except BitstreamError:  # damaged packets are reported as events already
-                continue
-            per_component += coder.component_bits(symbols, item.intra_mask)
-            payload_bits += 8 * len(item.payload)
-            frames += item.n_frames
-    frames = max(frames, 1)
-    ideal = per_component.sum()
-    groups = {"pose": per_component[: header.n_pose].sum(),
-              "shape": per_component[header.n_pose : header.n_pose + header.n_shape].sum(),
-              "texture": per_component[header.n_pose + header.n_shape :].sum()}
+def _group_split(stream) -> dict[str, float]:
+    """Payload bits per frame attributed to pose / shape / texture by their ideal code lengths, over
+    the packets that decoded (damaged ones are reported as events)."""
+    header, tally = stream.header, stream.tally
+    if tally is None:  # no packet decoder was set up
+        return {"symbols": 0.0}
+    frames = max(tally.frames, 1)
+    ideal = tally.component_bits.sum()
+    n_pose, n_shape = header.n_pose, header.n_shape
+    groups = {"pose": tally.component_bits[:n_pose].sum(),
+              "shape": tally.component_bits[n_pose : n_pose + n_shape].sum(),
+              "texture": tally.component_bits[n_pose + n_shape :].sum()}
     if ideal <= 0:
-        return {"symbols": payload_bits / frames}
+        return {"symbols": tally.payload_bits / frames}
     # Scale ideal lengths so the groups add up to the real payload (the difference is the flush).
-    return {k: v / ideal * payload_bits / frames for k, v in groups.items()}
+    return {k: float(v / ideal * tally.payload_bits / frames) for k, v in groups.items()}
 
 
 def cmd_info(args: argparse.Namespace) -> int:

@@ -293,3 +293,24 @@ def test_packet_with_wrong_frame_count_for_its_payload_is_contained(stream):
     bad = data[: p.offset] + forged + data[p.offset + p.size :]
     dec = decode_stream(bad)
     assert dec.frames.size >= 30 and header.n_components == 9
+
+
+def test_tally_counts_each_decoded_packets_bits_once(stream):
+    data, enc, _ = stream
+    assert decode_stream(data).tally is None
+    tally = decode_stream(data, tally=True).tally
+    assert tally.frames == 60 and tally.payload_bits == 8 * enc.account.payload_bytes
+    assert tally.component_bits.sum() == pytest.approx(enc.account.ideal_symbol_bits)
+    assert (tally.component_bits > 0).all()
+
+
+def test_tally_leaves_out_packets_that_did_not_decode(stream):
+    data, _, _ = stream
+    victim = [i for i in _items(data) if isinstance(i, Packet)][1]
+    bad = bytearray(data)
+    bad[victim.offset + victim.size - 4] ^= 0x10
+    whole = decode_stream(data, tally=True).tally
+    damaged = decode_stream(bytes(bad), tally=True).tally
+    # the damaged packet is dropped and the inter packet after it cannot be decoded: 2 of 6 lost
+    assert damaged.frames == 40
+    assert 0 < damaged.component_bits.sum() < whole.component_bits.sum()
