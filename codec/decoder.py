@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bitstream.format import StreamHeader
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.encoder import WireModel, neutral_vector, render_parameters
@@ -74,6 +75,20 @@ def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.nda
     return out
 
 
+def model_misfit(wire: WireModel, header: StreamHeader) -> str | None:
+    """Why this model cannot decode a stream with this header (None: it can).
+
+    The fingerprint is checked where the model is chosen; this is the rest: the stream's shape and
+    texture component counts and its frame size (pixels) must be the model's.
+    """
+    model = wire.model
+    if header.n_shape != model.shape.n_components or header.n_texture not in (0, model.texture.n_components):
+        return f"stream component counts {header.counts} do not fit the model"
+    if (header.width, header.height) != (model.width, model.height):
+        return f"stream frame size {header.width}x{header.height} differs from the model's"
+    return None
+
+
 def decode_bytes(data: bytes, model_path: str | None = None, where: str = "stream",
                  wire: WireModel | None = None) -> DecodedClip:
     """Parse and decode a whole stream into per-frame parameters (no rendering yet)."""
@@ -81,8 +96,9 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
     wire = resolve_model(stream, model_path, where, wire)
     header = stream.header
     model = wire.model
-    if header.n_shape != model.shape.n_components or header.n_texture not in (0, model.texture.n_components):
-        raise SadmError(f"{where}: stream component counts {header.counts} do not fit the model")
+    problem = model_misfit(wire, header)
+    if problem:
+        raise SadmError(f"{where}: {problem}")
     values, received = stream.dense()
     values = values + neutral_vector(model, header.n_texture)  # the coded origin; lost rows stay NaN
     return DecodedClip(values=conceal(values, received, wire), received=received, stream=stream, wire=wire)

@@ -85,6 +85,7 @@ from bitstream.transport import (
     parse_datagram,
     recv_control,
 )
+from codec.decoder import model_misfit
 from codec.encoder import (
     DEFAULT_FRAMES_PER_PACKET,
     DEFAULT_QUALITY,
@@ -1251,7 +1252,7 @@ class Receiver:
         self.session = s
         wire = self.store.get(header.fingerprint)
         if wire is not None:
-            problem = _fits(wire, header)
+            problem = model_misfit(wire, header)
             if problem:
                 self.session = None
                 conn.session = None
@@ -1278,7 +1279,7 @@ class Receiver:
         except SadmError as exc:
             self._drop(conn, f"the model sent is unusable: {exc}", kind=ControlKind.REFUSED)
             return
-        problem = _fits(wire, s.header)
+        problem = model_misfit(wire, s.header)
         if problem:
             self._drop(conn, problem, kind=ControlKind.REFUSED)
             return
@@ -1483,16 +1484,6 @@ class Receiver:
                 if sock is not None:
                     sock.close()
             self.printer.close()
-
-
-def _fits(wire: WireModel, header: StreamHeader) -> str | None:
-    """Why a model cannot decode this stream (None: it can)."""
-    model = wire.model
-    if header.n_shape != model.shape.n_components or header.n_texture not in (0, model.texture.n_components):
-        return f"stream component counts {header.counts} do not fit the model"
-    if (header.width, header.height) != (model.width, model.height):
-        return f"stream frame size {header.width}x{header.height} differs from the model's"
-    return None
 
 
 def _render(model, values: np.ndarray, header: StreamHeader) -> np.ndarray:
