@@ -1,0 +1,213 @@
+"""Frame-by-frame encoding and decoding, for programs that embed the codec in their own pipeline.
+
+`sadm encode` and `sadm decode` work on whole files and `sadm stream` on sockets. A program with its
+own transport (a radio modem, a message queue, a file written as it grows) has frames one at a time
+and bytes to move: `FrameEncoder` takes YCrCb frames and returns the stream bytes each one
+completes; `FrameDecoder` takes those bytes in order, cut anywhere, and returns the frames they
+complete. The bytes are an ordinary `.sadm` stream: saved to a file, they decode with `sadm decode`.
+
+The encoder cannot see frames ahead, so, like a live sender, it fits its entropy tables and
+prediction to the model's training frames (`--tables training`: about 3.5 bits/frame more than a
+file encode of the same frames on carphone). Frames are grouped ``frames_per_packet`` to a packet
+(default 10: a packet's bytes come out when its last frame is encoded, 333 ms of grouping at 30 fps).
+The decoder holds the last parameters over frames whose packets were lost or damaged, as
+`sadm decode` does, so it returns exactly one frame per coded frame.
+"""
+
+from __future__ import annotations
+
+import io
+from fractions import Fraction
+
+import numpy as np
+
+from bitstream.format import EndMarker, Packet, StreamHeader
+from bitstream.pipeline import PacketDecoder
+from bitstream.stream import Event, ModelData, PacketParser, StreamWriter
+from codec.decoder import model_misfit
+from codec.encoder import (
+    DEFAULT_FRAMES_PER_PACKET,
+    DEFAULT_QUALITY,
+    EncoderSettings,
+    WireModel,
+    make_header,
+    neutral_vector,
+    split_vectors,
+)
+from codec.errors import SadmError
+from codec.live import FrameAnalyser, LiveEncoder
+
+
+def _check_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:
+    frame = np.asarray(frame)
+    if frame.shape != (height, width, 3) or frame.dtype != np.uint8:
+        raise SadmError(f"frame: need a ({height}, {width}, 3) uint8 YCrCb image (the model's size), "
+                        f"got {frame.shape} {frame.dtype}")
+    return frame
+
+
+class FrameEncoder:
+    """YCrCb frames (H, W, 3) uint8, one at a time, in; stream bytes out.
+
+    The first call's bytes begin with the stream header (and the compact model when
+    ``embed_model``); `close` returns the last packet and the end marker. ``wire``: the model as
+    the receiver will hold it (`WireModel.of(model)`, the compact form, to embed it or stream it;
+    `WireModel.exact_of(model)` when the receiver has the `.npz` itself).
+    """
+
+    def __init__(self, wire: WireModel, fps: float | Fraction, *, quality: int = DEFAULT_QUALITY,
+                 intra_period: int | None = None, frames_per_packet: int = DEFAULT_FRAMES_PER_PACKET,
+                 embed_model: bool = False):
+        if embed_model and wire.exact:
+            raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
+        settings = EncoderSettings(quality=quality, intra_period=intra_period, frames_per_packet=frames_per_packet,
+                                   embed_model=embed_model, tables="training")
+        self.wire = wire
+        self.header = make_header(wire, settings, Fraction(fps))
+        self._out = io.BytesIO()
+        self._writer = StreamWriter(self._out)
+        self._writer.write_header(self.header)
+        if embed_model:
+            self._writer.write_model(wire.data)
+        self._encoder = LiveEncoder(self.header, self._writer, origin=neutral_vector(wire.model),
+                                    rounding=settings.rounding)
+        self._analyse = FrameAnalyser(wire.model, float(fps))
+        self._closed = False
+
+    @property
+    def frames(self) -> int:
+        """Frames encoded so far."""
+        return self._encoder.frame
+
+    @property
+    def faces(self) -> int:
+        """Frames in which a face was found (the others repeat the previous parameters)."""
+        return self._analyse.faces
+
+    @property
+    def reconstruction(self) -> np.ndarray:
+        """(frames, D) parameters as the decoder will have them (pose, b_s), in encoding order."""
+        return np.array(self._encoder.reconstruction)
+
+    def encode(self, frame: np.ndarray) -> bytes:
+        """Track the face in one frame and code it; returns the bytes completed (often none: a
+        packet is written when its last frame is coded)."""
+        if self._closed:
+            raise SadmError("frame encoder: already closed")
+        model = self.wire.model
+        values = self._analyse(_check_frame(frame, model.width, model.height))
+        self._encoder.push(values, shot_change=self._analyse.shot_change)
+        return self._take()
+
+    def close(self) -> bytes:
+        """The frames still grouped and the end marker; the stream is then complete."""
+        if self._closed:
+            return b""
+        self._encoder.flush()
+        self._writer.close()
+        self._closed = True
+        return self._take()
+
+    def _take(self) -> bytes:
+        data = self._out.getvalue()
+        self._out.seek(0)
+        self._out.truncate()
+        return data
+
+
+class FrameDecoder:
+    """Stream bytes in (in order, cut anywhere); decoded YCrCb frames (H, W, 3) uint8 out.
+
+    ``wire``: the model to decode with, or None when the stream embeds it. A stream that names
+    another model, or has none to use, raises SadmError. Damage is never an exception: it is
+    listed in `events`, and the lost frames come out as the last decoded frame held (`concealed`).
+    """
+
+    def __init__(self, wire: WireModel | None = None):
+        self.wire = wire
+        self.header: StreamHeader | None = None
+        self.events: list[Event] = []
+        self.concealed = 0
+        self._parser = PacketParser()
+        self._decoder: PacketDecoder | None = None
+        self._origin: np.ndarray | None = None
+        self._last: np.ndarray | None = None
+        self._next = 0  # index of the next frame to return
+        self._total: int | None = None
+
+    @property
+    def frames(self) -> int:
+        """Frames returned so far (concealed ones included)."""
+        return self._next
+
+    def decode(self, data: bytes | bytearray | memoryview) -> list[np.ndarray]:
+        """Feed received bytes; returns the frames they complete, in order."""
+        return self._handle(self._parser.feed(data))
+
+    def close(self) -> list[np.ndarray]:
+        """End of input: the frames still owed (concealed up to the count the end marker gives)."""
+        out = self._handle(self._parser.finish())
+        if self._total is not None and self.header is not None:
+            self._start()
+            out += self._hold_until(self._total)
+        return out
+
+    def _handle(self, items) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for item in items:
+            if isinstance(item, StreamHeader):
+                self.header = item
+                self._decoder = PacketDecoder(item)
+            elif isinstance(item, ModelData):
+                if item.fingerprint_ok:
+                    self.wire = WireModel.from_bytes(item.data, "stream")
+            elif isinstance(item, Packet) and self._decoder is not None:
+                indices, values = self._decoder.decode(item)
+                if indices.size:
+                    self._start()
+                for index, vector in zip(indices.tolist(), values, strict=True):
+                    if index < self._next:  # a repeated frame index: keep the first decode
+                        continue
+                    out += self._hold_until(index)
+                    self._last = vector + self._origin
+                    out.append(self._render(self._last))
+                    self._next = index + 1
+            elif isinstance(item, Event):
+                self.events.append(item)
+            elif isinstance(item, EndMarker):
+                self._total = item.total_frames
+        if self._decoder is not None:
+            self.events += self._decoder.events
+            self._decoder.events = []
+        return out
+
+    def _start(self) -> None:
+        """Check the model against the stream once, before the first frame is rendered."""
+        if self._origin is not None:
+            return
+        header = self.header
+        if self.wire is None:
+            raise SadmError("stream: no model to decode with (the stream embeds none, or it was damaged); "
+                            "pass FrameDecoder(wire)")
+        if self.wire.fingerprint != header.fingerprint:
+            raise SadmError(f"stream: names model {header.fingerprint.hex()}, "
+                            f"this one is {self.wire.fingerprint.hex()}")
+        problem = model_misfit(self.wire, header)
+        if problem:
+            raise SadmError(f"stream: {problem}")
+        self._origin = neutral_vector(self.wire.model, header.n_texture)
+        self._last = self._origin
+
+    def _hold_until(self, index: int) -> list[np.ndarray]:
+        """Frames ``self._next .. index-1`` were lost: show the last parameters for each."""
+        held = max(0, index - self._next)
+        if not held:
+            return []
+        frame = self._render(self._last)
+        self.concealed += held
+        self._next = index
+        return [frame.copy() for _ in range(held)]
+
+    def _render(self, values: np.ndarray) -> np.ndarray:
+        poses, shape, texture = split_vectors(self.wire.model, values[None], bool(self.header.n_texture))
+        return self.wire.model.render(poses[0], shape[0], None if texture is None else texture[0])
