@@ -94,3 +94,13 @@ def test_sadm_gain_tool_prints_every_row_for_a_split(capsys):
     gain = float(re.search(r"\(([+-]\d+\.\d+)\)", rows["ensemble (default)"]).group(1))
     ceiling = float(re.search(r"\(([+-]\d+\.\d+)\)", rows["true b_g (ceiling)"]).group(1))
     assert 0.0 < gain < ceiling  # SADM helps on held-out frames, but less than the true texture
+    assert "(5 shape, 30 texture components)" in out.splitlines()[0]
+
+
+@pytest.mark.e2e
+def test_sadm_gain_tool_refuses_a_component_count_the_training_frames_cannot_give(capsys):
+    from tools.sadm_gain import main
+
+    assert main(["--splits", "0:72/72:120", "--shape-components", "72"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "72 components asked" in err and "allow 1 to 71" in err

@@ -13,7 +13,8 @@ names what its cross-validation picked), the ensemble with the full pose includi
 input, and the ensemble on b_s alone. Every figure is mean face-region luma PSNR in dB (see
 `codec.metrics`) over the test frames; "gain" is against the mean texture of the same model.
 
-Run ``python3 -m tools.sadm_gain [CLIP] [--splits 0:72/72:120 48:120/0:48] [--json FILE]``.
+Run ``python3 -m tools.sadm_gain [CLIP] [--splits 0:72/72:120 48:120/0:48] [--shape-components N]
+[--texture-components N] [--json FILE]``.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import os
 import sys
 import time
 
+from codec.model import TrainConfig
 from codec.sadm import POSE_TERMS, REGRESSORS
 from tools.quant_sweep import split_ranges
 
@@ -36,15 +38,19 @@ VARIANTS: list[tuple[str, str, tuple[int, ...] | None]] = [
 ]
 
 
-def measure_split(path: str, train_range: str, test_range: str) -> dict[str, float | str]:
-    """Face PSNR (dB) of every row for one split; ``auto_choice`` names auto's pick."""
-    from codec.model import TrainConfig, train
+def measure_split(path: str, train_range: str, test_range: str, config: TrainConfig | None = None,
+                  ) -> dict[str, float | str]:
+    """Face PSNR (dB) of every row for one split; ``auto_choice`` names auto's pick.
+
+    ``config``: what to train (default: `sadm train`'s defaults), e.g. more shape components.
+    """
+    from codec.model import train
     from codec.synthesis import synthesise, track_clip
     from codec.video import read_video
 
     clip = read_video(path, train_range)
     tracked = track_clip(clip.frames, float(clip.fps))
-    model, _, _ = train(clip.frames, tracked.landmarks, clip.fps, TrainConfig(), meta={"frames": train_range})
+    model, _, _ = train(clip.frames, tracked.landmarks, clip.fps, config or TrainConfig(), meta={"frames": train_range})
     test = read_video(path, test_range)
     seen = track_clip(test.frames, float(test.fps), model=model)
     full = synthesise(model, test.frames, seen.landmarks, seen.found)
@@ -67,20 +73,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
     parser.add_argument("--splits", nargs="+", type=split_ranges, default=[("0:72", "72:120"), ("48:120", "0:48")],
                         help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
+    parser.add_argument("--shape-components", type=int, default=TrainConfig.shape_components,
+                        help=f"shape components to train (default {TrainConfig.shape_components}, as sadm train)")
+    parser.add_argument("--texture-components", type=int, default=TrainConfig.texture_components,
+                        help=f"texture components to train (default {TrainConfig.texture_components}, as sadm train)")
     parser.add_argument("--json", help="also write every figure to this JSON file")
     args = parser.parse_args(argv)
+    config = TrainConfig(shape_components=args.shape_components, texture_components=args.texture_components)
     from codec.errors import SadmError
     from codec.video import carphone_path
 
     started = time.perf_counter()
     try:
         path = args.clip or carphone_path()
-        results = {f"{a}/{b}": measure_split(path, a, b) for a, b in args.splits}
+        results = {f"{a}/{b}": measure_split(path, a, b, config) for a, b in args.splits}
     except SadmError as exc:
         sys.stderr.write(f"sadm_gain: error: {exc}\n")
         return 1
     splits = list(results)
-    print(f"# SADM gain over the mean texture on {os.path.basename(path)}: face PSNR, dB (gain)")
+    print(f"# SADM gain over the mean texture on {os.path.basename(path)} ({config.shape_components} shape, "
+          f"{config.texture_components} texture components): face PSNR, dB (gain)")
     print(f"{'':28s}" + "".join(f"{'train ' + s.replace('/', ' / test '):>30s}" for s in splits))
     for row in results[splits[0]]:
         if row == "auto_choice":
