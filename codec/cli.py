@@ -12,12 +12,19 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bitstream.errors import BitstreamError
 from codec.argtypes import real_number, whole_number
 from codec.errors import SadmError
+
+if TYPE_CHECKING:  # annotations only: the command line imports the heavy modules when a command runs
+    from codec.landmarks import TrackedLandmarks
+    from codec.model import FaceModel, TrainReport
+    from codec.synthesis import SynthResult
+    from codec.video import Clip
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -115,7 +122,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def print_train_report(report, model, size: int, path: str, seconds: float, skipped: int = 0) -> None:
+def print_train_report(report: TrainReport, model: FaceModel, size: int, path: str, seconds: float,
+                       skipped: int = 0) -> None:
     from codec.sadm import CV_BLOCKS
 
     print(f"trained on {report.frames} frames" + (f" ({skipped} without a face left out)" if skipped else ""))
@@ -161,14 +169,14 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
-def check_frame_size(model, clip, path: str) -> None:
+def check_frame_size(model: FaceModel, clip: Clip, path: str) -> None:
     if (clip.width, clip.height) != (model.width, model.height):
         raise SadmError(f"{path}: frames are {clip.width}x{clip.height}, the model was trained on "
                         f"{model.width}x{model.height}")
 
 
-def run_and_write(model, clip, tracked, output: str, side_by_side_path: str | None, *, noise: float = 0.0,
-                  seam: str = "feather", background: str = "layered"):
+def run_and_write(model: FaceModel, clip: Clip, tracked: TrackedLandmarks, output: str, side_by_side_path: str | None,
+                  *, noise: float = 0.0, seam: str = "feather", background: str = "layered") -> SynthResult:
     from codec.synthesis import side_by_side, synthesise
     from codec.video import write_video
 
@@ -181,7 +189,7 @@ def run_and_write(model, clip, tracked, output: str, side_by_side_path: str | No
     return result
 
 
-def print_synth_report(result, output: str, count: int) -> None:
+def print_synth_report(result: SynthResult, output: str, count: int) -> None:
     from codec.synthesis import score_rows
 
     missing = int(result.missing.sum())

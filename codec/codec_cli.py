@@ -21,7 +21,7 @@ _quality = whole_number(0, 100)
 _period = whole_number(1, 65535)
 
 
-def add_commands(sub) -> None:
+def add_commands(sub: argparse._SubParsersAction) -> None:
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, TABLE_SOURCES
 
     encode = sub.add_parser("encode", help="code a clip as a .sadm stream")

@@ -609,7 +609,7 @@ def _med_encode(values: np.ndarray, masks: list[np.ndarray]) -> np.ndarray:
 
 def _med_predict(grid: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Per-pixel prediction from the causal neighbours inside the mask (vectorised twin of the loop)."""
-    def shifted(a: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
+    def shifted(a: np.ndarray, dy: int, dx: int, fill: float) -> np.ndarray:
         out = np.full_like(a, fill)
         out[dy:, dx:] = a[: a.shape[0] - dy, : a.shape[1] - dx]
         return out

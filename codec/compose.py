@@ -84,7 +84,7 @@ def bounding_box(points: np.ndarray, width: int, height: int, margin: int = 0) -
 
 def warp_region(source: np.ndarray, source_points: np.ndarray, target_points: np.ndarray,
                 triangles: np.ndarray, box: tuple[int, int, int, int], *, border_value: float | None = None,
-                keep_missing: bool = False, coverage: bool = False):
+                keep_missing: bool = False, coverage: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Piecewise-affine warp of ``source`` onto the box (x0, y0, x1, y1) of a frame whose mesh lies at
     ``target_points``: returns the box's pixels. Pixels outside every triangle sample ``border_value``
     (replicated edge when None), or, with ``keep_missing``, stay where they are.

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass, replace
+from fractions import Fraction
 
 import numpy as np
 
@@ -136,7 +137,7 @@ def split_vectors(model: FaceModel, values: np.ndarray,
     return poses, shape, (values[:, 4 + n_s :] if texture else None)
 
 
-def make_header(wire: WireModel, settings: EncoderSettings, fps, clip: np.ndarray | None = None,
+def make_header(wire: WireModel, settings: EncoderSettings, fps: Fraction | float, clip: np.ndarray | None = None,
                 extra_intra: np.ndarray | None = None) -> StreamHeader:
     """The stream header: steps from the quality, and the entropy coder's scale tables (so encoder
     and decoder share one integer probability model).
@@ -211,7 +212,7 @@ def analyse_frames(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, 
     return np.stack(rows)
 
 
-def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps,
+def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps: Fraction | float,
                       timestamps_us: np.ndarray | None = None,
                       shot_changes: np.ndarray | None = None) -> tuple[bytes, EncodedStream, StreamHeader]:
     """Code (T, D) parameter vectors as a complete stream; returns its bytes, the writer's

@@ -450,7 +450,7 @@ class ClipSource:
         self.path = path
 
     @classmethod
-    def from_frames(cls, frames: np.ndarray, fps, name: str = "array") -> ClipSource:
+    def from_frames(cls, frames: np.ndarray, fps: Fraction | float, name: str = "array") -> ClipSource:
         """A source over frames already in memory (YCrCb, (N, H, W, 3))."""
         source = cls.__new__(cls)
         source.frames, source.fps, source.path = frames, fps, name
@@ -571,8 +571,8 @@ def default_intra_period(options: SendOptions) -> int | None:
     return fpp * -(-UDP_INTRA_FRAMES // fpp)
 
 
-def run_sender(wire: WireModel, source, options: SendOptions, *, printer: FigurePrinter | None = None,
-               analyser: Callable[[np.ndarray], np.ndarray] | None = None,
+def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: SendOptions, *,
+               printer: FigurePrinter | None = None, analyser: Callable[[np.ndarray], np.ndarray] | None = None,
                stop: threading.Event | None = None) -> SendReport:
     """Stream ``source`` to a receiver: handshake, then frames until the source ends (or ``stop``
     is set, or Ctrl-C), then the end marker. Raises SadmError on anything the user can fix.

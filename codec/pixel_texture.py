@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from fractions import Fraction
 
 import cv2
 import numpy as np
@@ -254,8 +255,8 @@ class PixelEncoded:
         return len(self.shape_stream) + len(self.images.data)
 
 
-def encode_clip(wire: WireModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, fps, fmt: str,
-                quality: int, *, shape_quality: int = DEFAULT_SHAPE_QUALITY,
+def encode_clip(wire: WireModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
+                fps: Fraction | float, fmt: str, quality: int, *, shape_quality: int = DEFAULT_SHAPE_QUALITY,
                 values: np.ndarray | None = None) -> PixelEncoded:
     """Code YCrCb frames (T, H, W, 3) with tracked landmarks as pose + b_s stream + texture images.
 

@@ -22,7 +22,7 @@ _quality = whole_number(0, 100)
 _period = whole_number(1, 65535)
 
 
-def add_commands(sub) -> None:
+def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add ``stream send`` and ``stream receive`` to the main parser's subcommands."""
     from bitstream.transport import DEFAULT_TIMEOUT_S
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY

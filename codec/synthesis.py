@@ -9,7 +9,9 @@ frame (the ghost-head baseline). All are scored on the same pixels (see `codec.m
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from tqdm import tqdm
@@ -17,6 +19,8 @@ from tqdm import tqdm
 from codec.landmarks import TrackedLandmarks, landmark_box, track_frames
 from codec.metrics import frame_scores
 from codec.model import FaceModel
+
+T = TypeVar("T")
 
 #: Rendering variants scored beside SADM: name -> description.
 REFERENCES = {
@@ -43,7 +47,7 @@ class SynthResult:
         return float(values.mean()) if values.size else float("nan")
 
 
-def progress(iterable, total: int, what: str):
+def progress(iterable: Iterable[T], total: int, what: str) -> Iterable[T]:
     """A tqdm bar on a terminal, silent when stderr is piped."""
     return tqdm(iterable, total=total, desc=what, unit="frame", leave=False, disable=not sys.stderr.isatty())
 
