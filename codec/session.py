@@ -17,10 +17,12 @@ The decoder holds the last parameters over frames whose packets were lost or dam
 from __future__ import annotations
 
 import io
+from collections.abc import Callable, Iterable
 from fractions import Fraction
 
 import numpy as np
 
+from bitstream.errors import BitstreamError
 from bitstream.format import EndMarker, Packet, StreamHeader
 from bitstream.pipeline import PacketDecoder
 from bitstream.stream import Event, ModelData, PacketParser, StreamWriter
@@ -119,8 +121,10 @@ class FrameDecoder:
     """Stream bytes in (in order, cut anywhere); decoded YCrCb frames (H, W, 3) uint8 out.
 
     ``wire``: the model to decode with, or None when the stream embeds it. A stream that names
-    another model, or has none to use, raises SadmError. Damage is never an exception: it is
-    listed in `events`, and the lost frames come out as the last decoded frame held (`concealed`).
+    another model, or has none to use, raises SadmError, as do bytes that do not begin as a
+    `.sadm` stream (bad magic, an unreadable header). Damage after the header is never an
+    exception: it is listed in `events`, and the lost frames come out as the last decoded frame
+    held (`concealed`).
     """
 
     def __init__(self, wire: WireModel | None = None):
@@ -134,6 +138,7 @@ class FrameDecoder:
         self._last: np.ndarray | None = None
         self._next = 0  # index of the next frame to return
         self._total: int | None = None
+        self._closed = False
 
     @property
     def frames(self) -> int:
@@ -142,17 +147,29 @@ class FrameDecoder:
 
     def decode(self, data: bytes | bytearray | memoryview) -> list[np.ndarray]:
         """Feed received bytes; returns the frames they complete, in order."""
-        return self._handle(self._parser.feed(data))
+        if self._closed:
+            raise SadmError("frame decoder: already closed")
+        return self._parse(lambda: self._parser.feed(data))
 
     def close(self) -> list[np.ndarray]:
         """End of input: the frames still owed (concealed up to the count the end marker gives)."""
-        out = self._handle(self._parser.finish())
+        if self._closed:
+            return []
+        self._closed = True
+        out = self._parse(self._parser.finish)
         if self._total is not None and self.header is not None:
             self._start()
             out += self._hold_until(self._total)
         return out
 
-    def _handle(self, items) -> list[np.ndarray]:
+    def _parse(self, items: Callable[[], Iterable[object]]) -> list[np.ndarray]:
+        """Handle what the parser yields; bytes that are not a stream become a SadmError."""
+        try:
+            return self._handle(items())
+        except BitstreamError as exc:
+            raise SadmError(f"stream: {exc}") from exc
+
+    def _handle(self, items: Iterable[object]) -> list[np.ndarray]:
         out: list[np.ndarray] = []
         for item in items:
             if isinstance(item, StreamHeader):

@@ -124,3 +124,14 @@ def test_a_stream_whose_counts_or_size_differ_from_the_model_is_refused(wire, en
     fewer = copy.copy(header)
     object.__setattr__(fewer, "n_shape", header.n_shape - 1)
     assert "component counts" in model_misfit(wire, fewer)
+
+
+def test_bytes_that_are_not_a_stream_raise_one_error_type(wire, encoded):
+    decoder = FrameDecoder(wire)
+    with pytest.raises(SadmError, match="not a sadm stream"):
+        decoder.decode(b"RIFF" + bytes(200))
+    decoder = FrameDecoder(wire)
+    frames = decoder.decode(encoded[0]) + decoder.close()
+    assert len(frames) == 24 and decoder.close() == []
+    with pytest.raises(SadmError, match="already closed"):
+        decoder.decode(encoded[0])
