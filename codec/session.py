@@ -65,7 +65,16 @@ class FrameEncoder:
         settings = EncoderSettings(quality=quality, intra_period=intra_period, frames_per_packet=frames_per_packet,
                                    embed_model=embed_model, tables="training")
         self.wire = wire
-        self.header = make_header(wire, settings, Fraction(fps))
+        try:
+            rate = Fraction(fps)
+        except (TypeError, ValueError, OverflowError):
+            rate = Fraction(0)
+        if rate <= 0:
+            raise SadmError(f"frame encoder: fps must be a positive frame rate (frames/s), got {fps!r}")
+        try:
+            self.header = make_header(wire, settings, rate)
+        except BitstreamError as exc:  # quality, packet size or period out of range
+            raise SadmError(f"frame encoder: {exc}") from exc
         self._out = io.BytesIO()
         self._writer = StreamWriter(self._out)
         self._writer.write_header(self.header)

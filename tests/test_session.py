@@ -135,3 +135,13 @@ def test_bytes_that_are_not_a_stream_raise_one_error_type(wire, encoded):
     assert len(frames) == 24 and decoder.close() == []
     with pytest.raises(SadmError, match="already closed"):
         decoder.decode(encoded[0])
+
+
+@pytest.mark.parametrize(("fps", "settings", "message"), [
+    (0, {}, "fps must be a positive"), (float("nan"), {}, "fps must be a positive"),
+    (30, {"quality": 101}, "quality must be an integer in 0..100"),
+    (30, {"frames_per_packet": 0}, "frames per packet 0"),
+])
+def test_the_frame_encoder_refuses_settings_out_of_range(wire, fps, settings, message):
+    with pytest.raises(SadmError, match=message):
+        FrameEncoder(wire, fps, **settings)
