@@ -32,6 +32,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     encode.add_argument("--quality", type=_quality, default=DEFAULT_QUALITY,
                         help=f"0 (fewest bits) .. 100 (finest steps), default {DEFAULT_QUALITY}")
     encode.add_argument("--texture", action="store_true", help="also send b_g every frame (texture updating)")
+    encode.add_argument("--refine", action="store_true",
+                        help="search near the tracked pose and shape for the ones the decoder renders closest "
+                             "to each frame (about 1 dB face PSNR, a few frames/s; not with --texture)")
     encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
     encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
     encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,
@@ -65,9 +68,12 @@ def cmd_encode(args: argparse.Namespace) -> int:
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
     from codec.metrics import clip_scores
     from codec.model import FaceModel
+    from codec.refine import refine_clip
     from codec.synthesis import track_clip
     from codec.video import AtomicPath, read_video
 
+    if args.refine and args.texture:
+        raise SadmError("--refine chooses the shape SADM renders from; it does not apply to --texture streams")
     started = time.perf_counter()
     model = FaceModel.load(args.model)
     clip = read_video(args.video, args.frames)
@@ -80,6 +86,8 @@ def cmd_encode(args: argparse.Namespace) -> int:
                                frames_per_packet=args.frames_per_packet, embed_model=args.embed_model,
                                tables=args.tables)
     values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, args.texture)
+    if args.refine:  # render with the model the decoder will hold
+        values = refine_clip(wire.model, clip.frames, tracked.landmarks, tracked.found, values)
     data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
                                               shot_changes=tracked.shot_change)
     with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
@@ -99,7 +107,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
     print(f"  local reconstruction: face {scores['face_psnr'].mean():.2f} dB, head {scores['head_psnr'].mean():.2f}"
           f" dB, full {scores['full_psnr'].mean():.2f} dB (luma PSNR)")
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
-          " tracking included)")
+          " tracking included" + (", refining included" if args.refine else "") + ")")
     return 0
 
 

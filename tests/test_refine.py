@@ -1,0 +1,64 @@
+"""Encoder-side refinement (codec.refine): it finds the parameters a frame was rendered from, is
+never worse than the tracked ones, and `sadm encode --refine` codes a better face at about the
+same rate."""
+
+import re
+
+import numpy as np
+import pytest
+
+from codec.cli import main
+from codec.metrics import hull_mask
+from codec.refine import face_error, refine_clip, refine_frame
+
+TEST = slice(72, 80)
+
+
+def test_refinement_recovers_the_parameters_a_frame_was_rendered_from(carphone, values):
+    model = carphone.model
+    truth = values[90].copy()
+    frame = model.render(truth[:4], truth[4:])  # a frame the model can render exactly
+    landmarks = model.shape.to_image(truth[:4], truth[4:])
+    start = truth + np.concatenate([[0.02, 0.015, 1.2, -1.0], 0.6 * model.shape.pca.sigmas])
+    mask = hull_mask(landmarks, frame.shape[:2])
+    found = refine_frame(model, frame, landmarks, start)
+    assert face_error(model, frame, mask, start) > 40  # the perturbed start is visibly wrong
+    assert face_error(model, frame, mask, found) < 0.25 * face_error(model, frame, mask, start)
+    pose_units = np.array([0.01, 0.01, 0.5, 0.5])
+    assert np.all(np.abs(found[:4] - truth[:4]) / pose_units < np.abs(start[:4] - truth[:4]) / pose_units)
+
+
+def test_refined_parameters_are_never_worse_and_stay_clamped(carphone, values):
+    model, t = carphone.model, carphone.tracked
+    refined = refine_clip(model, carphone.frames[TEST], t.landmarks[TEST], t.found[TEST], values[TEST],
+                          evaluations=60)
+    gains = []
+    for i, index in enumerate(range(TEST.start, TEST.stop)):
+        mask = hull_mask(t.landmarks[index], carphone.frames[index].shape[:2])
+        before = face_error(model, carphone.frames[index], mask, values[index])
+        after = face_error(model, carphone.frames[index], mask, refined[i])
+        assert after <= before
+        gains.append(10 * np.log10(before / after))
+    assert np.mean(gains) > 0.3  # dB: on held-out frames the search finds a better-rendering shape
+    limit = 3 * model.shape.pca.sigmas
+    assert np.all(np.abs(refined[:, 4:]) <= limit + 1e-9)
+
+
+def _face_db(printed: str) -> float:
+    return float(re.search(r"local reconstruction: face (\d+\.\d+) dB", printed).group(1))
+
+
+@pytest.mark.e2e
+def test_cli_encode_refine_codes_a_better_face_and_refuses_texture_streams(carphone, tmp_path, capsys):
+    args = ["encode", carphone.path, "-m", carphone.model_path, "--frames", "72:80"]
+    assert main([*args, "-o", str(tmp_path / "plain.sadm")]) == 0
+    plain = _face_db(capsys.readouterr().out)
+    assert main([*args, "-o", str(tmp_path / "refined.sadm"), "--refine"]) == 0
+    printed = capsys.readouterr().out
+    assert _face_db(printed) > plain + 0.3 and "refining included" in printed
+    assert main(["decode", str(tmp_path / "refined.sadm"), "-m", carphone.model_path,
+                 "-o", str(tmp_path / "out.y4m")]) == 0
+    capsys.readouterr()
+    assert main([*args, "-o", str(tmp_path / "t.sadm"), "--refine", "--texture"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--refine" in err and not (tmp_path / "t.sadm").exists()
