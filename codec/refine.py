@@ -31,22 +31,24 @@ SHAPE_UNIT_SIGMAS = 0.3
 DEFAULT_EVALUATIONS = 150
 
 
-def face_error(model: FaceModel, frame: np.ndarray, mask: np.ndarray, values: np.ndarray) -> float:
-    """Mean squared luma error (levels^2) over ``mask`` of the SADM frame rendered from ``values``
-    (pose (4,) then b_s) against ``frame`` (H, W, 3) YCrCb."""
+def face_error(model: FaceModel, frame: np.ndarray, mask: np.ndarray, values: np.ndarray,
+               texture_params: np.ndarray | None = None) -> float:
+    """Mean squared luma error (levels^2) over ``mask`` of the frame rendered from ``values``
+    (pose (4,) then b_s) against ``frame`` (H, W, 3) YCrCb: SADM's texture, or ``texture_params``
+    (b_g) when given (zeros: the mean texture, the reference SADM is measured against)."""
     n_s = model.shape.n_components
-    rendered = model.render(values[:4], model.shape.pca.clamp(values[4 : 4 + n_s]))
+    rendered = model.render(values[:4], model.shape.pca.clamp(values[4 : 4 + n_s]), texture_params)
     difference = rendered[..., 0][mask].astype(np.float64) - frame[..., 0][mask]
     return float(np.mean(difference * difference))
 
 
 def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, values: np.ndarray, *,
-                 evaluations: int = DEFAULT_EVALUATIONS) -> np.ndarray:
+                 evaluations: int = DEFAULT_EVALUATIONS, texture_params: np.ndarray | None = None) -> np.ndarray:
     """The (pose, b_s) vector near ``values`` whose decoded face best matches ``frame``.
 
     ``landmarks`` (68, 2) pixels are the tracked ones (they fix the face region scored); ``values``
     is the tracked (pose (4,), b_s) vector. Never worse than ``values`` by the face error: the
-    search starts there and keeps its best point.
+    search starts there and keeps its best point. ``texture_params``: as in `face_error`.
     """
     n_s = model.shape.n_components
     start = np.asarray(values, dtype=np.float64)[: 4 + n_s]
@@ -56,7 +58,7 @@ def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, val
         return start.copy()
 
     def error(step: np.ndarray) -> float:
-        return face_error(model, frame, mask, start + step * units)
+        return face_error(model, frame, mask, start + step * units, texture_params)
 
     result = minimize(error, np.zeros_like(start), method="Powell",
                       options={"maxfev": int(evaluations), "xtol": 1e-2, "ftol": 1e-3})
@@ -68,7 +70,8 @@ def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, val
 
 
 def refine_clip(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
-                values: np.ndarray, *, evaluations: int = DEFAULT_EVALUATIONS) -> np.ndarray:
+                values: np.ndarray, *, evaluations: int = DEFAULT_EVALUATIONS,
+                texture_params: np.ndarray | None = None) -> np.ndarray:
     """`refine_frame` on every frame with a face; (T, 4 + n_s) like ``values``. Frames without a
     face keep their values (they repeat the previous frame's, which the refined one replaces)."""
     out = np.array(values, dtype=np.float64, copy=True)
@@ -76,7 +79,7 @@ def refine_clip(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, fou
     for index in progress(range(len(frames)), len(frames), "refine"):
         if found[index]:
             out[index] = refine_frame(model, frames[index], landmarks[index], values[index],
-                                      evaluations=evaluations)
+                                      evaluations=evaluations, texture_params=texture_params)
             previous = out[index]
         elif previous is not None:
             out[index] = previous

@@ -62,3 +62,16 @@ def test_cli_encode_refine_codes_a_better_face_and_refuses_texture_streams(carph
     assert main([*args, "-o", str(tmp_path / "t.sadm"), "--refine", "--texture"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--refine" in err and not (tmp_path / "t.sadm").exists()
+
+
+@pytest.mark.e2e
+def test_refine_bench_prints_both_parameter_sets_and_the_like_for_like_gain(capsys):
+    from tools.refine_bench import main as bench
+
+    assert bench(["--splits", "0:72/72:120", "--evaluations", "20"]) == 0
+    out = capsys.readouterr().out
+    rows = {line[:26].strip(): line[26:].split() for line in out.splitlines() if line.startswith("  ")}
+    tracked, refined = (float(rows[f"SADM, {k}"][0]) for k in ("tracked", "refined"))
+    assert refined > tracked  # face dB: the search never makes a frame worse, and here it helps
+    assert float(rows["SADM, refined"][3]) < 60  # bits/frame: the same kind of stream
+    assert "both refined" in out and "encoder time: refinement" in out

@@ -1,0 +1,129 @@
+"""What encoder-side refinement (`sadm encode --refine`, `codec.refine`) buys, on held-out splits.
+
+Why: refinement changes which (pose, b_s) the encoder sends, not what the decoder does, so its worth
+is the decoded face at the rate it costs, and its price is encoder time. Per split (by default
+train 0:72 / test 72:120 and train 48:120 / test 0:48 of carphone), as `sadm train` and
+`sadm encode` run (training and test frames tracked separately), this prints for the tracked and the
+refined parameters: the face, head and full-frame luma PSNR (dB) rendered unquantised, then coded at
+``--quality`` (bits/frame all in, decoded face dB). The mean texture (b_g = 0) is refined the same
+way, on its own, so that SADM's gain over it is measured like for like. Encoder time is wall-clock
+milliseconds per frame of the refinement alone, on this machine, beside the tracking time of the same
+frames in the same process.
+
+Run ``python3 -m tools.refine_bench [CLIP] [--splits 0:72/72:120 48:120/0:48] [--evaluations N]
+[--quality Q] [--json FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from codec.encoder import DEFAULT_QUALITY
+from codec.refine import DEFAULT_EVALUATIONS
+from tools.quant_sweep import split_ranges
+
+
+def _scores(model, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, values: np.ndarray,
+            texture_params: np.ndarray | None = None) -> dict[str, float]:
+    from codec.metrics import frame_scores
+
+    rows = [frame_scores(frames[i], model.render(values[i, :4], values[i, 4:], texture_params), landmarks[i])
+            for i in np.flatnonzero(found)]
+    return {key: float(np.mean([r[key] for r in rows])) for key in ("face_psnr", "head_psnr", "full_psnr")}
+
+
+def measure_split(path: str, train_range: str, test_range: str, evaluations: int, quality: int) -> dict:
+    """Every figure of one split (see the module docstring)."""
+    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+    from codec.metrics import clip_scores
+    from codec.model import TrainConfig, train
+    from codec.refine import refine_clip
+    from codec.synthesis import track_clip
+    from codec.video import read_video
+
+    clip = read_video(path, train_range)
+    tracked = track_clip(clip.frames, float(clip.fps))
+    trained, _, _ = train(clip.frames, tracked.landmarks, clip.fps, TrainConfig(), meta={"frames": train_range})
+    wire = WireModel.for_stream(trained, False)
+    model = wire.model
+    test = read_video(path, test_range)
+    started = time.perf_counter()
+    seen = track_clip(test.frames, float(test.fps), model=model)
+    track_ms = 1000 * (time.perf_counter() - started) / len(test.frames)
+    frames, landmarks, found = test.frames, seen.landmarks, seen.found
+    tracked_values = analyse_frames(model, frames, landmarks, found, texture=False)
+    started = time.perf_counter()
+    refined_values = refine_clip(model, frames, landmarks, found, tracked_values, evaluations=evaluations)
+    refine_ms = 1000 * (time.perf_counter() - started) / len(frames)
+    zeros = np.zeros(model.texture.n_components)
+    refined_mean = refine_clip(model, frames, landmarks, found, tracked_values, evaluations=evaluations,
+                               texture_params=zeros)
+    out: dict = {"track_ms_per_frame": track_ms, "refine_ms_per_frame": refine_ms}
+    for label, values in (("tracked", tracked_values), ("refined", refined_values)):
+        row = _scores(model, frames, landmarks, found, values)
+        data, encoded, _ = encode_parameters(wire, values, EncoderSettings(quality=quality), test.fps)
+        decoded = render_parameters(model, encoded.reconstruction, False)
+        row["coded_face_psnr"] = float(clip_scores(frames[found], decoded[found], landmarks[found])["face_psnr"].mean())
+        row["bits_per_frame"] = 8 * len(data) / len(frames)
+        out[label] = row
+    out["mean texture, tracked"] = _scores(model, frames, landmarks, found, tracked_values, zeros)
+    out["mean texture, refined"] = _scores(model, frames, landmarks, found, refined_mean, zeros)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python3 -m tools.refine_bench", description=__doc__.splitlines()[0])
+    parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
+    parser.add_argument("--splits", nargs="+", type=split_ranges, default=[("0:72", "72:120"), ("48:120", "0:48")],
+                        help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
+    parser.add_argument("--evaluations", type=int, default=DEFAULT_EVALUATIONS,
+                        help=f"renders allowed per frame (default {DEFAULT_EVALUATIONS}, as sadm encode --refine)")
+    parser.add_argument("--quality", type=int, default=DEFAULT_QUALITY,
+                        help=f"coding quality (default {DEFAULT_QUALITY})")
+    parser.add_argument("--json", help="also write every figure to this JSON file")
+    args = parser.parse_args(argv)
+    if args.evaluations < 1 or not 0 <= args.quality <= 100:
+        parser.error("--evaluations must be >= 1 and --quality in 0..100")
+    from codec.errors import SadmError
+    from codec.video import carphone_path
+
+    started = time.perf_counter()
+    try:
+        path = args.clip or carphone_path()
+        results = {f"{a}/{b}": measure_split(path, a, b, args.evaluations, args.quality) for a, b in args.splits}
+    except SadmError as exc:
+        sys.stderr.write(f"refine_bench: error: {exc}\n")
+        return 1
+    print(f"# encoder-side refinement on {os.path.basename(path)} ({args.evaluations} renders/frame, coded at "
+          f"quality {args.quality}): luma PSNR dB")
+    for split, r in results.items():
+        print(f"train {split.replace('/', ' / test ')}:")
+        print(f"  {'':24s} {'face':>6s} {'head':>6s} {'full':>6s}   {'coded: bits/frame':>17s} {'face':>6s}")
+        for label in ("tracked", "refined"):
+            row = r[label]
+            print(f"  {'SADM, ' + label:24s} {row['face_psnr']:6.2f} {row['head_psnr']:6.2f} {row['full_psnr']:6.2f}"
+                  f"   {row['bits_per_frame']:17.1f} {row['coded_face_psnr']:6.2f}")
+        for label in ("tracked", "refined"):
+            row = r[f"mean texture, {label}"]
+            print(f"  {'mean texture, ' + label:24s} {row['face_psnr']:6.2f} {row['head_psnr']:6.2f} "
+                  f"{row['full_psnr']:6.2f}")
+        gain_tracked = r["tracked"]["face_psnr"] - r["mean texture, tracked"]["face_psnr"]
+        gain_refined = r["refined"]["face_psnr"] - r["mean texture, refined"]["face_psnr"]
+        print(f"  SADM gain over the mean texture: {gain_tracked:+.2f} dB tracked, {gain_refined:+.2f} dB both refined")
+        print(f"  encoder time: refinement {r['refine_ms_per_frame']:.0f} ms/frame, tracking "
+              f"{r['track_ms_per_frame']:.1f} ms/frame ({r['refine_ms_per_frame'] / r['track_ms_per_frame']:.0f}x)")
+    print(f"{time.perf_counter() - started:.0f} s")
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(results, handle, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
