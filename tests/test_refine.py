@@ -65,10 +65,13 @@ def test_cli_encode_refine_codes_a_better_face_and_refuses_texture_streams(carph
 
 
 @pytest.mark.e2e
-def test_refine_bench_prints_both_parameter_sets_and_the_like_for_like_gain(capsys):
+def test_refine_bench_prints_both_parameter_sets_and_the_like_for_like_gain(capsys, tmp_path):
     from tools.refine_bench import main as bench
 
-    assert bench(["--splits", "0:72/72:120", "--evaluations", "20"]) == 0
+    figure, figures = tmp_path / "refine.png", tmp_path / "refine.json"
+    assert bench(["--splits", "0:72/72:120", "--evaluations", "20", "--png", str(figure),
+                  "--json", str(figures)]) == 0
+    assert figure.read_bytes().startswith(b"\x89PNG") and "refined" in figures.read_text()
     out = capsys.readouterr().out
     rows = {line[:26].strip(): line[26:].split() for line in out.splitlines() if line.startswith("  ")}
     tracked, refined = (float(rows[f"SADM, {k}"][0]) for k in ("tracked", "refined"))

@@ -11,7 +11,8 @@ milliseconds per frame of the refinement alone, on this machine, beside the trac
 frames in the same process.
 
 Run ``python3 -m tools.refine_bench [CLIP] [--splits 0:72/72:120 48:120/0:48] [--evaluations N]
-[--quality Q] [--json FILE]``.
+[--quality Q] [--json FILE] [--png FILE]``; ``--png`` writes original | decoded tracked | decoded
+refined for three test frames of the first split.
 """
 
 from __future__ import annotations
@@ -38,8 +39,32 @@ def _scores(model, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
     return {key: float(np.mean([r[key] for r in rows])) for key in ("face_psnr", "head_psnr", "full_psnr")}
 
 
+#: Test frames (indices into the first split's test range) shown by ``--png``.
+FIGURE_FRAMES = (10, 25, 40)
+
+
+def comparison_figure(original: np.ndarray, tracked: np.ndarray, refined: np.ndarray, indices: tuple[int, ...],
+                      path: str) -> None:
+    """PNG: one row per frame index, original | decoded from tracked | decoded from refined, 2x."""
+    import cv2
+
+    from codec.video import write_png
+
+    rows = []
+    for index in (i for i in indices if i < len(original)):
+        tiles = []
+        for label, frames in (("original", original), ("tracked", tracked), ("refined", refined)):
+            tile = cv2.resize(frames[index], None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+            cv2.putText(tile, f"{label} {index}", (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (235, 128, 128), 2,
+                        cv2.LINE_AA)
+            tiles.append(tile)
+        rows.append(np.hstack(tiles))
+    write_png(path, np.vstack(rows))
+
+
 def measure_split(path: str, train_range: str, test_range: str, evaluations: int, quality: int) -> dict:
-    """Every figure of one split (see the module docstring)."""
+    """Every figure of one split (see the module docstring); ``frames`` holds the test frames and
+    both decoded clips, for the figure."""
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
     from codec.metrics import clip_scores
     from codec.model import TrainConfig, train
@@ -72,6 +97,7 @@ def measure_split(path: str, train_range: str, test_range: str, evaluations: int
         row["coded_face_psnr"] = float(clip_scores(frames[found], decoded[found], landmarks[found])["face_psnr"].mean())
         row["bits_per_frame"] = 8 * len(data) / len(frames)
         out[label] = row
+        out.setdefault("frames", {"original": frames})[label] = decoded
     out["mean texture, tracked"] = _scores(model, frames, landmarks, found, tracked_values, zeros)
     out["mean texture, refined"] = _scores(model, frames, landmarks, found, refined_mean, zeros)
     return out
@@ -87,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quality", type=int, default=DEFAULT_QUALITY,
                         help=f"coding quality (default {DEFAULT_QUALITY})")
     parser.add_argument("--json", help="also write every figure to this JSON file")
+    parser.add_argument("--png", help="also write original | tracked | refined frames of the first split here")
     args = parser.parse_args(argv)
     if args.evaluations < 1 or not 0 <= args.quality <= 100:
         parser.error("--evaluations must be >= 1 and --quality in 0..100")
@@ -119,9 +146,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  encoder time: refinement {r['refine_ms_per_frame']:.0f} ms/frame, tracking "
               f"{r['track_ms_per_frame']:.1f} ms/frame ({r['refine_ms_per_frame'] / r['track_ms_per_frame']:.0f}x)")
     print(f"{time.perf_counter() - started:.0f} s")
+    first = results[next(iter(results))].get("frames")
+    if args.png and first:
+        comparison_figure(first["original"], first["tracked"], first["refined"], FIGURE_FRAMES, args.png)
+        print(f"wrote {args.png}")
     if args.json:
         with open(args.json, "w") as handle:
-            json.dump(results, handle, indent=1)
+            json.dump({split: {k: v for k, v in r.items() if k != "frames"} for split, r in results.items()},
+                      handle, indent=1)
     return 0
 
 
