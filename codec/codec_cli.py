@@ -34,7 +34,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     encode.add_argument("--texture", action="store_true", help="also send b_g every frame (texture updating)")
     encode.add_argument("--refine", action="store_true",
                         help="search near the tracked pose and shape for the ones the decoder renders closest "
-                             "to each frame (about 1 dB face PSNR, a few frames/s; not with --texture)")
+                             "to each frame (about 1 dB face PSNR, ~10 frames/s; not with --texture)")
     encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
     encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
     encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,

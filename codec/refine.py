@@ -6,29 +6,43 @@ the original frame, so it can search, near the tracked parameters, for the ones 
 is closest to the original over the face (the hull of the tracked landmarks), as a conventional
 encoder's rate-distortion search picks among decodable choices. Nothing changes at the decoder
 and the stream carries the same numbers; only the encoder's choice of them, and its speed, differ
-(about 150 renders a frame: a few frames per second, so it is for file encodes, not live ones).
+(about 40 renders a frame, some 80 ms here: for file encodes, not live ones).
 
-The search is Powell's method over (pose, b_s) in units of the quantities' natural spreads
-(`SEARCH_UNITS`, and 0.3 sqrt(lambda) for each b_s), starting at the tracked values; b_s stays
-clamped to +-3 sqrt(lambda), as everywhere else. The error is the mean squared luma error (8-bit
-levels squared) of `FaceModel.render` over the face hull.
+The search is Levenberg-Marquardt on the face's luma residuals (8-bit levels), over (pose, b_s) in
+units of their natural spreads (`SEARCH_UNITS`, and 0.3 sqrt(lambda) for each b_s), starting at
+the tracked values. The Jacobian is a forward difference of one unit: the rendered frame is 8-bit,
+so a tiny step sees no change at all. b_s stays clamped to +-3 sqrt(lambda), as everywhere else.
+A step is taken only when it lowers the error, so the result is never worse than the start.
+Against Powell's method with 150 renders a frame (measured once, on carphone's two held-out splits):
+0.02-0.08 dB less face PSNR, 3.5 times faster.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize
 
 from codec.metrics import hull_mask
 from codec.model import FaceModel
 from codec.synthesis import progress
 
-#: Search step units for the pose [log scale, rotation (rad), tx (px), ty (px)].
+#: Search units for the pose [log scale, rotation (rad), tx (px), ty (px)].
 SEARCH_UNITS = np.array([0.01, 0.01, 0.5, 0.5])
-#: Search step unit for each b_s component, in its standard deviations.
+#: Search unit for each b_s component, in its standard deviations.
 SHAPE_UNIT_SIGMAS = 0.3
-#: Renders allowed per frame: 150 gains about 1 dB face PSNR on carphone (see the README).
-DEFAULT_EVALUATIONS = 150
+#: Levenberg-Marquardt iterations per frame (each: one render per parameter for the Jacobian, and
+#: one or more for the step): 4 gains about 1 dB face PSNR on carphone (see the README).
+DEFAULT_ITERATIONS = 4
+#: Initial damping, relative to the diagonal of J^T J; divided by 3 after a step that lowers the
+#: error, multiplied by 4 after one that does not, and the search stops beyond `MAX_DAMPING`.
+INITIAL_DAMPING = 1.0
+MAX_DAMPING = 1e4
+
+
+def _render_luma(model: FaceModel, values: np.ndarray, mask: np.ndarray,
+                 texture_params: np.ndarray | None) -> np.ndarray:
+    n_s = model.shape.n_components
+    rendered = model.render(values[:4], model.shape.pca.clamp(values[4 : 4 + n_s]), texture_params)
+    return rendered[..., 0][mask].astype(np.float64)
 
 
 def face_error(model: FaceModel, frame: np.ndarray, mask: np.ndarray, values: np.ndarray,
@@ -36,19 +50,17 @@ def face_error(model: FaceModel, frame: np.ndarray, mask: np.ndarray, values: np
     """Mean squared luma error (levels^2) over ``mask`` of the frame rendered from ``values``
     (pose (4,) then b_s) against ``frame`` (H, W, 3) YCrCb: SADM's texture, or ``texture_params``
     (b_g) when given (zeros: the mean texture, the reference SADM is measured against)."""
-    n_s = model.shape.n_components
-    rendered = model.render(values[:4], model.shape.pca.clamp(values[4 : 4 + n_s]), texture_params)
-    difference = rendered[..., 0][mask].astype(np.float64) - frame[..., 0][mask]
+    difference = _render_luma(model, values, mask, texture_params) - frame[..., 0][mask]
     return float(np.mean(difference * difference))
 
 
 def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, values: np.ndarray, *,
-                 evaluations: int = DEFAULT_EVALUATIONS, texture_params: np.ndarray | None = None) -> np.ndarray:
+                 iterations: int = DEFAULT_ITERATIONS, texture_params: np.ndarray | None = None) -> np.ndarray:
     """The (pose, b_s) vector near ``values`` whose decoded face best matches ``frame``.
 
     ``landmarks`` (68, 2) pixels are the tracked ones (they fix the face region scored); ``values``
-    is the tracked (pose (4,), b_s) vector. Never worse than ``values`` by the face error: the
-    search starts there and keeps its best point. ``texture_params``: as in `face_error`.
+    is the tracked (pose (4,), b_s) vector. Never worse than ``values`` by the face error.
+    ``texture_params``: as in `face_error`.
     """
     n_s = model.shape.n_components
     start = np.asarray(values, dtype=np.float64)[: 4 + n_s]
@@ -56,21 +68,36 @@ def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, val
     mask = hull_mask(landmarks, frame.shape[:2])
     if not mask.any():
         return start.copy()
+    target = frame[..., 0][mask].astype(np.float64)
 
-    def error(step: np.ndarray) -> float:
-        return face_error(model, frame, mask, start + step * units, texture_params)
+    def residual(step: np.ndarray) -> np.ndarray:
+        return _render_luma(model, start + step * units, mask, texture_params) - target
 
-    result = minimize(error, np.zeros_like(start), method="Powell",
-                      options={"maxfev": int(evaluations), "xtol": 1e-2, "ftol": 1e-3})
-    best = start + result.x * units
-    if error(result.x) > error(np.zeros_like(start)):  # Powell keeps its best, but be sure
-        best = start.copy()
+    step = np.zeros_like(start)
+    r = residual(step)
+    cost = r @ r
+    damping = INITIAL_DAMPING
+    basis = np.eye(len(start))
+    for _ in range(int(iterations)):
+        jacobian = np.stack([residual(step + e) - r for e in basis], axis=1)  # one unit forward
+        normal, gradient = jacobian.T @ jacobian, jacobian.T @ r
+        while damping <= MAX_DAMPING:
+            trial = step - np.linalg.solve(normal + damping * np.diag(np.diag(normal) + 1e-6), gradient)
+            r_trial = residual(trial)
+            if (trial_cost := r_trial @ r_trial) < cost:
+                step, r, cost = trial, r_trial, trial_cost
+                damping = max(damping / 3, 1e-3)
+                break
+            damping *= 4
+        if damping > MAX_DAMPING:
+            break
+    best = start + step * units
     best[4:] = model.shape.pca.clamp(best[4:])
     return best
 
 
 def refine_clip(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
-                values: np.ndarray, *, evaluations: int = DEFAULT_EVALUATIONS,
+                values: np.ndarray, *, iterations: int = DEFAULT_ITERATIONS,
                 texture_params: np.ndarray | None = None) -> np.ndarray:
     """`refine_frame` on every frame with a face; (T, 4 + n_s) like ``values``. Frames without a
     face keep their values (they repeat the previous frame's, which the refined one replaces)."""
@@ -79,7 +106,7 @@ def refine_clip(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, fou
     for index in progress(range(len(frames)), len(frames), "refine"):
         if found[index]:
             out[index] = refine_frame(model, frames[index], landmarks[index], values[index],
-                                      evaluations=evaluations, texture_params=texture_params)
+                                      iterations=iterations, texture_params=texture_params)
             previous = out[index]
         elif previous is not None:
             out[index] = previous

@@ -31,7 +31,7 @@ def test_refinement_recovers_the_parameters_a_frame_was_rendered_from(carphone, 
 def test_refined_parameters_are_never_worse_and_stay_clamped(carphone, values):
     model, t = carphone.model, carphone.tracked
     refined = refine_clip(model, carphone.frames[TEST], t.landmarks[TEST], t.found[TEST], values[TEST],
-                          evaluations=60)
+                          iterations=2)
     gains = []
     for i, index in enumerate(range(TEST.start, TEST.stop)):
         mask = hull_mask(t.landmarks[index], carphone.frames[index].shape[:2])
@@ -69,7 +69,7 @@ def test_refine_bench_prints_both_parameter_sets_and_the_like_for_like_gain(caps
     from tools.refine_bench import main as bench
 
     figure, figures = tmp_path / "refine.png", tmp_path / "refine.json"
-    assert bench(["--splits", "0:72/72:120", "--evaluations", "20", "--png", str(figure),
+    assert bench(["--splits", "0:72/72:120", "--iterations", "1", "--png", str(figure),
                   "--json", str(figures)]) == 0
     assert figure.read_bytes().startswith(b"\x89PNG") and "refined" in figures.read_text()
     out = capsys.readouterr().out

@@ -10,7 +10,7 @@ way, on its own, so that SADM's gain over it is measured like for like. Encoder 
 milliseconds per frame of the refinement alone, on this machine, beside the tracking time of the same
 frames in the same process.
 
-Run ``python3 -m tools.refine_bench [CLIP] [--splits 0:72/72:120 48:120/0:48] [--evaluations N]
+Run ``python3 -m tools.refine_bench [CLIP] [--splits 0:72/72:120 48:120/0:48] [--iterations N]
 [--quality Q] [--json FILE] [--png FILE]``; ``--png`` writes original | decoded tracked | decoded
 refined for three test frames of the first split.
 """
@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from codec.encoder import DEFAULT_QUALITY
-from codec.refine import DEFAULT_EVALUATIONS
+from codec.refine import DEFAULT_ITERATIONS
 from tools.quant_sweep import split_ranges
 
 
@@ -62,7 +62,7 @@ def comparison_figure(original: np.ndarray, tracked: np.ndarray, refined: np.nda
     write_png(path, np.vstack(rows))
 
 
-def measure_split(path: str, train_range: str, test_range: str, evaluations: int, quality: int) -> dict:
+def measure_split(path: str, train_range: str, test_range: str, iterations: int, quality: int) -> dict:
     """Every figure of one split (see the module docstring); ``frames`` holds the test frames and
     both decoded clips, for the figure."""
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
@@ -84,10 +84,10 @@ def measure_split(path: str, train_range: str, test_range: str, evaluations: int
     frames, landmarks, found = test.frames, seen.landmarks, seen.found
     tracked_values = analyse_frames(model, frames, landmarks, found, texture=False)
     started = time.perf_counter()
-    refined_values = refine_clip(model, frames, landmarks, found, tracked_values, evaluations=evaluations)
+    refined_values = refine_clip(model, frames, landmarks, found, tracked_values, iterations=iterations)
     refine_ms = 1000 * (time.perf_counter() - started) / len(frames)
     zeros = np.zeros(model.texture.n_components)
-    refined_mean = refine_clip(model, frames, landmarks, found, tracked_values, evaluations=evaluations,
+    refined_mean = refine_clip(model, frames, landmarks, found, tracked_values, iterations=iterations,
                                texture_params=zeros)
     out: dict = {"track_ms_per_frame": track_ms, "refine_ms_per_frame": refine_ms}
     for label, values in (("tracked", tracked_values), ("refined", refined_values)):
@@ -108,26 +108,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
     parser.add_argument("--splits", nargs="+", type=split_ranges, default=[("0:72", "72:120"), ("48:120", "0:48")],
                         help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
-    parser.add_argument("--evaluations", type=int, default=DEFAULT_EVALUATIONS,
-                        help=f"renders allowed per frame (default {DEFAULT_EVALUATIONS}, as sadm encode --refine)")
+    parser.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS,
+                        help=f"search iterations per frame (default {DEFAULT_ITERATIONS}, as sadm encode --refine)")
     parser.add_argument("--quality", type=int, default=DEFAULT_QUALITY,
                         help=f"coding quality (default {DEFAULT_QUALITY})")
     parser.add_argument("--json", help="also write every figure to this JSON file")
     parser.add_argument("--png", help="also write original | tracked | refined frames of the first split here")
     args = parser.parse_args(argv)
-    if args.evaluations < 1 or not 0 <= args.quality <= 100:
-        parser.error("--evaluations must be >= 1 and --quality in 0..100")
+    if args.iterations < 1 or not 0 <= args.quality <= 100:
+        parser.error("--iterations must be >= 1 and --quality in 0..100")
     from codec.errors import SadmError
     from codec.video import carphone_path
 
     started = time.perf_counter()
     try:
         path = args.clip or carphone_path()
-        results = {f"{a}/{b}": measure_split(path, a, b, args.evaluations, args.quality) for a, b in args.splits}
+        results = {f"{a}/{b}": measure_split(path, a, b, args.iterations, args.quality) for a, b in args.splits}
     except SadmError as exc:
         sys.stderr.write(f"refine_bench: error: {exc}\n")
         return 1
-    print(f"# encoder-side refinement on {os.path.basename(path)} ({args.evaluations} renders/frame, coded at "
+    print(f"# encoder-side refinement on {os.path.basename(path)} ({args.iterations} iterations/frame, coded at "
           f"quality {args.quality}): luma PSNR dB")
     for split, r in results.items():
         print(f"train {split.replace('/', ' / test ')}:")
