@@ -393,13 +393,19 @@ class LiveEncoder:
 
 class FrameAnalyser:
     """Landmarks and model parameters of one frame at a time, as ``sadm encode`` computes them
-    (`codec.encoder.analyse_frames`): a frame without a face repeats the previous parameters."""
+    (`codec.encoder.analyse_frames`): a frame without a face repeats the previous parameters.
 
-    def __init__(self, model, fps: float):
+    ``refine_iterations`` > 0 refines each frame's parameters by analysis by synthesis
+    (`codec.refine`, as ``sadm encode --refine N``): about 20 ms a frame per iteration at carphone
+    size here, so 1 keeps up with 30 frames/s on one core.
+    """
+
+    def __init__(self, model, fps: float, *, refine_iterations: int = 0):
         from codec.landmarks import LandmarkTracker, landmark_box
         from codec.synthesis import SMOOTH_LANDMARKS
 
         self.model = model
+        self.refine_iterations = int(refine_iterations)
         # As codec.synthesis.track_clip(model=...): after a cut, re-detect the face that matches the model's.
         self.tracker = LandmarkTracker(smooth=SMOOTH_LANDMARKS, fps=float(fps),
                                        reference_box=landmark_box(model.neutral_landmarks))
@@ -416,6 +422,11 @@ class FrameAnalyser:
         if result.found:
             pose, shape_params = self.model.analyse(result.landmarks)
             self.previous = np.concatenate([pose, shape_params])
+            if self.refine_iterations > 0:
+                from codec.refine import refine_frame
+
+                self.previous = refine_frame(self.model, frame, result.landmarks, self.previous,
+                                             iterations=self.refine_iterations)
             self.faces += 1
         elif self.previous is None:
             self.previous = neutral_vector(self.model)
@@ -536,6 +547,8 @@ class SendOptions:
     frames_per_packet: int = DEFAULT_FRAMES_PER_PACKET
     intra_period: int | None = None
     timeout: float = DEFAULT_TIMEOUT_S
+    #: Refinement iterations per frame (`codec.refine`; 0: send the tracked parameters).
+    refine_iterations: int = 0
 
 
 @dataclass
@@ -550,6 +563,8 @@ class SendReport:
     receiver_frames: int | None
     interrupted: bool = False
     track_ms_per_frame: float = 0.0
+    #: Refinement iterations per frame (included in ``track_ms_per_frame``).
+    refine_iterations: int = 0
     reconstruction: np.ndarray | None = None
     intra_period: int = 0
     frames_per_packet: int = 0
@@ -590,7 +605,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                                frames_per_packet=options.frames_per_packet)
     header = make_header(wire, settings, fps)
     if analyser is None:
-        analyser = FrameAnalyser(wire.model, float(fps))
+        analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations)
     where = f"{options.host}:{options.port}"
     try:
         tcp = connect_tcp(options.host, options.port, options.timeout)
@@ -656,6 +671,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
     report = SendReport(frames=figures.frames, header_bytes=writer.account.header_bytes, model_bytes=model_bytes,
                         model_needed=needed, figures=figures.totals(), receiver_frames=receiver_frames,
                         interrupted=interrupted, track_ms_per_frame=track_ms,
+                        refine_iterations=getattr(analyser, "refine_iterations", 0),
                         reconstruction=np.array(encoder.reconstruction), intra_period=header.intra_period,
                         frames_per_packet=header.frames_per_packet)
     if interrupted:
@@ -1534,7 +1550,9 @@ def sender_text(report: SendReport, transport: str) -> str:
              f"  per-frame bytes: payload {f['payload_bytes']}, packets {f['packet_bytes']}, with {over} headers "
              f"{f['wire_bytes']}; header {report.header_bytes} bytes; model: {model}",
              f"  rate: payload {f['kbps_payload']:.3f} kbit/s, packets {f['kbps_packets']:.3f}, +{over} "
-             f"{f['kbps_wire']:.3f} kbit/s; tracking {report.track_ms_per_frame:.1f} ms/frame"]
+             f"{f['kbps_wire']:.3f} kbit/s; tracking "
+             + (f"+ refinement ({report.refine_iterations} iterations) " if report.refine_iterations else "")
+             + f"{report.track_ms_per_frame:.1f} ms/frame"]
     return "\n".join(lines)
 
 

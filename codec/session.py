@@ -54,12 +54,14 @@ class FrameEncoder:
     The first call's bytes begin with the stream header (and the compact model when
     ``embed_model``); `close` returns the last packet and the end marker. ``wire``: the model as
     the receiver will hold it (`WireModel.of(model)`, the compact form, to embed it or stream it;
-    `WireModel.exact_of(model)` when the receiver has the `.npz` itself).
+    `WireModel.exact_of(model)` when the receiver has the `.npz` itself). ``refine_iterations``:
+    search for better-rendering parameters per frame (`codec.refine`; about 20 ms an iteration at
+    carphone size), 0 to send the tracked ones.
     """
 
     def __init__(self, wire: WireModel, fps: float | Fraction, *, quality: int = DEFAULT_QUALITY,
                  intra_period: int | None = None, frames_per_packet: int = DEFAULT_FRAMES_PER_PACKET,
-                 embed_model: bool = False):
+                 embed_model: bool = False, refine_iterations: int = 0):
         if embed_model and wire.exact:
             raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
         settings = EncoderSettings(quality=quality, intra_period=intra_period, frames_per_packet=frames_per_packet,
@@ -82,7 +84,7 @@ class FrameEncoder:
             self._writer.write_model(wire.data)
         self._encoder = LiveEncoder(self.header, self._writer, origin=neutral_vector(wire.model),
                                     rounding=settings.rounding)
-        self._analyse = FrameAnalyser(wire.model, float(fps))
+        self._analyse = FrameAnalyser(wire.model, float(fps), refine_iterations=refine_iterations)
         self._closed = False
 
     @property

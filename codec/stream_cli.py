@@ -20,6 +20,7 @@ _port = whole_number(0, 65535)
 _positive = whole_number(1, 255)
 _quality = whole_number(0, 100)
 _period = whole_number(1, 65535)
+_iterations = whole_number(1, 100)
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -44,6 +45,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                       help="pace frames at the clip's frame rate, stamp capture times (default)")
     pace.add_argument("--fast", dest="realtime", action="store_false",
                       help="send as fast as tracking allows (no timestamps, no latency figures)")
+    send.add_argument("--refine", action="store_true",
+                      help="search near each frame's tracked pose and shape for the ones the receiver renders "
+                           "closest to the frame (about 20 ms a frame per iteration)")
+    send.add_argument("--refine-iterations", type=_iterations, default=1, metavar="N",
+                      help="search iterations per frame with --refine (default 1, which keeps up with 30 frames/s)")
     send.add_argument("--drop", type=_drop, default=0.0, metavar="P",
                       help="drop this fraction of datagrams at random (UDP; seeded by --seed)")
     send.add_argument("--seed", type=int, default=0, help="seed of --drop (default 0)")
@@ -98,7 +104,8 @@ def cmd_send(args: argparse.Namespace) -> int:
     source = CameraSource(args.camera, args.frames) if args.camera is not None else ClipSource(args.video, args.frames)
     options = SendOptions(host=host, port=port, udp=args.udp, quality=args.quality, realtime=args.realtime,
                           drop=args.drop, seed=args.seed, frames_per_packet=args.frames_per_packet,
-                          intra_period=args.intra_period, timeout=args.timeout)
+                          intra_period=args.intra_period, timeout=args.timeout,
+                          refine_iterations=args.refine_iterations if args.refine else 0)
     printer = FigurePrinter(args.json)
     transport = "udp" if args.udp else "tcp"
     try:

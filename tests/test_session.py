@@ -145,3 +145,18 @@ def test_bytes_that_are_not_a_stream_raise_one_error_type(wire, encoded):
 def test_the_frame_encoder_refuses_settings_out_of_range(wire, fps, settings, message):
     with pytest.raises(SadmError, match=message):
         FrameEncoder(wire, fps, **settings)
+
+
+def test_a_refining_frame_encoder_sends_a_better_face_at_about_the_same_rate(carphone, wire, encoded):
+    from codec.metrics import clip_scores
+
+    plain_data = encoded[0]
+    refining = FrameEncoder(wire, carphone.fps, refine_iterations=1)
+    refined_data = b"".join(refining.encode(frame) for frame in carphone.frames[TEST]) + refining.close()
+    faces = []
+    for data in (plain_data, refined_data):
+        decoder = FrameDecoder(wire)
+        frames = np.stack(decoder.decode(data) + decoder.close())
+        faces.append(clip_scores(carphone.frames[TEST], frames, carphone.tracked.landmarks[TEST])["face_psnr"].mean())
+    assert faces[1] > faces[0] + 0.2  # dB
+    assert len(refined_data) < 1.15 * len(plain_data)

@@ -143,3 +143,23 @@ def test_output_file_and_live_view(carphone, wire, values, tmp_path):
     clip = read_video(out)
     assert len(clip.frames) == 20
     np.testing.assert_array_equal(clip.frames, render_parameters(wire.model, report.sessions[0].values, False))
+
+
+def test_a_refining_live_sender_sends_what_the_frame_encoder_refines(carphone, wire):
+    from codec.session import FrameEncoder
+
+    with receiving(wire) as (rx, result, thread):
+        sent = run_sender(wire, ClipSource(carphone.path, "72:84"),
+                          SendOptions("127.0.0.1", rx.address[1], realtime=False, timeout=5.0, refine_iterations=1),
+                          printer=FigurePrinter(False, out=io.StringIO(), err=io.StringIO()))
+        report = finish(result, thread)
+    reference = FrameEncoder(wire, carphone.fps, refine_iterations=1)
+    for frame in carphone.frames[72:84]:
+        reference.encode(frame)
+    reference.close()
+    assert sent.refine_iterations == 1 and report.sessions[0].received.all()
+    np.testing.assert_array_equal(sent.reconstruction, reference.reconstruction)
+    plain = FrameEncoder(wire, carphone.fps)
+    for frame in carphone.frames[72:84]:
+        plain.encode(frame)
+    assert not np.array_equal(plain.reconstruction, reference.reconstruction)  # refinement changed what was sent
