@@ -65,10 +65,10 @@ def test_bar_check():
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
-    """One small end-to-end run: two methods (sadm, x264), two qualities."""
+    """One small end-to-end run: three methods (sadm, sadm-refined, x264), two qualities."""
     out = str(tmp_path_factory.mktemp("bench") / "rd")
-    code = main(["bench", "carphone", "--train", "0:40", "--test", "40:52", "--out", out, "--methods", "sadm,x264",
-                 "--qualities", "0,50", "--rate-steps", "2", *SMALL])
+    code = main(["bench", "carphone", "--train", "0:40", "--test", "40:52", "--out", out, "--methods",
+                 "sadm,sadm-refined,x264", "--qualities", "0,50", "--rate-steps", "2", *SMALL])
     assert code == 0
     with open(os.path.join(out, "results.json")) as handle:
         return out, json.load(handle)
@@ -127,6 +127,20 @@ def test_sadm_points_are_sadm_encode(bench, tmp_path):
                  "--quality", "50"]) == 0
     with open(path, "rb") as a, open(os.path.join(out, "streams", "sadm_q50.sadm"), "rb") as b:
         assert a.read() == b.read()
+
+
+def test_refined_points_are_sadm_encode_refine_and_code_a_better_face(bench, tmp_path):
+    out, result = bench
+    path = str(tmp_path / "q50.sadm")
+    from codec.video import carphone_path
+
+    assert main(["encode", carphone_path(), "-m", os.path.join(out, "model.npz"), "-o", path, "--frames", "40:52",
+                 "--quality", "50", "--refine"]) == 0
+    with open(path, "rb") as a, open(os.path.join(out, "streams", "sadm-refined_q50.sadm"), "rb") as b:
+        assert a.read() == b.read()
+    face = {(p["method"], p["label"]): p["measures"]["face_psnr"] for p in result["points"]}
+    for label in ("q0", "q50"):
+        assert face[("sadm-refined", label)] > face[("sadm", label)]
 
 
 @pytest.mark.parametrize(("train", "test", "message"), [

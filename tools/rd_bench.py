@@ -10,6 +10,9 @@ Methods (curve names in the outputs):
 
 * ``sadm``: `sadm encode` (pose + b_s per frame, the texture predicted by SADM) at ``--qualities``;
   with ``--regressors`` also ``sadm-<regressor>`` (the same model with SADM refitted).
+* ``sadm-refined``: the same, from the parameters the encoder refines (`sadm encode --refine`:
+  `codec.refine`, the search for the pose and b_s that the decoder renders closest to each frame);
+  its encode time includes the search.
 * ``texture``: texture updating by parameters, `sadm encode --texture` (b_g sent every frame).
 * ``pixel-jpeg``, ``pixel-webp``: raw texture updating by pixels (`codec.pixel_texture`): the
   shape-normalised face texture sent every frame as a JPEG / WebP image, plus the pose + b_s stream
@@ -72,7 +75,9 @@ DEFAULT_IMAGE_QUALITIES = (5, 10, 20, 40, 70)
 DEFAULT_RATE_STEPS = (1.5, 2.5, 4.0, 6.5, 10.0)
 #: Short curve name -> PyAV encoder.
 CONVENTIONAL = {"x264": "libx264", "x265": "libx265", "av1": "libsvtav1", "vp9": "libvpx-vp9"}
-OURS = ("sadm", "texture", "pixel-jpeg", "pixel-webp")
+#: SADM coded from the encoder-refined parameters (`sadm encode --refine`).
+REFINED = "sadm-refined"
+OURS = ("sadm", REFINED, "texture", "pixel-jpeg", "pixel-webp")
 METHODS = OURS + tuple(f"{name}{suffix}" for name in CONVENTIONAL for suffix in ("", "-crop"))
 ALIASES = {
     "all": METHODS,
@@ -509,6 +514,7 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
     from codec.model import FaceModel
+    from codec.refine import DEFAULT_ITERATIONS, refine_clip
 
     frames, landmarks, found = clip.frames, tracked.landmarks, tracked.found
     n, fps = len(frames), clip.fps
@@ -536,9 +542,11 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
         progress.step(f"{method} {label}: {point.kbps:.2f} kbit/s, face {point.face:.2f} dB")
         return point
 
-    def parametric(method: str, wire_model: WireModel, texture: bool) -> None:
+    def parametric(method: str, wire_model: WireModel, texture: bool, refine: bool = False) -> None:
         t0 = time.perf_counter()
         values = analyse_frames(wire_model.model, frames, landmarks, found, texture)
+        if refine:
+            values = refine_clip(wire_model.model, frames, landmarks, found, values, iterations=DEFAULT_ITERATIONS)
         analyse_ms = 1000.0 * (time.perf_counter() - t0) / n
         for quality in args.qualities:
             t0 = time.perf_counter()
@@ -552,6 +560,7 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
                 decoded = render_clip(decode_bytes(handle.read(), wire=wire_model, where=name))
             decode_ms = 1000.0 * (time.perf_counter() - t0) / n
             settings = {"quality": quality, "texture": texture, "regressor": wire_model.model.sadm.kind,
+                        "refine_iterations": DEFAULT_ITERATIONS if refine else 0,
                         "intra_period": header.intra_period, "frames_per_packet": header.frames_per_packet,
                         "stream_bytes": len(data), "header_and_end_bytes": encoded.account.header_bytes
                         + encoded.account.end_bytes, "model_wire_bytes": len(compact.data)}
@@ -568,6 +577,8 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
                 progress.add(-len(args.qualities))
                 continue
             parametric(f"sadm-{kind}", WireModel.exact_of(loaded.refit_sadm(kind, model_path)), texture=False)
+    if REFINED in args.methods:
+        parametric(REFINED, wire, texture=False, refine=True)
     if "texture" in args.methods:
         parametric("texture", wire, texture=True)
     for fmt in ("jpeg", "webp"):
@@ -717,9 +728,11 @@ def texture_payoff(by_method: dict[str, list[Point]]) -> list[dict]:
 # Outputs
 
 
-_COLOURS = {"sadm": "#d62728", "texture": "#ff7f0e", "pixel-jpeg": "#8c564b", "pixel-webp": "#9467bd",
+_COLOURS = {"sadm": "#d62728", REFINED: "#7b0f10",
+            "texture": "#ff7f0e", "pixel-jpeg": "#8c564b", "pixel-webp": "#9467bd",
             "x264": "#1f77b4", "x265": "#2ca02c", "av1": "#17becf", "vp9": "#7f7f7f"}
-_MARKERS = {"sadm": "o", "texture": "s", "pixel-jpeg": "^", "pixel-webp": "v", "x264": "D", "x265": "P",
+_MARKERS = {"sadm": "o", REFINED: "*",
+            "texture": "s", "pixel-jpeg": "^", "pixel-webp": "v", "x264": "D", "x265": "P",
             "av1": "X", "vp9": "h"}
 
 
@@ -729,20 +742,21 @@ _REGRESSOR_COLOURS = {"linear": "#f4a6a6", "poly2": "#e7b37a", "mlp": "#c9a0dc",
 
 def _style(method: str) -> dict:
     base = method.removesuffix("-crop")
-    if base.startswith("sadm-"):
+    if base.startswith("sadm-") and base != REFINED:
         return {"color": _REGRESSOR_COLOURS.get(base[5:], "#cccccc"), "marker": ".", "linestyle": "-",
                 "linewidth": 1.0}
     style = {"color": _COLOURS.get(base, "k"), "marker": _MARKERS.get(base, "o"), "linewidth": 1.6,
              "linestyle": "--" if method.endswith("-crop") else "-"}
-    if method == "sadm":
+    if method in ("sadm", REFINED):
         style["linewidth"] = 2.4
     return style
 
 
 def _display(method: str) -> str:
-    names = {"sadm": "SADM", "texture": "texture updating (b_g)", "pixel-jpeg": "pixel texture (JPEG)",
+    names = {"sadm": "SADM", REFINED: "SADM, encoder-refined",
+             "texture": "texture updating (b_g)", "pixel-jpeg": "pixel texture (JPEG)",
              "pixel-webp": "pixel texture (WebP)", "x264": "x264", "x265": "x265", "av1": "SVT-AV1", "vp9": "VP9"}
-    if method.startswith("sadm-"):
+    if method.startswith("sadm-") and method != REFINED:
         return f"SADM ({method[5:]})"
     base = method.removesuffix("-crop")
     return names.get(base, base) + (" face crop" if method.endswith("-crop") else "")
@@ -804,7 +818,7 @@ def plot_per_frame(by_method: dict[str, list[Point]], first_frame: int, path: st
 
     fig, ax = plt.subplots(figsize=(10.0, 6.5), dpi=110)
     for method, pts in by_method.items():
-        if method.startswith("sadm-"):
+        if method.startswith("sadm-") and method != REFINED:
             continue
         point = next((p for p in pts if p.floor), None) if pts[0].family == "conventional" else \
             _reference_point(pts, 20 if pts[0].family == "pixel" else REFERENCE_QUALITY)
@@ -1037,7 +1051,8 @@ def run_bench(args: argparse.Namespace) -> dict:
             conventional.remove(method)
     box = face_crop_box(test_tracked.landmarks[found], test_clip.frames.shape[1:])
     ours = [m for m in args.methods if m in OURS]
-    n_ours = (len(args.qualities) * (("sadm" in ours) * (1 + len(args.regressors)) + ("texture" in ours))
+    n_ours = (len(args.qualities) * (("sadm" in ours) * (1 + len(args.regressors)) + (REFINED in ours)
+                                     + ("texture" in ours))
               + len(args.image_qualities) * sum(m.startswith("pixel-") for m in ours))
     progress = Progress(n_ours)
     context = {"frames": test_clip.frames, "bgr": ycc_to_bgr(test_clip.frames), "landmarks": test_tracked.landmarks,
