@@ -70,6 +70,7 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
+    from codec.refine import refine_clip
 
     wire = WireModel.exact_of(model)  # as `sadm encode -m model.npz`: the receiver holds the model file
     frames, landmarks, found = clip.frames[test_slice], tracked.landmarks[test_slice], tracked.found[test_slice]
@@ -88,3 +89,15 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
           f"{bits['total']:.1f} bits/frame = {bits['total'] * fps / 1000:.2f} kbit/s (packets only: "
           f"{packets:.1f} bits/frame = {packets * fps / 1000:.2f} kbit/s), model excluded "
           f"({len(to_compact_bytes(model))} bytes compact); decoded face PSNR {np.mean(scores['face_psnr']):.2f} dB")
+    started = time.perf_counter()
+    refined = refine_clip(wire.model, frames, landmarks, found, values)
+    refine_ms = 1000 * (time.perf_counter() - started) / len(frames)
+    data, encoded, _ = encode_parameters(wire, refined, settings, clip.fps)
+    refined_path = os.path.join(out_dir, "held_out_refined.sadm")
+    with open(refined_path, "wb") as handle:
+        handle.write(data)
+    decoded = render_clip(decode_bytes(data, where=refined_path, wire=wire))
+    refined_face = np.mean(clip_scores(frames[found], decoded[found], landmarks[found])["face_psnr"])
+    print(f"with encoder-side refinement (sadm encode --refine, {refined_path}): "
+          f"{encoded.account.bits_per_frame()['total']:.1f} bits/frame, decoded face PSNR {refined_face:.2f} dB "
+          f"({refined_face - np.mean(scores['face_psnr']):+.2f} dB); the search took {refine_ms:.0f} ms a frame")

@@ -194,6 +194,9 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
     assert not [n for n in names if n.startswith(".")]  # no temporary files left
     assert re.search(rf"^\s+sadm\s+{FLOAT}\s+{FLOAT}\s+{FLOAT}", stdout, re.MULTILINE), stdout
     assert "SADM gain over the mean texture" in stdout
+    coded = float(re.search(r"quality 55\): .* decoded face PSNR (\d+\.\d+) dB", stdout).group(1))
+    refined = float(re.search(r"encoder-side refinement .* decoded face PSNR (\d+\.\d+) dB", stdout).group(1))
+    assert refined > coded + 0.3 and (out / "held_out_refined.sadm").stat().st_size > 0
 
 
 def test_argument_types_name_the_value_and_its_range():
