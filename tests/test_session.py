@@ -141,6 +141,7 @@ def test_bytes_that_are_not_a_stream_raise_one_error_type(wire, encoded):
     (0, {}, "fps must be a positive"), (float("nan"), {}, "fps must be a positive"),
     (30, {"quality": 101}, "quality must be an integer in 0..100"),
     (30, {"frames_per_packet": 0}, "frames per packet 0"),
+    (30, {"refine_iterations": -1}, "refine_iterations must be 0..100"),
 ])
 def test_the_frame_encoder_refuses_settings_out_of_range(wire, fps, settings, message):
     with pytest.raises(SadmError, match=message):
