@@ -78,3 +78,5 @@ def test_refine_bench_prints_both_parameter_sets_and_the_like_for_like_gain(caps
     assert refined > tracked  # face dB: the search never makes a frame worse, and here it helps
     assert float(rows["SADM, refined"][3]) < 60  # bits/frame: the same kind of stream
     assert "both refined" in out and "encoder time: refinement" in out
+    flicker = re.search(r"tracked (\d+\.\d+), refined (\d+\.\d+), original (\d+\.\d+) levels", out)
+    assert flicker and all(0 < float(v) < 20 for v in flicker.groups())

@@ -8,7 +8,8 @@ refined parameters: the face, head and full-frame luma PSNR (dB) rendered unquan
 ``--quality`` (bits/frame all in, decoded face dB). The mean texture (b_g = 0) is refined the same
 way, on its own, so that SADM's gain over it is measured like for like. Encoder time is wall-clock
 milliseconds per frame of the refinement alone, on this machine, beside the tracking time of the same
-frames in the same process.
+frames in the same process. Flicker: the mean frame-to-frame luma change over the face (`face_flicker`)
+of both coded clips beside the original's, since a per-frame search could make a clip shimmer.
 
 Run ``python3 -m tools.refine_bench [CLIP] [--splits 0:72/72:120 48:120/0:48] [--iterations N]
 [--quality Q] [--json FILE] [--png FILE]``; ``--png`` writes original | decoded tracked | decoded
@@ -62,6 +63,16 @@ def comparison_figure(original: np.ndarray, tracked: np.ndarray, refined: np.nda
     write_png(path, np.vstack(rows))
 
 
+def face_flicker(frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray) -> float:
+    """Mean absolute frame-to-frame luma change (8-bit levels) over the face hull of the later frame,
+    for consecutive frames that both have a face: how much a clip moves, or flickers."""
+    from codec.metrics import hull_mask
+
+    changes = [np.abs(frames[i, ..., 0].astype(np.float64) - frames[i - 1, ..., 0])[
+        hull_mask(landmarks[i], frames.shape[1:3])].mean() for i in range(1, len(frames)) if found[i] and found[i - 1]]
+    return float(np.mean(changes)) if changes else float("nan")
+
+
 def measure_split(path: str, train_range: str, test_range: str, iterations: int, quality: int) -> dict:
     """Every figure of one split (see the module docstring); ``frames`` holds the test frames and
     both decoded clips, for the figure."""
@@ -89,13 +100,15 @@ def measure_split(path: str, train_range: str, test_range: str, iterations: int,
     zeros = np.zeros(model.texture.n_components)
     refined_mean = refine_clip(model, frames, landmarks, found, tracked_values, iterations=iterations,
                                texture_params=zeros)
-    out: dict = {"track_ms_per_frame": track_ms, "refine_ms_per_frame": refine_ms}
+    out: dict = {"track_ms_per_frame": track_ms, "refine_ms_per_frame": refine_ms,
+                 "original_flicker": face_flicker(frames, landmarks, found)}
     for label, values in (("tracked", tracked_values), ("refined", refined_values)):
         row = _scores(model, frames, landmarks, found, values)
         data, encoded, _ = encode_parameters(wire, values, EncoderSettings(quality=quality), test.fps)
         decoded = render_parameters(model, encoded.reconstruction, False)
         row["coded_face_psnr"] = float(clip_scores(frames[found], decoded[found], landmarks[found])["face_psnr"].mean())
         row["bits_per_frame"] = 8 * len(data) / len(frames)
+        row["coded_flicker"] = face_flicker(decoded, landmarks, found)
         out[label] = row
         out.setdefault("frames", {"original": frames})[label] = decoded
     out["mean texture, tracked"] = _scores(model, frames, landmarks, found, tracked_values, zeros)
@@ -143,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
         gain_tracked = r["tracked"]["face_psnr"] - r["mean texture, tracked"]["face_psnr"]
         gain_refined = r["refined"]["face_psnr"] - r["mean texture, refined"]["face_psnr"]
         print(f"  SADM gain over the mean texture: {gain_tracked:+.2f} dB tracked, {gain_refined:+.2f} dB both refined")
+        print(f"  face frame-to-frame luma change, coded: tracked {r['tracked']['coded_flicker']:.2f}, refined "
+              f"{r['refined']['coded_flicker']:.2f}, original {r['original_flicker']:.2f} levels")
         print(f"  encoder time: refinement {r['refine_ms_per_frame']:.0f} ms/frame, tracking "
               f"{r['track_ms_per_frame']:.1f} ms/frame ({r['refine_ms_per_frame'] / r['track_ms_per_frame']:.0f}x)")
     print(f"{time.perf_counter() - started:.0f} s")
