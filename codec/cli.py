@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--noise", type=_non_negative, default=0.0, help="landmark noise sigma in pixels")
     synth.add_argument("--regressor", choices=CHOICES, help="refit SADM with this regressor first")
     synth.add_argument("--side-by-side", help="also write original | rebuilt | error as this .mp4")
+    synth.add_argument("--refine", action="store_true",
+                       help="render from encoder-refined parameters, as sadm encode --refine sends them (SADM and "
+                            "the mean texture each searched on their own); not from the landmarks alone")
     synth.add_argument("--seam", choices=SEAMS, default="feather")
     synth.add_argument("--background", choices=BACKGROUNDS, default="layered")
 
@@ -163,9 +166,15 @@ def cmd_synth(args: argparse.Namespace) -> int:
     tracked = track_clip(clip.frames, float(clip.fps), model=model)
     if not tracked.found.any():
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
+    from codec.refine import DEFAULT_ITERATIONS
+
+    iterations = DEFAULT_ITERATIONS if args.refine else 0
     result = run_and_write(model, clip, tracked, args.output, args.side_by_side, noise=args.noise,
-                           seam=args.seam, background=args.background)
+                           seam=args.seam, background=args.background, refine_iterations=iterations)
     print_synth_report(result, args.output, len(clip.frames))
+    if args.refine:
+        print(f"  (rendered from encoder-refined parameters, {iterations} search iterations a frame; SADM and the "
+              "mean texture each refined on their own)")
     return 0
 
 
@@ -176,12 +185,13 @@ def check_frame_size(model: FaceModel, clip: Clip, path: str) -> None:
 
 
 def run_and_write(model: FaceModel, clip: Clip, tracked: TrackedLandmarks, output: str, side_by_side_path: str | None,
-                  *, noise: float = 0.0, seam: str = "feather", background: str = "layered") -> SynthResult:
+                  *, noise: float = 0.0, seam: str = "feather", background: str = "layered",
+                  refine_iterations: int = 0) -> SynthResult:
     from codec.synthesis import side_by_side, synthesise
     from codec.video import write_video
 
     result = synthesise(model, clip.frames, tracked.landmarks, tracked.found, noise_px=noise, seam=seam,
-                        background=background)
+                        background=background, refine_iterations=refine_iterations)
     write_video(output, result.frames, clip.fps)
     if side_by_side_path:
         write_video(side_by_side_path, (side_by_side(o, r) for o, r in zip(clip.frames, result.frames,

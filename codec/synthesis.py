@@ -71,28 +71,45 @@ def track_clip(frames: np.ndarray, fps: float, *, smooth: bool = SMOOTH_LANDMARK
 
 def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, *,
                noise_px: float = 0.0, seed: int = 0, references: bool = True, seam: str = "feather",
-               background: str = "layered", keep_variants: bool = False) -> SynthResult:
+               background: str = "layered", keep_variants: bool = False,
+               refine_iterations: int = 0) -> SynthResult:
     """Rebuild every frame from its landmarks; with ``references`` also render and score the others.
 
     ``noise_px`` adds Gaussian noise (standard deviation in pixels) to the landmarks first, as in the
     paper's Table 2. Frames with no face hold the previous frame's parameters (and are not scored).
+    ``refine_iterations`` > 0 renders from encoder-refined parameters instead (`codec.refine`, as
+    ``sadm encode --refine``): SADM's own search for SADM and the variants that share its geometry,
+    a separate search for the mean texture, so that the two stay comparable.
     """
+    from codec.refine import refine_frame
+
     rng = np.random.default_rng(seed)
     variants = list(REFERENCES) if references else ["sadm"]
     outputs = {name: [] for name in variants}
     rows = {name: [] for name in variants}
     pose = shape_params = None
+    zeros = np.zeros(model.texture.n_components)
+    mean_pose = mean_shape = None  # the mean texture's own geometry when refining
     for index in progress(range(len(frames)), len(frames), "synth"):
         frame, points = frames[index], landmarks[index]
         if found[index]:
             noisy = points + rng.normal(0.0, noise_px, points.shape) if noise_px > 0 else points
             pose, shape_params = model.analyse(noisy)
+            mean_pose, mean_shape = pose, shape_params
+            if refine_iterations > 0:
+                tracked = np.concatenate([pose, shape_params])
+                refined = refine_frame(model, frame, points, tracked, iterations=refine_iterations)
+                pose, shape_params = refined[:4], refined[4:]
+                if references:
+                    refined = refine_frame(model, frame, points, tracked, iterations=refine_iterations,
+                                           texture_params=zeros)
+                    mean_pose, mean_shape = refined[:4], refined[4:]
         elif pose is None:
             pose, shape_params = model.neutral_pose, np.zeros(model.shape.n_components)
+            mean_pose, mean_shape = pose, shape_params
         rendered = {"sadm": model.render(pose, shape_params, seam=seam, background=background)}
         if references:
-            zeros = np.zeros(model.texture.n_components)
-            rendered["mean_texture"] = model.render(pose, shape_params, zeros, seam=seam, background=background)
+            rendered["mean_texture"] = model.render(mean_pose, mean_shape, zeros, seam=seam, background=background)
             own = model.texture.space.sample(frame, model.face_points(pose, shape_params))
             rendered["true_texture"] = model.render(pose, shape_params, model.texture.pca.project(own), seam=seam,
                                                     background=background)

@@ -58,6 +58,23 @@ def test_train_writes_a_model_and_reports_components(carphone, tmp_path, capsys)
 # ------------------------------------------------------------------------------------- synth
 
 
+def _face_rows(stdout: str) -> dict[str, float]:
+    return {name: float(re.search(rf"^\s+{name}\s+({FLOAT})", stdout, re.MULTILINE).group(1))
+            for name in ("sadm", "mean_texture")}
+
+
+def test_synth_refine_renders_from_refined_parameters_and_says_so(carphone, tmp_path, capsys):
+    args = ["synth", carphone.path, "-m", carphone.model_path, "--frames", "72:80"]
+    code, plain, stderr = _run_main([*args, "-o", str(tmp_path / "a.y4m")], capsys)
+    assert code == 0, stderr
+    code, refined, stderr = _run_main([*args, "-o", str(tmp_path / "b.y4m"), "--refine"], capsys)
+    assert code == 0, stderr
+    before, after = _face_rows(plain), _face_rows(refined)
+    assert after["sadm"] > before["sadm"] + 0.3 and after["mean_texture"] > before["mean_texture"]
+    assert "encoder-refined parameters" in refined and "encoder-refined" not in plain
+    assert len(read_video(tmp_path / "b.y4m").frames) == 8
+
+
 def test_synth_writes_the_frames_and_reports_psnr(carphone, tmp_path, capsys):
     out = tmp_path / "rebuilt.y4m"
     side = tmp_path / "side.mp4"
