@@ -65,7 +65,8 @@ def run_demo(out_dir: str) -> int:
 
 
 def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
-    """Encode and decode the held-out frames as a real stream and print its rate and quality."""
+    """Encode and decode the held-out frames as a real stream and print its rate and quality, then
+    the same from encoder-refined parameters (`sadm encode --refine`)."""
     from codec.compact import to_compact_bytes
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
@@ -74,30 +75,30 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:
 
     wire = WireModel.exact_of(model)  # as `sadm encode -m model.npz`: the receiver holds the model file
     frames, landmarks, found = clip.frames[test_slice], tracked.landmarks[test_slice], tracked.found[test_slice]
-    values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
     settings = EncoderSettings()
-    data, encoded, _ = encode_parameters(wire, values, settings, clip.fps)
-    stream_path = os.path.join(out_dir, "held_out.sadm")
-    with open(stream_path, "wb") as handle:
-        handle.write(data)
-    decoded = render_clip(decode_bytes(data, where=stream_path, wire=wire))
-    scores = clip_scores(frames[found], decoded[found], landmarks[found])
-    bits = encoded.account.bits_per_frame()
+
+    def code(values: np.ndarray, name: str) -> tuple[str, bytes, dict[str, float], float]:
+        """Write the stream of ``values`` as ``name``; (its path, bytes, bits/frame split, decoded face dB)."""
+        data, encoded, _ = encode_parameters(wire, values, settings, clip.fps)
+        path = os.path.join(out_dir, name)
+        with open(path, "wb") as handle:
+            handle.write(data)
+        decoded = render_clip(decode_bytes(data, where=path, wire=wire))
+        face = float(np.mean(clip_scores(frames[found], decoded[found], landmarks[found])["face_psnr"]))
+        return path, data, encoded.account.bits_per_frame(), face
+
+    values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
+    stream_path, data, bits, face = code(values, "held_out.sadm")
     fps = float(clip.fps)
     packets = bits["symbols"] + bits["framing"]
     print(f"coded as a stream ({stream_path}, quality {settings.quality}): {len(data)} bytes, "
           f"{bits['total']:.1f} bits/frame = {bits['total'] * fps / 1000:.2f} kbit/s (packets only: "
           f"{packets:.1f} bits/frame = {packets * fps / 1000:.2f} kbit/s), model excluded "
-          f"({len(to_compact_bytes(model))} bytes compact); decoded face PSNR {np.mean(scores['face_psnr']):.2f} dB")
+          f"({len(to_compact_bytes(model))} bytes compact); decoded face PSNR {face:.2f} dB")
     started = time.perf_counter()
     refined = refine_clip(wire.model, frames, landmarks, found, values)
     refine_ms = 1000 * (time.perf_counter() - started) / len(frames)
-    data, encoded, _ = encode_parameters(wire, refined, settings, clip.fps)
-    refined_path = os.path.join(out_dir, "held_out_refined.sadm")
-    with open(refined_path, "wb") as handle:
-        handle.write(data)
-    decoded = render_clip(decode_bytes(data, where=refined_path, wire=wire))
-    refined_face = np.mean(clip_scores(frames[found], decoded[found], landmarks[found])["face_psnr"])
+    refined_path, _, refined_bits, refined_face = code(refined, "held_out_refined.sadm")
     print(f"with encoder-side refinement (sadm encode --refine, {refined_path}): "
-          f"{encoded.account.bits_per_frame()['total']:.1f} bits/frame, decoded face PSNR {refined_face:.2f} dB "
-          f"({refined_face - np.mean(scores['face_psnr']):+.2f} dB); the search took {refine_ms:.0f} ms a frame")
+          f"{refined_bits['total']:.1f} bits/frame, decoded face PSNR {refined_face:.2f} dB "
+          f"({refined_face - face:+.2f} dB); the search took {refine_ms:.0f} ms a frame")
