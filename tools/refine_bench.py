@@ -32,12 +32,17 @@ from tools.quant_sweep import split_ranges
 
 
 def _scores(model, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, values: np.ndarray,
-            texture_params: np.ndarray | None = None) -> dict[str, float]:
-    from codec.metrics import frame_scores
+            mean_texture: bool = False) -> dict[str, float]:
+    """Mean face, head and full-frame PSNR (dB) over the frames with a face of the frames rendered
+    (unquantised) from (pose, b_s) ``values``: SADM's texture, or the mean texture (b_g = 0)."""
+    from codec.encoder import render_parameters
+    from codec.metrics import clip_scores
 
-    rows = [frame_scores(frames[i], model.render(values[i, :4], values[i, 4:], texture_params), landmarks[i])
-            for i in np.flatnonzero(found)]
-    return {key: float(np.mean([r[key] for r in rows])) for key in ("face_psnr", "head_psnr", "full_psnr")}
+    if mean_texture:
+        values = np.hstack([values, np.zeros((len(values), model.texture.n_components))])
+    rendered = render_parameters(model, values[found], texture=mean_texture)
+    scores = clip_scores(frames[found], rendered, landmarks[found])
+    return {key: float(scores[key].mean()) for key in ("face_psnr", "head_psnr", "full_psnr")}
 
 
 #: Test frames (indices into the first split's test range) shown by ``--png``.
@@ -111,8 +116,8 @@ def measure_split(path: str, train_range: str, test_range: str, iterations: int,
         row["coded_flicker"] = face_flicker(decoded, landmarks, found)
         out[label] = row
         out.setdefault("frames", {"original": frames})[label] = decoded
-    out["mean texture, tracked"] = _scores(model, frames, landmarks, found, tracked_values, zeros)
-    out["mean texture, refined"] = _scores(model, frames, landmarks, found, refined_mean, zeros)
+    out["mean texture, tracked"] = _scores(model, frames, landmarks, found, tracked_values, mean_texture=True)
+    out["mean texture, refined"] = _scores(model, frames, landmarks, found, refined_mean, mean_texture=True)
     return out
 
 
