@@ -42,6 +42,19 @@ def split_ranges(text: str) -> tuple[str, str]:
     return train, test
 
 
+#: The held-out splits the tools measure by default: train on the first 60 % / test on the rest,
+#: and train on the last 60 % / test on the first 40 % (carphone's 120 frames).
+DEFAULT_SPLITS = (("0:72", "72:120"), ("48:120", "0:48"))
+
+
+def add_clip_and_splits(parser: argparse.ArgumentParser) -> None:
+    """The ``CLIP`` argument and ``--splits TRAIN/TEST ...`` shared by the held-out-split tools."""
+    parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
+    parser.add_argument("--splits", nargs="+", type=split_ranges, default=DEFAULT_SPLITS,
+                        help="TRAIN/TEST frame ranges (default: " + " ".join(f"{a}/{b}" for a, b in DEFAULT_SPLITS)
+                        + ")")
+
+
 def sweep_split(path: str, train_range: str, test_range: str, qualities: list[int], roundings: list[float],
                 workdir: str) -> list[dict]:
     """Rows (one per quality x rounding) for one train/test split of the clip at ``path``."""
@@ -83,9 +96,7 @@ def sweep_split(path: str, train_range: str, test_range: str, qualities: list[in
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.quant_sweep", description=__doc__.splitlines()[0])
-    parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
-    parser.add_argument("--splits", nargs="+", type=split_ranges, default=[("0:72", "72:120"), ("48:120", "0:48")],
-                        help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
+    add_clip_and_splits(parser)
     parser.add_argument("--qualities", type=_ints, default=[0, 40, 50, 52, 55, 60, 100])
     parser.add_argument("--roundings", type=_floats, default=[0.5, 0.35],
                         help="dead-zone rounding offsets (0.5 = round to nearest)")

@@ -28,7 +28,7 @@ import numpy as np
 
 from codec.encoder import DEFAULT_QUALITY
 from codec.refine import DEFAULT_ITERATIONS
-from tools.quant_sweep import split_ranges
+from tools.quant_sweep import add_clip_and_splits
 
 
 def _scores(model, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, values: np.ndarray,
@@ -123,9 +123,7 @@ def measure_split(path: str, train_range: str, test_range: str, iterations: int,
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.refine_bench", description=__doc__.splitlines()[0])
-    parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
-    parser.add_argument("--splits", nargs="+", type=split_ranges, default=[("0:72", "72:120"), ("48:120", "0:48")],
-                        help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
+    add_clip_and_splits(parser)
     parser.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS,
                         help=f"search iterations per frame (default {DEFAULT_ITERATIONS}, as sadm encode --refine)")
     parser.add_argument("--quality", type=int, default=DEFAULT_QUALITY,

@@ -27,7 +27,7 @@ import time
 
 from codec.model import TrainConfig
 from codec.sadm import POSE_TERMS, REGRESSORS
-from tools.quant_sweep import split_ranges
+from tools.quant_sweep import add_clip_and_splits
 
 #: (row label, regressor, pose entries as input or None for b_s only), beside the model as trained.
 VARIANTS: list[tuple[str, str, tuple[int, ...] | None]] = [
@@ -70,9 +70,7 @@ def measure_split(path: str, train_range: str, test_range: str, config: TrainCon
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.sadm_gain", description=__doc__.splitlines()[0])
-    parser.add_argument("clip", nargs="?", help="video file (default: the bundled carphone clip)")
-    parser.add_argument("--splits", nargs="+", type=split_ranges, default=[("0:72", "72:120"), ("48:120", "0:48")],
-                        help="TRAIN/TEST frame ranges (default: 0:72/72:120 48:120/0:48)")
+    add_clip_and_splits(parser)
     parser.add_argument("--shape-components", type=int, default=TrainConfig.shape_components,
                         help=f"shape components to train (default {TrainConfig.shape_components}, as sadm train)")
     parser.add_argument("--texture-components", type=int, default=TrainConfig.texture_components,
