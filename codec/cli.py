@@ -28,6 +28,8 @@ if TYPE_CHECKING:  # annotations only: the command line imports the heavy module
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
+#: `sadm synth --landmarks`: fit the model to dlib's tracked landmarks (default), or use them as tracked.
+LANDMARK_MODES = ("fitted", "tracked")
 
 _positive_int = whole_number(1)
 _fraction = real_number(0.0, 1.0, include_lo=False)
@@ -71,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--noise", type=_non_negative, default=0.0, help="landmark noise sigma in pixels")
     synth.add_argument("--regressor", choices=CHOICES, help="refit SADM with this regressor first")
     synth.add_argument("--side-by-side", help="also write original | rebuilt | error as this .mp4")
+    synth.add_argument("--landmarks", choices=LANDMARK_MODES, default="fitted",
+                       help="fitted (default): dlib's tracked landmarks, then fitted to the person's model "
+                            "(appearance-model fitting, no SADM in it), every variant rendered on that geometry; "
+                            "tracked: dlib's tracked landmarks as they are")
     synth.add_argument("--refine", action="store_true",
                        help="render from encoder-refined parameters, as sadm encode --refine sends them (SADM and "
                             "the mean texture each searched on their own); not from the landmarks alone")
@@ -166,12 +172,20 @@ def cmd_synth(args: argparse.Namespace) -> int:
     tracked = track_clip(clip.frames, float(clip.fps), model=model)
     if not tracked.found.any():
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
-    from codec.refine import DEFAULT_ITERATIONS
+    from codec.refine import DEFAULT_ITERATIONS, fit_landmarks
 
     iterations = DEFAULT_ITERATIONS if args.refine else 0
+    started = time.perf_counter()
+    points = fit_landmarks(model, clip.frames, tracked.landmarks, tracked.found) if args.landmarks == "fitted" \
+        else tracked.landmarks
+    fit_ms = 1000 * (time.perf_counter() - started) / len(clip.frames)
     result = run_and_write(model, clip, tracked, args.output, args.side_by_side, noise=args.noise,
-                           seam=args.seam, background=args.background, refine_iterations=iterations)
+                           seam=args.seam, background=args.background, refine_iterations=iterations,
+                           landmarks=points)
     print_synth_report(result, args.output, len(clip.frames))
+    if args.landmarks == "fitted":
+        print(f"  (landmarks tracked by dlib, then fitted to the model: {DEFAULT_ITERATIONS} iterations, "
+              f"{fit_ms:.0f} ms a frame; --landmarks tracked skips the fit)")
     if args.refine:
         print(f"  (rendered from encoder-refined parameters, {iterations} search iterations a frame; SADM and the "
               "mean texture each refined on their own)")
@@ -186,12 +200,16 @@ def check_frame_size(model: FaceModel, clip: Clip, path: str) -> None:
 
 def run_and_write(model: FaceModel, clip: Clip, tracked: TrackedLandmarks, output: str, side_by_side_path: str | None,
                   *, noise: float = 0.0, seam: str = "feather", background: str = "layered",
-                  refine_iterations: int = 0) -> SynthResult:
+                  refine_iterations: int = 0, landmarks: np.ndarray | None = None) -> SynthResult:
+    """`synthesise` the clip and write it (and the side-by-side video). ``landmarks``: what to render
+    from (default the tracked ones, which are always the scored face region)."""
     from codec.synthesis import side_by_side, synthesise
     from codec.video import write_video
 
-    result = synthesise(model, clip.frames, tracked.landmarks, tracked.found, noise_px=noise, seam=seam,
-                        background=background, refine_iterations=refine_iterations)
+    points = tracked.landmarks if landmarks is None else landmarks
+    result = synthesise(model, clip.frames, points, tracked.found, noise_px=noise, seam=seam,
+                        background=background, refine_iterations=refine_iterations,
+                        score_landmarks=tracked.landmarks)
     write_video(output, result.frames, clip.fps)
     if side_by_side_path:
         write_video(side_by_side_path, (side_by_side(o, r) for o, r in zip(clip.frames, result.frames,

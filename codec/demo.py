@@ -1,8 +1,9 @@
 """`sadm demo`: the main job on the bundled carphone clip, right after install.
 
-Trains on frames 0:72, rebuilds the held-out frames 72:120 from their landmarks alone, writes the
-model, the rebuilt clip and an original | rebuilt | error video into the output folder, and prints
-the figures (held-out, and for comparison the flattering train = test figure). ``side_by_side.png``
+Trains on frames 0:72, rebuilds the held-out frames 72:120 from their landmarks alone (tracked, then
+fitted to the model, as `sadm synth` does; the figures with dlib's landmarks as tracked are printed
+too), writes the model, the rebuilt clip and an original | rebuilt | error video into the output
+folder, and prints the figures (held-out, and for comparison the flattering train = test figure). ``side_by_side.png``
 holds three of those frames (`STILL_FRAMES`), original | rebuilt | 4x error, one per row.
 """
 
@@ -15,6 +16,7 @@ import numpy as np
 
 from codec.errors import SadmError
 from codec.model import TrainConfig, train
+from codec.refine import fit_landmarks
 from codec.synthesis import score_rows, side_by_side, synthesise, track_clip
 from codec.video import read_video, write_png, write_video
 
@@ -43,25 +45,41 @@ def run_demo(out_dir: str) -> int:
     size = model.save(model_path)
     print(f"trained on frames {TRAIN[0]}:{TRAIN[1]}: {report.shape_components} shape / {report.texture_components} "
           f"texture components, SADM {report.regressor}, model {size} bytes, {report.seconds:.1f} s")
-    held_out = synthesise(model, clip.frames[test_slice], tracked.landmarks[test_slice], tracked.found[test_slice])
-    seen = synthesise(model, clip.frames[train_slice], tracked.landmarks[train_slice], tracked.found[train_slice],
-                      references=False)
+    test_frames, test_points, test_found = (clip.frames[test_slice], tracked.landmarks[test_slice],
+                                            tracked.found[test_slice])
+    fit_started = time.perf_counter()
+    fitted = fit_landmarks(model, test_frames, test_points, test_found)
+    fit_ms = 1000 * (time.perf_counter() - fit_started) / len(test_frames)
+    held_out = synthesise(model, test_frames, fitted, test_found, score_landmarks=test_points)
+    as_tracked = synthesise(model, test_frames, test_points, test_found)
+    train_points = fit_landmarks(model, clip.frames[train_slice], tracked.landmarks[train_slice],
+                                 tracked.found[train_slice])
+    seen = synthesise(model, clip.frames[train_slice], train_points, tracked.found[train_slice],
+                      references=False, score_landmarks=tracked.landmarks[train_slice])
     write_video(os.path.join(out_dir, "rebuilt.y4m"), held_out.frames, clip.fps)
     write_video(os.path.join(out_dir, "side_by_side.mp4"),
                 (side_by_side(o, r) for o, r in zip(clip.frames[test_slice], held_out.frames, strict=True)), clip.fps)
     stills = [side_by_side(clip.frames[i], held_out.frames[i - TEST[0]]) for i in STILL_FRAMES]
     write_png(os.path.join(out_dir, "side_by_side.png"), np.vstack(stills))
-    print(f"rebuilt held-out frames {TEST[0]}:{TEST[1]} from landmarks alone (mean luma PSNR, dB):")
+    print(f"rebuilt held-out frames {TEST[0]}:{TEST[1]} from landmarks alone, tracked and fitted to the model "
+          f"({fit_ms:.0f} ms a frame) (mean luma PSNR, dB):")
     print("                          face    head    full")
     print("\n".join(score_rows(held_out)))
-    gain = held_out.mean("sadm", "face_psnr") - held_out.mean("mean_texture", "face_psnr")
-    print(f"  SADM gain over the mean texture: {gain:+.2f} dB (face)")
+    print(f"  SADM gain over the mean texture: {_gain(held_out):+.2f} dB (face)")
+    sadm_db, mean_db = as_tracked.mean("sadm", "face_psnr"), as_tracked.mean("mean_texture", "face_psnr")
+    print(f"  with dlib's landmarks as tracked (sadm synth --landmarks tracked): SADM face {sadm_db:.2f} dB, "
+          f"mean texture {mean_db:.2f} dB, gain {_gain(as_tracked):+.2f} dB")
     print(f"  train = test (frames {TRAIN[0]}:{TRAIN[1]}, flatters the method): SADM face "
           f"{seen.mean('sadm', 'face_psnr'):.2f} dB")
     _codec_figures(model, clip, tracked, test_slice, out_dir)
     print(f"wrote {out_dir}/carphone.npz, rebuilt.y4m, side_by_side.mp4, side_by_side.png in "
           f"{time.perf_counter() - started:.1f} s")
     return 0
+
+
+def _gain(result) -> float:
+    """SADM's face PSNR above the mean texture's (dB)."""
+    return result.mean("sadm", "face_psnr") - result.mean("mean_texture", "face_psnr")
 
 
 def _codec_figures(model, clip, tracked, test_slice, out_dir: str) -> None:

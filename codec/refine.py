@@ -15,6 +15,13 @@ so a tiny step sees no change at all. b_s stays clamped to +-3 sqrt(lambda), as 
 A step is taken only when it lowers the error, so the result is never worse than the start.
 Against Powell's method with 150 renders a frame (measured once, on carphone's two held-out splits):
 0.02-0.08 dB less face PSNR, 3.5 times faster.
+
+The same search, with the texture target `SPAN`, is also a landmark tracker: model-based fitting
+in the manner of an active appearance model. At each candidate geometry the frame's own texture is
+sampled and projected onto the texture model's span (the best b_g any sender could send there), and
+the search finds the geometry whose best-explained frame is closest to the original. SADM plays no
+part in it, so the fitted geometry is the same whichever texture is then rendered on it: `sadm
+synth` scores SADM and the mean texture on one shared, fitted geometry (see `codec.synthesis`).
 """
 
 from __future__ import annotations
@@ -36,31 +43,43 @@ DEFAULT_ITERATIONS = 4
 #: error, multiplied by 4 after one that does not, and the search stops beyond `MAX_DAMPING`.
 INITIAL_DAMPING = 1.0
 MAX_DAMPING = 1e4
+#: Texture target of a model-based landmark fit: the frame's own texture projected on the span.
+SPAN = "span"
+
+#: What is rendered on each candidate geometry: None (SADM's prediction), b_g, or `SPAN`.
+TextureTarget = np.ndarray | str | None
 
 
-def _render_luma(model: FaceModel, values: np.ndarray, mask: np.ndarray,
-                 texture_params: np.ndarray | None) -> np.ndarray:
+def _render_luma(model: FaceModel, frame: np.ndarray, values: np.ndarray, mask: np.ndarray,
+                 texture_params: TextureTarget) -> np.ndarray:
     n_s = model.shape.n_components
-    rendered = model.render(values[:4], model.shape.pca.clamp(values[4 : 4 + n_s]), texture_params)
+    pose, shape_params = values[:4], model.shape.pca.clamp(values[4 : 4 + n_s])
+    if isinstance(texture_params, str):
+        if texture_params != SPAN:
+            raise ValueError(f"texture target {texture_params!r}: None, b_g or {SPAN!r}")
+        own = model.texture.space.sample(frame, model.face_points(pose, shape_params))
+        texture_params = model.texture.pca.project(own)
+    rendered = model.render(pose, shape_params, texture_params)
     return rendered[..., 0][mask].astype(np.float64)
 
 
 def face_error(model: FaceModel, frame: np.ndarray, mask: np.ndarray, values: np.ndarray,
-               texture_params: np.ndarray | None = None) -> float:
+               texture_params: TextureTarget = None) -> float:
     """Mean squared luma error (levels^2) over ``mask`` of the frame rendered from ``values``
     (pose (4,) then b_s) against ``frame`` (H, W, 3) YCrCb: SADM's texture, or ``texture_params``
-    (b_g) when given (zeros: the mean texture, the reference SADM is measured against)."""
-    difference = _render_luma(model, values, mask, texture_params) - frame[..., 0][mask]
+    (b_g) when given (zeros: the mean texture, the reference SADM is measured against), or with
+    `SPAN` the frame's own texture at that geometry projected on the texture model (clamped b_g)."""
+    difference = _render_luma(model, frame, values, mask, texture_params) - frame[..., 0][mask]
     return float(np.mean(difference * difference))
 
 
 def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, values: np.ndarray, *,
-                 iterations: int = DEFAULT_ITERATIONS, texture_params: np.ndarray | None = None) -> np.ndarray:
+                 iterations: int = DEFAULT_ITERATIONS, texture_params: TextureTarget = None) -> np.ndarray:
     """The (pose, b_s) vector near ``values`` whose decoded face best matches ``frame``.
 
     ``landmarks`` (68, 2) pixels are the tracked ones (they fix the face region scored); ``values``
     is the tracked (pose (4,), b_s) vector. Never worse than ``values`` by the face error.
-    ``texture_params``: as in `face_error`.
+    ``texture_params``: as in `face_error` (`SPAN`: fit the model, see the module docstring).
     """
     n_s = model.shape.n_components
     start = np.asarray(values, dtype=np.float64)[: 4 + n_s]
@@ -71,7 +90,7 @@ def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, val
     target = frame[..., 0][mask].astype(np.float64)
 
     def residual(step: np.ndarray) -> np.ndarray:
-        return _render_luma(model, start + step * units, mask, texture_params) - target
+        return _render_luma(model, frame, start + step * units, mask, texture_params) - target
 
     step = np.zeros_like(start)
     r = residual(step)
@@ -98,7 +117,7 @@ def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, val
 
 def refine_clip(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
                 values: np.ndarray, *, iterations: int = DEFAULT_ITERATIONS,
-                texture_params: np.ndarray | None = None) -> np.ndarray:
+                texture_params: TextureTarget = None) -> np.ndarray:
     """`refine_frame` on every frame with a face; (T, 4 + n_s) like ``values``. Frames without a
     face keep their values (they repeat the previous frame's, which the refined one replaces)."""
     out = np.array(values, dtype=np.float64, copy=True)
@@ -110,4 +129,26 @@ def refine_clip(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, fou
             previous = out[index]
         elif previous is not None:
             out[index] = previous
+    return out
+
+
+def fit_landmarks(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, *,
+                  iterations: int = DEFAULT_ITERATIONS) -> np.ndarray:
+    """Model-based landmark tracking: each frame's tracked ``landmarks`` (T, 68, 2) pixels refitted
+    to the person's model (the `SPAN` target, over the hull of the tracked points), as the 68 points
+    of the fitted pose and b_s (`model.analyse` of them gives those values back). Frames without a
+    face (``found`` False) keep their points (NaN).
+
+    Why: dlib's points jitter and drift by a pixel or so against the face's features, which at a
+    50-pixel face blurs every texture registered with them. The fitted points are the ones at which
+    the texture model explains the frame best; they say nothing about SADM, so the SADM render and
+    the mean-texture reference drawn on them are compared like for like.
+    """
+    out = np.array(landmarks, dtype=np.float64, copy=True)
+    for index in progress(range(len(frames)), len(frames), "fit"):
+        if found[index]:
+            pose, shape_params = model.analyse(landmarks[index])
+            fitted = refine_frame(model, frames[index], landmarks[index], np.concatenate([pose, shape_params]),
+                                  iterations=iterations, texture_params=SPAN)
+            out[index] = model.shape.to_image(fitted[:4], fitted[4:])
     return out

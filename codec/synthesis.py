@@ -72,8 +72,12 @@ def track_clip(frames: np.ndarray, fps: float, *, smooth: bool = SMOOTH_LANDMARK
 def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, *,
                noise_px: float = 0.0, seed: int = 0, references: bool = True, seam: str = "feather",
                background: str = "layered", keep_variants: bool = False,
-               refine_iterations: int = 0) -> SynthResult:
+               refine_iterations: int = 0, score_landmarks: np.ndarray | None = None) -> SynthResult:
     """Rebuild every frame from its landmarks; with ``references`` also render and score the others.
+
+    ``score_landmarks`` (T, 68, 2) pixels, default ``landmarks``: the points whose hull is the face
+    region scored (and searched, when refining). `sadm synth` renders from model-fitted landmarks
+    (`fit_landmarks`) and scores on the tracked ones, so that both are judged on the same pixels.
 
     ``noise_px`` adds Gaussian noise (standard deviation in pixels) to the landmarks first, as in the
     paper's Table 2. Frames with no face hold the previous frame's parameters (and are not scored).
@@ -92,16 +96,17 @@ def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, foun
     mean_pose = mean_shape = None  # the mean texture's own geometry when refining
     for index in progress(range(len(frames)), len(frames), "synth"):
         frame, points = frames[index], landmarks[index]
+        region = points if score_landmarks is None else score_landmarks[index]
         if found[index]:
             noisy = points + rng.normal(0.0, noise_px, points.shape) if noise_px > 0 else points
             pose, shape_params = model.analyse(noisy)
             mean_pose, mean_shape = pose, shape_params
             if refine_iterations > 0:
                 tracked = np.concatenate([pose, shape_params])
-                refined = refine_frame(model, frame, points, tracked, iterations=refine_iterations)
+                refined = refine_frame(model, frame, region, tracked, iterations=refine_iterations)
                 pose, shape_params = refined[:4], refined[4:]
                 if references:
-                    refined = refine_frame(model, frame, points, tracked, iterations=refine_iterations,
+                    refined = refine_frame(model, frame, region, tracked, iterations=refine_iterations,
                                            texture_params=zeros)
                     mean_pose, mean_shape = refined[:4], refined[4:]
         elif pose is None:
@@ -118,7 +123,7 @@ def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, foun
             rendered["static_paste"] = model.render(pose, shape_params, seam=seam, background="static")
         for name in variants:
             outputs[name].append(rendered[name])
-            score_points = points if found[index] else model.shape.to_image(pose, shape_params)
+            score_points = region if found[index] else model.shape.to_image(pose, shape_params)
             rows[name].append(frame_scores(frame, rendered[name], score_points))
     scores = {name: {key: np.array([r[key] for r in rows[name]]) for key in rows[name][0]} for name in variants}
     stacked = {name: np.stack(v) for name, v in outputs.items()} if keep_variants else {}

@@ -5,7 +5,9 @@ few dozen training frames that gain depends on the regressor and on which pose e
 far more than on anything else. One split is a noisy judge, so this measures two (by default
 train 0:72 / test 72:120 and train 48:120 / test 0:48 of carphone), each the way `sadm train` and
 `sadm synth` run: the training and the test frames are read and tracked separately, the model is
-trained with the defaults, and the test frames are rebuilt from their landmarks alone.
+trained with the defaults, and the test frames are rebuilt from their landmarks alone: tracked, then
+fitted to the model (`codec.refine.fit_landmarks`, one fit per split, shared by every row), or with
+``--landmarks tracked`` dlib's landmarks as they are. Faces are scored on the tracked landmarks' hull.
 
 Rows: the mean texture (b_g = 0) and the true b_g (the texture model's ceiling) as references;
 SADM with each regressor (`codec.sadm.REGRESSORS`), the ensemble (the default), ``auto`` (which
@@ -13,8 +15,8 @@ names what its cross-validation picked), the ensemble with the full pose includi
 input, and the ensemble on b_s alone. Every figure is mean face-region luma PSNR in dB (see
 `codec.metrics`) over the test frames; "gain" is against the mean texture of the same model.
 
-Run ``python3 -m tools.sadm_gain [CLIP] [--splits 0:72/72:120 48:120/0:48] [--shape-components N]
-[--texture-components N] [--json FILE]``.
+Run ``python3 -m tools.sadm_gain [CLIP] [--splits 0:72/72:120 48:120/0:48] [--landmarks fitted|tracked]
+[--shape-components N] [--texture-components N] [--json FILE]``.
 """
 
 from __future__ import annotations
@@ -39,12 +41,14 @@ VARIANTS: list[tuple[str, str, tuple[int, ...] | None]] = [
 
 
 def measure_split(path: str, train_range: str, test_range: str, config: TrainConfig | None = None,
-                  ) -> dict[str, float | str]:
+                  *, fitted: bool = True) -> dict[str, float | str]:
     """Face PSNR (dB) of every row for one split; ``auto_choice`` names auto's pick.
 
     ``config``: what to train (default: `sadm train`'s defaults), e.g. more shape components.
+    ``fitted``: render from the landmarks fitted to the model (as `sadm synth`), else as tracked.
     """
     from codec.model import train
+    from codec.refine import fit_landmarks
     from codec.synthesis import synthesise, track_clip
     from codec.video import read_video
 
@@ -53,7 +57,8 @@ def measure_split(path: str, train_range: str, test_range: str, config: TrainCon
     model, _, _ = train(clip.frames, tracked.landmarks, clip.fps, config or TrainConfig(), meta={"frames": train_range})
     test = read_video(path, test_range)
     seen = track_clip(test.frames, float(test.fps), model=model)
-    full = synthesise(model, test.frames, seen.landmarks, seen.found)
+    points = fit_landmarks(model, test.frames, seen.landmarks, seen.found) if fitted else seen.landmarks
+    full = synthesise(model, test.frames, points, seen.found, score_landmarks=seen.landmarks)
     out: dict[str, float | str] = {
         "mean texture": full.mean("mean_texture", "face_psnr"),
         "true b_g (ceiling)": full.mean("true_texture", "face_psnr"),
@@ -61,7 +66,8 @@ def measure_split(path: str, train_range: str, test_range: str, config: TrainCon
     }
     for label, kind, terms in VARIANTS:
         refit = model.refit_sadm(kind, pose_input=terms is not None, pose_terms=terms or POSE_TERMS)
-        result = synthesise(refit, test.frames, seen.landmarks, seen.found, references=False)
+        result = synthesise(refit, test.frames, points, seen.found, references=False,
+                            score_landmarks=seen.landmarks)
         out[label] = result.mean("sadm", "face_psnr")
         if kind == "auto":
             out["auto_choice"] = refit.sadm.kind
@@ -75,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"shape components to train (default {TrainConfig.shape_components}, as sadm train)")
     parser.add_argument("--texture-components", type=int, default=TrainConfig.texture_components,
                         help=f"texture components to train (default {TrainConfig.texture_components}, as sadm train)")
+    parser.add_argument("--landmarks", choices=("fitted", "tracked"), default="fitted",
+                        help="render from the landmarks fitted to the model (default, as sadm synth) or as tracked")
     parser.add_argument("--json", help="also write every figure to this JSON file")
     args = parser.parse_args(argv)
     config = TrainConfig(shape_components=args.shape_components, texture_components=args.texture_components)
@@ -84,13 +92,14 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     try:
         path = args.clip or carphone_path()
-        results = {f"{a}/{b}": measure_split(path, a, b, config) for a, b in args.splits}
+        results = {f"{a}/{b}": measure_split(path, a, b, config, fitted=args.landmarks == "fitted")
+                   for a, b in args.splits}
     except SadmError as exc:
         sys.stderr.write(f"sadm_gain: error: {exc}\n")
         return 1
     splits = list(results)
     print(f"# SADM gain over the mean texture on {os.path.basename(path)} ({config.shape_components} shape, "
-          f"{config.texture_components} texture components): face PSNR, dB (gain)")
+          f"{config.texture_components} texture components; landmarks {args.landmarks}): face PSNR, dB (gain)")
     print(f"{'':28s}" + "".join(f"{'train ' + s.replace('/', ' / test '):>30s}" for s in splits))
     for row in results[splits[0]]:
         if row == "auto_choice":
