@@ -78,8 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "(appearance-model fitting, no SADM in it), every variant rendered on that geometry; "
                             "tracked: dlib's tracked landmarks as they are")
     synth.add_argument("--refine", action="store_true",
-                       help="render from encoder-refined parameters, as sadm encode --refine sends them (SADM and "
-                            "the mean texture each searched on their own); not from the landmarks alone")
+                       help="render from encoder-refined parameters, as sadm encode --refine sends them (searched "
+                            "from the --landmarks points; SADM and the mean texture each searched on their own); not "
+                            "from the landmarks alone")
     synth.add_argument("--seam", choices=SEAMS, default="feather")
     synth.add_argument("--background", choices=BACKGROUNDS, default="layered")
 

@@ -70,9 +70,23 @@ def test_synth_refine_renders_from_refined_parameters_and_says_so(carphone, tmp_
     code, refined, stderr = _run_main([*args, "-o", str(tmp_path / "b.y4m"), "--refine"], capsys)
     assert code == 0, stderr
     before, after = _face_rows(plain), _face_rows(refined)
-    assert after["sadm"] > before["sadm"] + 0.3 and after["mean_texture"] > before["mean_texture"]
+    # refining starts from the fitted landmarks and searches for SADM's render (the mean texture's own)
+    assert after["sadm"] > before["sadm"] + 0.15 and after["mean_texture"] >= before["mean_texture"]
     assert "encoder-refined parameters" in refined and "encoder-refined" not in plain
     assert len(read_video(tmp_path / "b.y4m").frames) == 8
+
+
+def test_synth_fits_the_landmarks_to_the_model_unless_told_not_to(carphone, tmp_path, capsys):
+    args = ["synth", carphone.path, "-m", carphone.model_path, "--frames", "72:80"]
+    code, fitted, stderr = _run_main([*args, "-o", str(tmp_path / "a.y4m")], capsys)
+    assert code == 0, stderr
+    code, tracked, stderr = _run_main([*args, "-o", str(tmp_path / "b.y4m"), "--landmarks", "tracked"], capsys)
+    assert code == 0, stderr
+    assert "fitted to the model" in fitted and "fitted to the model" not in tracked
+    with_fit, without = _face_rows(fitted), _face_rows(tracked)
+    # the fit registers the texture better for SADM and the mean texture alike; SADM keeps its lead
+    assert with_fit["sadm"] > without["sadm"] + 0.2 and with_fit["mean_texture"] > without["mean_texture"]
+    assert with_fit["sadm"] > with_fit["mean_texture"]
 
 
 def test_synth_writes_the_frames_and_reports_psnr(carphone, tmp_path, capsys):
@@ -210,7 +224,9 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
     assert still.shape == (3 * 144, 3 * 176, 3)
     assert not [n for n in names if n.startswith(".")]  # no temporary files left
     assert re.search(rf"^\s+sadm\s+{FLOAT}\s+{FLOAT}\s+{FLOAT}", stdout, re.MULTILINE), stdout
-    assert "SADM gain over the mean texture" in stdout
+    gain = float(re.search(r"SADM gain over the mean texture: ([+-]\d+\.\d+) dB", stdout).group(1))
+    tracked = float(re.search(r"landmarks as tracked .* gain ([+-]\d+\.\d+) dB", stdout).group(1))
+    assert gain >= 0.7 and gain > tracked  # the face model's bar, on the fitted landmarks (sadm synth's)
     coded = float(re.search(r"quality 55\): .* decoded face PSNR (\d+\.\d+) dB", stdout).group(1))
     refined = float(re.search(r"encoder-side refinement .* decoded face PSNR (\d+\.\d+) dB", stdout).group(1))
     assert refined > coded + 0.3 and (out / "held_out_refined.sadm").stat().st_size > 0

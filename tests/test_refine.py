@@ -1,6 +1,7 @@
 """Encoder-side refinement (codec.refine): it finds the parameters a frame was rendered from, is
 never worse than the tracked ones, and `sadm encode --refine` codes a better face at about the
-same rate."""
+same rate. The model-based landmark fit (the SPAN target) finds the geometry a frame was rendered
+at whatever its texture, never loses to the tracked points, and does not depend on SADM."""
 
 import re
 
@@ -9,7 +10,7 @@ import pytest
 
 from codec.cli import main
 from codec.metrics import hull_mask
-from codec.refine import face_error, refine_clip, refine_frame
+from codec.refine import SPAN, face_error, fit_landmarks, refine_clip, refine_frame
 
 TEST = slice(72, 80)
 
@@ -42,6 +43,42 @@ def test_refined_parameters_are_never_worse_and_stay_clamped(carphone, values):
     assert np.mean(gains) > 0.3  # dB: on held-out frames the search finds a better-rendering shape
     limit = 3 * model.shape.pca.sigmas
     assert np.all(np.abs(refined[:, 4:]) <= limit + 1e-9)
+
+
+def test_the_landmark_fit_finds_the_geometry_a_frame_was_rendered_at(carphone, values):
+    model = carphone.model
+    truth = values[100].copy()
+    texture = 0.8 * model.texture.pca.sigmas * np.cos(np.arange(model.texture.n_components))  # not SADM's
+    frame = model.render(truth[:4], truth[4:], texture)
+    true_points = model.shape.to_image(truth[:4], truth[4:])
+    start = truth + np.concatenate([[0.02, -0.015, 1.0, 0.8], 0.5 * model.shape.pca.sigmas])
+    start_points = model.shape.to_image(start[:4], start[4:])
+    fitted = fit_landmarks(model, frame[None], start_points[None], np.array([True]), iterations=10)[0]
+    before = np.sqrt(np.mean(np.sum((start_points - true_points) ** 2, axis=1)))
+    after = np.sqrt(np.mean(np.sum((fitted - true_points) ** 2, axis=1)))
+    # RMS landmark error, pixels (the texture span absorbs the last fraction of a pixel)
+    assert before > 1.5 and after < 0.25 * before
+    pose, shape_params = model.analyse(fitted)  # fitted points are exactly a pose and b_s
+    np.testing.assert_allclose(model.shape.to_image(pose, shape_params), fitted, atol=1e-6)
+
+
+def test_the_landmark_fit_is_never_worse_keeps_missing_frames_and_ignores_sadm(carphone):
+    model, t = carphone.model, carphone.tracked
+    frames, points = carphone.frames[TEST], t.landmarks[TEST]
+    found = t.found[TEST].copy()
+    found[3] = False
+    fitted = fit_landmarks(model, frames, points, found, iterations=2)
+    np.testing.assert_array_equal(fitted[3], points[3])  # a frame without a face is left alone
+    gains = []
+    for i in np.flatnonzero(found):
+        mask = hull_mask(points[i], frames[i].shape[:2])
+        before = face_error(model, frames[i], mask, np.concatenate(model.analyse(points[i])), SPAN)
+        after = face_error(model, frames[i], mask, np.concatenate(model.analyse(fitted[i])), SPAN)
+        assert after <= before + 1e-9
+        gains.append(10 * np.log10(before / after))
+    assert np.mean(gains) > 0.3  # dB: the model explains the held-out frames better at the fitted points
+    other = model.refit_sadm("linear")  # another SADM, the same texture model: the same fit
+    np.testing.assert_array_equal(fit_landmarks(other, frames, points, found, iterations=2), fitted)
 
 
 def _face_db(printed: str) -> float:

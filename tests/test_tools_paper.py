@@ -93,8 +93,8 @@ def test_sadm_gain_tool_prints_every_row_for_a_split(capsys):
     assert any(label.startswith("auto (picked ") for label in rows)
     gain = float(re.search(r"\(([+-]\d+\.\d+)\)", rows["ensemble (default)"]).group(1))
     ceiling = float(re.search(r"\(([+-]\d+\.\d+)\)", rows["true b_g (ceiling)"]).group(1))
-    assert 0.0 < gain < ceiling  # SADM helps on held-out frames, but less than the true texture
-    assert "(5 shape, 30 texture components)" in out.splitlines()[0]
+    assert 0.7 <= gain < ceiling  # the face model's bar on held-out frames, below the true texture
+    assert "(5 shape, 30 texture components; landmarks fitted)" in out.splitlines()[0]
 
 
 @pytest.mark.e2e
