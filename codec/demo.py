@@ -61,8 +61,8 @@ def run_demo(out_dir: str) -> int:
                 (side_by_side(o, r) for o, r in zip(clip.frames[test_slice], held_out.frames, strict=True)), clip.fps)
     stills = [side_by_side(clip.frames[i], held_out.frames[i - TEST[0]]) for i in STILL_FRAMES]
     write_png(os.path.join(out_dir, "side_by_side.png"), np.vstack(stills))
-    print(f"rebuilt held-out frames {TEST[0]}:{TEST[1]} from landmarks alone, tracked and fitted to the model "
-          f"({fit_ms:.0f} ms a frame) (mean luma PSNR, dB):")
+    print(f"rebuilt held-out frames {TEST[0]}:{TEST[1]} from landmarks alone (tracked, then fitted to the model: "
+          f"{fit_ms:.0f} ms a frame); mean luma PSNR, dB:")
     print("                          face    head    full")
     print("\n".join(score_rows(held_out)))
     print(f"  SADM gain over the mean texture: {_gain(held_out):+.2f} dB (face)")

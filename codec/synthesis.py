@@ -53,8 +53,8 @@ def progress(iterable: Iterable[T], total: int, what: str) -> Iterable[T]:
 
 
 #: Temporal smoothing of the landmarks. Off by default: on carphone (train 0:72, test 72:120,
-#: `sadm demo`) the One-Euro filter's small lag on expression changes cost SADM 0.34 dB of face
-#: PSNR (26.50 against 26.84 dB).
+#: `sadm demo`) the One-Euro filter's small lag on expression changes cost SADM face PSNR: 27.03
+#: against 27.49 dB on fitted landmarks, 26.50 against 26.84 dB on the points as tracked.
 SMOOTH_LANDMARKS = False
 
 
