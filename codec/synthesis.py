@@ -1,9 +1,11 @@
 """Rebuilding a clip from its landmarks alone, and scoring it (what `sadm synth` and the demo run).
 
-For every frame: tracked landmarks -> pose + b_s -> `FaceModel.render` (SADM predicts the texture,
-nothing else is used). Beside it, for reference, the same frame with the mean texture only (b_g = 0),
-with the TRUE b_g of that frame (the best any b_g can do), and SADM pasted on the static neutral
-frame (the ghost-head baseline). All are scored on the same pixels (see `codec.metrics`).
+For every frame: landmarks -> pose + b_s -> `FaceModel.render` (SADM predicts the texture,
+nothing else is used). `sadm synth` passes the tracked landmarks fitted to the model
+(`codec.refine.fit_landmarks`) and scores on the tracked ones' hull. Beside it, for reference,
+the same frame with the mean texture only (b_g = 0), with the TRUE b_g of that frame (the best any
+b_g can do), and SADM pasted on the static neutral frame (the ghost-head baseline). All are
+scored on the same pixels (see `codec.metrics`).
 """
 
 from __future__ import annotations
