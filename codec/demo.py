@@ -3,8 +3,9 @@
 Trains on frames 0:72, rebuilds the held-out frames 72:120 from their landmarks alone (tracked, then
 fitted to the model, as `sadm synth` does; the figures with dlib's landmarks as tracked are printed
 too), writes the model, the rebuilt clip and an original | rebuilt | error video into the output
-folder, and prints the figures (held-out, and for comparison the flattering train = test figure). ``side_by_side.png``
-holds three of those frames (`STILL_FRAMES`), original | rebuilt | 4x error, one per row.
+folder, and prints the figures (held-out, and for comparison the flattering train = test figure).
+``side_by_side.png`` holds three of those frames (`STILL_FRAMES`), original | rebuilt | 4x error,
+one per row.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from codec.errors import SadmError
 from codec.model import TrainConfig, train
 from codec.refine import fit_landmarks
-from codec.synthesis import score_rows, side_by_side, synthesise, track_clip
+from codec.synthesis import SynthResult, score_rows, side_by_side, synthesise, track_clip
 from codec.video import read_video, write_png, write_video
 
 TRAIN = (0, 72)
@@ -77,7 +78,7 @@ def run_demo(out_dir: str) -> int:
     return 0
 
 
-def _gain(result) -> float:
+def _gain(result: SynthResult) -> float:
     """SADM's face PSNR above the mean texture's (dB)."""
     return result.mean("sadm", "face_psnr") - result.mean("mean_texture", "face_psnr")
 
