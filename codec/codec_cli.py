@@ -19,12 +19,11 @@ CALL_SECONDS = 600.0  # the "10-minute call" the model's cost is amortised over
 
 _quality = whole_number(0, 100)
 _period = whole_number(1, 65535)
-_iterations = whole_number(1, 100)
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, TABLE_SOURCES
-    from codec.refine import DEFAULT_ITERATIONS
+    from codec.refine import DEFAULT_ITERATIONS, MAX_ITERATIONS
 
     encode = sub.add_parser("encode", help="code a clip as a .sadm stream")
     encode.add_argument("video")
@@ -37,8 +36,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     encode.add_argument("--refine", action="store_true",
                         help="search near the tracked pose and shape for the ones the decoder renders closest "
                              "to each frame (about 1 dB face PSNR, ~10 frames/s; not with --texture)")
-    encode.add_argument("--refine-iterations", type=_iterations, default=DEFAULT_ITERATIONS, metavar="N",
-                        help=f"search iterations per frame with --refine (default {DEFAULT_ITERATIONS})")
+    encode.add_argument("--refine-iterations", type=whole_number(1, MAX_ITERATIONS), default=DEFAULT_ITERATIONS,
+                        metavar="N", help=f"search iterations per frame with --refine (default {DEFAULT_ITERATIONS})")
     encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
     encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
     encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,

@@ -39,6 +39,9 @@ SHAPE_UNIT_SIGMAS = 0.3
 #: Levenberg-Marquardt iterations per frame (each: one render per parameter for the Jacobian, and
 #: one or more for the step): 4 gains about 1 dB face PSNR on carphone (see the README).
 DEFAULT_ITERATIONS = 4
+#: The most iterations a caller may ask for (the command lines and `FrameEncoder` refuse more): a
+#: bound on encoder time, about 20 ms an iteration at carphone size.
+MAX_ITERATIONS = 100
 #: Initial damping, relative to the diagonal of J^T J; divided by 3 after a step that lowers the
 #: error, multiplied by 4 after one that does not, and the search stops beyond `MAX_DAMPING`.
 INITIAL_DAMPING = 1.0

@@ -38,6 +38,7 @@ from codec.encoder import (
 )
 from codec.errors import SadmError
 from codec.live import FrameAnalyser, LiveEncoder
+from codec.refine import MAX_ITERATIONS
 
 
 def _check_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -73,8 +74,9 @@ class FrameEncoder:
             rate = Fraction(0)
         if rate <= 0:
             raise SadmError(f"frame encoder: fps must be a positive frame rate (frames/s), got {fps!r}")
-        if not 0 <= refine_iterations <= 100:
-            raise SadmError(f"frame encoder: refine_iterations must be 0..100, got {refine_iterations!r}")
+        if not 0 <= refine_iterations <= MAX_ITERATIONS:
+            raise SadmError(f"frame encoder: refine_iterations must be 0..{MAX_ITERATIONS}, "
+                            f"got {refine_iterations!r}")
         try:
             self.header = make_header(wire, settings, rate)
         except BitstreamError as exc:  # quality, packet size or period out of range

@@ -20,13 +20,13 @@ _port = whole_number(0, 65535)
 _positive = whole_number(1, 255)
 _quality = whole_number(0, 100)
 _period = whole_number(1, 65535)
-_iterations = whole_number(1, 100)
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add ``stream send`` and ``stream receive`` to the main parser's subcommands."""
     from bitstream.transport import DEFAULT_TIMEOUT_S
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY
+    from codec.refine import MAX_ITERATIONS
 
     stream = sub.add_parser("stream", help="a live call: send or receive over TCP or UDP")
     actions = stream.add_subparsers(dest="stream_command", required=True, parser_class=type(stream))
@@ -48,7 +48,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     send.add_argument("--refine", action="store_true",
                       help="search near each frame's tracked pose and shape for the ones the receiver renders "
                            "closest to the frame (about 20 ms a frame per iteration)")
-    send.add_argument("--refine-iterations", type=_iterations, default=1, metavar="N",
+    send.add_argument("--refine-iterations", type=whole_number(1, MAX_ITERATIONS), default=1, metavar="N",
                       help="search iterations per frame with --refine (default 1, which keeps up with 30 frames/s)")
     send.add_argument("--drop", type=_drop, default=0.0, metavar="P",
                       help="drop this fraction of datagrams at random (UDP; seeded by --seed)")
