@@ -75,16 +75,45 @@ def fit_pca(
         raise SadmError(f"{what} model: variance fraction {variance} must be in (0, 1]")
     mean = data.mean(axis=0)
     centred = data - mean
-    # Economy SVD on the smaller side: the sample count is small (tens to hundreds of frames).
-    _, singular, vt = np.linalg.svd(centred, full_matrices=False)
-    eigenvalues = singular**2 / max(m - 1, 1)
-    total = float(eigenvalues.sum())
+    eigenvalues, basis_all = _principal_axes(centred)
+    eigenvalues = eigenvalues / max(m - 1, 1)
+    total = float(np.einsum("ij,ij->", centred, centred)) / max(m - 1, 1)
     if components is None:
         fraction = 0.98 if variance is None else variance
         cumulative = np.cumsum(eigenvalues) / total if total > 0 else np.ones_like(eigenvalues)
         components = int(min(limit, np.searchsorted(cumulative, fraction - 1e-12) + 1))
-    basis = vt[:components].T.copy()
+    if components > basis_all.shape[1]:
+        raise SadmError(f"{what} model: {components} components asked, but the {m} training frames vary "
+                        f"in only {basis_all.shape[1]} independent directions")
+    basis = basis_all[:, :components].copy()
     # Fix each component's sign (largest |loading| positive) so training twice gives the same model.
     signs = np.sign(basis[np.abs(basis).argmax(axis=0), np.arange(components)])
     basis *= np.where(signs == 0, 1.0, signs)
     return Pca(mean=mean, basis=basis, eigenvalues=eigenvalues[:components].copy(), total_variance=total)
+
+
+def _principal_axes(centred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Squared singular values (descending) and right singular vectors (D, k) of ``centred`` (M, D).
+
+    Through the eigen-decomposition of the smaller Gram matrix, not an SVD of the data: a texture
+    matrix is a few hundred frames by ~50,000 pixels, and `np.linalg.svd` of 120 x 53468 took 79-205 s
+    on a 2-core AMD EPYC against about 2 s this way (issue 13). With M <= D the frames' Gram matrix
+    ``X X^T`` (M, M) gives the left vectors U and the basis is ``X^T U / s``; with M > D (shapes:
+    136 coordinates) the covariance ``X^T X`` (D, D) gives the basis directly. Squaring the matrix
+    squares its condition number, which costs accuracy only in components whose variance is below
+    about 1e-8 of the largest, far below anything a model keeps.
+    """
+    m, d = centred.shape
+    if m <= d:
+        values, vectors = np.linalg.eigh(centred @ centred.T)
+    else:
+        values, vectors = np.linalg.eigh(centred.T @ centred)
+    order = np.argsort(values)[::-1][: min(m - 1, d) if m > 1 else 1]
+    values = np.maximum(values[order], 0.0)
+    vectors = vectors[:, order]
+    if m <= d:
+        singular = np.sqrt(values)
+        live = singular > singular[0] * 1e-10 if singular.size and singular[0] > 0 else np.zeros(len(values), bool)
+        vectors = (centred.T @ vectors[:, live]) / singular[live]
+        values = values[live]
+    return values, vectors

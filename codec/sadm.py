@@ -52,6 +52,20 @@ CV_BLOCKS = 4
 POSE_TERMS = (0, 2, 3)
 #: Regressor inputs are clamped to this many training standard deviations.
 INPUT_CLAMP = 3.0
+#: Relative cross-validation error within which two candidates count as tied. Machines differ in
+#: their arithmetic (OpenCV's SIMD paths, BLAS kernels, thread counts), which moves the training
+#: textures by a fraction of a grey level and each candidate's CV error by up to about 0.1 %; an
+#: exact argmin then picks other hyper-parameters on another CPU (issue 13). Among candidates
+#: within this margin of the best, the first in the listed order wins: the grids list each
+#: hyper-parameter from the most to the least regularised, and `auto` lists the simpler regressors first.
+SELECTION_TOLERANCE = 0.01
+
+
+def first_within_tolerance(errors: list[float] | np.ndarray, tolerance: float = SELECTION_TOLERANCE) -> int:
+    """Index of the first error within ``tolerance`` (relative) of the smallest: the tie rule of
+    every choice training makes by cross-validation, so the choice does not hang on the last bits."""
+    errors = np.asarray(errors, np.float64)
+    return int(np.flatnonzero(errors <= errors.min() * (1.0 + tolerance))[0])
 
 
 def valid_pose_terms(terms: tuple[int, ...] | list[int]) -> bool:
@@ -176,13 +190,15 @@ FITTERS: dict[str, Callable[..., ArrayMap]] = {
     "linear": fit_linear, "poly2": fit_poly2, "mlp": fit_mlp, "svr": fit_svr, "krr": fit_krr,
 }
 
-#: Hyper-parameter grids searched by contiguous-block cross-validation.
+#: Hyper-parameter grids searched by contiguous-block cross-validation, each value list from the
+#: most to the least regularised (larger ridge penalty, smaller C, smoother kernel first), so that
+#: the tie rule (`first_within_tolerance`) prefers the smoother map when the CV cannot tell them apart.
 GRIDS: dict[str, dict[str, list]] = {
     "linear": {},
-    "poly2": {"alpha": [0.1, 1.0, 10.0, 100.0]},
-    "mlp": {"hidden": [16, 32], "alpha": [0.1, 1.0, 10.0]},
+    "poly2": {"alpha": [100.0, 10.0, 1.0, 0.1]},
+    "mlp": {"hidden": [16, 32], "alpha": [10.0, 1.0, 0.1]},
     "svr": {"C": [1.0, 10.0], "gamma": [0.02, 0.05, 0.2], "epsilon": [0.1]},
-    "krr": {"alpha": [0.03, 0.3, 3.0], "gamma": [0.02, 0.05, 0.2]},
+    "krr": {"alpha": [3.0, 0.3, 0.03], "gamma": [0.02, 0.05, 0.2]},
 }
 
 
@@ -235,12 +251,13 @@ def select(z: np.ndarray, t: np.ndarray, weights: np.ndarray, kinds: tuple[str, 
         grid = GRIDS[kind]
         candidates = [dict(zip(grid, values, strict=True)) for values in product(*grid.values())] or [{}]
         errors = [cv_error((kind,), {kind: p}, z, t, weights) for p in candidates]
-        best = int(np.argmin(errors))
+        best = first_within_tolerance(errors)
         scores[kind], best_params[kind] = errors[best], candidates[best]
     if "ensemble" in kinds:
         scores["ensemble"] = cv_error(ENSEMBLE_MEMBERS, best_params, z, t, weights)
     scores = {k: v for k, v in scores.items() if k in kinds}
-    chosen = min(scores, key=scores.get)
+    names = list(scores)
+    chosen = names[first_within_tolerance([scores[k] for k in names])]
     return SelectionReport(scores=scores, params=best_params, chosen=chosen)
 
 
