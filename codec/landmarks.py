@@ -54,6 +54,7 @@ import cv2
 import numpy as np
 
 from codec.errors import SadmError
+from codec.exact_image import phase_shift, warp_affine_u8
 
 N_POINTS = 68
 """Points of the iBUG 300-W markup that dlib's predictor returns."""
@@ -104,6 +105,7 @@ _CANON_CROP = 256  # side of the canonical crop, px (the box plus a margin of ha
 _MAX_DOWNSCALE = 1.5  # the crop warp may downscale at most this much; beyond, use a pyramid level
 _DETECT_SHORT_SIDE = 288  # detector input short side, px: faces >= ~28% of the frame height are found
 _MAX_CANDIDATES = 8  # faces considered when several are detected
+_GEOMETRY_STEPS = (1 / 64, 1 / 64, 1 / 4096)  # crop centre (px), side (px), roll (rad) snapped to these
 _PC_SIZE = 64  # side of the crops that phase correlation compares, px
 _PC_MIN_SHIFT = 1.0  # measured shifts below this (canonical-crop px) are ignored as noise
 _SAMPLE_BLUR = 2.0  # Gaussian sigma applied to the crop before sampling, canonical-crop px
@@ -370,9 +372,19 @@ detections scatter about these by 0.09, 0.09 and 0.13-0.19 (standard deviations)
 
 class _Crop:
     """A canonical crop: the box ``centre`` (px), ``side`` (px), ``theta`` (rad) of the frame,
-    warped to a _CANON_CROP square with the box _CANON_BOX px wide and upright in its middle."""
+    warped to a _CANON_CROP square with the box _CANON_BOX px wide and upright in its middle.
+
+    The geometry is snapped to a grid (`_GEOMETRY_STEPS`) and the crop the predictor sees is
+    resampled bit-exactly (`codec.exact_image`), so that the same landmarks come out on every CPU:
+    the predictor's trees turn a one-level pixel difference into up to a pixel of landmark motion,
+    and the motion estimate that places the box differs between machines in its last bits.
+    """
 
     def __init__(self, frame: _Frame, centre: np.ndarray, side: float, theta: float) -> None:
+        centre_step, side_step, theta_step = _GEOMETRY_STEPS
+        centre = np.round(np.asarray(centre, np.float64) / centre_step) * centre_step
+        side = round(float(side) / side_step) * side_step
+        theta = round(float(theta) / theta_step) * theta_step
         level = 0
         while side / 2**level > _MAX_DOWNSCALE * _CANON_BOX and level < 6:
             level += 1
@@ -382,15 +394,32 @@ class _Crop:
         self.A = (_CANON_BOX / side) * _rotation(-theta)  # frame px -> crop px, linear part
         mid = (_CANON_CROP - _CANON_BOX) // 2 + (_CANON_BOX - 1) / 2.0
         self.t = np.array([mid, mid]) - self.A @ centre
-        self.image = self.warp(frame)
+        self._frame = frame
+        self._image: np.ndarray | None = None
 
-    def warp(self, frame: _Frame) -> np.ndarray:
+    def _matrix(self) -> np.ndarray:
         # Pixel i of pyramid level n sits at frame pixel 2**n * i, so scale A to the level's grid.
-        M = np.hstack([self.A * 2.0**self.level, self.t[:, None]])
-        return cv2.warpAffine(
-            frame.level(self.level), M, (_CANON_CROP, _CANON_CROP), flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )
+        return np.hstack([self.A * 2.0**self.level, self.t[:, None]])
+
+    @property
+    def image(self) -> np.ndarray:
+        """The crop as the predictor sees it: bit-exact on every machine (made once, on demand)."""
+        if self._image is None:
+            self._image = warp_affine_u8(self._frame.level(self.level), self._matrix(), (_CANON_CROP, _CANON_CROP))
+        return self._image
+
+    def motion_patch(self, frame: _Frame) -> np.ndarray:
+        """``frame`` through this crop's geometry at a quarter of its size (_PC_SIZE px square, from
+        the pyramid level that keeps the downscale under _MAX_DOWNSCALE), bit-exact: what the
+        motion estimate compares."""
+        scale = _PC_SIZE / _CANON_CROP
+        level = 0
+        while self.side / 2**level > _MAX_DOWNSCALE * _CANON_BOX * scale and level < 6:
+            level += 1
+        # Crop pixel i (canonical) covers quarter-size pixel (i - 1.5) / 4, as an area average would.
+        offset = 0.5 * (1.0 / scale - 1.0)
+        matrix = np.hstack([self.A * 2.0**level * scale, ((self.t - offset) * scale)[:, None]])
+        return warp_affine_u8(frame.level(level), matrix, (_PC_SIZE, _PC_SIZE))
 
     def to_frame(self, u: np.ndarray) -> np.ndarray:
         return (u - self.t) @ np.linalg.inv(self.A).T
@@ -540,9 +569,7 @@ class LandmarkTracker:
         centre = c + r * (_rotation(th) @ np.asarray(BOX_CALIBRATION.offset))
         crop = _Crop(frame, centre, side, th)
         if self._prev is not None and self._prev.shape == frame.shape:
-            before = cv2.resize(crop.warp(self._prev), (_PC_SIZE, _PC_SIZE), interpolation=cv2.INTER_AREA)
-            now = cv2.resize(crop.image, (_PC_SIZE, _PC_SIZE), interpolation=cv2.INTER_AREA)
-            (dx, dy), _ = cv2.phaseCorrelate(before.astype(np.float32), now.astype(np.float32), _hanning())
+            dx, dy = phase_shift(crop.motion_patch(self._prev), crop.motion_patch(frame))
             shift = np.array([dx, dy]) * (_CANON_CROP / _PC_SIZE)
             if math.hypot(*shift) > _PC_MIN_SHIFT:
                 centre = centre + np.linalg.solve(crop.A, shift)
@@ -616,11 +643,6 @@ class LandmarkTracker:
         scale = REFERENCE_FACE_PX / self._face_px
         centre = x.mean(axis=0)
         return self._centre_filter(centre, scale) + self._shape_filter(x - centre, scale)
-
-
-@functools.lru_cache(maxsize=1)
-def _hanning() -> np.ndarray:
-    return cv2.createHanningWindow((_PC_SIZE, _PC_SIZE), cv2.CV_32F)
 
 
 # ---------------------------------------------------------------------------------------------
