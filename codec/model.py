@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from bitstream.checksum import FINGERPRINT_BYTES
 from codec.compose import (
@@ -314,7 +315,14 @@ def train(frames: np.ndarray, landmarks: np.ndarray, fps: Fraction, config: Trai
 
     Frames whose landmarks are NaN (no face found) are left out.
     """
-    config = config or TrainConfig()
+    # One BLAS thread: a multi-threaded BLAS may split sums differently with the thread count, and
+    # training makes discrete choices (components kept, hyper-parameters) on those sums (issue 13).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _train(frames, landmarks, fps, config or TrainConfig(), meta)
+
+
+def _train(frames: np.ndarray, landmarks: np.ndarray, fps: Fraction, config: TrainConfig,
+           meta: dict | None) -> tuple[FaceModel, TrainReport, TrainingData]:
     started = time.perf_counter()
     usable = np.isfinite(landmarks).all(axis=(1, 2))
     if usable.sum() < 3:

@@ -4,6 +4,9 @@
   unit tests that need a plausible mesh without touching any video.
 * ``carphone``: the carphone clip read once, tracked once and one model trained on frames 0:72
   (session scope: the end-to-end tests share it, so the expensive part runs once).
+
+Every test that uses the carphone fixtures (directly or through another fixture) is marked ``e2e``
+here, so ``python3 -m pytest -m "not e2e"`` is the fast subset of synthetic-data unit tests.
 """
 
 from __future__ import annotations
@@ -36,6 +39,16 @@ def make_face68() -> np.ndarray:
     assert points.shape == (68, 2)
     # A tiny fixed jitter breaks the exact symmetries (co-circular points) of the construction.
     return points + np.random.default_rng(68).normal(0.0, 0.05, points.shape)
+
+
+#: Fixtures that read and model the carphone clip: a test using any of them is end-to-end.
+CARPHONE_FIXTURES = frozenset({"carphone", "wire", "values"})
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        if CARPHONE_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.e2e)
 
 
 @pytest.fixture

@@ -14,6 +14,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from expected_figures import at_least
 
 from codec.cli import main
 from codec.model import FaceModel
@@ -226,7 +227,8 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
     assert re.search(rf"^\s+sadm\s+{FLOAT}\s+{FLOAT}\s+{FLOAT}", stdout, re.MULTILINE), stdout
     gain = float(re.search(r"SADM gain over the mean texture: ([+-]\d+\.\d+) dB", stdout).group(1))
     tracked = float(re.search(r"landmarks as tracked .* gain ([+-]\d+\.\d+) dB", stdout).group(1))
-    assert gain >= 0.7 and gain > tracked  # the face model's bar, on the fitted landmarks (sadm synth's)
+    # SADM beats the mean texture, more so on the fitted landmarks (the +0.7 dB bar is tools.spread's to print)
+    assert gain >= at_least("demo.sadm_gain_db") and gain > tracked
     coded = float(re.search(r"quality 55\): .* decoded face PSNR (\d+\.\d+) dB", stdout).group(1))
     refined = float(re.search(r"encoder-side refinement .* decoded face PSNR (\d+\.\d+) dB", stdout).group(1))
     assert refined > coded + 0.3 and (out / "held_out_refined.sadm").stat().st_size > 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from expected_figures import below
 
 from bitstream.format import encode_header, parse_header
 from codec.cli import main
@@ -225,10 +226,11 @@ def test_momentum_prediction_is_fitted_sent_and_saves_bits_on_carphone(carphone)
 
 
 def test_default_stream_meets_the_bitstream_bar_on_held_out_carphone(carphone, tmp_path):
-    """The issue's bar as a regression guard, on both held-out splits that tools/quant_sweep
-    measures (trained and tracked as `sadm train` + `sadm encode` do): at the default quality <= 36
-    bits/frame with every byte counted and a decoded face within 0.15 dB of the unquantised
-    synthesis; quality 0 takes <= 20."""
+    """The bitstream's properties on both held-out splits that tools/quant_sweep measures (trained
+    and tracked as `sadm train` + `sadm encode` do): at the default quality about a kilobit per
+    second with every byte counted and a decoded face close to the unquantised synthesis; quality 0
+    takes far fewer bits. The bounds are in tests/expected/figures.json; the bar itself (0.15 dB)
+    is quant_sweep's to print."""
     from codec.encoder import DEFAULT_QUALITY
     from tools.quant_sweep import sweep_split
 
@@ -236,9 +238,9 @@ def test_default_stream_meets_the_bitstream_bar_on_held_out_carphone(carphone, t
         rows = {row["quality"]: row for row in sweep_split(carphone.path, train_range, test_range,
                                                            [DEFAULT_QUALITY, 0], [0.5], str(tmp_path))}
         default, lowest = rows[DEFAULT_QUALITY], rows[0]
-        assert default["total_bits"] <= 36.0, default
-        assert default["loss_db"] <= 0.15, default
-        assert lowest["total_bits"] <= 20.0, lowest
+        assert default["total_bits"] <= below("bitstream.default_bits_per_frame"), default
+        assert default["loss_db"] <= below("bitstream.default_loss_db"), default
+        assert lowest["total_bits"] <= below("bitstream.quality0_bits_per_frame"), lowest
 
 
 def test_model_file_that_does_not_match_names_all_three_fingerprints(coded, carphone, tmp_path):

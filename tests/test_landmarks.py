@@ -10,6 +10,7 @@ import importlib.util
 import cv2
 import numpy as np
 import pytest
+from expected_figures import below
 
 from codec import landmarks as lm
 from codec.errors import SadmError
@@ -118,7 +119,7 @@ def test_tracks_started_on_different_frames_agree(lumas, tracked):
         ok = fresh.found & tracked.found[start:]
         assert ok.sum() >= 0.9 * len(ok)
         gap = np.linalg.norm(fresh.raw_landmarks[ok] - tracked.raw_landmarks[start:][ok], axis=2).mean()
-        assert gap < 0.4, (start, gap)
+        assert gap < below("landmarks.restart_gap_px"), (start, gap)
 
 
 def test_detector_box_calibration_is_near_the_tracker_constant(lumas):

@@ -7,6 +7,7 @@ import re
 
 import numpy as np
 import pytest
+from expected_figures import below
 
 from codec.cli import main
 from codec.metrics import hull_mask
@@ -57,7 +58,7 @@ def test_the_landmark_fit_finds_the_geometry_a_frame_was_rendered_at(carphone, v
     before = np.sqrt(np.mean(np.sum((start_points - true_points) ** 2, axis=1)))
     after = np.sqrt(np.mean(np.sum((fitted - true_points) ** 2, axis=1)))
     # RMS landmark error, pixels (the texture span absorbs the last fraction of a pixel)
-    assert before > 1.5 and after < 0.25 * before
+    assert before > 1.5 and after < below("refine.geometry_recovery_ratio") * before
     pose, shape_params = model.analyse(fitted)  # fitted points are exactly a pose and b_s
     np.testing.assert_allclose(model.shape.to_image(pose, shape_params), fitted, atol=1e-6)
 

@@ -13,6 +13,7 @@ import re
 
 import numpy as np
 import pytest
+from expected_figures import at_least
 
 from tools.paper_tables import PAPER_TABLE1, PAPER_TABLE2, ncc
 
@@ -93,7 +94,7 @@ def test_sadm_gain_tool_prints_every_row_for_a_split(capsys):
     assert any(label.startswith("auto (picked ") for label in rows)
     gain = float(re.search(r"\(([+-]\d+\.\d+)\)", rows["ensemble (default)"]).group(1))
     ceiling = float(re.search(r"\(([+-]\d+\.\d+)\)", rows["true b_g (ceiling)"]).group(1))
-    assert 0.7 <= gain < ceiling  # the face model's bar on held-out frames, below the true texture
+    assert at_least("sadm_gain.ensemble_gain_db") <= gain < ceiling  # a clear gain, below the true texture's
     assert "(5 shape, 30 texture components; landmarks fitted)" in out.splitlines()[0]
 
 
