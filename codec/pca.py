@@ -101,7 +101,7 @@ def _principal_axes(centred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``X X^T`` (M, M) gives the left vectors U and the basis is ``X^T U / s``; with M > D (shapes:
     136 coordinates) the covariance ``X^T X`` (D, D) gives the basis directly. Squaring the matrix
     squares its condition number, which costs accuracy only in components whose variance is below
-    about 1e-8 of the largest, far below anything a model keeps.
+    about 1e-8 of the largest, far below anything a model keeps; below 1e-12 a direction is dropped.
     """
     m, d = centred.shape
     if m <= d:
@@ -110,10 +110,11 @@ def _principal_axes(centred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         values, vectors = np.linalg.eigh(centred.T @ centred)
     order = np.argsort(values)[::-1][: min(m - 1, d) if m > 1 else 1]
     values = np.maximum(values[order], 0.0)
-    vectors = vectors[:, order]
+    # Variances below 1e-12 of the largest are rounding noise of the squared matrix (its own
+    # noise floor is about 1e-16 of the largest), not data.
+    live = values > values[0] * 1e-12 if values.size and values[0] > 0 else np.zeros(len(values), bool)
+    values = values[live]
+    vectors = vectors[:, order[live]]
     if m <= d:
-        singular = np.sqrt(values)
-        live = singular > singular[0] * 1e-10 if singular.size and singular[0] > 0 else np.zeros(len(values), bool)
-        vectors = (centred.T @ vectors[:, live]) / singular[live]
-        values = values[live]
+        vectors = (centred.T @ vectors) / np.sqrt(values)
     return values, vectors

@@ -1,5 +1,6 @@
-"""Bit-exact resampling and motion estimation (codec/exact_image.py), and what they buy: a tracker
-whose landmarks do not depend on the CPU's arithmetic."""
+"""The same results on every machine (issue 13): bit-exact resampling and motion estimation
+(codec/exact_image.py), a tracker whose landmarks do not depend on the CPU's arithmetic, training
+whose choices do not hang on the last bits, and PCA on the smaller side."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import numpy as np
 import pytest
 
 from codec.exact_image import hann_window, phase_shift, warp_affine_u8
+from codec.pca import fit_pca
+from codec.sadm import SELECTION_TOLERANCE, first_within_tolerance
 
 
 def _texture(seed: int = 0, size: int = 200, blur: float = 3.0) -> np.ndarray:
@@ -84,3 +87,58 @@ def test_landmarks_do_not_depend_on_opencv_simd_paths():
         cv2.setUseOptimized(optimised)
     assert np.isfinite(fast).all()
     assert np.array_equal(fast, plain)
+
+
+def test_near_ties_go_to_the_first_candidate_listed():
+    assert first_within_tolerance([1.0, 0.5, 0.7]) == 1
+    assert first_within_tolerance([1.0, 1.0 - 0.5 * SELECTION_TOLERANCE]) == 0  # within the margin
+    assert first_within_tolerance([1.0, 1.0 - 2.0 * SELECTION_TOLERANCE]) == 1  # clearly better
+    assert first_within_tolerance([3.0, 2.0, 2.0]) == 1
+
+
+@pytest.mark.parametrize("shape", [(30, 500), (200, 12)])  # fewer samples than dimensions, and more
+def test_pca_through_the_gram_matrix_matches_the_svd(shape):
+    rng = np.random.default_rng(7)
+    data = rng.normal(size=shape) * np.linspace(4.0, 0.2, shape[1])
+    pca = fit_pca(data, components=8)
+    centred = data - data.mean(axis=0)
+    _, singular, vt = np.linalg.svd(centred, full_matrices=False)
+    np.testing.assert_allclose(pca.eigenvalues, singular[:8] ** 2 / (shape[0] - 1), rtol=1e-9)
+    np.testing.assert_allclose(np.abs(pca.basis.T @ vt[:8].T), np.eye(8), atol=1e-8)
+    np.testing.assert_allclose(pca.basis.T @ pca.basis, np.eye(8), atol=1e-10)
+    assert pca.total_variance == pytest.approx((centred**2).sum() / (shape[0] - 1), rel=1e-12)
+
+
+def test_pca_refuses_more_components_than_the_data_vary_in():
+    from codec.errors import SadmError
+
+    data = np.repeat(np.arange(10.0)[:, None], 6, axis=1)  # ten samples along one direction
+    with pytest.raises(SadmError, match="independent directions"):
+        fit_pca(data, components=3)
+
+
+@pytest.mark.e2e
+def test_training_makes_the_same_choices_without_opencv_simd():
+    """Training's texture sampling goes through OpenCV, whose SIMD paths round differently; the
+    choices it makes (components, hyper-parameters) must not depend on that, and the model only
+    within a small fraction of a grey level."""
+    from codec.model import TrainConfig, train
+    from codec.synthesis import track_clip
+    from codec.video import carphone_path, read_video
+
+    clip = read_video(carphone_path(), "0:40")
+    landmarks = track_clip(clip.frames, float(clip.fps)).landmarks
+    optimised = cv2.useOptimized()
+    try:
+        cv2.setUseOptimized(True)
+        fast, fast_report, _ = train(clip.frames, landmarks, clip.fps, TrainConfig())
+        cv2.setUseOptimized(False)
+        plain, plain_report, _ = train(clip.frames, landmarks, clip.fps, TrainConfig())
+    finally:
+        cv2.setUseOptimized(optimised)
+    assert fast_report.selection.params == plain_report.selection.params
+    assert fast.texture.n_components == plain.texture.n_components
+    np.testing.assert_allclose(fast.texture.pca.mean, plain.texture.pca.mean, atol=0.05)  # grey levels
+    frame = fast.render(np.zeros(4) + fast.neutral_pose, np.zeros(fast.shape.n_components))
+    again = plain.render(np.zeros(4) + plain.neutral_pose, np.zeros(plain.shape.n_components))
+    assert np.abs(frame.astype(int) - again).max() <= 1
