@@ -16,8 +16,8 @@ import constriction
 import numpy as np
 
 from .errors import BitstreamError
+from .precision import PRECISION
 from .quant import MAX_SYMBOL
-from .tables import PRECISION
 
 N_CLASSES = 32
 """Alphabet of the class symbol; classes above MAX_CLASS are invalid (only garbage decodes them)."""

@@ -25,15 +25,14 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import BitstreamError
+from .escape import escape_value_bits
+from .precision import PRECISION
 
 SCALE_UNIT = 16
 """Stored parameters are in 1/16 of a quantisation step."""
 
 SCALE_MAX = 65535
 """Largest stored parameter (4096 steps); 0 switches a term off, and at least one must be on."""
-
-PRECISION = 24
-"""Bits of probability precision of constriction's default categorical model (total 2**24)."""
 
 LAPLACE_TAIL = 12
 """R <= ceil(12 b): exp(-12) = 6e-6 of a Laplace's mass lies beyond; it is escaped."""
@@ -131,7 +130,6 @@ def table_cost_bits(lap: int, gau: int, keys: np.ndarray, counts: np.ndarray) ->
 
     Escaped values are charged the escape symbol plus their Exp-Golomb bits (see ``escape.py``).
     """
-    from .escape import escape_value_bits  # local import: escape imports this module
 
     bits = PRECISION - np.log2(table_frequencies(lap, gau).astype(np.float64))
     r = half_range(lap, gau)

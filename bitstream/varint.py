@@ -29,6 +29,21 @@ def encode_varint(value: int, max_bytes: int = 8) -> bytes:
     return bytes(out)
 
 
+def decode_varint(data: bytes, pos: int = 0, max_bytes: int = 8) -> tuple[int, int]:
+    """The LEB128 value at ``data[pos:]`` and the position after it; `BitstreamError` when the
+    data end inside it or it runs past ``max_bytes`` bytes."""
+    value = 0
+    for i in range(max_bytes):
+        if pos >= len(data):
+            raise BitstreamError("varint: the data end inside it")
+        byte = data[pos]
+        pos += 1
+        value |= (byte & 0x7F) << (7 * i)
+        if not byte & 0x80:
+            return value, pos
+    raise BitstreamError(f"varint longer than {max_bytes} bytes")
+
+
 class BoundedVarInt(cs.Construct):
     """construct field: a LEB128 varint of at most ``max_bytes`` bytes.
 

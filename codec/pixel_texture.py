@@ -40,6 +40,8 @@ from fractions import Fraction
 import cv2
 import numpy as np
 
+from bitstream.errors import BitstreamError
+from bitstream.varint import decode_varint, encode_varint
 from codec.compose import compose_background, paste_face
 from codec.decoder import decode_bytes
 from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, split_vectors
@@ -108,31 +110,19 @@ def render_texture(model: FaceModel, pose: np.ndarray, shape_params: np.ndarray,
 
 
 # ------------------------------------------------------------------------------ image stream
+#: Longest length field: 6 LEB128 bytes (values below 2**42).
+_VARINT_BYTES = 6
+
+
 def _varint(value: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
+    return encode_varint(value, _VARINT_BYTES)
 
 
 def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
-    value = shift = 0
-    while True:
-        if pos >= len(data):
-            raise SadmError("pixel texture stream: truncated")
-        byte = data[pos]
-        pos += 1
-        value |= (byte & 0x7F) << shift
-        if not byte & 0x80:
-            return value, pos
-        shift += 7
-        if shift > 35:
-            raise SadmError("pixel texture stream: bad length field")
+    try:
+        return decode_varint(data, pos, _VARINT_BYTES)
+    except BitstreamError as exc:
+        raise SadmError(f"pixel texture stream: length field at byte {pos}: {exc}") from None
 
 
 def _jpeg_split(data: bytes) -> tuple[bytes, bytes] | None:
