@@ -6,7 +6,8 @@ Modules: ``quant`` (steps, quality mapping, closed-loop DPCM), ``prediction`` (m
 coefficients of the DPCM prediction: header codes and the encoder's fit), ``tables`` (integer scale tables and
 the probability tables derived from them), ``entropy`` (range coder), ``escape`` (out-of-range
 values), ``format`` (wire format), ``stream`` (writer, reader, incremental parser),
-``accounting`` (bits per frame), ``pipeline`` (values <-> stream end to end).
+``accounting`` (bits per frame), ``output_bound`` (how many frames a decoder may output for what
+it received), ``pipeline`` (values <-> stream end to end).
 """
 
 from .accounting import PacketStats, StreamAccount
@@ -29,12 +30,14 @@ from .format import (
     encode_packet,
     parse_header,
 )
+from .output_bound import FrameTimeline, OutputLimits, concealable_gap
 from .pipeline import (
     DecodedStream,
     EncodedStream,
     PacketDecoder,
     PacketPlan,
     PayloadTally,
+    Playout,
     decode_stream,
     encode_stream,
     intra_mask_for,
@@ -60,13 +63,16 @@ __all__ = [
     "EntropyCoder",
     "Event",
     "EventKind",
+    "FrameTimeline",
     "ModelChunk",
     "ModelData",
+    "OutputLimits",
     "Packet",
     "PacketDecoder",
     "PacketParser",
     "PacketPlan",
     "PayloadTally",
+    "Playout",
     "PacketStats",
     "QuantizerSteps",
     "ScaleTables",
@@ -74,6 +80,7 @@ __all__ = [
     "StreamHeader",
     "StreamReader",
     "StreamWriter",
+    "concealable_gap",
     "crc16",
     "crc32",
     "decode_stream",

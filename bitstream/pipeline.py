@@ -21,10 +21,8 @@ from .accounting import StreamAccount
 from .entropy import EntropyCoder
 from .errors import BitstreamError
 from .format import MAX_FRAMES_PER_PACKET, EndMarker, Packet, StreamHeader
+from .output_bound import FrameTimeline, OutputLimits, frame_bytes
 from .stream import Event, EventKind, ModelData, StreamReader, StreamWriter
-
-MAX_DENSE_FRAMES = 1 << 22
-"""Most frames ``DecodedStream.dense`` will allocate (about 39 hours at 30 fps)."""
 
 
 @dataclass(frozen=True)
@@ -172,8 +170,24 @@ class PacketDecoder:
 
 
 @dataclass
+class Playout:
+    """The frames a decoder outputs for a stream (`bitstream.output_bound`'s rule applied):
+    ``values`` (T, D) with NaN rows for the frames to conceal, ``received`` (T,) bool, and the
+    timeline (its events say what was not output and why)."""
+
+    values: np.ndarray
+    received: np.ndarray
+    timeline: FrameTimeline
+
+    @property
+    def events(self) -> list[Event]:
+        return self.timeline.events
+
+
+@dataclass
 class DecodedStream:
-    """Everything ``decode_stream`` recovered: frames actually decoded, events, model, account."""
+    """Everything ``decode_stream`` recovered: frames actually decoded (and the byte offset of the
+    packet each came in), events, model, account."""
 
     header: StreamHeader
     frames: np.ndarray
@@ -183,6 +197,7 @@ class DecodedStream:
     end: EndMarker | None = None
     account: StreamAccount | None = None
     tally: PayloadTally | None = None
+    offsets: np.ndarray | None = None
 
     @property
     def expected_frames(self) -> int | None:
@@ -193,42 +208,83 @@ class DecodedStream:
         return self.header.total_frames
 
     @property
+    def declared_frames(self) -> int | None:
+        """The frame count that bounds the output: the header's (written before any packet), else
+        the end marker's, else None."""
+        if self.header.total_frames is not None:
+            return self.header.total_frames
+        return None if self.end is None else self.end.total_frames
+
+    @property
     def n_frames(self) -> int:
         """Frames the stream should have: the end marker's count, else one past the last decoded."""
         if self.end is not None:
             return self.end.total_frames
         return int(self.frames.max()) + 1 if self.frames.size else 0
 
-    def dense(self) -> tuple[np.ndarray, np.ndarray]:
-        """(values (T, D) with NaN rows for lost frames, received (T,) bool)."""
-        t = self.n_frames
-        if self.frames.size:
-            t = max(t, int(self.frames.max()) + 1)
-        if t > MAX_DENSE_FRAMES:
-            raise BitstreamError(f"stream claims {t} frames, more than {MAX_DENSE_FRAMES}")
-        out = np.full((t, self.header.n_components), np.nan)
-        got = np.zeros(t, dtype=bool)
-        out[self.frames] = self.values
-        got[self.frames] = True
-        return out, got
+    def playout(self, limits: OutputLimits | None = None) -> Playout:
+        """The output frames: decoded ones in order, the gaps between them concealed (NaN rows)
+        as far as `bitstream.output_bound` allows, up to the end marker's count; bounded by the
+        bytes received, the declared length and ``limits`` (default `OutputLimits()`)."""
+        timeline = FrameTimeline(self.header, limits or OutputLimits(), declared=self.declared_frames)
+        sources = []  # per output row: row of self.values, or -1 for a concealed frame
+        frames = self.frames
+        offsets = self.offsets if self.offsets is not None else np.zeros(frames.size, dtype=np.int64)
+        starts = np.r_[0, np.flatnonzero(np.diff(frames) != 1) + 1] if frames.size else np.zeros(0, dtype=np.int64)
+        ends = np.r_[starts[1:], frames.size].astype(np.int64)
+        for lo, hi in zip(starts.tolist(), ends.tolist(), strict=True):
+            first = int(frames[lo])
+            placed = timeline.place(first, hi - lo, int(offsets[lo]))
+            row = lo + placed.start - first
+            sources += [np.full(placed.held, -1, dtype=np.int64), np.arange(row, row + placed.count)]
+            if timeline.stopped:
+                break
+        end_offset = self.end.offset if self.end is not None else 0
+        sources.append(np.full(timeline.finish(None if self.end is None else self.end.total_frames, end_offset),
+                               -1, dtype=np.int64))
+        source = np.concatenate(sources) if sources else np.zeros(0, dtype=np.int64)
+        received = source >= 0
+        values = np.full((source.size, self.header.n_components), np.nan)
+        values[received] = self.values[source[received]]
+        return Playout(values, received, timeline)
+
+    def dense(self, limits: OutputLimits | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(values (T, D) with NaN rows for lost frames, received (T,) bool): `playout`'s rows."""
+        out = self.playout(limits)
+        return out.values, out.received
 
 
-def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: bool = False) -> DecodedStream:
+def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: bool = False,
+                  limits: OutputLimits | None = None) -> DecodedStream:
     """Read and decode a whole stream; damaged parts become events, never exceptions (except an
     unusable stream header, which raises BitstreamError). ``tally``: also sum where the payload
-    bits went (`DecodedStream.tally`), in the same pass."""
+    bits went (`DecodedStream.tally`), in the same pass. Decoded frames are kept up to the cap of
+    ``limits`` (default `OutputLimits()`; no output could use more), so memory stays bounded
+    however many frames the packets hold."""
     reader = StreamReader(source)
     decoder: PacketDecoder | None = None
-    frames, values, events = [], [], []
+    frames, values, offsets, events = [], [], [], []
     model = end = None
+    limits = limits or OutputLimits()
+    room = cap = None  # frames that may still be kept, and the cap
     for item in reader:
         if isinstance(item, StreamHeader):
             decoder = PacketDecoder(item, tally=tally)
+            room = cap = limits.frames_for(frame_bytes(item))
         elif isinstance(item, Packet) and decoder is not None:
             f, v = decoder.decode(item)
+            if room is not None and f.size > room:
+                if room >= 0:
+                    events.append(Event(EventKind.BOUND, item.offset, item.size,
+                                        f"decoded frames past the first {cap} (the cap) not kept"))
+                f, v = f[: max(room, 0)], v[: max(room, 0)]
+                room = -1  # reported once
             if f.size:
+                if room is not None:
+                    room -= f.size
                 frames.append(f)
                 values.append(v)
+                offsets.append(np.full(f.size, item.offset, dtype=np.int64))
         elif isinstance(item, Event):
             events.append(item)
         elif isinstance(item, ModelData):
@@ -241,8 +297,9 @@ def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: b
         events += decoder.events
     fr = np.concatenate(frames) if frames else np.zeros(0, dtype=np.int64)
     va = np.concatenate(values) if values else np.zeros((0, d))
+    at = np.concatenate(offsets) if offsets else np.zeros(0, dtype=np.int64)
     if fr.size:  # a forged index could repeat frames: keep the first decode of each
         fr, first = np.unique(fr, return_index=True)
-        va = va[first]
+        va, at = va[first], at[first]
     return DecodedStream(header, fr, va, events, model, end, reader.account,
-                         decoder.tally if decoder is not None else None)
+                         decoder.tally if decoder is not None else None, at)

@@ -59,6 +59,7 @@ class EventKind(str, enum.Enum):
     TRUNCATED = "truncated"  # the stream ended early (inside an item, or without an end marker)
     MODEL = "model"  # embedded model incomplete, inconsistent or not matching the fingerprint
     TRAILING = "trailing"  # bytes after the end marker
+    BOUND = "bound"  # frames not output: past the declared length, a resynchronising jump, or the cap
 
 
 @dataclass(frozen=True)
