@@ -230,9 +230,8 @@ class DecodedStream:
         sources = []  # per output row: row of self.values, or -1 for a concealed frame
         frames = self.frames
         offsets = self.offsets if self.offsets is not None else np.zeros(frames.size, dtype=np.int64)
-        starts = np.r_[0, np.flatnonzero(np.diff(frames) != 1) + 1] if frames.size else np.zeros(0, dtype=np.int64)
-        ends = np.r_[starts[1:], frames.size].astype(np.int64)
-        for lo, hi in zip(starts.tolist(), ends.tolist(), strict=True):
+        starts = np.flatnonzero(np.diff(frames, prepend=-2) != 1).tolist()  # where each run of frames begins
+        for lo, hi in zip(starts, [*starts[1:], frames.size][: len(starts)], strict=True):
             first = int(frames[lo])
             placed = timeline.place(first, hi - lo, int(offsets[lo]))
             row = lo + placed.start - first

@@ -4,4 +4,9 @@
 nothing from here) answers "how do these numbers become bytes and back".
 """
 
-__version__ = "0.1.0"
+from importlib import metadata as _metadata
+
+try:  # one version number: pyproject.toml's, as installed
+    __version__ = _metadata.version("sadm")
+except _metadata.PackageNotFoundError:  # run from a source tree that was never installed
+    __version__ = "unknown (not installed)"

@@ -1,4 +1,4 @@
-"""argparse value types shared by every ``sadm`` command: bounded whole and real numbers.
+"""argparse value types shared by every ``sadm`` command: bounded whole and real numbers, sizes.
 
 Each returns a converter that raises ``argparse.ArgumentTypeError`` with a short message naming
 the value and its allowed range, which the parser turns into the one-line ``sadm: error: ...``.
@@ -47,3 +47,20 @@ def real_number(lo: float, hi: float = math.inf, *, include_lo: bool = True, inc
         return value
 
     return convert
+
+
+_SIZE_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+
+
+def byte_size(text: str) -> int:
+    """A byte count, whole, with an optional binary unit: ``4096``, ``512M``, ``16G`` (K, M, G, T =
+    2**10, 2**20, 2**30, 2**40 bytes; a trailing ``B`` or ``iB`` is allowed)."""
+    raw = text.strip().lower().removesuffix("b").removesuffix("i")
+    unit = raw[-1:] if raw[-1:] in _SIZE_UNITS else ""
+    try:
+        value = int(raw[: len(raw) - len(unit)])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size in bytes (e.g. 4096, 512M, 16G)") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 0")
+    return value * _SIZE_UNITS[unit]

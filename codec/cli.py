@@ -1,13 +1,16 @@
 """The ``sadm`` command line: train, synth, demo (and the codec commands added beside them).
 
 Every failure the user can cause (missing file, no face, bad range, bad model, bad flag) ends in
-one line ``sadm: error: ...`` on stderr and a non-zero exit, never a traceback; outputs are written
-under temporary names and renamed only when complete.
+one line ``sadm: error: ...`` on stderr and a non-zero exit, never a traceback; with ``--json`` the
+same error is also printed on stdout as a JSON object ``{"error": "..."}``, so a program reading
+the JSON gets an answer either way. Outputs are written under temporary names and renamed only when
+complete.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -36,19 +39,34 @@ _fraction = real_number(0.0, 1.0, include_lo=False)
 _non_negative = real_number(0.0)
 
 
+def report_error(message: str, as_json: bool = False) -> None:
+    """The one-line ``sadm: error: ...`` on stderr; with ``as_json`` also ``{"error": ...}`` on stdout."""
+    sys.stderr.write(f"sadm: error: {message}\n")
+    if as_json:
+        sys.stdout.write(json.dumps({"error": message}) + "\n")
+
+
+def _wants_json(argv: Sequence[str] | None) -> bool:
+    return "--json" in (sys.argv[1:] if argv is None else argv)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that reports a bad flag in one line (plus a hint), not a usage dump."""
 
+    json_errors = False  # set by `main` when the command line asks for --json
+
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"sadm: error: {message} (see '{self.prog} --help')\n")
+        report_error(f"{message} (see '{self.prog} --help')", _Parser.json_errors)
         raise SystemExit(EXIT_ERROR)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import codec
     from codec.compose import BACKGROUNDS, SEAMS
     from codec.sadm import CHOICES, DEFAULT_REGRESSOR
 
     parser = _Parser(prog="sadm", description="Model-based talking-head video codec (SADM).")
+    parser.add_argument("--version", action="version", version=f"sadm {codec.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     train = sub.add_parser("train", help="train a person-specific model on a clip")
@@ -129,6 +147,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     size = model.save(args.output)
     print_train_report(report, model, size, args.output, time.perf_counter() - started,
                        skipped=int((~tracked.found).sum()))
+    warn_missing_faces(tracked.found, clip.first, "were left out of training")
     return 0
 
 
@@ -184,6 +203,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
                            seam=args.seam, background=args.background, refine_iterations=iterations,
                            landmarks=points)
     print_synth_report(result, args.output, len(clip.frames))
+    warn_missing_faces(tracked.found, clip.first, "held the last parameters")
     if args.landmarks == "fitted":
         print(f"  (landmarks tracked by dlib, then fitted to the model: {DEFAULT_ITERATIONS} iterations, "
               f"{fit_ms:.0f} ms a frame; --landmarks tracked skips the fit)")
@@ -226,8 +246,28 @@ def print_synth_report(result: SynthResult, output: str, count: int) -> None:
                                                  if missing else ""))
     print("mean luma PSNR, dB          face    head    full")
     print("\n".join(score_rows(result, describe=True)))
-    if missing:
-        sys.stderr.write(f"sadm: warning: no face found on {missing} of {count} frames\n")
+
+
+#: Ranges listed by `warn_missing_faces` before "...".
+MAX_LISTED_RANGES = 8
+
+
+def frame_ranges(mask: np.ndarray, first: int = 0, limit: int = MAX_LISTED_RANGES) -> str:
+    """The frames where ``mask`` is True as ranges, numbered in the source clip (``first``: the
+    clip's first frame there): ``"3-7, 12, 40-41"``, the first ``limit`` ranges then ``...``."""
+    mask = np.asarray(mask, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
+    runs = [(int(a) + first, int(b) - 1 + first) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:limit])
+    return text + (", ..." if len(runs) > limit else "")
+
+
+def warn_missing_faces(found: np.ndarray, first: int, what: str) -> None:
+    """One warning on stderr naming the frames without a face (numbered in the source clip)."""
+    missing = ~np.asarray(found, dtype=bool)
+    if missing.any():
+        sys.stderr.write(f"sadm: warning: no face found on {int(missing.sum())} of {missing.size} frames "
+                         f"({frame_ranges(missing, first)}); they {what}\n")
 
 
 # ------------------------------------------------------------------------------------------- demo
@@ -241,13 +281,14 @@ COMMANDS = {"train": cmd_train, "synth": cmd_synth, "demo": cmd_demo}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    _Parser.json_errors = _wants_json(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     handler = COMMANDS.get(args.command) or getattr(args, "handler", None)
     try:
         return int(handler(args) or 0)
     except (SadmError, BitstreamError) as exc:  # bad input, from the face model or the bitstream layer
-        sys.stderr.write(f"sadm: error: {exc}\n")
+        report_error(str(exc), bool(getattr(args, "json", False)))
         return EXIT_ERROR
     except KeyboardInterrupt:
         sys.stderr.write("sadm: interrupted\n")

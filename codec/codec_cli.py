@@ -1,7 +1,8 @@
 """`sadm encode`, `sadm decode`, `sadm info`: the codec commands on files.
 
 Registered into the main parser by `codec.cli`. Streams are written to a temporary name and renamed
-when complete; decoding writes exactly one frame per coded frame (concealed frames included).
+when complete; decoding writes one frame per coded frame (concealed frames included), within the
+bound of `bitstream.output_bound` (``--max-frames``, ``--max-bytes``: the hard cap).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import os
 import sys
 import time
 
-from codec.argtypes import whole_number
+from codec.argtypes import byte_size, whole_number
 from codec.errors import SadmError
 
 CALL_SECONDS = 600.0  # the "10-minute call" the model's cost is amortised over
@@ -22,6 +23,7 @@ _period = whole_number(1, 65535)
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
+    from bitstream.output_bound import DEFAULT_MAX_BYTES, DEFAULT_MAX_FRAMES
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, TABLE_SOURCES
     from codec.refine import DEFAULT_ITERATIONS, MAX_ITERATIONS
 
@@ -51,6 +53,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     decode.add_argument("-m", "--model", help="model file, unless the stream embeds one")
     decode.add_argument("-o", "--output", required=True, help=".y4m (lossless), .mp4, or a folder for PNGs")
     decode.add_argument("--strict", action="store_true", help="exit non-zero if anything was concealed")
+    decode.add_argument("--max-frames", type=whole_number(0), default=DEFAULT_MAX_FRAMES, metavar="N",
+                        help=f"write at most N frames (default {DEFAULT_MAX_FRAMES}, 2 hours at 30 fps; 0: no cap)")
+    decode.add_argument("--max-bytes", type=byte_size, default=DEFAULT_MAX_BYTES, metavar="SIZE",
+                        help=f"write at most SIZE bytes of decoded pixels, width x height x 3 a frame (e.g. 16G; "
+                             f"default {DEFAULT_MAX_BYTES >> 30}G; 0: no cap)")
     decode.set_defaults(handler=cmd_decode)
 
     info = sub.add_parser("info", help="print a stream's header and where its bits go")
@@ -67,7 +74,7 @@ def _read_stream(path: str) -> bytes:
 
 
 def cmd_encode(args: argparse.Namespace) -> int:
-    from codec.cli import check_frame_size
+    from codec.cli import check_frame_size, warn_missing_faces
     from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
     from codec.metrics import clip_scores
     from codec.model import FaceModel
@@ -94,6 +101,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
                              iterations=args.refine_iterations)
     data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
                                               shot_changes=tracked.shot_change)
+    warn_missing_faces(tracked.found, clip.first, "repeat the last parameters in the stream")
     with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
         handle.write(data)
     coded_seconds = time.perf_counter() - started
@@ -103,8 +111,10 @@ def cmd_encode(args: argparse.Namespace) -> int:
     account = encoded.account
     bits = account.bits_per_frame()
     seconds = len(clip.frames) / float(clip.fps)
+    no_face = int((~found).sum())
     print(f"encoded {len(clip.frames)} frames to {args.output}: {len(data)} bytes "
-          f"({account.model_bytes} of them the embedded model)")
+          f"({account.model_bytes} of them the embedded model)"
+          + (f"; {no_face} without a face repeat the last parameters" if no_face else ""))
     print(f"  rate: {bits['total']:.1f} bits/frame = {bits['total'] * float(clip.fps) / 1000:.3f} kbit/s "
           f"without the model (symbols {bits['symbols']:.1f}, framing {bits['framing']:.1f}, "
           f"header+end {bits['stream']:.1f} bits/frame)")
@@ -116,21 +126,27 @@ def cmd_encode(args: argparse.Namespace) -> int:
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
-    from codec.decoder import damage_report, decode_bytes, render_clip
+    from bitstream.output_bound import OutputLimits
+    from codec.decoder import damage_report, decode_bytes, iter_frames
+    from codec.progress import progress
     from codec.video import output_kind, write_video
 
     output_kind(args.output)
     data = _read_stream(args.stream)
-    clip = decode_bytes(data, args.model, args.stream)
+    clip = decode_bytes(data, args.model, args.stream, limits=OutputLimits(args.max_frames, args.max_bytes))
     if len(clip.values) == 0:
         raise SadmError(f"{args.stream}: no decodable frame in the stream")
-    frames = render_clip(clip)
-    write_video(args.output, frames, clip.stream.header.frame_rate)
+    frames = progress(iter_frames(clip), len(clip.values), "decode")  # rendered one at a time
+    count = write_video(args.output, frames, clip.stream.header.frame_rate)
     problems = damage_report(clip)
     for line in problems:
         sys.stderr.write(f"sadm: warning: {args.stream}: {line}\n")
     concealed = f" ({clip.concealed} concealed)" if clip.concealed else ""
-    print(f"decoded {len(frames)} frames to {args.output}{concealed}")
+    print(f"decoded {count} frames to {args.output}{concealed}")
+    if clip.capped:
+        sys.stderr.write(f"sadm: warning: {args.output} holds the first {count} frames only: the stream goes on "
+                         "past the cap (--max-frames / --max-bytes)\n")
+        return 1
     return 1 if (args.strict and problems) else 0
 
 

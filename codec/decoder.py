@@ -4,19 +4,24 @@
                  -> FaceModel.render: shape -> SADM texture -> warp -> compose -> frame
 
 Lost or corrupt packets become concealed frames: the last received parameters are held, so there is
-always exactly one output frame per coded frame.
+one output frame per coded frame, as far as `bitstream.output_bound` allows: a jump longer than a
+loss can leave is a resynchronisation (a short hold, not every missing frame), nothing past the
+stream's declared length is output, and a hard cap (``OutputLimits``) bounds frames and bytes.
+Frames are rendered one at a time (`iter_frames`), so memory does not grow with the clip.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from bitstream.format import StreamHeader
+from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
-from codec.encoder import WireModel, neutral_vector, render_parameters
+from codec.encoder import WireModel, iter_rendered, neutral_vector, render_parameters
 from codec.errors import SadmError
 from codec.model import FaceModel
 
@@ -29,10 +34,16 @@ class DecodedClip:
     received: np.ndarray  # (T,) bool: parameters came in a packet (False = concealed)
     stream: DecodedStream
     wire: WireModel
+    timeline: FrameTimeline | None = None  # what the output bound decided (None: not applied)
 
     @property
     def concealed(self) -> int:
         return int((~self.received).sum())
+
+    @property
+    def capped(self) -> bool:
+        """The output stopped at the hard cap (frames or bytes): later frames are missing."""
+        return self.timeline is not None and self.timeline.stopped
 
 
 def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
@@ -65,14 +76,10 @@ def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
 
 def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.ndarray:
     """Fill lost rows by holding the last received parameters (the neutral frame's before any)."""
-    out = values.copy()
-    last = neutral_vector(wire.model, values.shape[1] - 4 - wire.model.shape.n_components)
-    for i in range(len(out)):
-        if received[i]:
-            last = out[i]
-        else:
-            out[i] = last
-    return out
+    neutral = neutral_vector(wire.model, values.shape[1] - 4 - wire.model.shape.n_components)
+    rows = np.vstack([neutral[None], values])  # row 0: what is shown before the first received frame
+    latest = np.maximum.accumulate(np.where(received, np.arange(1, len(values) + 1), 0))
+    return rows[latest]
 
 
 def model_misfit(wire: WireModel, header: StreamHeader) -> str | None:
@@ -90,8 +97,10 @@ def model_misfit(wire: WireModel, header: StreamHeader) -> str | None:
 
 
 def decode_bytes(data: bytes, model_path: str | None = None, where: str = "stream",
-                 wire: WireModel | None = None) -> DecodedClip:
-    """Parse and decode a whole stream into per-frame parameters (no rendering yet)."""
+                 wire: WireModel | None = None, limits: OutputLimits | None = None) -> DecodedClip:
+    """Parse and decode a whole stream into per-frame parameters (no rendering yet), at most as
+    many frames as `bitstream.output_bound` allows (``limits``: the hard cap, default
+    `OutputLimits()`)."""
     stream = decode_stream(data)
     wire = resolve_model(stream, model_path, where, wire)
     header = stream.header
@@ -99,23 +108,33 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
     problem = model_misfit(wire, header)
     if problem:
         raise SadmError(f"{where}: {problem}")
-    values, received = stream.dense()
-    values = values + neutral_vector(model, header.n_texture)  # the coded origin; lost rows stay NaN
-    return DecodedClip(values=conceal(values, received, wire), received=received, stream=stream, wire=wire)
+    playout = stream.playout(limits)
+    values = playout.values + neutral_vector(model, header.n_texture)  # the coded origin; lost rows stay NaN
+    return DecodedClip(values=conceal(values, playout.received, wire), received=playout.received, stream=stream,
+                       wire=wire, timeline=playout.timeline)
 
 
 def render_clip(clip: DecodedClip) -> np.ndarray:
-    """The decoded frames (T, H, W, 3) YCrCb."""
+    """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
+
+
+def iter_frames(clip: DecodedClip) -> Iterator[np.ndarray]:
+    """The decoded frames (H, W, 3) YCrCb one at a time, in order (memory: one frame)."""
+    return iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
 
 def damage_report(clip: DecodedClip) -> list[str]:
     """Human-readable lines about what was lost, skipped or truncated."""
-    lines = [str(event) for event in clip.stream.events]
+    bound = clip.timeline.events if clip.timeline is not None else []
+    lines = [str(event) for event in [*clip.stream.events, *bound]]
     if clip.concealed:
         lines.append(f"{clip.concealed} of {len(clip.values)} frames concealed (held the last parameters)")
+    if clip.timeline is not None and clip.timeline.dropped:
+        lines.append(f"{clip.timeline.dropped} missing frames not output (resynchronised, or past the cap)")
     if any(e.kind == EventKind.TRUNCATED for e in clip.stream.events) and clip.stream.end is None:
-        expected, have = clip.stream.expected_frames, len(clip.values)
+        expected = clip.stream.expected_frames
+        have = clip.timeline.next if clip.timeline is not None else len(clip.values)
         if expected is not None and expected > have:
             lines.append(f"the stream is truncated: {expected - have} of {expected} frames are missing "
                          f"(frames {have}..{expected - 1}, after the last complete packet)")

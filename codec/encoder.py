@@ -20,6 +20,7 @@ Either way the decoder's frames equal the encoder's local reconstruction, bit fo
 from __future__ import annotations
 
 import io
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from fractions import Fraction
 
@@ -234,8 +235,13 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
     return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin), header
 
 
+def iter_rendered(model: FaceModel, values: np.ndarray, texture: bool) -> Iterator[np.ndarray]:
+    """Decoded frames (H, W, 3) YCrCb, one at a time, from (T, D) reconstructed parameter vectors."""
+    poses, shape, tex = split_vectors(model, values, texture)
+    for i in range(len(values)):
+        yield model.render(poses[i], shape[i], None if tex is None else tex[i])
+
+
 def render_parameters(model: FaceModel, values: np.ndarray, texture: bool) -> np.ndarray:
     """Decoded frames (T, H, W, 3) YCrCb from (T, D) reconstructed parameter vectors."""
-    poses, shape, tex = split_vectors(model, values, texture)
-    frames = [model.render(poses[i], shape[i], None if tex is None else tex[i]) for i in range(len(values))]
-    return np.stack(frames)
+    return np.stack(list(iter_rendered(model, values, texture)))

@@ -46,7 +46,6 @@ import functools
 import importlib.util
 import math
 import os
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -638,7 +637,8 @@ def track_frames(
 ) -> TrackedLandmarks:
     """Track landmarks through a clip of (H, W) uint8 luma frames shown at ``fps`` frames/s.
 
-    ``progress`` shows a tqdm bar, only when stderr is a terminal. Other arguments as in
+    ``progress`` reports progress on stderr (`codec.progress`: a bar on a terminal, a line every
+    few seconds otherwise). Other arguments as in
     :class:`LandmarkTracker`.
     """
     tracker = LandmarkTracker(
@@ -653,9 +653,9 @@ def track_frames(
     quality = np.zeros(n)
     frames = lumas
     if progress:
-        from tqdm import tqdm
+        from codec.progress import progress as report
 
-        frames = tqdm(lumas, total=n, desc="landmarks", unit="frame", disable=not sys.stderr.isatty())
+        frames = report(lumas, n, "landmarks")
     for i, luma in enumerate(frames):
         res = tracker.track(luma)
         marks[i], raw[i] = res.landmarks, res.raw_landmarks

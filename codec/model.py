@@ -34,6 +34,7 @@ from codec.compose import (
 from codec.errors import SadmError
 from codec.mesh import extend_landmarks, triangulate
 from codec.pca import Pca
+from codec.progress import progress
 from codec.sadm import DEFAULT_REGRESSOR, Sadm, SelectionReport, fit_sadm
 from codec.shape import ShapeModel, apply_pose, fit_shape_model
 from codec.texture import TextureLayout, TextureModel, TextureSpace, fit_texture_model
@@ -328,8 +329,8 @@ def train(frames: np.ndarray, landmarks: np.ndarray, fps: Fraction, config: Trai
     # Sample each frame with the mesh the DECODER will see (the model's shape), so the texture
     # model also absorbs what the few shape components leave out.
     textures = np.stack([
-        space.sample(frame, extend_landmarks(shape.to_image(pose, params)))
-        for frame, pose, params in zip(frames, poses, shape_params, strict=True)
+        space.sample(frames[i], extend_landmarks(shape.to_image(poses[i], shape_params[i])))
+        for i in progress(range(len(frames)), len(frames), "train")
     ])
     texture, texture_params = fit_texture_model(textures, space, components=config.texture_components,
                                                 variance=config.texture_variance)

@@ -30,7 +30,7 @@ import numpy as np
 
 from codec.metrics import hull_mask
 from codec.model import FaceModel
-from codec.synthesis import progress
+from codec.progress import progress
 
 #: Search units for the pose [log scale, rotation (rad), tx (px), ty (px)].
 SEARCH_UNITS = np.array([0.01, 0.01, 0.5, 0.5])

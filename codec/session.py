@@ -11,7 +11,9 @@ prediction to the model's training frames (`--tables training`: about 3.5 bits/f
 file encode of the same frames on carphone). Frames are grouped ``frames_per_packet`` to a packet
 (default 10: a packet's bytes come out when its last frame is encoded, 333 ms of grouping at 30 fps).
 The decoder holds the last parameters over frames whose packets were lost or damaged, as
-`sadm decode` does, so it returns exactly one frame per coded frame.
+`sadm decode` does, so it returns one frame per coded frame, within the same bound
+(`bitstream.output_bound`): a jump longer than a loss can leave is a resynchronisation, nothing past
+the declared length is returned, and at most ``limits`` frames and bytes in all.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import numpy as np
 
 from bitstream.errors import BitstreamError
 from bitstream.format import EndMarker, Packet, StreamHeader
+from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import PacketDecoder
 from bitstream.stream import Event, ModelData, PacketParser, StreamWriter
 from codec.decoder import model_misfit
@@ -139,26 +142,38 @@ class FrameDecoder:
     another model, or has none to use, raises SadmError, as do bytes that do not begin as a
     `.sadm` stream (bad magic, an unreadable header). Damage after the header is never an
     exception: it is listed in `events`, and the lost frames come out as the last decoded frame
-    held (`concealed`).
+    held (`concealed`; the frames of one gap are one read-only array, repeated), as far as
+    `bitstream.output_bound` allows (``limits``: the hard cap; once it is reached, `stopped` is
+    True and no more frames are returned).
     """
 
-    def __init__(self, wire: WireModel | None = None):
+    def __init__(self, wire: WireModel | None = None, limits: OutputLimits | None = None):
         self.wire = wire
+        self.limits = limits or OutputLimits()
         self.header: StreamHeader | None = None
         self.events: list[Event] = []
-        self.concealed = 0
         self._parser = PacketParser()
         self._decoder: PacketDecoder | None = None
+        self._timeline: FrameTimeline | None = None
         self._origin: np.ndarray | None = None
         self._last: np.ndarray | None = None
-        self._next = 0  # index of the next frame to return
         self._total: int | None = None
         self._closed = False
 
     @property
     def frames(self) -> int:
         """Frames returned so far (concealed ones included)."""
-        return self._next
+        return self._timeline.output if self._timeline is not None else 0
+
+    @property
+    def concealed(self) -> int:
+        """Frames returned that held the last parameters."""
+        return self._timeline.concealed if self._timeline is not None else 0
+
+    @property
+    def stopped(self) -> bool:
+        """The hard cap was reached: the rest of the stream is not decoded."""
+        return self._timeline is not None and self._timeline.stopped
 
     def decode(self, data: bytes | bytearray | memoryview) -> list[np.ndarray]:
         """Feed received bytes; returns the frames they complete, in order."""
@@ -172,9 +187,10 @@ class FrameDecoder:
             return []
         self._closed = True
         out = self._parse(self._parser.finish)
-        if self._total is not None and self.header is not None:
+        if self._total is not None and self._timeline is not None:
             self._start()
-            out += self._hold_until(self._total)
+            out += self._held(self._timeline.finish(self._total))
+            self._flush_bound_events()
         return out
 
     def _parse(self, items: Callable[[], Iterable[object]]) -> list[np.ndarray]:
@@ -190,20 +206,21 @@ class FrameDecoder:
             if isinstance(item, StreamHeader):
                 self.header = item
                 self._decoder = PacketDecoder(item)
+                self._timeline = FrameTimeline(item, self.limits, declared=item.total_frames)
             elif isinstance(item, ModelData):
                 if item.fingerprint_ok:
                     self.wire = WireModel.from_bytes(item.data, "stream")
             elif isinstance(item, Packet) and self._decoder is not None:
                 indices, values = self._decoder.decode(item)
-                if indices.size:
-                    self._start()
-                for index, vector in zip(indices.tolist(), values, strict=True):
-                    if index < self._next:  # a repeated frame index: keep the first decode
-                        continue
-                    out += self._hold_until(index)
+                if not indices.size:
+                    continue
+                self._start()
+                placed = self._timeline.place(int(indices[0]), len(indices), item.offset)
+                out += self._held(placed.held)
+                skip = placed.start - int(indices[0])  # frames already returned (a repeated index)
+                for vector in values[skip : skip + placed.count]:
                     self._last = vector + self._origin
                     out.append(self._render(self._last))
-                    self._next = index + 1
             elif isinstance(item, Event):
                 self.events.append(item)
             elif isinstance(item, EndMarker):
@@ -211,7 +228,13 @@ class FrameDecoder:
         if self._decoder is not None:
             self.events += self._decoder.events
             self._decoder.events = []
+        self._flush_bound_events()
         return out
+
+    def _flush_bound_events(self) -> None:
+        if self._timeline is not None and self._timeline.events:
+            self.events += self._timeline.events
+            self._timeline.events = []
 
     def _start(self) -> None:
         """Check the model against the stream once, before the first frame is rendered."""
@@ -230,15 +253,14 @@ class FrameDecoder:
         self._origin = neutral_vector(self.wire.model, header.n_texture)
         self._last = self._origin
 
-    def _hold_until(self, index: int) -> list[np.ndarray]:
-        """Frames ``self._next .. index-1`` were lost: show the last parameters for each."""
-        held = max(0, index - self._next)
-        if not held:
+    def _held(self, count: int) -> list[np.ndarray]:
+        """``count`` concealed frames: the last parameters shown again, as one read-only array
+        repeated (a long gap costs one frame of memory, not ``count``)."""
+        if not count:
             return []
         frame = self._render(self._last)
-        self.concealed += held
-        self._next = index
-        return [frame.copy() for _ in range(held)]
+        frame.setflags(write=False)
+        return [frame] * count
 
     def _render(self, values: np.ndarray) -> np.ndarray:
         poses, shape, texture = split_vectors(self.wire.model, values[None], bool(self.header.n_texture))

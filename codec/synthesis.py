@@ -10,19 +10,14 @@ scored on the same pixels (see `codec.metrics`).
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import TypeVar
 
 import numpy as np
-from tqdm import tqdm
 
 from codec.landmarks import TrackedLandmarks, landmark_box, track_frames
 from codec.metrics import frame_scores
 from codec.model import FaceModel
-
-T = TypeVar("T")
+from codec.progress import progress
 
 #: Rendering variants scored beside SADM: name -> description.
 REFERENCES = {
@@ -47,11 +42,6 @@ class SynthResult:
         """Mean over the frames where a face was found (dB)."""
         values = self.scores[variant][measure][~self.missing]
         return float(values.mean()) if values.size else float("nan")
-
-
-def progress(iterable: Iterable[T], total: int, what: str) -> Iterable[T]:
-    """A tqdm bar on a terminal, silent when stderr is piped."""
-    return tqdm(iterable, total=total, desc=what, unit="frame", leave=False, disable=not sys.stderr.isatty())
 
 
 #: Temporal smoothing of the landmarks. Off by default: on carphone (train 0:72, test 72:120,

@@ -30,11 +30,13 @@ CONTAINER_EXTENSIONS = {".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v"}
 
 @dataclass
 class Clip:
-    """A decoded clip: ``frames`` (N, H, W, 3) uint8 YCrCb and the frame rate in frames/s."""
+    """A decoded clip: ``frames`` (N, H, W, 3) uint8 YCrCb and the frame rate in frames/s;
+    ``first``: the index of ``frames[0]`` in the source (the start of ``--frames A:B``)."""
 
     frames: np.ndarray
     fps: Fraction
     path: str
+    first: int = 0
 
     @property
     def height(self) -> int:
@@ -121,7 +123,7 @@ def read_video(path: str | os.PathLike, frame_range: str | None = None) -> Clip:
     else:
         frames, fps = _read_container(path)
     start, stop = parse_frame_range(frame_range, len(frames))
-    return Clip(frames=np.ascontiguousarray(frames[start:stop]), fps=fps, path=path)
+    return Clip(frames=np.ascontiguousarray(frames[start:stop]), fps=fps, path=path, first=start)
 
 
 def _probe_container(path: str) -> None:

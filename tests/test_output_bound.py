@@ -138,3 +138,13 @@ def test_the_timeline_places_runs_in_order_and_skips_repeats():
     assert (placed.held, placed.start, placed.count) == (25, 40, 10)
     assert timeline.output == 10 + 5 + 25 + 10 and timeline.concealed == 25
     assert timeline.finish(70) == 20 and timeline.output == 70
+
+
+def test_a_stream_with_no_decodable_frame_plays_out_only_its_bounded_tail():
+    data, _, _ = example_stream(60, intra_period=30)
+    packets = [i for i in StreamReader(data) if isinstance(i, Packet)]
+    damaged = bytearray(data)
+    damaged[packets[0].offset + 3] ^= 0xFF  # the only decodable start: nothing after it decodes
+    damaged[packets[3].offset + 3] ^= 0xFF  # the intra packet at frame 30
+    out = decode_stream(bytes(damaged)).playout()
+    assert out.received.sum() == 0 and len(out.values) == 60  # the end marker's 60, within the bound
