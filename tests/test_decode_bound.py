@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from tiny_model import train_tiny_model
 
 from bitstream import OutputLimits, StreamReader
 from bitstream.format import EndMarker, Packet, StreamHeader, encode_end, encode_header, encode_packet
@@ -17,7 +18,6 @@ from codec.decoder import damage_report, decode_bytes
 from codec.encoder import EncoderSettings, WireModel, encode_parameters, neutral_vector
 from codec.session import FrameDecoder
 from codec.video import read_video
-from tiny_model import train_tiny_model
 
 
 @pytest.fixture(scope="module")
