@@ -55,8 +55,10 @@ known -- and bounded -- before it is decompressed. Array sections (``shape``, ``
 sections (``neutral``, ``plate``) hold three planes (Y, Cr, Cb), each ``1`` kind (0 JPEG, 1 PNG)
 ``4`` length and the image bytes; the image header's size is checked before anything is decoded.
 
-Any damage -- truncation, bad lengths, a CRC mismatch, inconsistent arrays -- raises `SadmError`
-with a one-line message; nothing is allocated beyond the bounds the header allows. A model that
+Any damage -- truncation, bad lengths, a CRC mismatch, inconsistent arrays, an array no section
+holds (`SECTION_ARRAYS`) -- raises `SadmError` with a one-line message; nothing is allocated beyond
+the bounds the header allows, and all array sections together decompress to at most
+``MAX_ARRAY_BYTES``, checked from the head before any is decompressed. A model that
 decodes has been rendered once (neutral pose) before it is returned.
 """
 
@@ -90,6 +92,9 @@ MAX_GRID_SIDE = 1024
 MAX_COMPONENTS = 255
 MAX_ARRAY_SIDE = 1 << 20
 MAX_ELEMENTS = 1 << 23
+#: Most bytes the array sections may decompress to, all together (checked from the head before any
+#: is decompressed; carphone's: about 0.3 MB).
+MAX_ARRAY_BYTES = 64 << 20
 MAX_SADM_MEMBERS = 8
 #: Pixels kept around the head band's bounding box when the neutral frame is cropped.
 NEUTRAL_MARGIN_PX = 8
@@ -106,6 +111,18 @@ _DTYPES = {"f2": "<f2", "f4": "<f4", "f8": "<f8", "i1": "|i1", "i2": "<i2", "i4"
 _NAME = re.compile(r"[a-z][a-z0-9_]{0,39}\Z")
 _SECTION_NAME = re.compile(rb"[a-z]{1,15}\Z")
 ARRAY_SECTIONS = ("shape", "mesh", "sadm", "tmean", "tbasis")
+#: The arrays each array section may hold (the ``sadm`` section: `_SADM_ARRAY`); anything else is refused.
+SECTION_ARRAYS = {
+    "shape": {"shape_mean", "shape_basis", "shape_eigenvalues", "shape_total_variance", "texture_eigenvalues",
+              "texture_total_variance"},
+    "mesh": {"texture_points", "texture_triangles", "neutral_landmarks", "neutral_pose", "mesh_neutral_points",
+             "mesh_band_reference", "mesh_border", "mesh_triangles", "mesh_head_triangles"},
+    "tmean": {"texture_mean_residual"},
+    "tbasis": {"texture_basis_step", "texture_basis_q"},
+}
+#: SADM section arrays: the pose normalisation, the shared support-vector table, and member i's own
+#: (``sadm<i>_<name>``, i < MAX_SADM_MEMBERS; which names each kind needs is checked when it is built).
+_SADM_ARRAY = re.compile(r"(sadm_pose_mean|sadm_pose_scale|sadm_support_table|sadm[0-7]_[a-z][a-z0-9_]*)\Z")
 IMAGE_SECTIONS = ("neutral", "plate")
 SECTIONS = ("head", *ARRAY_SECTIONS, *IMAGE_SECTIONS)
 _PLANE_JPEG, _PLANE_PNG = 0, 1
@@ -749,7 +766,14 @@ def _read_head(payload: bytes) -> dict:
     return head
 
 
-def _unpack_arrays(spec, payload: bytes, section: str) -> dict[str, np.ndarray]:
+def _allowed_array(section: str, name: str) -> bool:
+    """Whether ``section`` may hold an array called ``name`` (`SECTION_ARRAYS`, `_SADM_ARRAY`)."""
+    return _SADM_ARRAY.match(name) is not None if section == "sadm" else name in SECTION_ARRAYS[section]
+
+
+def _array_layout(spec, section: str) -> tuple[list, int]:
+    """The arrays a section declares, (name, dtype, shape, offset, exponent, planar) each, and its
+    decompressed size in bytes: checked before anything is decompressed."""
     if not isinstance(spec, list) or len(spec) > 64:
         raise SadmError(f"bad array list for section {section!r}")
     layout, total = [], 0
@@ -758,6 +782,8 @@ def _unpack_arrays(spec, payload: bytes, section: str) -> dict[str, np.ndarray]:
                 and _NAME.match(entry[0]) and isinstance(entry[1], str) and entry[1] in _DTYPES
                 and isinstance(entry[2], list) and len(entry[2]) <= 3):
             raise SadmError(f"bad array entry in section {section!r}")
+        if not _allowed_array(section, entry[0]):
+            raise SadmError(f"unknown array {entry[0]!r} in section {section!r}")
         shape = tuple(_int(d, 0, MAX_ARRAY_SIDE, f"array {entry[0]} side") for d in entry[2])
         count = int(np.prod(shape, dtype=np.int64))
         if count > MAX_ELEMENTS:
@@ -770,8 +796,12 @@ def _unpack_arrays(spec, payload: bytes, section: str) -> dict[str, np.ndarray]:
                 raise SadmError(f"fixed-point array {entry[0]} must be integer")
         layout.append((entry[0], dtype, shape, total, exponent, entry[1] == "p2"))
         total += count * dtype.itemsize
-    if total > MAX_ELEMENTS * 8:
+    if total > MAX_ARRAY_BYTES:
         raise SadmError(f"section {section!r} too large")
+    return layout, total
+
+
+def _unpack_arrays(layout: list, total: int, payload: bytes, section: str) -> dict[str, np.ndarray]:
     decoder = lzma.LZMADecompressor(format=lzma.FORMAT_RAW, filters=_LZMA_DECODE)
     raw = decoder.decompress(payload, max_length=total + 1)
     if len(raw) == total and not decoder.eof and not decoder.needs_input:
@@ -846,14 +876,23 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
         raise SadmError("bad SADM pose terms")
     if not isinstance(head["arrays"], dict):
         raise SadmError("bad array lists")
-    arrays: dict[str, np.ndarray] = {}
+    layouts = {}
     for section in ARRAY_SECTIONS:
         if section not in head["arrays"]:
             raise SadmError(f"no array list for section {section!r}")
-        part = _unpack_arrays(head["arrays"][section], sections[section], section)
+        layouts[section] = _array_layout(head["arrays"][section], section)
+    declared = sum(total for _, total in layouts.values())
+    if declared > MAX_ARRAY_BYTES:
+        raise SadmError(f"array sections declare {declared} bytes, more than {MAX_ARRAY_BYTES}")
+    arrays: dict[str, np.ndarray] = {}
+    for section, (layout, total) in layouts.items():
+        part = _unpack_arrays(layout, total, sections[section], section)
         if set(part) & set(arrays):
             raise SadmError(f"section {section!r} repeats arrays")
         arrays.update(part)
+    strays = [k for k in arrays if re.match(r"sadm(\d)_", k) and int(k[4]) >= len(sadm_head["kinds"])]
+    if strays:
+        raise SadmError(f"array {strays[0]!r} belongs to no SADM member")
 
     # -- shape model and eigenvalues
     shape_mean = _need(arrays, "shape_mean", (None,))

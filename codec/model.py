@@ -4,9 +4,10 @@ The model, not its caller, knows how parameters become pixels (as ``AAM.instance
 
     pose, b_s  ->  shape (Eq. 1)  ->  b_g = SADM(b_s)  ->  g (Eq. 2)  ->  warp  ->  compose  ->  frame
 
-Model files are one ``.npz`` (no pickles: loaded with ``allow_pickle=False``) whose ``format`` and
-``version`` entries are checked before anything else is read; a file from another format version is
-refused with a message saying so.
+Model files are one ``.npz`` (no pickles: loaded with ``allow_pickle=False``); every array's name,
+dtype and shape is checked from the file's headers before any is read, and the total is capped
+(`codec.model_file`), then the ``format`` and ``version`` entries; a file from another format
+version is refused with a message saying so.
 """
 
 from __future__ import annotations
@@ -15,8 +16,6 @@ import hashlib
 import json
 import os
 import time
-import zipfile
-import zlib
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -33,6 +32,7 @@ from codec.compose import (
 )
 from codec.errors import SadmError
 from codec.mesh import extend_landmarks, triangulate
+from codec.model_file import read_model_arrays
 from codec.pca import Pca
 from codec.progress import progress
 from codec.sadm import DEFAULT_REGRESSOR, Sadm, SelectionReport, fit_sadm
@@ -213,16 +213,12 @@ class FaceModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> FaceModel:
-        """Read a model file, refusing other formats and versions with a one-line message."""
+        """Read a model file, refusing other formats and versions with a one-line message (each
+        array's name, dtype and shape are checked before any is read: `codec.model_file`)."""
         path = str(path)
         if not os.path.isfile(path):
             raise SadmError(f"{path}: no such model file")
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
-        except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, KeyError) as exc:
-            raise SadmError(f"{path}: not a readable sadm model file ({type(exc).__name__})") from None
-        return cls.from_arrays(arrays, path)
+        return cls.from_arrays(read_model_arrays(path), path)
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], where: str = "model") -> FaceModel:
