@@ -5,7 +5,8 @@ BT.601 full range: Y is the luma every PSNR in this project is measured on. Read
 writers convert from it, so `.y4m` output (4:4:4, full range) is exactly what the decoder made.
 
 Outputs are written under a temporary name beside the target and renamed when complete, so an
-interrupted run never leaves a plausible-looking partial file under the requested name.
+interrupted run never leaves a plausible-looking partial file under the requested name; they get
+the ordinary mode of a new file (0666 less the umask, folders 0777 less the umask).
 """
 
 from __future__ import annotations
@@ -235,8 +236,25 @@ def _studio_to_full(frame: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(f), 0, 255).astype(np.uint8)
 
 
+def current_umask() -> int:
+    """The process's file-creation mask (read from /proc on Linux, else set and restored)."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 class AtomicPath:
     """A temporary path beside ``target`` that becomes ``target`` only on `commit`.
+
+    The file or folder gets the mode any new file gets (0666, folders 0777, less the umask), as if
+    it had been created under its own name: every output of every command has the same mode.
 
     Used as a context manager: leaving the block with an exception removes the temporary file or
     folder, so nothing partial is ever left under the requested name.
@@ -248,12 +266,17 @@ class AtomicPath:
         if not os.path.isdir(parent):
             raise SadmError(f"{self.target}: folder {parent} does not exist")
         base = os.path.basename(self.target.rstrip("/")) or "out"
+        mask = current_umask()
         if directory:
             self.path = tempfile.mkdtemp(prefix=f".{base}.partial-", dir=parent)
+            os.chmod(self.path, 0o777 & ~mask)  # mkdtemp makes it private (0700)
         else:
             suffix = Path(self.target).suffix
             fd, self.path = tempfile.mkstemp(prefix=f".{base}.partial-", suffix=suffix, dir=parent)
-            os.close(fd)
+            try:
+                os.fchmod(fd, 0o666 & ~mask)  # mkstemp makes it private (0600)
+            finally:
+                os.close(fd)
         self.directory = directory
         self.done = False
 

@@ -177,3 +177,14 @@ def test_the_compact_array_sections_are_capped_together(blob, monkeypatch):
     monkeypatch.setattr(compact, "MAX_ARRAY_BYTES", max(sizes) + 1)  # each section fits, not all of them
     with pytest.raises(SadmError, match="array sections declare"):
         from_compact_bytes(blob, "test")
+
+
+def test_a_saved_model_has_the_mode_of_a_new_file(tiny, tmp_path):
+    import os
+
+    old = os.umask(0o027)
+    try:
+        tiny[0].save(tmp_path / "m.npz")
+    finally:
+        os.umask(old)
+    assert os.stat(tmp_path / "m.npz").st_mode & 0o777 == 0o640

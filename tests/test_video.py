@@ -10,6 +10,7 @@ import pytest
 
 from codec.errors import SadmError
 from codec.video import (
+    AtomicPath,
     VideoWriter,
     bgr_to_ycc,
     carphone_path,
@@ -241,3 +242,33 @@ def test_read_y4m_420_studio_range(tmp_path):
     assert clip.frames.shape == (1, height, width, 3) and clip.fps == 25
     np.testing.assert_array_equal(clip.frames[0, 0, :3, 0], [0, 255, 128])
     np.testing.assert_array_equal(clip.frames[0, ..., 1:], 128)
+
+
+# ------------------------------------------------------------------------------- file modes
+
+
+@pytest.fixture
+def umask():
+    """Set a umask for the test and restore the old one."""
+    old = os.umask(0o022)
+    try:
+        yield lambda mask: os.umask(mask)
+    finally:
+        os.umask(old)
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027, 0o077])
+def test_outputs_get_the_ordinary_mode_of_a_new_file(tmp_path, umask, mask):
+    """Files written under a temporary name (mkstemp: 0600, mkdtemp: 0700) end up as any new file
+    would: 0666 / 0777 less the umask, whatever the kind of output."""
+    umask(mask)
+    frames = _random_frames(2)
+    write_video(tmp_path / "clip.y4m", frames, 30)
+    write_video(tmp_path / "frames", frames, 30)
+    with AtomicPath(tmp_path / "stream.sadm") as tmp, open(tmp.path, "wb") as handle:
+        handle.write(b"SADM")
+    plain = tmp_path / "plain"
+    plain.write_bytes(b"")  # what open() makes under this umask
+    for name in ("clip.y4m", "stream.sadm"):
+        assert os.stat(tmp_path / name).st_mode & 0o777 == 0o666 & ~mask == os.stat(plain).st_mode & 0o777
+    assert os.stat(tmp_path / "frames").st_mode & 0o777 == 0o777 & ~mask
