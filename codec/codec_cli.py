@@ -152,9 +152,13 @@ def cmd_decode(args: argparse.Namespace) -> int:
 
 def stream_info(data: bytes, where: str) -> dict:
     """Header fields and the bit accounting of a stream, as a JSON-ready dict."""
+    from bitstream.errors import BitstreamError
     from bitstream.pipeline import decode_stream
 
-    stream = decode_stream(data, tally=True)
+    try:
+        stream = decode_stream(data, tally=True)
+    except BitstreamError as exc:  # an unusable stream header: name the file
+        raise SadmError(f"{where}: {exc}") from None
     header = stream.header
     account = stream.account
     n_frames = stream.n_frames

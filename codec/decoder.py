@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bitstream.errors import BitstreamError
 from bitstream.format import StreamHeader
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
@@ -101,7 +102,10 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
     """Parse and decode a whole stream into per-frame parameters (no rendering yet), at most as
     many frames as `bitstream.output_bound` allows (``limits``: the hard cap, default
     `OutputLimits()`)."""
-    stream = decode_stream(data)
+    try:
+        stream = decode_stream(data, limits=limits)
+    except BitstreamError as exc:  # an unusable stream header: name the stream
+        raise SadmError(f"{where}: {exc}") from None
     wire = resolve_model(stream, model_path, where, wire)
     header = stream.header
     model = wire.model

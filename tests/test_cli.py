@@ -20,6 +20,8 @@ from codec.model import FaceModel
 from codec.video import read_video, write_video
 
 FLOAT = r"-?\d+\.\d\d"
+#: What `codec.progress` writes every few seconds when stderr is not a terminal (not an error line).
+PROGRESS_LINE = re.compile(r"sadm: \w+: \d+/\d+ frames( \(\d+%\))?, \d+ s$")
 
 
 def _run_main(argv, capsys):
@@ -155,7 +157,7 @@ def _check_one_line_error(carphone, bad_inputs, case, *, one_line=True):
     result = _run_subprocess(argv, bad_inputs)
     assert result.returncode != 0
     assert "Traceback" not in result.stderr, result.stderr
-    lines = result.stderr.splitlines()
+    lines = [line for line in result.stderr.splitlines() if not PROGRESS_LINE.match(line)]
     assert lines and lines[-1].startswith("sadm: error: "), result.stderr
     assert needle in lines[-1]
     if one_line:
@@ -247,3 +249,97 @@ def test_argument_types_name_the_value_and_its_range():
             real_number(0.0, 1.0, include_hi=False)(bad)
     with pytest.raises(argparse.ArgumentTypeError, match=">= 0"):
         real_number(0.0)("-1")
+
+
+# ------------------------------------------------------ --version, --json errors, progress, no face
+
+
+@pytest.fixture(scope="module")
+def tiny_files(tmp_path_factory):
+    """A folder with a small synthetic model, a 20-frame stream coded with it and a bad stream."""
+    from tiny_model import train_tiny_model
+
+    from codec.encoder import EncoderSettings, WireModel, encode_parameters, neutral_vector
+
+    folder = tmp_path_factory.mktemp("tiny_cli")
+    model = train_tiny_model()
+    model.save(folder / "tiny.npz")
+    values = np.tile(neutral_vector(model), (20, 1))
+    data, _, _ = encode_parameters(WireModel.exact_of(model), values, EncoderSettings(), 30)
+    (folder / "clip.sadm").write_bytes(data)
+    (folder / "bad.sadm").write_bytes(b"this is not a stream at all")
+    return folder
+
+
+def test_version_is_the_package_version(tmp_path):
+    from pathlib import Path
+
+    pyproject = (Path(__file__).parents[1] / "pyproject.toml").read_text()
+    version = re.search(r'^version = "([^"]+)"', pyproject, re.MULTILINE).group(1)
+    result = _run_subprocess(["--version"], tmp_path)
+    assert result.returncode == 0 and result.stdout.strip() == f"sadm {version}"
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["info", "bad.sadm", "--json"], "bad.sadm: byte 0: bad magic"),
+    (["info", "missing.sadm", "--json"], "missing.sadm: no such stream file"),
+    (["info", "--json"], "the following arguments are required: stream"),
+])
+def test_json_errors_are_json_objects_on_stdout(tiny_files, argv, needle):
+    import json
+
+    result = _run_subprocess(argv, tiny_files)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    error = json.loads(result.stdout)
+    assert list(error) == ["error"] and needle in error["error"]
+    assert result.stderr.startswith("sadm: error: ") and len(result.stderr.splitlines()) == 1
+    plain = _run_subprocess([a for a in argv if a != "--json"], tiny_files)  # without --json: no JSON
+    assert plain.returncode == 2 and plain.stdout == ""
+
+
+def test_a_pipe_gets_a_progress_line_every_few_seconds(tiny_files, tmp_path):
+    env = {**os.environ, "SADM_PROGRESS_SECONDS": "0.000001"}
+    result = subprocess.run([sys.executable, "-m", "codec.cli", "decode", str(tiny_files / "clip.sadm"), "-m",
+                             str(tiny_files / "tiny.npz"), "-o", str(tmp_path / "out.y4m")], capture_output=True,
+                            text=True, timeout=120, env=env)
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in result.stderr.splitlines() if PROGRESS_LINE.match(line)]
+    assert lines and lines[-1].startswith("sadm: decode: 20/20 frames (100%)"), result.stderr
+    quiet = subprocess.run([sys.executable, "-m", "codec.cli", "decode", str(tiny_files / "clip.sadm"), "-m",
+                            str(tiny_files / "tiny.npz"), "-o", str(tmp_path / "quiet.y4m")], capture_output=True,
+                           text=True, timeout=120, env={**os.environ, "SADM_PROGRESS_SECONDS": "0"})
+    assert quiet.returncode == 0 and not PROGRESS_LINE.search(quiet.stderr or "")
+
+
+def test_progress_lines_follow_the_clock():
+    import io
+
+    from codec.progress import progress
+
+    class Clock:
+        now = 0.0
+
+        def __call__(self):
+            return self.now
+
+    clock, out = Clock(), io.StringIO()
+    for _ in progress(range(10), 10, "synth", stream=out, interval=5.0, clock=clock):
+        clock.now += 2.0  # two seconds a frame: a line after frames 3, 6 and 9 (6, 12, 18 s)
+    assert out.getvalue().splitlines() == ["sadm: synth: 3/10 frames (30%), 6 s",
+                                           "sadm: synth: 6/10 frames (60%), 12 s",
+                                           "sadm: synth: 9/10 frames (90%), 18 s"]
+
+
+def test_encode_names_the_frames_with_no_face(tiny_files, tmp_path, capsys):
+    from codec.video import carphone_path
+
+    clip = read_video(carphone_path(), "72:78")  # six frames with a face
+    grey = np.full_like(clip.frames[0], 128)
+    frames = [clip.frames[0], grey, grey, clip.frames[1], clip.frames[2], grey, *clip.frames[3:]]
+    write_video(tmp_path / "mixed.y4m", frames, 30)
+    code, stdout, stderr = _run_main(["encode", str(tmp_path / "mixed.y4m"), "-m", str(tiny_files / "tiny.npz"),
+                                      "-o", str(tmp_path / "mixed.sadm"), "--frames", "1:"], capsys)
+    assert code == 0, stderr
+    # numbered in the source clip (--frames 1: starts at frame 1)
+    assert "sadm: warning: no face found on 3 of 8 frames (1-2, 5); they repeat the last parameters" in stderr
+    assert "3 without a face" in stdout
