@@ -24,13 +24,13 @@ Figures per P, over all R runs:
 * lost: datagrams dropped by the sender (packets and end marker; the end marker also travels on the
   TCP side channel, so its loss costs nothing).
 
-Run ``python3 -m tools.loss_bench [-m MODEL] [--repeats R] [--json FILE]``.
+Run ``python3 -m tools.loss_bench [-m MODEL] [--repeats R] [--record FILE]`` (a `tools.records` record;
+:func:`markdown` renders it for docs/results.md).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import threading
 import time
@@ -176,7 +176,9 @@ def main(argv=None) -> int:
     parser.add_argument("--intra-period", type=int,
                         help="frames between intra frames (default: the sender's UDP default, every packet)")
     parser.add_argument("--frames-per-packet", type=int, default=10)
-    parser.add_argument("--json", help="also write the results here")
+    from tools import records
+
+    records.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
     result = run(args.model, args.repeats, args.frames, args.intra_period, args.frames_per_packet)
     print(f"carphone frames {result['frames']} over UDP on 127.0.0.1, {result['repeats']} seeded runs per loss "
@@ -184,10 +186,19 @@ def main(argv=None) -> int:
           f"payload {result['rows'][0]['kbps_payload']:.3f} kbit/s, packets {result['rows'][0]['kbps_packets']:.3f}, "
           f"+IP/UDP {result['rows'][0]['kbps_wire']:.3f} kbit/s")
     print(table(result))
-    if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(result, handle, indent=2)
+    records.save(args.record, "loss_bench", result, argv)
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as the loss table, with the rates of the loss-free run."""
+    f = record["figures"]
+    first = f["rows"][0]
+    return (table(f) + f"\n\ncarphone frames {f['frames']} over UDP on 127.0.0.1, model {f['model']}, "
+            f"{f['repeats']} seeded runs per loss rate, intra every {f['intra_period']} frames, "
+            f"{f['frames_per_packet']} frames per packet; payload {first['kbps_payload']:.3f} kbit/s, with sadm "
+            f"framing {first['kbps_packets']:.3f}, with IP/UDP headers {first['kbps_wire']:.3f} kbit/s. Face PSNR "
+            "covers every frame streamed, training frames included.\n")
 
 
 if __name__ == "__main__":

@@ -25,7 +25,9 @@ Measures (all luma, the codec's Y of YCrCb):
 Outputs: ``DIR/paper_tables.md`` (markdown for the README), ``DIR/paper_tables.json`` (every
 number, per-frame series included) and ``DIR/fig3_per_frame_psnr.png``.
 
-Run ``python3 -m tools.paper_tables [CLIP]`` or ``python3 tools/paper_tables.py [CLIP]``.
+Run ``python3 -m tools.paper_tables [CLIP] [--record FILE]`` or ``python3 tools/paper_tables.py [CLIP]``;
+the record (`tools.records`) holds what paper_tables.json holds, and :func:`markdown` renders it
+for docs/results.md.
 """
 
 from __future__ import annotations
@@ -385,6 +387,29 @@ def to_json(results: list[ProtocolResult], meta: dict) -> dict:
     })
 
 
+def from_json(data: dict) -> tuple[list[ProtocolResult], list[str], list[float], dict]:
+    """`to_json`'s output back as (results, regressors, noise, meta), for rendering a record."""
+    meta = data["meta"]
+    results = []
+    for name, p in data["protocols"].items():
+        results.append(ProtocolResult(
+            name=name, train_frames=tuple(p["train_frames"]), test_frames=tuple(p["test_frames"]),
+            default=p["default_regressor"], default_kind=p["default_kind"],
+            table1={k: np.array([np.nan if v is None else v for v in vs]) for k, vs in p["table1_ncc"].items()},
+            table2={k: {float(sigma): (np.nan if v is None else v) for sigma, v in vs.items()}
+                    for k, vs in p["table2_face_psnr_db"].items()},
+            references={k: (np.nan if v is None else v) for k, v in p["fig3_mean_face_psnr_db"].items()},
+            kinds=p["regressor_kinds"], train_seconds=p["train_and_fit_seconds"]))
+    return results, meta["regressors"], [float(v) for v in meta["noise_px"]], meta
+
+
+def markdown(record: dict) -> str:
+    """The record as paper_tables.md's tables (without its title and figure)."""
+    text = markdown_report(*from_json(record["figures"]))
+    lines = [line for line in text.splitlines() if not line.startswith(("# ", "!["))]
+    return "\n".join(lines).replace("### ", "#### ").strip() + "\n"
+
+
 # ----------------------------------------------------------------------------------------------
 # Command line
 
@@ -417,6 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="texture PCA components (default 15, as the paper's Table 1)")
     parser.add_argument("--noise", type=_floats, default=_floats(DEFAULT_NOISE),
                         help=f"landmark noise sigmas for Table 2, px (default {DEFAULT_NOISE})")
+    from tools import records
+
+    records.add_record_option(parser)
     parser.add_argument("--no-pose-input", action="store_true",
                         help="SADM from b_s only, as in the paper (default: b_s + pose, as the codec)")
     return parser
@@ -476,6 +504,9 @@ def main(argv: list[str] | None = None) -> int:
         json.dump(to_json(results, meta), handle, indent=1)
     plot_fig3(results, files["png"])
     print(f"\nwrote {', '.join(files.values())} ({time.perf_counter() - started:.1f} s)")
+    from tools import records
+
+    records.save(args.record, "paper_tables", to_json(results, {**meta, "clip": os.path.basename(path)}), argv)
     return 0
 
 

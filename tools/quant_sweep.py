@@ -14,7 +14,8 @@ The reference is the same model rendering the same tracked parameters unquantise
 ``sadm synth`` prints for these frames). Prints one row per setting; nothing is asserted.
 
 Run ``python3 -m tools.quant_sweep [CLIP] [--splits 0:72/72:120 48:120/0:48] [--qualities 0,50,52]
-[--roundings 0.5,0.35]``. CLIP defaults to the bundled carphone.
+[--roundings 0.5,0.35] [--record FILE]``. CLIP defaults to the bundled carphone; the record
+(`tools.records`) holds every row, which :func:`markdown` renders as the table in docs/results.md.
 """
 
 from __future__ import annotations
@@ -100,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--qualities", type=_ints, default=[0, 40, 50, 52, 55, 60, 100])
     parser.add_argument("--roundings", type=_floats, default=[0.5, 0.35],
                         help="dead-zone rounding offsets (0.5 = round to nearest)")
+    from tools import records
+
+    records.add_record_option(parser)
     args = parser.parse_args(argv)
     from codec.encoder import DEFAULT_QUALITY
     from codec.errors import SadmError
@@ -122,7 +126,33 @@ def main(argv: list[str] | None = None) -> int:
               f" {r['synth_db']:9.2f} {r['loss_db']:8.3f}")
     print(f"bar: total <= 36 bits/frame and loss <= 0.15 dB at the default quality ({DEFAULT_QUALITY}), "
           f"total <= 20 bits/frame at quality 0; {time.perf_counter() - started:.0f} s")
+    records.save(args.record, "quant_sweep", {"clip": os.path.basename(path), "default_quality": DEFAULT_QUALITY,
+                                              "rows": rows, "seconds": time.perf_counter() - started}, argv)
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as a table: per quality, bits/frame all in and the loss against `sadm synth`, per split
+    (round-to-nearest rows; the dead-zone rows follow in a second table when there are any)."""
+    f = record["figures"]
+    rows, default = f["rows"], f["default_quality"]
+    splits = list(dict.fromkeys(r["split"] for r in rows))
+    tables = []
+    for rounding in dict.fromkeys(r["rounding"] for r in rows):
+        lines = [f"| quality (rounding {rounding:g}) | "
+                 + " | ".join(f"{s.replace('/', ' → ')}: bits/frame, loss" for s in splits) + " |",
+                 "|---" + "|---" * len(splits) + "|"]
+        for quality in dict.fromkeys(r["quality"] for r in rows):
+            cells = []
+            for s in splits:
+                r = next(r for r in rows if (r["split"], r["quality"], r["rounding"]) == (s, quality, rounding))
+                cells.append(f"{r['total_bits']:.1f}, {r['loss_db']:.2f} dB")
+            label = f"**{quality} (default)**" if quality == default else str(quality)
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        tables.append("\n".join(lines))
+    note = (f"\n\n{f['clip']}; every byte counted (header, packets, end marker), model excluded; loss = "
+            "`sadm synth`'s face PSNR from the same tracked points minus the decoded face PSNR.")
+    return "\n\n".join(tables) + note + "\n"
 
 
 if __name__ == "__main__":

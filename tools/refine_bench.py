@@ -12,14 +12,14 @@ frames in the same process. Flicker: the mean frame-to-frame luma change over th
 of both coded clips beside the original's, since a per-frame search could make a clip shimmer.
 
 Run ``python3 -m tools.refine_bench [CLIP] [--splits 0:72/72:120 48:120/0:48] [--iterations N]
-[--quality Q] [--json FILE] [--png FILE]``; ``--png`` writes original | decoded tracked | decoded
-refined for three test frames of the first split.
+[--quality Q] [--record FILE] [--png FILE]``; ``--png`` writes original | decoded tracked | decoded
+refined for three test frames of the first split; the record (`tools.records`) holds every figure,
+which :func:`markdown` renders as the table in docs/results.md.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -28,6 +28,7 @@ import numpy as np
 
 from codec.encoder import DEFAULT_QUALITY
 from codec.refine import DEFAULT_ITERATIONS
+from tools import records
 from tools.quant_sweep import add_clip_and_splits
 
 
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"search iterations per frame (default {DEFAULT_ITERATIONS}, as sadm encode --refine)")
     parser.add_argument("--quality", type=int, default=DEFAULT_QUALITY,
                         help=f"coding quality (default {DEFAULT_QUALITY})")
-    parser.add_argument("--json", help="also write every figure to this JSON file")
+    records.add_record_option(parser, json_alias=True)
     parser.add_argument("--png", help="also write original | tracked | refined frames of the first split here")
     args = parser.parse_args(argv)
     if args.iterations < 1 or not 0 <= args.quality <= 100:
@@ -168,11 +169,44 @@ def main(argv: list[str] | None = None) -> int:
     if args.png and first:
         comparison_figure(first["original"], first["tracked"], first["refined"], FIGURE_FRAMES, args.png)
         print(f"wrote {args.png}")
-    if args.json:
-        with open(args.json, "w") as handle:
-            json.dump({split: {k: v for k, v in r.items() if k != "frames"} for split, r in results.items()},
-                      handle, indent=1)
+    records.save(args.record, "refine_bench", {
+        "clip": os.path.basename(path), "iterations": args.iterations, "quality": args.quality,
+        "splits": {split: {k: v for k, v in r.items() if k != "frames"} for split, r in results.items()}}, argv)
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as a table: unquantised and coded face dB (head dB), gains, flicker and encoder time."""
+    f = record["figures"]
+    splits = f["splits"]
+    names = list(splits)
+
+    def row(label: str, cell) -> str:
+        return f"| {label} | " + " | ".join(cell(splits[s]) for s in names) + " |"
+
+    def gain(r: dict, which: str) -> float:
+        return r[which]["face_psnr"] - r[f"mean texture, {which}"]["face_psnr"]
+
+    q = f["quality"]
+    lines = ["| face dB (head dB) | " + " | ".join(f"train {s.replace('/', ' / test ')}" for s in names) + " |",
+             "|---" + "|---" * len(names) + "|",
+             row("SADM, tracked", lambda r: f"{r['tracked']['face_psnr']:.2f} ({r['tracked']['head_psnr']:.2f})"),
+             row("SADM, refined", lambda r: f"**{r['refined']['face_psnr']:.2f}** ({r['refined']['head_psnr']:.2f})"),
+             row("mean texture, tracked / refined", lambda r: f"{r['mean texture, tracked']['face_psnr']:.2f} / "
+                 f"{r['mean texture, refined']['face_psnr']:.2f}"),
+             row("SADM gain over the mean texture, tracked / both refined",
+                 lambda r: f"{gain(r, 'tracked'):+.2f} / **{gain(r, 'refined'):+.2f}**"),
+             row(f"coded at quality {q}, tracked: bits/frame, decoded face dB",
+                 lambda r: f"{r['tracked']['bits_per_frame']:.1f}, {r['tracked']['coded_face_psnr']:.2f}"),
+             row(f"coded at quality {q}, refined: bits/frame, decoded face dB",
+                 lambda r: f"{r['refined']['bits_per_frame']:.1f}, **{r['refined']['coded_face_psnr']:.2f}**"),
+             row("face frame-to-frame luma change, coded: tracked / refined / original (levels)",
+                 lambda r: f"{r['tracked']['coded_flicker']:.2f} / {r['refined']['coded_flicker']:.2f} / "
+                 f"{r['original_flicker']:.2f}"),
+             row("encoder time, refinement / tracking (ms/frame)",
+                 lambda r: f"{r['refine_ms_per_frame']:.0f} / {r['track_ms_per_frame']:.1f}"),
+             "", f"{f['clip']}, {f['iterations']} iterations a frame."]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -16,19 +16,20 @@ input, and the ensemble on b_s alone. Every figure is mean face-region luma PSNR
 `codec.metrics`) over the test frames; "gain" is against the mean texture of the same model.
 
 Run ``python3 -m tools.sadm_gain [CLIP] [--splits 0:72/72:120 48:120/0:48] [--landmarks fitted|tracked]
-[--shape-components N] [--texture-components N] [--json FILE]``.
+[--shape-components N] [--texture-components N] [--record FILE]``; the record (`tools.records`) holds
+every figure, and :func:`markdown` renders it as the table in docs/results.md.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 
 from codec.model import TrainConfig
 from codec.sadm import POSE_TERMS, REGRESSORS
+from tools import records
 from tools.quant_sweep import add_clip_and_splits
 
 #: (row label, regressor, pose entries as input or None for b_s only), beside the model as trained.
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"texture components to train (default {TrainConfig.texture_components}, as sadm train)")
     parser.add_argument("--landmarks", choices=("fitted", "tracked"), default="fitted",
                         help="render from the landmarks fitted to the model (default, as sadm synth) or as tracked")
-    parser.add_argument("--json", help="also write every figure to this JSON file")
+    records.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
     config = TrainConfig(shape_components=args.shape_components, texture_components=args.texture_components)
     from codec.errors import SadmError
@@ -113,10 +114,36 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{label:28s}" + "".join(f"{c:>30s}" for c in cells))
     print(f"bar: the default >= 0.7 dB above the mean texture on train 0:72 / test 72:120; "
           f"{time.perf_counter() - started:.0f} s")
-    if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(results, handle, indent=1)
+    records.save(args.record, "sadm_gain", {
+        "clip": os.path.basename(path), "landmarks": args.landmarks, "shape_components": config.shape_components,
+        "texture_components": config.texture_components, "splits": results,
+        "seconds": time.perf_counter() - started}, argv)
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as a table: face PSNR (dB) and gain over the mean texture, one column per split."""
+    f = record["figures"]
+    splits = f["splits"]
+    names = list(splits)
+    lines = [f"| face dB (gain over the mean texture), landmarks {f['landmarks']} | "
+             + " | ".join(f"train {s.replace('/', ' / test ')}" for s in names) + " |",
+             "|---" + "|---" * len(names) + "|"]
+    for row in splits[names[0]]:
+        if row == "auto_choice":
+            continue
+        label = f"auto (picked {' / '.join(splits[s]['auto_choice'] for s in names)})" if row == "auto" else row
+        cells = []
+        for s in names:
+            value, mean = splits[s][row], splits[s]["mean texture"]
+            cells.append(f"{value:.2f}" + ("" if row == "mean texture" else f" ({value - mean:+.2f})"))
+        if row.endswith("(default)"):
+            label, cells = f"**{label}**", [f"**{c}**" for c in cells]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(f"{f['clip']}, {f['shape_components']} shape / {f['texture_components']} texture components; "
+                 f"the training and test frames tracked separately; {f['seconds']:.0f} s.")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

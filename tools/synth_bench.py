@@ -23,7 +23,8 @@ processes), with frames per CPU second beside it ([...], the figure to trust on 
 Baseline ratios are computed in the same process: synthesis against the static paste (the cheapest
 background), tracking against detect-every-frame.
 
-Run ``python3 -m tools.synth_bench [CLIP] [--json FILE]`` or ``python3 tools/synth_bench.py``.
+Run ``python3 -m tools.synth_bench [CLIP] [--record FILE]`` (a `tools.records` record; :func:`markdown`
+renders it for docs/results.md) or ``python3 tools/synth_bench.py``.
 """
 
 from __future__ import annotations
@@ -60,11 +61,12 @@ else:
     PINNING = {"pinned": False, "core": None, "threads_env_before_numpy": False}
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
+
+from tools import records  # noqa: E402
 
 SYNTH_BAR_FPS = 300.0
 TRACK_BARS_FPS = {"176x144": 60.0, "720x528": 25.0}
@@ -227,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="timed passes (of all test frames) per synthesis figure (default 15)")
     parser.add_argument("--track-repeats", type=int, default=2, help="timed passes per tracking figure (default 2)")
     parser.add_argument("--no-tracking", action="store_true", help="skip the tracking benchmark")
-    parser.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
+    records.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
 
     import cv2
@@ -292,11 +294,37 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": time.perf_counter() - started,
     }
     print(report(results))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump(results, handle, indent=1)
-        print(f"wrote {args.json}")
+    if args.record:
+        results["clip"] = os.path.basename(path)
+        records.save(args.record, "synth_bench", results, argv)
+        print(f"wrote {args.record}")
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as two tables: synthesis frames/s per regressor and background, tracking frames/s."""
+    f = record["figures"]
+    lines = ["| synthesis, frames/s (wall clock [per CPU second]) | " + " | ".join(BACKGROUNDS) + " |",
+             "|---" + "|---:" * len(BACKGROUNDS) + "|"]
+    for kind, row in f["render"].items():
+        lines.append(f"| {kind} | " + " | ".join(f"{row[b]['fps']:.0f} [{row[b]['cpu_fps']:.0f}]"
+                                                 for b in BACKGROUNDS) + " |")
+    lines += ["", "| stage | ms/frame |", "|---|---:|"]
+    lines += [f"| {name} | {v['ms']:.3f} |" for name, v in f["stages"].items()]
+    if f["tracking"]:
+        lines += ["", "| landmark tracking | tracking, frames/s | detect every frame, frames/s | ratio |",
+                  "|---|---:|---:|---:|"]
+        for size, row in f["tracking"].items():
+            t, base = row["tracking"], row["detect_every_frame"]
+            lines.append(f"| {size} (detector on {t['detector_runs']}/{t['frames']} frames) | "
+                         f"{t['fps']:.0f} [{t['cpu_fps']:.0f}] | {base['fps']:.0f} [{base['cpu_fps']:.0f}] | "
+                         f"{row['ratio']:.1f}x |")
+    pin = f["pinning"]
+    lines += ["", f"Bars: synthesis >= {f['bars']['synthesis_fps']:g} frames/s, tracking "
+              + ", ".join(f"{k} >= {v:g}" for k, v in f["bars"]["tracking_fps"].items()) + " frames/s. "
+              f"{'Pinned to one core' if pin['pinned'] else 'Not pinned'}; load average {f['load_average']} "
+              "at the end (other work on the machine slows the wall-clock figures)."]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
