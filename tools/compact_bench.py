@@ -1,6 +1,7 @@
 """Size and fidelity of the compact model form (codec/compact.py), printed as tables.
 
-Run ``python3 -m tools.compact_bench`` (about a minute; ``--no-sweep`` skips the settings sweep).
+Run ``python3 -m tools.compact_bench`` (about a minute; ``--no-sweep`` skips the settings sweep;
+``--record FILE`` writes every figure as a `tools.records` record, which :func:`markdown` renders).
 Models are trained on carphone frames 0:72 and scored on the held-out frames 72:120:
 
 * sizes - the float model (``FaceModel.save``, with and without the training parameters) and the
@@ -85,7 +86,7 @@ class Scorer:
         }
 
 
-def report_model(name: str, model: FaceModel, scorer: Scorer, config: CompactConfig) -> None:
+def report_model(name: str, model: FaceModel, scorer: Scorer, config: CompactConfig) -> dict:
     saved, decoder_only = float_sizes(model)
     started = time.perf_counter()
     blob = to_compact_bytes(model, config)
@@ -109,9 +110,14 @@ def report_model(name: str, model: FaceModel, scorer: Scorer, config: CompactCon
           f"{result['render_face']:.1f} dB face, {result['render_frame']:.1f} dB frame (luma)")
     print(f"true-texture rebuild (texture layer) loss {result['loss_true']:+.3f} dB "
           f"(renders {result['render_face_true']:.1f} dB face)")
+    return {"name": name, "shape_components": model.shape.n_components,
+            "texture_components": model.texture.n_components, "sadm": model.sadm.kind, "saved_bytes": saved,
+            "decoder_bytes": decoder_only, "compact_bytes": len(blob), "sections": sizes,
+            "encode_ms": encode_s * 1e3, "decode_ms": decode_s * 1e3, "full_face_psnr": scorer.full_scores["sadm"],
+            **result}
 
 
-def sweep(model: FaceModel, scorer: Scorer) -> None:
+def sweep(model: FaceModel, scorer: Scorer) -> list[dict]:
     default = CompactConfig()
     print(f"\n== sweep on the default model (5/{model.texture.n_components}): size and loss per setting "
           "(renders: PSNR between the full and compact models' renders)")
@@ -121,6 +127,7 @@ def sweep(model: FaceModel, scorer: Scorer) -> None:
                 + [(f"jpeg {luma}/{chroma}", {"jpeg_luma": luma, "jpeg_chroma": chroma}) for luma, chroma in SWEEP_JPEG]
                 + [("uncropped neutral", {"crop_neutral": False})]
                 + [(f"sadm mantissa {bits}", {"sadm_mantissa_bits": bits}) for bits in SWEEP_MANTISSA])
+    rows = []
     for label, change in settings:
         config = CompactConfig(**{**default.__dict__, **change})
         blob = to_compact_bytes(model, config)
@@ -130,12 +137,17 @@ def sweep(model: FaceModel, scorer: Scorer) -> None:
         print(f"{label:>21}{mark} {len(blob):7,} {sizes['tbasis']:7,} {sizes['neutral'] + sizes['plate']:7,} "
               f"{sizes['sadm']:6,} {r['loss']:+8.4f} {r['loss_frame']:+10.4f} {r['render_face']:11.1f} "
               f"{r['render_frame']:12.1f} {r['loss_true']:+9.3f}")
+        rows.append({"setting": label, "default": config == default, "bytes": len(blob), "sections": sizes, **r})
     print("(* the default)")
+    return rows
 
 
 def main(argv: list[str] | None = None) -> None:
+    from tools import records
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--no-sweep", action="store_true", help="skip the sweep over quantisation settings")
+    records.add_record_option(parser)
     args = parser.parse_args(argv)
     clip = read_video(carphone_path())
     tracked = track_clip(clip.frames, float(clip.fps))
@@ -143,17 +155,41 @@ def main(argv: list[str] | None = None) -> None:
     print(f"compact settings: texture step {config.texture_step} grey levels, mean step {config.mean_step}, "
           f"JPEG luma {config.jpeg_luma} / chroma {config.jpeg_chroma}")
     default = None
+    models = []
     for name, train_config in (("default", TrainConfig()), ("15 components", TrainConfig(texture_components=15)),
                                ("ensemble", TrainConfig(regressor="ensemble"))):
         if name == "ensemble" and default is not None and default[0].sadm.kind == "ensemble":
             continue  # the default already chose it
         model, _, _ = train(clip.frames[TRAIN], tracked.landmarks[TRAIN], clip.fps, train_config)
         scorer = Scorer(clip, tracked, model)
-        report_model(name, model, scorer, config)
+        models.append(report_model(name, model, scorer, config))
         if default is None:
             default = (model, scorer)
-    if not args.no_sweep:
-        sweep(*default)
+    rows = [] if args.no_sweep else sweep(*default)
+    records.save(args.record, "compact_bench", {"config": dict(config.__dict__), "models": models, "sweep": rows,
+                                                "target_bytes": TARGET_BYTES, "target_db": TARGET_DB}, argv)
+
+
+def markdown(record: dict) -> str:
+    """The record as two tables: each model's float and compact sizes and loss; the settings sweep."""
+    f = record["figures"]
+    lines = ["| model | float .npz, bytes | compact, bytes | face dB, full / compact | loss, dB | "
+             "renders full vs compact, face dB | true-texture loss, dB |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for m in f["models"]:
+        lines.append(f"| {m['name']}: {m['shape_components']} shape / {m['texture_components']} texture, "
+                     f"SADM {m['sadm']} | {m['saved_bytes']} | **{m['compact_bytes']}** | "
+                     f"{m['full_face_psnr']:.2f} / {m['psnr']:.2f} | {m['loss']:+.3f} | {m['render_face']:.1f} | "
+                     f"{m['loss_true']:+.3f} |")
+    c = f["config"]
+    lines += ["", f"Compact settings: texture step {c['texture_step']} grey levels, JPEG luma {c['jpeg_luma']} / "
+              f"chroma {c['jpeg_chroma']}; targets: at most {f['target_bytes']} bytes, under {f['target_db']} dB "
+              "loss. Face PSNR on carphone 72:120, model trained on 0:72."]
+    if f["sweep"]:
+        lines += ["", "| setting (default model) | bytes | loss, dB | renders, face dB | true-texture loss, dB |",
+                  "|---|---:|---:|---:|---:|"]
+        lines += [f"| {r['setting']}{' (default)' if r['default'] else ''} | {r['bytes']} | {r['loss']:+.3f} | "
+                  f"{r['render_face']:.1f} | {r['loss_true']:+.3f} |" for r in f["sweep"]]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@ Why: before a full benchmark, see where each low-delay codec bottoms out on the 
 on, and what quality it gives at the rates SADM is compared with, both for the whole frame and for a
 fixed window around the face (which a face codec could fairly be compared with).
 
-Run: ``python3 -m tools.conventional_probe [--frames 72:120] [--rate-control both]``.
+Run: ``python3 -m tools.conventional_probe [--frames 72:120] [--rate-control both] [--record FILE]``
+(``--record``: every row as a `tools.records` record, which :func:`markdown` renders).
 
 Printed per codec and region: the floor (`lowest_reachable_rate`), then targets 8, 16, 32 kbit/s
 with the achieved rate (kbit/s, from the bytes) and the mean per-frame luma PSNR (dB, BT.601 luma
@@ -78,12 +79,16 @@ def luma_psnr(reference: np.ndarray, test: np.ndarray) -> float:
     return float(np.mean(10.0 * np.log10(255.0**2 / np.maximum(mse, 1e-10))))
 
 
-def _row(label: str, clip: CodedClip, frames: np.ndarray, box: tuple[int, int, int, int] | None) -> str:
+def _row(label: str, clip: CodedClip, frames: np.ndarray, box: tuple[int, int, int, int] | None) -> tuple[str, dict]:
+    """One printed row and its figures (kbit/s, luma PSNR dB, in-box PSNR dB or None, ms/frame, key-frame bytes)."""
     ref = clip.reference(frames)
-    cells = [f"{label:>14}", f"{clip.kbps:7.2f}", f"{luma_psnr(ref, clip.frames):6.2f}"]
+    psnr = luma_psnr(ref, clip.frames)
+    cells = [f"{label:>14}", f"{clip.kbps:7.2f}", f"{psnr:6.2f}"]
+    inbox = None
     if box is not None:  # full-frame encode: also the quality inside the face box
         x, y, w, h = box
-        cells.append(f"{luma_psnr(frames[:, y : y + h, x : x + w], clip.frames[:, y : y + h, x : x + w]):6.2f}")
+        inbox = luma_psnr(frames[:, y : y + h, x : x + w], clip.frames[:, y : y + h, x : x + w])
+        cells.append(f"{inbox:6.2f}")
     else:
         cells.append("     -")
     cells += [
@@ -92,7 +97,10 @@ def _row(label: str, clip: CodedClip, frames: np.ndarray, box: tuple[int, int, i
         f"{clip.frame_bytes[0]:6d}",
         f"  {clip.settings['label']}",
     ]
-    return " ".join(cells)
+    figures = {"point": label, "kbps": clip.kbps, "psnr": psnr, "inbox_psnr": inbox,
+               "encode_ms": clip.encode_ms_per_frame, "decode_ms": clip.decode_ms_per_frame,
+               "key_bytes": int(clip.frame_bytes[0]), "run": clip.settings["label"]}
+    return " ".join(cells), figures
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -105,6 +113,9 @@ def main(argv: list[str] | None = None) -> int:
         choices=[*RATE_CONTROLS, "both"],
         help="how the 8/16/32 kbit/s points are reached (see tools.conventional.encode_decode)",
     )
+    from tools import records
+
+    records.add_record_option(parser)
     args = parser.parse_args(argv)
 
     frames, fps = carphone_frames()
@@ -115,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     codecs = args.codecs or available_codecs()
     print(f"carphone frames {a}:{b} ({len(frames)} frames, {fps:.3f} fps), face box (x, y, w, h) = {box}")
     print(f"{'point':>14} {'kbit/s':>7} {'PSNR':>6} {'inbox':>6} {'enc ms':>7} {'dec ms':>6} {'key B':>6}  run")
+    rows: list[dict] = []
     for codec in codecs:
         for region, crop in (("full frame", None), ("face crop", box)):
             print(f"--- {codec}, {region}")
@@ -124,13 +136,34 @@ def main(argv: list[str] | None = None) -> int:
             except CodecUnavailable as exc:
                 warnings.warn(f"skipping {codec}: {exc}", stacklevel=1)
                 break
-            print(_row("floor", floor, frames, None if crop else box))
+
+            def show(label: str, clip: CodedClip, codec=codec, region=region, crop=crop) -> None:
+                text, figures = _row(label, clip, frames, None if crop else box)
+                print(text)
+                rows.append({"codec": codec, "region": region, **figures})
+
+            show("floor", floor)
             for rc in controls:
                 for target in TARGETS_KBPS:
-                    clip = encode_decode(frames, fps, codec, target, crop=crop, rate_control=rc)
-                    print(_row(f"{rc} {target:g}", clip, frames, None if crop else box))
+                    show(f"{rc} {target:g}", encode_decode(frames, fps, codec, target, crop=crop, rate_control=rc))
             print(f"    ({time.perf_counter() - t0:.1f} s)", flush=True)
+    records.save(args.record, "conventional_probe", {"frames": args.frames, "fps": fps, "face_box": list(box),
+                                                     "rows": rows}, argv)
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as one table: every codec, region and rate point."""
+    f = record["figures"]
+    lines = ["| codec, region | point | kbit/s | luma PSNR, dB | in the face box, dB | encode ms/frame | "
+             "key frame, bytes | run |", "|---|---|---:|---:|---:|---:|---:|---|"]
+    for r in f["rows"]:
+        inbox = "–" if r["inbox_psnr"] is None else f"{r['inbox_psnr']:.2f}"
+        lines.append(f"| {r['codec']}, {r['region']} | {r['point']} | {r['kbps']:.2f} | {r['psnr']:.2f} | {inbox} | "
+                     f"{r['encode_ms']:.1f} | {r['key_bytes']} | {r['run']} |")
+    lines += ["", f"carphone frames {f['frames']}, face box (x, y, w, h) {tuple(f['face_box'])}; low delay, "
+              "single-threaded (`tools.conventional`)."]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
 """Speed, jitter and lag of the landmark tracker (codec/landmarks.py), printed as figures.
 
-Run ``python3 -m tools.landmark_bench``. Everything is measured in this one process on one core:
+Run ``python3 -m tools.landmark_bench [--record FILE]`` (``--record``: every figure as a
+`tools.records` record, which :func:`markdown` renders for docs/results.md).
+Everything is measured in this one process on one core:
 
 * speed - frames/s of tracking on carphone (176x144) and on carphone upscaled to 720x528 (cubic),
   against the detect-every-frame baseline, with the number of frames that ran the detector;
@@ -132,7 +134,14 @@ def _timed(frames: np.ndarray, **kwargs) -> tuple[float, float, object]:
     return len(frames) / wall, len(frames) / max(cpu, 1e-9), res
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    from tools import records
+
+    parser = argparse.ArgumentParser(prog="python3 -m tools.landmark_bench", description=__doc__.splitlines()[0])
+    records.add_record_option(parser)
+    args = parser.parse_args(argv)
     from codec.landmarks import (
         BOX_CALIBRATION,
         DEFAULT_BETA,
@@ -157,6 +166,9 @@ def main() -> None:
     print("speed (one core; frames/s wall clock [per CPU second]; baseline = detector + predictor on "
           "every frame)")
     results = {}
+    figures: dict = {"one_euro": {"min_cutoff_hz": DEFAULT_MIN_CUTOFF, "d_cutoff_hz": DEFAULT_D_CUTOFF,
+                                  "beta": DEFAULT_BETA, "translation_beta": DEFAULT_TRANSLATION_BETA},
+                     "speed": {}, "box_calibration": {}, "jitter": {}, "lag": []}
     for name, frames in (("176x144", small), ("720x528", big)):
         h, w = frames.shape[1:]
         fps, cpu_fps, res = _timed(frames)
@@ -172,6 +184,11 @@ def main() -> None:
         diff = np.linalg.norm(res.raw_landmarks[ok] - base.landmarks[ok], axis=2)
         print(f"      tracked vs baseline landmarks: mean {diff.mean():.2f} px, 95th pct "
               f"{np.percentile(diff, 95):.2f} px, min quality {res.quality[~res.detected].min():.3f}")
+        figures["speed"][name] = {
+            "fps": fps, "cpu_fps": cpu_fps, "baseline_fps": base_fps, "baseline_cpu_fps": base_cpu,
+            "detector_runs": int(res.detected.sum()), "frames": len(frames), "found": int(res.found.sum()),
+            "baseline_found": int(base.found.sum()), "vs_baseline_mean_px": float(diff.mean()),
+            "vs_baseline_p95_px": float(np.percentile(diff, 95))}
 
     print("detector box relative to its landmarks (median over the clip; offset x, y and size in RMS "
           f"landmark radii; the tracker uses {BOX_CALIBRATION.offset[0]:.2f}, {BOX_CALIBRATION.offset[1]:.2f}, "
@@ -184,6 +201,8 @@ def main() -> None:
             print(f"  {name}{' mirrored' if mirrored else '         '}: x {med[0]:+.3f}  y {med[1]:+.3f}  "
                   f"size {med[2]:.3f}  (single detections: SD {spread[0]:.3f}, {spread[1]:.3f}, {spread[2]:.3f}; "
                   f"{len(values)} faces)")
+            figures["box_calibration"][f"{name}{' mirrored' if mirrored else ''}"] = {
+                "offset_x": med[0], "offset_y": med[1], "size": med[2], "faces": len(values)}
 
     print("jitter (px, white-noise equivalent: RMS second difference / sqrt 6)")
     res = results["176x144"]
@@ -194,6 +213,11 @@ def main() -> None:
           f"smoothed {jitter(res.landmarks):.3f}")
     base = _timed(small, smooth=False, detect_every_frame=True)[2]
     print(f"  carphone, detect-every-frame baseline: {jitter(base.landmarks):.3f}")
+    figures["jitter"] = {
+        "stillest_second": {"frames": [seg.start, seg.stop], "raw": jitter(res.raw_landmarks[seg]),
+                            "smoothed": jitter(res.landmarks[seg])},
+        "all_frames": {"raw": jitter(res.raw_landmarks), "smoothed": jitter(res.landmarks)},
+        "detect_every_frame": jitter(base.landmarks), "still": {}}
     for name, frame in (("176x144", small[0]), ("720x528", big[0])):
         clip = still_clip(frame, 60)
         st = _timed(clip)[2]
@@ -201,6 +225,8 @@ def main() -> None:
         sd_sm = np.sqrt(np.mean(np.var(st.landmarks[10:], axis=0)))
         print(f"  still {name} frame + noise 2 grey levels: jitter raw {jitter(st.raw_landmarks):.3f}  "
               f"smoothed {jitter(st.landmarks):.3f}; SD about the mean raw {sd_raw:.3f}  smoothed {sd_sm:.3f}")
+        figures["jitter"]["still"][name] = {"raw": jitter(st.raw_landmarks), "smoothed": jitter(st.landmarks),
+                                            "sd_raw": sd_raw, "sd_smoothed": sd_sm}
 
     print("lag: carphone frame 0 translated on a Lissajous path (errors of the landmark centroid)")
     for name, frame, scale in (("176x144", small[0], 1.0), ("720x528", big[0], 720 / 176)):
@@ -213,6 +239,35 @@ def main() -> None:
                 print(f"  {name} amplitude {amp * scale:5.1f} px, {freq} Hz (peak {speed:4.1f} px/frame), "
                       f"{'smoothed' if smooth else 'raw     '}: RMS {f['rms']:.2f} px  max {f['max']:.2f} px  "
                       f"delay {f['delay']:+.2f} frames  detector runs {f['detector_runs']}")
+                figures["lag"].append({"size": name, "amplitude_px": amp * scale, "hz": freq,
+                                       "peak_px_per_frame": speed, "smoothed": smooth, **f})
+    records.save(args.record, "landmark_bench", figures, argv)
+
+
+def markdown(record: dict) -> str:
+    """The record as three tables: tracking speed, jitter with and without smoothing, lag on a fast path."""
+    f = record["figures"]
+    lines = ["| frame size | tracking, frames/s [per CPU second] | detect every frame | ratio | detector ran |",
+             "|---|---:|---:|---:|---:|"]
+    lines += [f"| {size} | {r['fps']:.0f} [{r['cpu_fps']:.0f}] | {r['baseline_fps']:.0f} [{r['baseline_cpu_fps']:.0f}]"
+              f" | {r['fps'] / r['baseline_fps']:.1f}x | {r['detector_runs']}/{r['frames']} |"
+              for size, r in f["speed"].items()]
+    j = f["jitter"]
+    s = j["stillest_second"]
+    lines += ["", "| landmark jitter (px, white-noise equivalent) | raw | One-Euro smoothed |", "|---|---:|---:|",
+              f"| carphone, stillest second (frames {s['frames'][0]}:{s['frames'][1]}) | {s['raw']:.3f} | "
+              f"{s['smoothed']:.3f} |",
+              f"| carphone, all frames | {j['all_frames']['raw']:.3f} | {j['all_frames']['smoothed']:.3f} |",
+              f"| carphone, detecting every frame | {j['detect_every_frame']:.3f} | |"]
+    lines += [f"| still {size} frame + noise of 2 grey levels | {r['raw']:.3f} | {r['smoothed']:.3f} |"
+              for size, r in j["still"].items()]
+    lines += ["", "| fast path (landmark centroid) | RMS error, px | max, px | delay, frames |", "|---|---:|---:|---:|"]
+    lines += [f"| {r['size']}, {r['amplitude_px']:.1f} px at {r['hz']:g} Hz (peak {r['peak_px_per_frame']:.1f} "
+              f"px/frame), {'smoothed' if r['smoothed'] else 'raw'} | {r['rms']:.2f} | {r['max']:.2f} | "
+              f"{r['delay']:+.2f} |" for r in f["lag"]]
+    lines += ["", "One core (pinned); speeds are wall clock, the CPU-second figure is the one to trust when "
+              "other work shares the core."]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -185,6 +185,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="replace an existing output folder of a previous bench")
     parser.add_argument("--allow-overlap", action="store_true",
                         help=f"allow test frames that are also training frames (reported as '{OVERLAP_LABEL}')")
+    from tools import records
+
+    records.add_record_option(parser)
 
 
 def add_commands(sub) -> None:
@@ -197,6 +200,12 @@ def add_commands(sub) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     result = run_bench(args)
     print(result["summary"])
+    if args.record:
+        from tools import records
+
+        figures = {k: v for k, v in _jsonable(result).items() if k != "summary"}
+        figures["points"] = [{k: v for k, v in p.items() if k != "per_frame"} for p in figures["points"]]
+        records.save(args.record, "rd_bench", figures, [], prefix=command_line(args))
     return 0
 
 
@@ -867,7 +876,7 @@ def _fmt(value, digits: int = 2, empty: str = "—") -> str:
     return f"{value:.{digits}f}"
 
 
-def markdown(result: dict, by_method: dict[str, list[Point]]) -> str:
+def table_markdown(result: dict, by_method: dict[str, list[Point]]) -> str:
     """table.md: every point, the floors, BD numbers, the bar and the texture-updating payoff."""
     meta = result["meta"]
     tag = f" — **{OVERLAP_LABEL}**" if meta["train_eq_test"] else ""
@@ -891,7 +900,12 @@ def markdown(result: dict, by_method: dict[str, list[Point]]) -> str:
                          f"{_fmt(r['kbps_with_model_clip'], 1)} | {_fmt(r['kbps_with_model_10min'])} | "
                          f"{_fmt(r.get('kbps_steady'))} | {_fmt(p.psnr['face_psnr'])} | {_fmt(p.psnr['full_psnr'])} | "
                          f"{_fmt(p.psnr['colour_psnr'])} | {_fmt(p.encode_ms, 1)} | {_fmt(p.decode_ms, 1)} |")
-    lines += ["", f"## Conventional floors (lowest reachable rate, low delay){tag}", "",
+    return "\n".join(lines + _analysis_lines(result, tag, "##")) + "\n"
+
+
+def _analysis_lines(result: dict, tag: str, level: str) -> list[str]:
+    """The floors, BD numbers, the bar and the texture-updating payoff, as markdown lines."""
+    lines = ["", f"{level} Conventional floors (lowest reachable rate, low delay){tag}", "",
               "| codec | floor kbit/s | bits/frame | of which key frame, bytes | how | face dB |",
               "|---|---|---|---|---|---|"]
     for f in result["floors"]:
@@ -899,7 +913,7 @@ def markdown(result: dict, by_method: dict[str, list[Point]]) -> str:
                      f"{f['key_frame_bytes']} | {f['label']} | {_fmt(f['face_psnr'])} |")
     for method, reason in result["skipped"].items():
         lines.append(f"| {_display(method)} | skipped: {reason} | | | | |")
-    lines += ["", f"## BD-rate / BD-PSNR of SADM against each method (face PSNR, PCHIP){tag}", "",
+    lines += ["", f"{level} BD-rate / BD-PSNR of SADM against each method (face PSNR, PCHIP){tag}", "",
               "BD-rate < 0: SADM needs that much fewer bits at equal face PSNR; BD-PSNR > 0: SADM's face PSNR is "
               "that much higher at equal rate. Only where the curves overlap.", "",
               "| vs | BD-rate | over face PSNR | BD-PSNR | over rate |", "|---|---|---|---|---|"]
@@ -915,7 +929,7 @@ def markdown(result: dict, by_method: dict[str, list[Point]]) -> str:
                   "SADM {:.2f}–{:.2f} vs {:.2f}–{:.2f} kbit/s".format(*row["rate_range_sadm"],
                                                                       *row["rate_range_other"]))
         lines.append(f"| {_display(row['method'])} | {rate} | {over_r} | {psnr} | {over_p} |")
-    lines += ["", f"## The bar{tag}", "", f"Rule: {result['bar']['rule']}.", ""]
+    lines += ["", f"{level} The bar{tag}", "", f"Rule: {result['bar']['rule']}.", ""]
     for v in result["bar"]["variants"]:
         best = v["sadm_best_under_limit"]
         low = v["sadm_lowest"]
@@ -934,7 +948,7 @@ def markdown(result: dict, by_method: dict[str, list[Point]]) -> str:
                      f"{'met' if steady['met'] else 'not met'}.")
     if not result["bar"]["variants"]:
         lines.append("- not evaluated (needs the sadm and x265 curves).")
-    lines += ["", f"## Where texture updating starts paying off{tag}", ""]
+    lines += ["", f"{level} Where texture updating starts paying off{tag}", ""]
     for row in result["payoff"]:
         if row["pays_off_from_kbps"] is None:
             lines.append(f"- {_display(row['method'])}: never exceeds SADM's best face PSNR "
@@ -952,8 +966,47 @@ def markdown(result: dict, by_method: dict[str, list[Point]]) -> str:
         lines.append("- not evaluated (needs sadm and a texture-updating method).")
     notes = result.get("notes", [])
     if notes:
-        lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
+        lines += ["", f"{level} Notes", ""] + [f"- {n}" for n in notes]
+    return lines
+
+
+def headline(record: dict) -> str:
+    """One row per curve of a `sadm bench` record: its rate and face PSNR from the lowest to the highest
+    point (SADM's default quality beside it), model excluded."""
+    f = record["figures"]
+    by_method: dict[str, list[dict]] = {}
+    for p in f["points"]:
+        by_method.setdefault(p["method"], []).append(p)
+    lines = ["| method | rate, kbit/s (model excluded) | face PSNR, dB |", "|---|---|---|"]
+    for method, pts in by_method.items():
+        pts = sorted(pts, key=lambda p: p["measures"]["kbps"])
+        low, high = pts[0]["measures"], pts[-1]["measures"]
+        name = _display(method)
+        default = next((p for p in pts if p["label"] == f"q{DEFAULT_QUALITY}"), None)
+        if default is not None and method.startswith("sadm"):
+            m = default["measures"]
+            name += f" {pts[0]['label']} … {pts[-1]['label']} (q{DEFAULT_QUALITY}: {m['kbps']:.2f} kbit/s, " \
+                    f"{m['face_psnr']:.2f} dB)"
+        elif any(p["floor"] for p in pts):
+            name += f" (floor and {len(pts) - 1} higher rates)"
+        elif len(pts) > 1:
+            name += f" {pts[0]['label']} … {pts[-1]['label']}"
+        if len(pts) == 1:
+            lines.append(f"| {name} | {low['kbps']:.2f} | {_fmt(low['face_psnr'])} |")
+        else:
+            lines.append(f"| {name} | {low['kbps']:.2f} … {high['kbps']:.2f} | {_fmt(low['face_psnr'])} … "
+                         f"{_fmt(high['face_psnr'])} |")
+    meta = f["meta"]
+    lines += ["", f"{meta['video_name']}: model trained on frames {meta['train']}, frames {meta['test']} coded "
+              f"({meta['test_frames']} frames, never seen in training); face PSNR is luma over the landmarks' hull."]
     return "\n".join(lines) + "\n"
+
+
+def markdown(record: dict) -> str:
+    """The record for docs/results.md: the headline table, then floors, BD numbers, bar and payoff."""
+    f = record["figures"]
+    tag = f" — **{OVERLAP_LABEL}**" if f["meta"]["train_eq_test"] else ""
+    return headline(record) + "\n".join(_analysis_lines(f, tag, "####")) + "\n"
 
 
 def write_csv(path: str, records: list[dict]) -> None:
@@ -1189,7 +1242,7 @@ def write_outputs(out: str, result: dict, test_clip, still_index: int, first_fra
     result["points"] = records
     write_csv(os.path.join(out, "results.csv"), records)
     meta["seconds"] = time.perf_counter() - started
-    table = markdown(result, by_method)
+    table = table_markdown(result, by_method)
     with open(os.path.join(out, "table.md"), "w") as handle:
         handle.write(table)
     with open(os.path.join(out, "results.json"), "w") as handle:
