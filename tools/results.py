@@ -1,0 +1,275 @@
+"""Regenerate docs/results.md and the README's generated blocks from the committed records.
+
+Why: a figure a reader cannot regenerate, or whose machine and versions are unknown, is a claim,
+not a result. Every benchmark in tools/ writes a `tools.records` record; this reads the records in
+``docs/records/*.json`` and writes
+
+* ``docs/results.md``: every table, each under the command that produced it and the machine, library
+  versions, commit and date it ran on (each tool renders its own table: ``markdown(record)`` beside
+  the code that knows the figures);
+* the README's generated blocks, in place, between ``<!-- results:NAME -->`` and
+  ``<!-- /results:NAME -->`` markers (`README_BLOCKS`).
+
+Run ``python3 -m tools.results`` (regenerate from the records), ``--check`` (exit 1 when the README
+or docs/results.md differ from what the records generate: a hand-edited figure fails), ``--run``
+(rerun every default benchmark, each writing its record into docs/records/, then regenerate; about
+25 minutes on a shared 2-core machine) or ``--run NAME ...`` (only those; ``--list`` names them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from tools.records import ROOT, read_records
+
+RECORDS = ROOT / "docs" / "records"
+RESULTS = ROOT / "docs" / "results.md"
+README = ROOT / "README.md"
+LOGS = ROOT / "out" / "results"
+
+
+@dataclass(frozen=True)
+class Bench:
+    """One benchmark run: its record's file stem, the tool module (which runs it and renders it), the
+    arguments, a title and one line on what it measures, and figure files to copy into docs/ after it."""
+
+    name: str
+    module: str
+    args: tuple[str, ...]
+    title: str
+    about: str
+    copies: tuple[tuple[str, str], ...] = ()
+    default: bool = True
+
+
+BENCHES: tuple[Bench, ...] = (
+    Bench("demo", "tools.demo_record", (), "`sadm demo`",
+          "What `sadm demo` prints: train on carphone 0:72, rebuild and code the held-out frames 72:120.",
+          (("sadm-demo/side_by_side.png", "docs/figures/demo_side_by_side.png"),)),
+    Bench("rd_bench", "tools.rd_bench",
+          ("carphone", "--train", "0:72", "--test", "72:120", "--out", "out/bench", "--force", "--regressors", "all"),
+          "Rate-distortion benchmark (`sadm bench`)",
+          "SADM against texture updating, raw texture by JPEG/WebP and x264/x265/SVT-AV1/VP9 at their floors "
+          "and above, on the same held-out frames and pixels.",
+          (("out/bench/rd_face.png", "docs/figures/rd_face.png"),
+           ("out/bench/side_by_side.png", "docs/figures/side_by_side.png"))),
+    Bench("sadm_gain", "tools.sadm_gain", (), "SADM's gain over the mean texture, per regressor",
+          "Face PSNR of every regressor and SADM input on two held-out splits, from the landmarks fitted to "
+          "the model (`sadm synth`'s default)."),
+    Bench("sadm_gain_tracked", "tools.sadm_gain", ("--landmarks", "tracked"),
+          "SADM's gain over the mean texture, from dlib's landmarks as tracked",
+          "The same rows from dlib's points as they are (`sadm synth --landmarks tracked`)."),
+    Bench("refine_bench", "tools.refine_bench", ("--png", "docs/figures/refine_side_by_side.png"),
+          "Encoder-side refinement (`sadm encode --refine`)",
+          "Tracked against refined parameters: unquantised and coded face PSNR, flicker and encoder time."),
+    Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
+          "Every byte of the stream counted, per quality, on two held-out splits."),
+    Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",
+          "Bits/frame split and entropy-coder speed on a synthetic pose + shape track."),
+    Bench("compact_bench", "tools.compact_bench", (), "The compact model",
+          "Size and fidelity of the compact wire form of the model against the float `.npz`."),
+    Bench("paper_tables", "tools.paper_tables", (), "The paper's experiments (Tables 1 and 2)",
+          "From dlib's landmarks as tracked, 5 shape / 15 texture components; protocol A trains and tests on "
+          "the same frames, as the paper; B is an honest split.",
+          (("out/paper_tables/fig3_per_frame_psnr.png", "docs/figures/fig3_per_frame_psnr.png"),)),
+    Bench("synth_bench", "tools.synth_bench", (), "Synthesis and tracking speed",
+          "Frames/s of one rendered frame per regressor and background, and of landmark tracking, on one core."),
+    Bench("landmark_bench", "tools.landmark_bench", (), "Landmark tracker: speed, jitter, lag",
+          "The tracker against detecting every frame, and the optional One-Euro smoothing's jitter and lag."),
+    Bench("loss_bench", "tools.loss_bench", (), "Packet loss over UDP",
+          "Carphone streamed over UDP on 127.0.0.1 with datagrams dropped at random, 20 seeds per rate."),
+    Bench("conventional_probe", "tools.conventional_probe", (), "Conventional codecs on carphone",
+          "Each low-delay codec's floor and its quality near 8, 16 and 32 kbit/s, full frame and face crop."),
+)
+BY_NAME = {bench.name: bench for bench in BENCHES}
+
+
+# ----------------------------------------------------------------------------------------------
+# Rendering
+
+
+def _renderer(record: dict) -> Callable[[dict], str]:
+    return importlib.import_module(f"tools.{record['tool']}").markdown
+
+
+def provenance(record: dict) -> str:
+    """Where a record's figures come from: machine, BLAS, versions, commit, date (one line)."""
+    m = record["machine"]
+    blas = sorted({f"{p.get('internal_api')} {p.get('version')} ({p.get('architecture')}, "
+                   f"{p.get('num_threads')} threads)" for p in m.get("blas", []) if p.get("user_api") == "blas"})
+    core = f", OPENBLAS_CORETYPE={m['openblas_coretype']}" if m.get("openblas_coretype") else ""
+    versions = ", ".join(f"{k} {v}" for k, v in record["versions"].items() if v)
+    git = record.get("git")
+    commit = f"commit {git['commit'][:10]}{' with uncommitted changes' if git['dirty'] else ''}" if git else "no git"
+    return (f"{m['cpu']} ({m['simd']}, {m['cores']} cores), BLAS {'; '.join(blas) or 'unknown'}{core}; "
+            f"{versions}; {commit}; {record['date'][:10]}")
+
+
+def results_markdown(records: dict[str, dict]) -> str:
+    """docs/results.md: every record's tables under its command and provenance."""
+    known = [b for b in BENCHES if b.name in records]
+    others = [name for name in records if name not in BY_NAME]
+    lines = ["# Results", "",
+             "Generated by `python3 -m tools.results` from the records in `docs/records/` (do not edit by hand: "
+             "`python3 -m tools.results --check` fails on any difference). Regenerate every figure with "
+             "`python3 -m tools.results --run`, or one benchmark with `--run NAME` (names below). Each section "
+             "names the command that produced it and the machine, libraries, commit and date it ran on; figures "
+             "from another machine may differ (see the README's \"Figures on other machines\").", "",
+             "Unless labelled: carphone (176x144, 29.97 frames/s), models trained on frames 0:72 and tested on "
+             "72:120, which they never saw; face PSNR is luma over the convex hull of the 68 landmarks found on "
+             "the original frame, head = that hull scaled 1.6x; PSNR is the mean of per-frame values.", ""]
+    lines += [f"* [{b.title.replace('`', '')}](#{b.name}) (`{b.name}`)" for b in known]
+    lines += [f"* [{name}](#{name})" for name in others]
+    missing = [b.name for b in BENCHES if b.name not in records]
+    if missing:
+        lines += ["", "No record yet: " + ", ".join(f"`{name}`" for name in missing) + "."]
+    for name in [b.name for b in known] + others:
+        record = records[name]
+        bench = BY_NAME.get(name)
+        lines += ["", f'<a id="{name}"></a>', f"## {bench.title if bench else name}", ""]
+        if bench:
+            lines += [bench.about, ""]
+        lines += [f"Command: `{record['command']}`  ", f"Ran on: {provenance(record)}.", "",
+                  _renderer(record)(record).rstrip("\n")]
+    return "\n".join(lines) + "\n"
+
+
+def _demo_block(records: dict[str, dict]) -> str:
+    record = records["demo"]
+    return (_renderer(record)(record) + f"\nPrinted by `{record['command']}` on {provenance(record)}.\n")
+
+
+def _headline_block(records: dict[str, dict]) -> str:
+    from tools.rd_bench import headline
+
+    record = records["rd_bench"]
+    return (headline(record) + f"\nFrom `{record['command']}` on {provenance(record)}; the BD-rates, floors "
+            "and every point are in [docs/results.md](docs/results.md#rd_bench).\n")
+
+
+#: README block name -> (the record it needs, its renderer).
+README_BLOCKS: dict[str, tuple[str, Callable[[dict[str, dict]], str]]] = {
+    "demo": ("demo", _demo_block),
+    "headline": ("rd_bench", _headline_block),
+}
+_BLOCK = re.compile(r"(<!-- results:(?P<name>[a-z_]+) -->\n)(?P<body>.*?)(<!-- /results:(?P=name) -->)", re.S)
+
+
+def render_readme(text: str, records: dict[str, dict]) -> str:
+    """``text`` with every generated block replaced by what the records give."""
+
+    def block(match: re.Match) -> str:
+        name = match["name"]
+        if name not in README_BLOCKS:
+            raise ValueError(f"README.md: unknown generated block {name!r}; known: {', '.join(README_BLOCKS)}")
+        needs, render = README_BLOCKS[name]
+        body = (render(records) if needs in records
+                else f"(no record yet: run `python3 -m tools.results --run {needs}`)\n")
+        return match[1] + body + match[4]
+
+    return _BLOCK.sub(block, text)
+
+
+def outputs(records_dir: Path = RECORDS, readme: Path = README, results: Path = RESULTS) -> dict[Path, str]:
+    """What the README and docs/results.md should hold, from the records."""
+    records = read_records(records_dir)
+    return {readme: render_readme(readme.read_text(encoding="utf-8"), records), results: results_markdown(records)}
+
+
+def differences(expected: dict[Path, str]) -> list[str]:
+    """The files whose contents differ from ``expected`` (with the first differing line)."""
+    problems = []
+    for path, text in expected.items():
+        current = path.read_text(encoding="utf-8") if path.exists() else None
+        if current != text:
+            if current is None:
+                problems.append(f"{path.name}: missing")
+                continue
+            old, new = current.splitlines(), text.splitlines()
+            line = next((i for i, (a, b) in enumerate(zip(old, new, strict=False)) if a != b), min(len(old), len(new)))
+            problems.append(f"{path.name}: line {line + 1} differs from what the records generate")
+    return problems
+
+
+# ----------------------------------------------------------------------------------------------
+# Running the benchmarks
+
+
+def run(benches: list[Bench]) -> dict[str, tuple[int, float]]:
+    """Run each benchmark in turn (its output in out/results/NAME.log), writing its record into
+    docs/records/ and copying its figures into docs/; name -> (exit status, seconds)."""
+    LOGS.mkdir(parents=True, exist_ok=True)
+    done = {}
+    for bench in benches:
+        record = RECORDS / f"{bench.name}.json"
+        command = [sys.executable, "-m", bench.module, *bench.args, "--record", str(record.relative_to(ROOT))]
+        print(f"{bench.name}: {' '.join(command[1:])} ...", flush=True)
+        started = time.perf_counter()
+        with open(LOGS / f"{bench.name}.log", "w") as log:
+            status = subprocess.run(command, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                    env={**os.environ, "PYTHONPATH": os.pathsep.join(
+                                        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}).returncode
+        seconds = time.perf_counter() - started
+        done[bench.name] = (status, seconds)
+        if status == 0:
+            for source, target in bench.copies:
+                shutil.copyfile(ROOT / source, ROOT / target)
+        print(f"{bench.name}: {'ok' if status == 0 else f'FAILED (exit {status}, see {LOGS / bench.name}.log)'} "
+              f"in {seconds:.0f} s", flush=True)
+    return done
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python3 -m tools.results", description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true",
+                        help="exit 1 if README.md or docs/results.md differ from what the records generate")
+    parser.add_argument("--run", nargs="*", metavar="NAME",
+                        help="rerun these benchmarks (none named: every default one) before regenerating")
+    parser.add_argument("--list", action="store_true", help="name the benchmarks --run knows")
+    args = parser.parse_args(argv)
+    if args.list:
+        for b in BENCHES:
+            print(f"{b.name:20s} python3 -m {b.module} {' '.join(b.args)}".rstrip()
+                  + ("" if b.default else "   (only when named)"))
+        return 0
+    if args.check and args.run is not None:
+        parser.error("--check compares the committed files; it does not run benchmarks")
+    failed = []
+    if args.run is not None:
+        unknown = [n for n in args.run if n not in BY_NAME]
+        if unknown:
+            parser.error(f"unknown benchmark {', '.join(unknown)}; choose from {', '.join(BY_NAME)}")
+        chosen = [BY_NAME[n] for n in args.run] if args.run else [b for b in BENCHES if b.default]
+        failed = [name for name, (status, _) in run(chosen).items() if status != 0]
+    try:
+        expected = outputs()
+    except ValueError as exc:
+        sys.stderr.write(f"tools.results: error: {exc}\n")
+        return 2
+    if args.check:
+        problems = differences(expected)
+        for problem in problems:
+            sys.stderr.write(f"tools.results: {problem}; run python3 -m tools.results\n")
+        return 1 if problems else 0
+    for path, text in expected.items():
+        if not path.exists() or path.read_text(encoding="utf-8") != text:
+            path.write_text(text, encoding="utf-8")
+            print(f"wrote {path.relative_to(ROOT)}")
+    if failed:
+        sys.stderr.write(f"tools.results: failed: {', '.join(failed)} (their old records, if any, were kept)\n")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
