@@ -50,6 +50,8 @@ LIBRARIES: dict[str, tuple[str, ...]] = {
     "constriction": ("constriction",),
     "construct": ("construct",),
 }
+#: What "uncommitted changes" means for a record: changes to the code that produces figures.
+CODE_PATHS = ("codec", "bitstream", "tools", "pyproject.toml")
 #: Options a tool takes to write its record: left out of the command the record reproduces.
 RECORD_OPTIONS = ("--record", "--json")
 
@@ -109,7 +111,17 @@ def blas_info() -> list[dict[str, Any]]:
     from threadpoolctl import threadpool_info
 
     keys = ("user_api", "internal_api", "architecture", "num_threads", "version")
-    return [{key: pool.get(key) for key in keys} for pool in threadpool_info()]
+    return [{**{key: pool.get(key) for key in keys}, "loaded_by": _loaded_by(pool.get("filepath") or "")}
+            for pool in threadpool_info()]
+
+
+def _loaded_by(filepath: str) -> str:
+    """The package folder a shared library came with (e.g. "numpy.libs"), to tell the BLAS copies apart."""
+    parts = Path(filepath).parts
+    for marker in ("site-packages", "dist-packages"):
+        if marker in parts and parts.index(marker) + 1 < len(parts) - 1:
+            return parts[parts.index(marker) + 1]
+    return Path(filepath).parent.name
 
 
 def machine() -> dict[str, Any]:
@@ -120,12 +132,13 @@ def machine() -> dict[str, Any]:
 
 
 def git_state(root: Path = ROOT) -> dict[str, Any] | None:
-    """The commit the code ran at, and whether the work tree had uncommitted changes (None outside git)."""
+    """The commit the code ran at, and whether its code (`CODE_PATHS`) had uncommitted changes (None
+    outside git). Documentation does not count: regenerating the docs must not mark a record dirty."""
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                                 timeout=10, check=True).stdout.strip()
-        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True, timeout=10, check=True).stdout
+        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--",
+                                 *CODE_PATHS], capture_output=True, text=True, timeout=10, check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return None
     return {"commit": commit, "dirty": bool(status.strip())}

@@ -105,8 +105,9 @@ def _renderer(record: dict) -> Callable[[dict], str]:
 def provenance(record: dict) -> str:
     """Where a record's figures come from: machine, BLAS, versions, commit, date (one line)."""
     m = record["machine"]
-    blas = sorted({f"{p.get('internal_api')} {p.get('version')} ({p.get('architecture')}, "
-                   f"{p.get('num_threads')} threads)" for p in m.get("blas", []) if p.get("user_api") == "blas"})
+    blas = sorted({f"{p.get('internal_api')} {p.get('version')} ({p.get('architecture')}, {p.get('num_threads')} "
+                   f"threads{', ' + p['loaded_by'] if p.get('loaded_by') else ''})"
+                   for p in m.get("blas", []) if p.get("user_api") == "blas"})
     core = f", OPENBLAS_CORETYPE={m['openblas_coretype']}" if m.get("openblas_coretype") else ""
     versions = ", ".join(f"{k} {v}" for k, v in record["versions"].items() if v)
     git = record.get("git")
