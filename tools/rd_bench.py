@@ -970,14 +970,18 @@ def _analysis_lines(result: dict, tag: str, level: str) -> list[str]:
     return lines
 
 
-def headline(record: dict) -> str:
+def headline(record: dict, *, every_regressor: bool = False) -> str:
     """One row per curve of a `sadm bench` record: its rate and face PSNR from the lowest to the highest
-    point (SADM's default quality beside it), model excluded."""
+    point (SADM's default quality beside it), model excluded, and SADM's BD-rate against it.
+    ``every_regressor``: also the curves of SADM refitted with each regressor (``--regressors``)."""
     f = record["figures"]
     by_method: dict[str, list[dict]] = {}
     for p in f["points"]:
-        by_method.setdefault(p["method"], []).append(p)
-    lines = ["| method | rate, kbit/s (model excluded) | face PSNR, dB |", "|---|---|---|"]
+        if every_regressor or not p["method"].startswith("sadm-") or p["method"] == REFINED:
+            by_method.setdefault(p["method"], []).append(p)
+    bd = {row["method"]: row for row in f["bd"]}
+    lines = ["| method | rate, kbit/s (model excluded) | face PSNR, dB | SADM's BD-rate against it |",
+             "|---|---|---|---|"]
     for method, pts in by_method.items():
         pts = sorted(pts, key=lambda p: p["measures"]["kbps"])
         low, high = pts[0]["measures"], pts[-1]["measures"]
@@ -991,11 +995,14 @@ def headline(record: dict) -> str:
             name += f" (floor and {len(pts) - 1} higher rates)"
         elif len(pts) > 1:
             name += f" {pts[0]['label']} … {pts[-1]['label']}"
+        row = bd.get(method, {})
+        rate = ("(the reference)" if method == "sadm" else f"{row['bd_rate']:+.1f} %" if row.get("bd_rate_overlap")
+                else "no overlap")
         if len(pts) == 1:
-            lines.append(f"| {name} | {low['kbps']:.2f} | {_fmt(low['face_psnr'])} |")
+            lines.append(f"| {name} | {low['kbps']:.2f} | {_fmt(low['face_psnr'])} | {rate} |")
         else:
             lines.append(f"| {name} | {low['kbps']:.2f} … {high['kbps']:.2f} | {_fmt(low['face_psnr'])} … "
-                         f"{_fmt(high['face_psnr'])} |")
+                         f"{_fmt(high['face_psnr'])} | {rate} |")
     meta = f["meta"]
     lines += ["", f"{meta['video_name']}: model trained on frames {meta['train']}, frames {meta['test']} coded "
               f"({meta['test_frames']} frames, never seen in training); face PSNR is luma over the landmarks' hull."]
@@ -1006,7 +1013,7 @@ def markdown(record: dict) -> str:
     """The record for docs/results.md: the headline table, then floors, BD numbers, bar and payoff."""
     f = record["figures"]
     tag = f" — **{OVERLAP_LABEL}**" if f["meta"]["train_eq_test"] else ""
-    return headline(record) + "\n".join(_analysis_lines(f, tag, "####")) + "\n"
+    return headline(record, every_regressor=True) + "\n".join(_analysis_lines(f, tag, "####")) + "\n"
 
 
 def write_csv(path: str, records: list[dict]) -> None:
