@@ -68,7 +68,8 @@ def bench(tmp_path_factory):
     """One small end-to-end run: three methods (sadm, sadm-refined, x264), two qualities."""
     out = str(tmp_path_factory.mktemp("bench") / "rd")
     code = main(["bench", "carphone", "--train", "0:40", "--test", "40:52", "--out", out, "--methods",
-                 "sadm,sadm-refined,x264", "--qualities", "0,50", "--rate-steps", "2", *SMALL])
+                 "sadm,sadm-refined,x264", "--qualities", "0,50", "--rate-steps", "2", *SMALL,
+                 "--record", os.path.join(os.path.dirname(out), "rd.json")])
     assert code == 0
     with open(os.path.join(out, "results.json")) as handle:
         return out, json.load(handle)
@@ -98,6 +99,21 @@ def test_end_to_end_outputs(bench):
     with open(os.path.join(out, "table.md")) as handle:
         table = handle.read()
     assert "| SADM | q50 |" in table and "## The bar" in table and "floor" in table
+
+
+def test_the_record_holds_every_point_and_the_command_without_the_record_option(bench):
+    from tools import records
+    from tools.rd_bench import headline, markdown
+
+    out, result = bench
+    record = records.read_record(os.path.join(os.path.dirname(out), "rd.json"))
+    assert record["tool"] == "rd_bench" and record["command"] == result["meta"]["command"]
+    assert record["command"].startswith("sadm bench carphone --train 0:40") and "--record" not in record["command"]
+    assert [p["label"] for p in record["figures"]["points"]] == [p["label"] for p in result["points"]]
+    assert "per_frame" not in record["figures"]["points"][0]
+    table = headline(record)
+    assert table.count("\n| ") == 3 and "| SADM q0 … q50 |" in table  # one row per curve: sadm, refined, x264
+    assert "BD-rate / BD-PSNR" in markdown(record)
 
 
 def test_rate_accounting_equals_bytes_on_disk(bench):
