@@ -71,7 +71,7 @@ def demo(out_dir: str) -> DemoReport:
     model_path = os.path.join(out_dir, "carphone.npz")
     size = model.save(model_path)
     say(f"trained on frames {TRAIN[0]}:{TRAIN[1]}: {report.shape_components} shape / {report.texture_components} "
-          f"texture components, SADM {report.regressor}, model {size} bytes, {report.seconds:.1f} s")
+        f"texture components, SADM {report.regressor}, model {size} bytes, {report.seconds:.1f} s")
     test_frames, test_points, test_found = (clip.frames[test_slice], tracked.landmarks[test_slice],
                                             tracked.found[test_slice])
     fit_started = time.perf_counter()
@@ -89,15 +89,15 @@ def demo(out_dir: str) -> DemoReport:
     stills = [side_by_side(clip.frames[i], held_out.frames[i - TEST[0]]) for i in STILL_FRAMES]
     write_png(os.path.join(out_dir, "side_by_side.png"), np.vstack(stills))
     say(f"rebuilt held-out frames {TEST[0]}:{TEST[1]} from landmarks alone (tracked, then fitted to the model: "
-          f"{fit_ms:.0f} ms a frame); mean luma PSNR, dB:")
+        f"{fit_ms:.0f} ms a frame); mean luma PSNR, dB:")
     say("                          face    head    full")
     say("\n".join(score_rows(held_out)))
     say(f"  SADM gain over the mean texture: {_gain(held_out):+.2f} dB (face)")
     sadm_db, mean_db = as_tracked.mean("sadm", "face_psnr"), as_tracked.mean("mean_texture", "face_psnr")
     say(f"  with dlib's landmarks as tracked (sadm synth --landmarks tracked): SADM face {sadm_db:.2f} dB, "
-          f"mean texture {mean_db:.2f} dB, gain {_gain(as_tracked):+.2f} dB")
+        f"mean texture {mean_db:.2f} dB, gain {_gain(as_tracked):+.2f} dB")
     say(f"  train = test (frames {TRAIN[0]}:{TRAIN[1]}, flatters the method): SADM face "
-          f"{seen.mean('sadm', 'face_psnr'):.2f} dB")
+        f"{seen.mean('sadm', 'face_psnr'):.2f} dB")
     figures.update(
         frames=len(clip.frames), width=clip.width, height=clip.height, fps=float(clip.fps),
         train=f"{TRAIN[0]}:{TRAIN[1]}", test=f"{TEST[0]}:{TEST[1]}", shape_components=report.shape_components,
@@ -148,8 +148,8 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str, say) -> dict:
     packets = bits["symbols"] + bits["framing"]
     compact_bytes = len(to_compact_bytes(model))
     say(f"coded as a stream ({stream_path}, quality {settings.quality}): {len(data)} bytes, "
-          f"{bits['total']:.1f} bits/frame = {bits['total'] * fps / 1000:.2f} kbit/s (packets only: "
-          f"{packets:.1f} bits/frame = {packets * fps / 1000:.2f} kbit/s), model excluded "
+        f"{bits['total']:.1f} bits/frame = {bits['total'] * fps / 1000:.2f} kbit/s (packets only: "
+        f"{packets:.1f} bits/frame = {packets * fps / 1000:.2f} kbit/s), model excluded "
         f"({compact_bytes} bytes compact); decoded face PSNR {face:.2f} dB")
     started = time.perf_counter()
     refined = refine_clip(wire.model, frames, landmarks, found, values)
