@@ -50,6 +50,11 @@ class Bench:
     about: str
     copies: tuple[tuple[str, str], ...] = ()
     default: bool = True
+    images: tuple[str, ...] = ()
+
+    def shown(self) -> list[str]:
+        """The figures (paths under docs/) that docs/results.md shows under this benchmark's tables."""
+        return [*self.images, *(target for _, target in self.copies)]
 
 
 BENCHES: tuple[Bench, ...] = (
@@ -71,7 +76,8 @@ BENCHES: tuple[Bench, ...] = (
           "The same rows from dlib's points as they are (`sadm synth --landmarks tracked`)."),
     Bench("refine_bench", "tools.refine_bench", ("--png", "docs/figures/refine_side_by_side.png"),
           "Encoder-side refinement (`sadm encode --refine`)",
-          "Tracked against refined parameters: unquantised and coded face PSNR, flicker and encoder time."),
+          "Tracked against refined parameters: unquantised and coded face PSNR, flicker and encoder time.",
+          images=("docs/figures/refine_side_by_side.png",)),
     Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
           "Every byte of the stream counted, per quality, on two held-out splits."),
     Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",
@@ -142,6 +148,8 @@ def results_markdown(records: dict[str, dict]) -> str:
             lines += [bench.about, ""]
         lines += [f"Command: `{record['command']}`  ", f"Ran on: {provenance(record)}.", "",
                   _renderer(record)(record).rstrip("\n")]
+        for image in bench.shown() if bench else []:
+            lines += ["", f"![{Path(image).stem.replace('_', ' ')}]({Path(image).relative_to('docs')})"]
     return "\n".join(lines) + "\n"
 
 
