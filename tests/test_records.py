@@ -70,3 +70,38 @@ def test_tee_prints_and_keeps_a_copy(capsys):
     with records.tee_stdout() as printed:
         print("figure 1.00")
     assert printed.getvalue() == "figure 1.00\n" and capsys.readouterr().out == "figure 1.00\n"
+
+
+def test_a_benchmark_writes_its_record_and_renders_it(tmp_path, capsys):
+    from tools import bitstream_bench
+
+    path = tmp_path / "bitstream.json"
+    bitstream_bench.main(["--frames", "120", "--repeats", "1", "--record", str(path)])
+    printed = capsys.readouterr().out
+    record = records.read_record(path)
+    assert record["command"] == "python3 -m tools.bitstream_bench --frames 120 --repeats 1"
+    rows = record["figures"]["rates"]
+    assert len(rows) == 5 * 6 + 2 + 2 and all(r["total"] > r["symbols"] > 0 for r in rows)
+    first = rows[0]  # the printed table and the record hold the same figures
+    assert f"{first['symbols']:8.2f} {first['flush']:7.2f} {first['framing']:8.2f}" in printed
+    table = bitstream_bench.markdown(record)
+    assert f"| {first['total']:.2f} |" in table and table.count("\n|---") == 3
+
+
+def test_the_demo_record_holds_what_sadm_demo_printed(tmp_path, monkeypatch, capsys):
+    import codec.demo
+    from tools import demo_record
+
+    def fake_demo(out_dir: str) -> codec.demo.DemoReport:
+        report = codec.demo.DemoReport(figures={"gain_db": 0.5, "out": out_dir})
+        report.say("  SADM gain over the mean texture: +0.50 dB (face)")
+        return report
+
+    monkeypatch.setattr(codec.demo, "demo", fake_demo)
+    path = tmp_path / "demo.json"
+    assert demo_record.main(["--out", str(tmp_path / "d"), "--record", str(path)]) == 0
+    record = records.read_record(path)
+    assert record["command"] == f"sadm demo --out {tmp_path / 'd'}"
+    assert record["text"] == "  SADM gain over the mean texture: +0.50 dB (face)\n" == capsys.readouterr().out
+    assert record["figures"]["gain_db"] == 0.5
+    assert demo_record.markdown(record) == "```\n" + record["text"] + "```\n"
