@@ -68,6 +68,9 @@ BENCHES: tuple[Bench, ...] = (
           "and above, on the same held-out frames and pixels.",
           (("out/bench/rd_face.png", "docs/figures/rd_face.png"),
            ("out/bench/side_by_side.png", "docs/figures/side_by_side.png"))),
+    Bench("spread", "tools.spread", (), "How far the demo's figures move with the machine's arithmetic",
+          "`sadm demo` under four configurations that differ between machines: this one, OpenCV without its "
+          "SIMD paths, another OpenBLAS kernel, one BLAS thread."),
     Bench("sadm_gain", "tools.sadm_gain", (), "SADM's gain over the mean texture, per regressor",
           "Face PSNR of every regressor and SADM input on two held-out splits, from the landmarks fitted to "
           "the model (`sadm synth`'s default)."),
@@ -166,10 +169,16 @@ def _headline_block(records: dict[str, dict]) -> str:
             "and every point are in [docs/results.md](docs/results.md#rd_bench).\n")
 
 
+def _spread_block(records: dict[str, dict]) -> str:
+    record = records["spread"]
+    return _renderer(record)(record) + f"\nFrom `{record['command']}` on {provenance(record)}.\n"
+
+
 #: README block name -> (the record it needs, its renderer).
 README_BLOCKS: dict[str, tuple[str, Callable[[dict[str, dict]], str]]] = {
     "demo": ("demo", _demo_block),
     "headline": ("rd_bench", _headline_block),
+    "spread": ("spread", _spread_block),
 }
 _BLOCK = re.compile(r"(<!-- results:(?P<name>[a-z_]+) -->\n)(?P<body>.*?)(<!-- /results:(?P=name) -->)", re.S)
 

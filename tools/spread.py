@@ -12,18 +12,20 @@ which machines differ, each reproduced here in a fresh process running `sadm dem
 * ``blas-1-thread`` - one BLAS and OpenMP thread instead of the machine's count.
 
 Prints each figure per configuration and its spread (largest minus smallest), and writes the
-figures to ``--json FILE``. Run ``python3 -m tools.spread`` (four demos, 1-3 minutes each on 2 cores).
+figures as a `tools.records` record to ``--record FILE``. Run ``python3 -m tools.spread`` (four demos,
+1-3 minutes each on 2 cores).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import subprocess
 import sys
 import tempfile
+
+from tools import records
 
 #: (name, regular expression on the demo's output); each captures one number.
 FIGURES: tuple[tuple[str, str], ...] = (
@@ -91,7 +93,7 @@ def spreads(runs: dict[str, dict[str, float]]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.spread", description=__doc__.splitlines()[0])
-    parser.add_argument("--json", metavar="FILE", help="also write the figures here")
+    records.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
     runs: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as scratch:
@@ -103,10 +105,20 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'figure':28s}" + "".join(f"{n:>18s}" for n in names) + f"{'spread':>10s}")
     for figure in spread:
         print(f"{figure:28s}" + "".join(f"{runs[n][figure]:18.2f}" for n in names) + f"{spread[figure]:10.2f}")
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump({"runs": runs, "spread": spread, "blas_kernel": blas_kernel()}, handle, indent=2)
+    records.save(args.record, "spread", {"runs": runs, "spread": spread, "blas_kernel": blas_kernel()}, argv)
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as a table: each headline figure per configuration, and its spread."""
+    f = record["figures"]
+    names = list(f["runs"])
+    lines = ["| figure | " + " | ".join(names) + " | spread |", "|---|" + "---|" * (len(names) + 1)]
+    for figure, spread in f["spread"].items():
+        digits = 0 if figure.endswith("bytes") else 2
+        cells = " | ".join(f"{f['runs'][n][figure]:.{digits}f}" for n in names)
+        lines.append(f"| {figure} | {cells} | {spread:.{digits}f} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
