@@ -133,7 +133,7 @@ def cmd_receive(args: argparse.Namespace) -> int:
     options = ReceiveOptions(host=host, port=port, udp=args.udp, sessions=args.sessions, timeout=args.timeout)
     view = None
     if args.view is not None:
-        from codec.live_view import LiveView
+        from codec.live.view import LiveView
 
         view = LiveView(args.view, args.view_host).start()
     try:

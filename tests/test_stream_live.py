@@ -118,7 +118,7 @@ def test_model_cache_keeps_received_models(carphone, wire, values, tmp_path):
 
 
 def test_output_file_and_live_view(carphone, wire, values, tmp_path):
-    from codec.live_view import LiveView
+    from codec.live.view import LiveView
 
     out = str(tmp_path / "live.y4m")
     view = LiveView(0).start()

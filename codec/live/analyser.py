@@ -1,0 +1,69 @@
+"""Per-frame analysis on the sender: landmarks -> model parameters (`FrameAnalyser`), or precomputed
+vectors replayed (`ReplayAnalyser`, for tests and benchmarks).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from codec.encoder import (
+    neutral_vector,
+)
+
+
+class FrameAnalyser:
+    """Landmarks and model parameters of one frame at a time, as ``sadm encode`` computes them
+    (`codec.encoder.analyse_frames`): a frame without a face repeats the previous parameters.
+
+    ``refine_iterations`` > 0 refines each frame's parameters by analysis by synthesis
+    (`codec.refine`, as ``sadm encode --refine N``): about 20 ms a frame per iteration at carphone
+    size here, so 1 keeps up with 30 frames/s on one core.
+    """
+
+    def __init__(self, model, fps: float, *, refine_iterations: int = 0):
+        from codec.landmarks import LandmarkTracker, landmark_box
+        from codec.synthesis import SMOOTH_LANDMARKS
+
+        self.model = model
+        self.refine_iterations = int(refine_iterations)
+        # As codec.synthesis.track_clip(model=...): after a cut, re-detect the face that matches the model's.
+        self.tracker = LandmarkTracker(smooth=SMOOTH_LANDMARKS, fps=float(fps),
+                                       reference_box=landmark_box(model.neutral_landmarks))
+        self.previous: np.ndarray | None = None
+        self.faces = 0
+        self.seconds = 0.0
+        self.shot_change = False
+        """Whether the last frame started a new shot (the encoder then codes it intra)."""
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        started = time.perf_counter()
+        result = self.tracker.track(frame[..., 0])
+        self.shot_change = bool(result.shot_change)
+        if result.found:
+            pose, shape_params = self.model.analyse(result.landmarks)
+            self.previous = np.concatenate([pose, shape_params])
+            if self.refine_iterations > 0:
+                from codec.refine import refine_frame
+
+                self.previous = refine_frame(self.model, frame, result.landmarks, self.previous,
+                                             iterations=self.refine_iterations)
+            self.faces += 1
+        elif self.previous is None:
+            self.previous = neutral_vector(self.model)
+        self.seconds += time.perf_counter() - started
+        return self.previous
+
+
+class ReplayAnalyser:
+    """An analyser that returns precomputed parameter vectors in order, instead of tracking: for
+    benchmarks and tests that stream the same parameters several times."""
+
+    def __init__(self, values: np.ndarray):
+        self.values, self.index, self.seconds = values, 0, 0.0
+        self.shot_change = False
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        self.index += 1
+        return self.values[self.index - 1]

@@ -1,0 +1,200 @@
+"""Live figures: running counts of one end of a call (kbit/s, latency), and where they are printed
+(`FigurePrinter`: a rewritten terminal line, or JSON lines on stdout).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bitstream.transport import (
+    overhead_bytes,
+)
+
+FIGURES_PERIOD_S = 1.0
+
+
+@dataclass
+class LiveFigures:
+    """Running counts of one end of a session, and the once-a-second window over them.
+
+    Rates are kbit/s: ``payload`` is the range-coded symbols, ``packets`` adds the packet framing
+    (sync, fields, timestamp, CRC), ``wire`` adds the IP and UDP/TCP headers of every packet
+    (`bitstream.transport.overhead_bytes`). Latencies are seconds from capture to display.
+    """
+
+    side: str
+    transport: str
+    fps: float
+    started: float = field(default_factory=time.monotonic)
+    frames: int = 0
+    packets: int = 0
+    payload_bytes: int = 0
+    packet_bytes: int = 0
+    lost_packets: int = 0
+    dropped_datagrams: int = 0
+    concealed_frames: int = 0
+    latencies: list[float] = field(default_factory=list)
+    groupings: list[float] = field(default_factory=list)
+    _window: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._reset_window(self.started)
+
+    def _reset_window(self, now: float) -> None:
+        self._window = {"t": now, "frames": 0, "payload": 0, "packets_bytes": 0, "packets": 0, "lat": [], "grp": []}
+
+    def packet(self, payload_bytes: int, packet_bytes: int) -> None:
+        self.packets += 1
+        self.payload_bytes += payload_bytes
+        self.packet_bytes += packet_bytes
+        w = self._window
+        w["packets"] += 1
+        w["payload"] += payload_bytes
+        w["packets_bytes"] += packet_bytes
+
+    def frame(self, latency_s: float | None = None, grouping_s: float | None = None, concealed: bool = False) -> None:
+        self.frames += 1
+        self.concealed_frames += bool(concealed)
+        self._window["frames"] += 1
+        if latency_s is not None:
+            self.latencies.append(latency_s)
+            self.groupings.append(grouping_s or 0.0)
+            self._window["lat"].append(latency_s)
+            self._window["grp"].append(grouping_s or 0.0)
+
+    def _rates(self, payload: int, packet_bytes: int, packets: int, seconds: float) -> dict[str, float]:
+        seconds = max(seconds, 1e-9)
+        wire = packet_bytes + packets * overhead_bytes(self.transport)
+        return {"kbps_payload": 8 * payload / seconds / 1000, "kbps_packets": 8 * packet_bytes / seconds / 1000,
+                "kbps_wire": 8 * wire / seconds / 1000}
+
+    def window(self, now: float | None = None) -> dict:
+        """Figures over the last window (about a second), then start a new window."""
+        now = time.monotonic() if now is None else now
+        w = self._window
+        seconds = now - w["t"]
+        out = {"type": "figures", "side": self.side, "transport": self.transport, "t": round(now - self.started, 3),
+               "frames": self.frames, "fps": w["frames"] / max(seconds, 1e-9),
+               **self._rates(w["payload"], w["packets_bytes"], w["packets"], seconds),
+               "lost_packets": self.lost_packets, "dropped_datagrams": self.dropped_datagrams,
+               "concealed_frames": self.concealed_frames}
+        out.update(_latency_fields(w["lat"], w["grp"]))
+        self._reset_window(now)
+        return out
+
+    def totals(self, now: float | None = None) -> dict:
+        """Figures over the whole session; rates over the video's duration (frames / fps)."""
+        now = time.monotonic() if now is None else now
+        seconds = self.frames / self.fps if self.fps else now - self.started
+        out = {"frames": self.frames, "packets": self.packets, "payload_bytes": self.payload_bytes,
+               "packet_bytes": self.packet_bytes, "wire_bytes": self.packet_bytes + self.packets *
+               overhead_bytes(self.transport), "seconds": round(now - self.started, 3),
+               **self._rates(self.payload_bytes, self.packet_bytes, self.packets, seconds),
+               "lost_packets": self.lost_packets, "dropped_datagrams": self.dropped_datagrams,
+               "concealed_frames": self.concealed_frames}
+        out.update(_latency_fields(self.latencies, self.groupings))
+        return out
+
+
+def _latency_fields(lat: list[float], grp: list[float]) -> dict:
+    """Capture-to-display latency in ms: mean and max, the grouping delay part (mean), and what is
+    beyond it (mean, 95th percentile, max)."""
+    keys = ("latency_ms", "latency_max_ms", "grouping_ms", "beyond_grouping_ms", "beyond_grouping_p95_ms",
+            "beyond_grouping_max_ms")
+    if not lat:
+        return dict.fromkeys(keys)
+    a, g = np.asarray(lat) * 1000, np.asarray(grp) * 1000
+    b = a - g
+    values = (a.mean(), a.max(), g.mean(), b.mean(), np.percentile(b, 95), b.max())
+    return {k: float(v) for k, v in zip(keys, values, strict=True)}
+
+
+def format_figures(d: dict) -> str:
+    """One human line of a figures dict (see LiveFigures.window)."""
+    over = "IP/UDP" if d["transport"] == "udp" else "IP/TCP"
+    text = (f"{d['side']} {d['t']:6.1f} s  {d['frames']:6d} frames {d['fps']:5.1f} fps  payload "
+            f"{d['kbps_payload']:.2f} kbit/s, packets {d['kbps_packets']:.2f}, +{over} {d['kbps_wire']:.2f}")
+    if d["side"] == "send":
+        if d.get("dropped_datagrams"):
+            text += f"  dropped {d['dropped_datagrams']}"
+    else:
+        text += f"  lost {d['lost_packets']} pkt, concealed {d['concealed_frames']}"
+        if d.get("latency_ms") is not None:
+            text += (f"  latency {d['latency_ms']:.0f} ms ({d['grouping_ms']:.0f} grouping + "
+                     f"{d['beyond_grouping_ms']:.0f})")
+    return text
+
+
+class _NullStream:
+    """A text stream that drops everything."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        """Nothing to flush."""
+
+    def isatty(self) -> bool:
+        return False
+
+
+_NULL = _NullStream()
+
+
+class FigurePrinter:
+    """Where live figures, notices and results go.
+
+    Figures: once a second on one rewritten line of stderr when it is a terminal, nothing when it
+    is not; with ``json_lines`` one JSON object per line on stdout instead (also session results
+    and the listening address), so stdout stays machine-readable. Notices (refused sessions,
+    garbage, ...) always go to stderr, one line each.
+    """
+
+    def __init__(self, json_lines: bool = False, *, live: bool | None = None, out=None, err=None):
+        self.out = out or sys.stdout
+        self.err = err or sys.stderr
+        self.json_lines = json_lines
+        self.live = (self.err.isatty() if live is None else live) and not json_lines
+        self._line_shown = False
+
+    @classmethod
+    def silent(cls) -> FigurePrinter:
+        """A printer that prints nothing (library use: tests, benchmarks)."""
+        return cls(False, live=False, out=_NULL, err=_NULL)
+
+    def _clear(self) -> None:
+        if self._line_shown:
+            self.err.write("\r\033[K")
+            self._line_shown = False
+
+    def figures(self, d: dict) -> None:
+        if self.json_lines:
+            self.out.write(json.dumps(d) + "\n")
+            self.out.flush()
+        elif self.live:
+            self.err.write("\r\033[K" + format_figures(d))
+            self.err.flush()
+            self._line_shown = True
+
+    def notice(self, text: str) -> None:
+        self._clear()
+        self.err.write(f"sadm: {text}\n")
+        self.err.flush()
+
+    def result(self, text: str, record: dict | None = None) -> None:
+        """A result: human text on stdout, or ``record`` as a JSON line with ``json_lines``."""
+        self._clear()
+        if self.json_lines:
+            if record is not None:
+                self.out.write(json.dumps(record) + "\n")
+        else:
+            self.out.write(text + "\n")
+        self.out.flush()
+
+    def close(self) -> None:
+        self._clear()

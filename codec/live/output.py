@@ -1,0 +1,61 @@
+"""The receiver's output video: every session's frames, in order, in one file."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+from bitstream.format import (
+    StreamHeader,
+)
+
+
+class OutputSink:
+    """The receiver's output video: the frames of every session, in order, in one file.
+
+    Opened at the first frame (its frame rate is the first session's); sessions whose frame size or
+    rate differ are refused. ``close`` finishes the file, so after Ctrl-C the frames so far form a
+    valid file; with no frame at all nothing is written.
+    """
+
+    def __init__(self, path: str):
+        from codec.video import output_kind
+
+        output_kind(path)  # refuse a bad extension before listening
+        self.path = path
+        self.writer = None
+        self.size: tuple[int, int] | None = None
+        self.fps: Fraction | None = None
+
+    @property
+    def count(self) -> int:
+        return 0 if self.writer is None else self.writer.count
+
+    def refuses(self, header: StreamHeader) -> str | None:
+        """Why a stream cannot go into this output (None: it can)."""
+        if self.size is not None and (header.width, header.height) != self.size:
+            return (f"frame size {header.width}x{header.height} differs from the output's "
+                    f"{self.size[0]}x{self.size[1]}")
+        if self.fps is not None and header.frame_rate != self.fps:
+            return f"frame rate {header.frame_rate} differs from the output's {self.fps}"
+        return None
+
+    def start(self, header: StreamHeader) -> None:
+        if self.size is None:
+            self.size = (header.width, header.height)
+            self.fps = header.frame_rate
+
+    def write(self, frame: np.ndarray) -> None:
+        if self.writer is None:
+            from codec.video import VideoWriter
+
+            self.writer = VideoWriter(self.path, self.fps)
+        self.writer.write(frame)
+
+    def close(self) -> int:
+        if self.writer is None:
+            return 0
+        count = self.writer.count
+        self.writer.close()
+        return count

@@ -1,0 +1,523 @@
+"""The receiving end of a live call (``sadm stream receive``): one ``selectors`` loop over the
+listening socket, the connections, the UDP socket and a wake-up socket (see `codec.live`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import selectors
+import socket
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from bitstream.errors import BitstreamError
+from bitstream.format import (
+    EndMarker,
+    Packet,
+    StreamHeader,
+)
+from bitstream.stream import Event, EventKind, ModelData
+from bitstream.transport import (
+    MAX_DATAGRAM_BYTES,
+    RECV_BYTES,
+    ControlKind,
+    ControlParser,
+    TransportError,
+    describe_socket_error,
+    encode_control,
+    listen_tcp,
+    listen_tcp_and_udp,
+    parse_datagram,
+)
+from codec.decoder import model_misfit
+from codec.encoder import (
+    WireModel,
+)
+from codec.errors import SadmError
+from codec.live.clock import _wall
+from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter
+from codec.live.model_store import ModelStore
+from codec.live.output import OutputSink
+from codec.live.playout import _Entry
+from codec.live.report import ReceiveReport, SessionReport, _session_record, _session_text
+from codec.live.session import ReceiveOptions, _Conn, _Session
+
+MAX_PENDING = 8
+"""Most connections the receiver holds at once (the session plus ones still in their handshake)."""
+MAX_HELD_DATAGRAMS = 64
+"""Datagrams kept while the sender's UDP_SOURCE message is still on its way."""
+
+
+class Receiver:
+    """The receiving end (see the module docstring). ``address`` is where it listens (after
+    binding port 0 it holds the real port). ``on_frame(index, frame, received)`` is called for every
+    displayed frame (index within the session); ``view`` gets every frame and the figures."""
+
+    def __init__(self, options: ReceiveOptions, store: ModelStore, *, output: OutputSink | None = None,
+                 view=None, printer: FigurePrinter | None = None,
+                 on_frame: Callable[[int, np.ndarray, bool], None] | None = None):
+        self.options = options
+        self.store = store
+        self.output = output
+        self.view = view
+        self.printer = printer or FigurePrinter.silent()
+        self.on_frame = on_frame
+        if options.udp:
+            self.listener, self.udp = listen_tcp_and_udp(options.host, options.port)
+        else:
+            self.listener, self.udp = listen_tcp(options.host, options.port), None
+        self.address = self.listener.getsockname()[:2]
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._stop = False
+        self.conns: list[_Conn] = []
+        self.session: _Session | None = None
+        self.reports: list[SessionReport] = []
+        self.refused: list[str] = []
+        self.completed = 0
+        self.transport = "udp" if options.udp else "tcp"
+
+    # ------------------------------------------------------------------------------ control
+    def stop(self) -> None:
+        """Ask `serve` to return (thread-safe): queued frames are still shown, the output closed."""
+        self._stop = True
+        with contextlib.suppress(OSError):
+            self._wake_w.send(b"x")
+
+    def serve(self) -> ReceiveReport:
+        """Run until ``sessions`` sessions completed, `stop`, or Ctrl-C (KeyboardInterrupt is
+        re-raised after the output is closed)."""
+        sel = selectors.DefaultSelector()
+        sel.register(self.listener, selectors.EVENT_READ, "listen")
+        sel.register(self._wake_r, selectors.EVENT_READ, "wake")
+        if self.udp is not None:
+            sel.register(self.udp, selectors.EVENT_READ, "udp")
+        self._sel = sel
+        try:
+            while not self._done():
+                timeout = self._timeout(time.monotonic())
+                events = sel.select(timeout)
+                if self.session is not None:
+                    self.session.wakeups += 1
+                # TCP (connections, control) before UDP: a sender's UDP_SOURCE precedes its datagrams.
+                for key, _ in sorted(events, key=lambda e: e[0].data == "udp"):
+                    self._ready(key)
+                now = time.monotonic()
+                self._expire(now)
+                self._play(now)
+                self._tick(now)
+        finally:
+            self._shutdown()
+            sel.close()
+        return ReceiveReport(self.reports, self.output.count if self.output else 0, self.refused)
+
+    def _done(self) -> bool:
+        if self._stop:
+            return True
+        return self.options.sessions > 0 and self.completed >= self.options.sessions and self.session is None
+
+    def _timeout(self, now: float) -> float | None:
+        deadlines = [c.last_seen + self.options.timeout for c in self.conns]
+        s = self.session
+        if s is not None:
+            if s.playout is not None and s.playout.next_due() is not None:
+                deadlines.append(s.playout.next_due())
+            elif s.finishing:
+                deadlines.append(now)
+            deadlines.append(s.next_tick)
+        if not deadlines:
+            return None  # nothing to do until a socket is readable: block in the kernel
+        return max(0.0, min(deadlines) - now)
+
+    def _ready(self, key) -> None:
+        tag = key.data
+        if tag == "listen":
+            self._accept()
+        elif tag == "wake":
+            self._wake_r.recv(64)
+        elif tag == "udp":
+            self._datagrams()
+        else:
+            self._readable(tag)
+
+    # ------------------------------------------------------------------------------ TCP
+    def _accept(self) -> None:
+        try:
+            sock, peer = self.listener.accept()
+        except OSError:
+            return
+        sock.settimeout(self.options.timeout)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        if len(self.conns) >= MAX_PENDING:
+            self._refuse_sock(sock, f"{peer[0]}:{peer[1]}", ControlKind.BUSY, "too many connections")
+            return
+        conn = _Conn(sock, peer, time.monotonic())
+        self.conns.append(conn)
+        self._sel.register(sock, selectors.EVENT_READ, conn)
+
+    def _refuse_sock(self, sock: socket.socket, name: str, kind: ControlKind, reason: str) -> None:
+        self.refused.append(f"{name}: {reason}")
+        self.printer.notice(f"refused {name}: {reason}")
+        try:
+            sock.settimeout(1.0)
+            sock.sendall(encode_control(kind, reason))
+        except OSError:
+            pass
+        sock.close()
+
+    def _forget(self, conn: _Conn) -> None:
+        """Stop watching a connection and close it (its session, if any, lives on)."""
+        if conn in self.conns:
+            self.conns.remove(conn)
+            with contextlib.suppress(KeyError, ValueError):
+                self._sel.unregister(conn.sock)
+        conn.sock.close()
+
+    def _drop(self, conn: _Conn, reason: str, *, kind: ControlKind | None = None, completed: bool = False) -> None:
+        """Close a connection; if it carried the session, finish the session (frames kept)."""
+        if conn in self.conns:
+            self.conns.remove(conn)
+            with contextlib.suppress(KeyError, ValueError):
+                self._sel.unregister(conn.sock)
+        if kind is not None:
+            try:
+                conn.sock.settimeout(1.0)
+                conn.sock.sendall(encode_control(kind, reason))
+            except OSError:
+                pass
+        session = conn.session
+        if session is not None and session is self.session:
+            session.reason = reason
+            session.completed = completed or session.finishing
+            self._finish(session)
+        elif not completed and reason:
+            self.refused.append(f"{conn.name}: {reason}")
+            self.printer.notice(f"{conn.name}: {reason}")
+        conn.sock.close()
+
+    def _readable(self, conn: _Conn) -> None:
+        try:
+            data = conn.sock.recv(RECV_BYTES)
+        except (TimeoutError, BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._drop(conn, f"connection lost ({describe_socket_error(exc)})")
+            return
+        now = time.monotonic()
+        if not data:
+            self._eof(conn)
+            return
+        conn.last_seen = now
+        try:
+            if conn.control is not None:
+                for message in conn.control.feed(data):
+                    self._control(conn, message)
+                    if conn not in self.conns:
+                        return
+            else:
+                items = conn.parser.feed(data)
+                if conn.session is not None:
+                    conn.session.max_buffered = max(conn.session.max_buffered, conn.parser.buffered)
+                for item in items:
+                    self._item(conn, item, now)
+                    if conn not in self.conns:
+                        return
+        except (BitstreamError, TransportError) as exc:  # unusable header or a broken control channel
+            self._drop(conn, f"garbage from the client ({exc})")
+
+    def _eof(self, conn: _Conn) -> None:
+        s = conn.session
+        if s is not None and s is self.session and s.finishing:
+            self._forget(conn)  # the sender is done; the frames still queued play out on time
+            return
+        if conn.state == "header":
+            self._drop(conn, "closed the connection before a stream header" if conn.parser.buffered == 0 and
+                       conn.parser.header is None else "closed the connection inside the stream header")
+        else:
+            for item in conn.parser.finish() if conn.control is None else []:
+                if isinstance(item, Event) and conn.session is not None:
+                    conn.session.events.append(str(item))
+            self._drop(conn, "the sender disconnected before the end of the stream")
+
+    def _item(self, conn: _Conn, item, now: float) -> None:
+        if isinstance(item, StreamHeader):
+            self._header(conn, item)
+            return
+        s = conn.session
+        if s is None:
+            return
+        if isinstance(item, ModelData):
+            if conn.state == "model":
+                self._model(conn, s, item)
+            return
+        if isinstance(item, Event):
+            s.events.append(str(item))
+            if item.kind == EventKind.MODEL and conn.state == "model":
+                self._drop(conn, f"the model sent is unusable: {item.reason}", kind=ControlKind.REFUSED)
+            return
+        if conn.state != "stream":
+            if isinstance(item, Packet):
+                self._drop(conn, "packets arrived before the model", kind=ControlKind.REFUSED)
+            return
+        if isinstance(item, Packet):
+            self._packet(s, item, now)
+        elif isinstance(item, EndMarker):
+            self._end(s, item.total_frames, now)
+
+    def _header(self, conn: _Conn, header: StreamHeader) -> None:
+        name = conn.name
+        if self.session is not None:
+            if self.session.finishing:  # the last sender is done, its frames are playing out: wait
+                conn.state, conn.waiting = "waiting", header
+                return
+            self._drop(conn, f"busy with another sender ({self.session.conn.name})", kind=ControlKind.BUSY)
+            return
+        reason = self.output.refuses(header) if self.output is not None else None
+        if reason is not None:
+            self._drop(conn, reason, kind=ControlKind.REFUSED)
+            return
+        s = _Session(conn, header, self.transport)
+        conn.session = s
+        self.session = s
+        wire = self.store.get(header.fingerprint)
+        if wire is not None:
+            problem = model_misfit(wire, header)
+            if problem:
+                self.session = None
+                conn.session = None
+                self._drop(conn, problem, kind=ControlKind.REFUSED)
+                return
+            s.model_held = True
+            s.start(wire)
+            self._send(conn, ControlKind.HAVE_MODEL)
+            self._streaming(conn)
+            self.printer.notice(f"session from {name}: model {header.fingerprint.hex()[:12]} already held (0 bytes)")
+        else:
+            conn.state = "model"
+            self._send(conn, ControlKind.NEED_MODEL)
+
+    def _model(self, conn: _Conn, s: _Session, item: ModelData) -> None:
+        s.model_bytes = conn.parser.account.model_bytes
+        if not item.fingerprint_ok:
+            self._drop(conn, "the model sent does not match the stream (fingerprint differs from the header's)",
+                       kind=ControlKind.REFUSED)
+            return
+        cpu = time.thread_time()
+        try:
+            wire = WireModel.from_bytes(item.data, f"model from {conn.name}")
+        except SadmError as exc:
+            self._drop(conn, f"the model sent is unusable: {exc}", kind=ControlKind.REFUSED)
+            return
+        problem = model_misfit(wire, s.header)
+        if problem:
+            self._drop(conn, problem, kind=ControlKind.REFUSED)
+            return
+        self.store.add(wire)
+        s.model_cpu_s = time.thread_time() - cpu
+        s.start(wire)
+        self._send(conn, ControlKind.READY)
+        self._streaming(conn)
+        self.printer.notice(f"session from {conn.name}: model {s.header.fingerprint.hex()[:12]} received "
+                            f"({s.model_bytes} bytes)")
+
+    def _streaming(self, conn: _Conn) -> None:
+        if self.output is not None:
+            self.output.start(conn.session.header)
+        if self.udp is not None:
+            conn.state = "udp-source"
+            conn.control = ControlParser()
+        else:
+            conn.state = "stream"
+
+    def _send(self, conn: _Conn, kind: ControlKind, body: bytes | str = b"") -> None:
+        with contextlib.suppress(OSError):  # a failure shows up as EOF or an error on the next read
+            conn.sock.sendall(encode_control(kind, body))
+
+    def _control(self, conn: _Conn, message) -> None:
+        s = conn.session
+        if s is None:
+            raise TransportError(f"unexpected {message.kind.name} message")
+        if message.kind == ControlKind.UDP_SOURCE and conn.state == "udp-source" and len(message.body) == 2:
+            s.udp_peer = (conn.peer[0], int.from_bytes(message.body, "big"))
+            conn.state = "udp-stream"
+            held, s.held = s.held, []
+            for data, source, arrival in held:
+                if source[:2] == s.udp_peer:
+                    self._datagram(s, data, arrival)
+        elif message.kind == ControlKind.END and conn.state == "udp-stream":
+            self._datagrams()  # what is already in the socket buffer comes before the end
+            got = parse_datagram(message.body, s.header) if message.body else None
+            if got is not None and isinstance(got.item, EndMarker):
+                self._end(s, got.item.total_frames, time.monotonic())
+            else:
+                self._end(s, None, time.monotonic())
+        else:
+            raise TransportError(f"unexpected {message.kind.name} message in state {conn.state}")
+
+    # ------------------------------------------------------------------------------ UDP
+    def _datagrams(self) -> None:
+        """Read every datagram waiting in the socket buffer (never blocks)."""
+        if self.udp is None:
+            return
+        while True:
+            try:
+                data, source = self.udp.recvfrom(MAX_DATAGRAM_BYTES + 1, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            s = self.session
+            now = time.monotonic()
+            if s is None or s.playout is None:
+                continue
+            if s.udp_peer is None:
+                if source[0] == s.conn.peer[0] and len(s.held) < MAX_HELD_DATAGRAMS:
+                    s.held.append((data, source, now))
+                continue
+            if source[:2] != s.udp_peer:
+                continue  # a stranger's datagram (refused senders never get here)
+            s.conn.last_seen = now
+            self._datagram(s, data, now)
+
+    def _datagram(self, s: _Session, data: bytes, now: float) -> None:
+        got = parse_datagram(data, s.header, s.datagram_offset)
+        s.datagram_offset += len(data)
+        if got.item is None:
+            s.events.append(f"datagram dropped: {got.reason}")
+        elif isinstance(got.item, EndMarker):
+            self._end(s, got.item.total_frames, now)
+        else:
+            self._packet(s, got.item, now)
+
+    # ------------------------------------------------------------------------------ decoding
+    def _packet(self, s: _Session, pkt: Packet, now: float) -> None:
+        if s.finishing:
+            return
+        placed, lost = s.tracker.accept(pkt)
+        s.figures.lost_packets = s.tracker.lost
+        if placed is None:
+            return
+        s.figures.packet(len(placed.payload), placed.size)
+        s.playout.packet(placed, now)
+
+    def _end(self, s: _Session, total_frames: int | None, now: float) -> None:
+        """The end of the stream: every frame is now placed; BYE tells the sender how many."""
+        if s.finishing:
+            return
+        if total_frames is not None:
+            s.playout.end(total_frames, now)
+        s.finishing = True
+        s.completed = True
+        self._send(s.conn, ControlKind.BYE, str(len(s.playout.values)))
+
+    def _play(self, now: float) -> None:
+        """Show the frame that is due (one per loop turn, so sockets are served between renders)."""
+        s = self.session
+        if s is None or s.playout is None:
+            return
+        entry = s.playout.pop_due(now)
+        if entry is not None:
+            self._show(s, entry)
+        if s.finishing and not s.playout.queue:
+            self._drop(s.conn, "", completed=True)
+
+    def _show(self, s: _Session, entry: _Entry) -> None:
+        started, cpu = time.perf_counter(), time.thread_time()
+        if s.last_frame is not None and np.array_equal(s.last_frame[0], entry.values):
+            frame = s.last_frame[1]  # a held frame: same parameters, same picture
+        else:
+            frame = _render(s.wire.model, entry.values, s.header)
+            s.last_frame = (entry.values, frame)
+        if self.view is not None:
+            self.view.publish(frame)
+        if self.on_frame is not None:
+            self.on_frame(entry.index, frame, entry.received)
+        latency = _wall() - entry.capture if entry.capture is not None else None  # displayed now
+        if self.output is not None:
+            self.output.write(frame)
+        s.render_s += time.perf_counter() - started
+        s.render_cpu_s += time.thread_time() - cpu
+        s.figures.frame(latency, entry.grouping, concealed=not entry.received)
+
+    def _tick(self, now: float) -> None:
+        s = self.session
+        if s is None or now < s.next_tick:
+            return
+        s.next_tick = now + FIGURES_PERIOD_S
+        d = s.figures.window(now)
+        self.printer.figures(d)
+        if self.view is not None:
+            self.view.update_figures(d)
+
+    def _expire(self, now: float) -> None:
+        for conn in list(self.conns):
+            s = conn.session
+            if s is not None and s.finishing:
+                continue
+            if now - conn.last_seen > self.options.timeout:
+                what = "sent nothing" if conn.state != "header" or conn.parser.buffered == 0 else "stalled"
+                self._drop(conn, f"{what} for {self.options.timeout:g} s (read timeout)")
+
+    def _finish(self, s: _Session) -> None:
+        """Close the session: show every frame still queued (they were received), then report.
+
+        A session refused in its handshake (before it had a model) is reported as refused."""
+        self.session = None
+        if s.playout is None:
+            self.refused.append(f"{s.conn.name}: {s.reason}")
+            self.printer.notice(f"refused {s.conn.name}: {s.reason}")
+        else:
+            self._report(s)
+        if not self._done():
+            now = time.monotonic()
+            for conn in [c for c in self.conns if c.state == "waiting"]:
+                conn.state, conn.last_seen = "header", now
+                self._header(conn, conn.waiting)  # the first becomes the session, the others are busy
+
+    def _report(self, s: _Session) -> None:
+        while s.playout.queue:
+            self._show(s, s.playout.queue.popleft())
+        if s.completed:
+            self.completed += 1
+        playout = s.playout
+        totals = s.figures.totals()
+        if self.view is not None:
+            self.view.update_figures({**totals, "type": "session", "side": "recv", "transport": s.transport,
+                                      "t": totals["seconds"], "fps": s.figures.fps})
+        report = SessionReport(
+            peer=s.conn.name, transport=s.transport, completed=s.completed, reason=s.reason,
+            model_bytes=s.model_bytes, model_held=s.model_held, figures=totals,
+            values=np.array(playout.values) if playout and playout.values else np.zeros((0, s.header.n_components)),
+            received=np.array(playout.received if playout else [], dtype=bool),
+            recoveries_frames=list(playout.recoveries) if playout else [], fps=float(s.header.frame_rate),
+            events=s.events, max_buffered=s.max_buffered, cpu_render_s=s.render_s, render_cpu_s=s.render_cpu_s,
+            cpu_s=time.process_time() - s.cpu_start, wall_s=time.monotonic() - s.wall_start,
+            model_cpu_s=s.model_cpu_s, wakeups=s.wakeups,
+        )
+        self.reports.append(report)
+        self.printer.result(_session_text(report), {"type": "session", **_session_record(report)})
+
+    def _shutdown(self) -> None:
+        """Finish the session and close everything (also on Ctrl-C): the output stays valid."""
+        try:
+            if self.session is not None:
+                self.session.reason = self.session.reason or "receiver stopped"
+                conn = self.session.conn
+                self._finish(self.session)
+                conn.sock.close()
+        finally:
+            for conn in self.conns:
+                conn.sock.close()
+            self.conns = []
+            for sock in (self.listener, self.udp, self._wake_r, self._wake_w):
+                if sock is not None:
+                    sock.close()
+            self.printer.close()
+
+
+def _render(model, values: np.ndarray, header: StreamHeader) -> np.ndarray:
+    n_s = header.n_shape
+    pose, shape_params = values[:4], values[4 : 4 + n_s]
+    texture = values[4 + n_s :] if header.n_texture else None
+    return model.render(pose, shape_params, texture)

@@ -1,0 +1,77 @@
+"""What the receiver reports: per session (`SessionReport`) and per run (`ReceiveReport`), as text
+and as JSON records.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class SessionReport:
+    """One session as the receiver saw it (``values``/``received``: per output frame)."""
+
+    peer: str
+    transport: str
+    completed: bool
+    reason: str
+    model_bytes: int
+    model_held: bool
+    figures: dict
+    values: np.ndarray
+    received: np.ndarray
+    recoveries_frames: list[int]
+    fps: float
+    events: list[str] = field(default_factory=list)
+    max_buffered: int = 0
+    cpu_render_s: float = 0.0
+    """Seconds (wall) spent rendering, showing and writing frames."""
+    render_cpu_s: float = 0.0
+    """CPU seconds of the same (the receiving thread's)."""
+    cpu_s: float = 0.0
+    """CPU seconds of the whole receiving process during the session (all threads)."""
+    wall_s: float = 0.0
+    model_cpu_s: float = 0.0
+    """CPU seconds spent rebuilding a received model."""
+    wakeups: int = 0
+    """Times the event loop woke up during the session (sockets, due frames, figures)."""
+
+
+@dataclass
+class ReceiveReport:
+    """What `Receiver.serve` did."""
+
+    sessions: list[SessionReport]
+    output_frames: int
+    refused: list[str]
+
+
+def _session_record(r: SessionReport) -> dict:
+    return {"peer": r.peer, "transport": r.transport, "completed": r.completed, "reason": r.reason,
+            "model_bytes": r.model_bytes, "model_held": r.model_held, **r.figures,
+            "recovery_ms": [1000 * f / r.fps for f in r.recoveries_frames], "events": r.events[:20],
+            "cpu_s": r.cpu_s, "render_s": r.cpu_render_s, "render_cpu_s": r.render_cpu_s, "wall_s": r.wall_s,
+            "model_cpu_s": r.model_cpu_s, "wakeups": r.wakeups}
+
+
+def _session_text(r: SessionReport) -> str:
+    f = r.figures
+    over = "IP/UDP" if r.transport == "udp" else "IP/TCP"
+    model = "already held, 0 bytes" if r.model_held else f"{r.model_bytes} bytes received"
+    early = "" if r.completed else f"; ended early: {r.reason}"
+    lines = [f"session from {r.peer} ({r.transport.upper()}): {f['frames']} frames ({f['concealed_frames']} "
+             f"concealed), {f['packets']} packets ({f['lost_packets']} lost){early}",
+             f"  per-frame bytes: payload {f['payload_bytes']}, packets {f['packet_bytes']}, with {over} headers "
+             f"{f['wire_bytes']}; model: {model}",
+             f"  rate: payload {f['kbps_payload']:.3f} kbit/s, packets {f['kbps_packets']:.3f}, +{over} "
+             f"{f['kbps_wire']:.3f} kbit/s"]
+    if f.get("latency_ms") is not None:
+        lines.append(f"  latency capture->display: mean {f['latency_ms']:.1f} ms, max {f['latency_max_ms']:.1f} ms "
+                     f"(grouping delay {f['grouping_ms']:.1f} ms + {f['beyond_grouping_ms']:.1f} ms mean, "
+                     f"{f['beyond_grouping_p95_ms']:.1f} ms 95th percentile, {f['beyond_grouping_max_ms']:.1f} ms max)")
+    if r.recoveries_frames:
+        ms = [1000 * n / r.fps for n in r.recoveries_frames]
+        lines.append(f"  recovery after loss: mean {np.mean(ms):.0f} ms, max {max(ms):.0f} ms over {len(ms)} losses")
+    return "\n".join(lines)

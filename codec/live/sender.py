@@ -1,0 +1,279 @@
+"""The sending end of a live call (``sadm stream send``): handshake, frames paced and coded one by
+one, end marker, and the sender's closing report.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+
+from bitstream.accounting import PacketStats
+from bitstream.format import (
+    StreamHeader,
+)
+from bitstream.stream import StreamWriter
+from bitstream.transport import (
+    DEFAULT_TIMEOUT_S,
+    MAX_DATAGRAM_BYTES,
+    ControlKind,
+    ControlParser,
+    DatagramSink,
+    TcpSink,
+    TransportError,
+    connect_tcp,
+    connect_udp,
+    encode_control,
+    recv_control,
+)
+from codec.encoder import (
+    DEFAULT_FRAMES_PER_PACKET,
+    DEFAULT_QUALITY,
+    EncoderSettings,
+    WireModel,
+    make_header,
+    neutral_vector,
+)
+from codec.errors import SadmError
+from codec.live.analyser import FrameAnalyser
+from codec.live.clock import _wall_us
+from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter, LiveFigures
+from codec.live.packetiser import LiveEncoder
+from codec.live.source import CameraSource, ClipSource
+
+BYE_WAIT_S = 3.0
+"""How long the sender waits for the receiver's BYE after its end marker (seconds); the receiver
+sends it as soon as the end marker arrives."""
+
+
+
+@dataclass
+class SendOptions:
+    """What `run_sender` does: where to, how (UDP or TCP), quality, pacing and loss simulation."""
+
+    host: str
+    port: int
+    udp: bool = False
+    quality: int = DEFAULT_QUALITY
+    realtime: bool = True
+    drop: float = 0.0
+    seed: int = 0
+    frames_per_packet: int = DEFAULT_FRAMES_PER_PACKET
+    intra_period: int | None = None
+    timeout: float = DEFAULT_TIMEOUT_S
+    #: Refinement iterations per frame (`codec.refine`; 0: send the tracked parameters).
+    refine_iterations: int = 0
+
+
+@dataclass
+class SendReport:
+    """What a send session did (bytes, frames, and what the receiver said at the end)."""
+
+    frames: int
+    header_bytes: int
+    model_bytes: int
+    model_needed: bool
+    figures: dict
+    receiver_frames: int | None
+    interrupted: bool = False
+    track_ms_per_frame: float = 0.0
+    #: Refinement iterations per frame (included in ``track_ms_per_frame``).
+    refine_iterations: int = 0
+    reconstruction: np.ndarray | None = None
+    intra_period: int = 0
+    frames_per_packet: int = 0
+
+
+UDP_INTRA_FRAMES = 10
+"""Over UDP an intra frame starts every packet (every 10 frames when packets are smaller): a lost
+datagram then costs only its own frames, not the rest of a 1-second intra period. On carphone this
+costs ~45 bit/s of payload (0.60 instead of 0.55 kbit/s) and halves the PSNR lost at 5 % loss
+(tools/loss_bench.py: -0.4 instead of -0.8 dB)."""
+
+
+def default_intra_period(options: SendOptions) -> int | None:
+    """The intra period (frames) the sender uses: as given; over UDP the smallest multiple of the
+    packet size that is >= UDP_INTRA_FRAMES; over TCP None (one second, the codec's default)."""
+    if options.intra_period is not None or not options.udp:
+        return options.intra_period
+    fpp = options.frames_per_packet
+    return fpp * -(-UDP_INTRA_FRAMES // fpp)
+
+
+def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: SendOptions, *,
+               printer: FigurePrinter | None = None, analyser: Callable[[np.ndarray], np.ndarray] | None = None,
+               stop: threading.Event | None = None) -> SendReport:
+    """Stream ``source`` to a receiver: handshake, then frames until the source ends (or ``stop``
+    is set, or Ctrl-C), then the end marker. Raises SadmError on anything the user can fix.
+
+    ``analyser`` (frame -> parameters) replaces the live tracker (tests, benchmarks).
+    """
+    printer = printer or FigurePrinter.silent()
+    if options.drop and not options.udp:
+        raise SadmError("--drop needs --udp (TCP does not lose packets)")
+    if (source.size[0], source.size[1]) != (wire.model.width, wire.model.height):
+        raise SadmError(f"{source.path}: frames are {source.size[0]}x{source.size[1]}, the model was trained on "
+                        f"{wire.model.width}x{wire.model.height}")
+    fps = Fraction(source.fps)
+    settings = EncoderSettings(quality=options.quality, intra_period=default_intra_period(options),
+                               frames_per_packet=options.frames_per_packet)
+    header = make_header(wire, settings, fps)
+    if analyser is None:
+        analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations)
+    where = f"{options.host}:{options.port}"
+    try:
+        tcp = connect_tcp(options.host, options.port, options.timeout)
+    except TransportError as exc:
+        if "refused" in str(exc):
+            raise SadmError(f"nothing listens on {where} (connection refused): start 'sadm stream receive "
+                            f"--listen {where}{' --udp' if options.udp else ''}' there first") from None
+        raise SadmError(str(exc)) from None
+    udp = None
+    figures = LiveFigures("send", "udp" if options.udp else "tcp", float(fps))
+    try:
+        side = TcpSink(tcp, options.timeout)
+        if options.udp:
+            try:
+                udp = connect_udp(options.host, options.port)
+            except TransportError as exc:
+                raise SadmError(str(exc)) from None
+            sink = DatagramSink(udp, side, drop=options.drop, seed=options.seed)
+        else:
+            sink = side
+        writer = StreamWriter(sink, flush=True, index_every_packet=options.udp)
+        control = ControlParser()
+        model_bytes, needed = _handshake(writer, header, wire, tcp, control, options, where)
+        if options.udp:
+            side.write(encode_control(ControlKind.UDP_SOURCE, udp.getsockname()[1].to_bytes(2, "big")))
+        via = "UDP" if options.udp else "TCP"
+        printer.notice(f"streaming to {where} over {via}: header {writer.account.header_bytes} bytes, model "
+                       f"{model_bytes} bytes " + ("(the receiver lacked it)" if needed else
+                                                  "(the receiver already holds it)"))
+        encoder = LiveEncoder(header, writer, max_packet_bytes=MAX_DATAGRAM_BYTES if options.udp else None,
+                              origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
+        interrupted = False
+        try:
+            _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps)
+        except KeyboardInterrupt:
+            interrupted = True
+        receiver_frames = None
+        try:
+            _count_packets(encoder.flush(), figures)
+            writer.close()
+            if options.udp:
+                side.write(encode_control(ControlKind.END, sink.end_marker or b""))
+        except TransportError:
+            if not interrupted:
+                raise
+        try:
+            bye = recv_control(tcp, control, BYE_WAIT_S, f"receiver at {where}")
+            if bye.kind == ControlKind.BYE:
+                receiver_frames = int(bye.text) if bye.text.isdigit() else None
+        except TransportError as exc:
+            printer.notice(f"the receiver did not confirm the end of the stream ({exc})")
+        if options.udp:
+            figures.dropped_datagrams = sink.datagrams_dropped
+    except TransportError as exc:
+        raise SadmError(f"{exc} (after {figures.frames} frames)") from None
+    finally:
+        tcp.close()
+        if udp is not None:
+            udp.close()
+        source.close()
+        printer.close()
+    track_ms = 1000 * getattr(analyser, "seconds", 0.0) / max(figures.frames, 1)
+    report = SendReport(frames=figures.frames, header_bytes=writer.account.header_bytes, model_bytes=model_bytes,
+                        model_needed=needed, figures=figures.totals(), receiver_frames=receiver_frames,
+                        interrupted=interrupted, track_ms_per_frame=track_ms,
+                        refine_iterations=getattr(analyser, "refine_iterations", 0),
+                        reconstruction=np.array(encoder.reconstruction), intra_period=header.intra_period,
+                        frames_per_packet=header.frames_per_packet)
+    if interrupted:
+        raise _Interrupted(report)
+    return report
+
+
+class _Interrupted(KeyboardInterrupt):
+    """Ctrl-C after the stream was closed cleanly; carries the report."""
+
+    def __init__(self, report: SendReport):
+        super().__init__()
+        self.report = report
+
+
+def _handshake(writer: StreamWriter, header: StreamHeader, wire: WireModel, tcp: socket.socket,
+               control: ControlParser, options: SendOptions, where: str) -> tuple[int, bool]:
+    """Header, answer, model if asked: returns (model bytes sent, whether the receiver needed it)."""
+    writer.write_header(header)
+    reply = recv_control(tcp, control, options.timeout, f"receiver at {where}")
+    if reply.kind in (ControlKind.BUSY, ControlKind.REFUSED):
+        raise SadmError(f"receiver at {where} refused the session: {reply.text}")
+    if reply.kind == ControlKind.HAVE_MODEL:
+        return 0, False
+    if reply.kind != ControlKind.NEED_MODEL:
+        raise SadmError(f"receiver at {where}: unexpected {reply.kind.name} message in the handshake")
+    sent = writer.write_model(wire.data)
+    reply = recv_control(tcp, control, options.timeout, f"receiver at {where}")
+    if reply.kind != ControlKind.READY:
+        raise SadmError(f"receiver at {where} refused the session after the model: {reply.text or reply.kind.name}")
+    return sent, True
+
+
+def _count_packets(stats: list[PacketStats], figures: LiveFigures) -> None:
+    for s in stats:
+        figures.packet(s.payload_bytes, s.packet_bytes)
+
+
+def _send_frames(source, analyser, encoder: LiveEncoder, figures: LiveFigures, sink, options: SendOptions,
+                 printer: FigurePrinter, stop: threading.Event | None, fps: Fraction) -> None:
+    period = 1.0 / float(fps)
+    started = time.monotonic()
+    next_tick = started + FIGURES_PERIOD_S
+    pace = options.realtime and not getattr(source, "realtime_capable", False)
+    for index, frame in enumerate(source):
+        if stop is not None and stop.is_set():
+            break
+        if pace:
+            wait = started + index * period - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)  # blocking sleep: no CPU while waiting for the frame's time
+        stamp = _wall_us() if options.realtime else None
+        values = analyser(frame)
+        _count_packets(encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False)), figures)
+        figures.frame()
+        now = time.monotonic()
+        if now >= next_tick:
+            if isinstance(sink, DatagramSink):
+                figures.dropped_datagrams = sink.datagrams_dropped
+            printer.figures(figures.window(now))
+            next_tick += FIGURES_PERIOD_S * max(1, int((now - next_tick) / FIGURES_PERIOD_S) + 1)
+
+
+def sender_text(report: SendReport, transport: str) -> str:
+    """The sender's closing lines: model bytes apart from per-frame bytes."""
+    f = report.figures
+    over = "IP/UDP" if transport == "udp" else "IP/TCP"
+    model = (f"{report.model_bytes} bytes sent (the receiver lacked it)" if report.model_needed
+             else "0 bytes (the receiver already held it)")
+    lines = [f"sent {report.frames} frames in {f['packets']} packets"
+             + (f", {f['dropped_datagrams']} datagrams dropped on purpose (--drop)" if f["dropped_datagrams"] else "")
+             + ("" if report.receiver_frames is None else f"; the receiver got {report.receiver_frames} frames"),
+             f"  per-frame bytes: payload {f['payload_bytes']}, packets {f['packet_bytes']}, with {over} headers "
+             f"{f['wire_bytes']}; header {report.header_bytes} bytes; model: {model}",
+             f"  rate: payload {f['kbps_payload']:.3f} kbit/s, packets {f['kbps_packets']:.3f}, +{over} "
+             f"{f['kbps_wire']:.3f} kbit/s; tracking "
+             + (f"+ refinement ({report.refine_iterations} iterations) " if report.refine_iterations else "")
+             + f"{report.track_ms_per_frame:.1f} ms/frame"]
+    return "\n".join(lines)
+
+
+def sender_record(report: SendReport, transport: str) -> dict:
+    return {"type": "sent", "transport": transport, "frames": report.frames, "header_bytes": report.header_bytes,
+            "model_bytes": report.model_bytes, "model_needed": report.model_needed,
+            "receiver_frames": report.receiver_frames, "track_ms_per_frame": report.track_ms_per_frame,
+            "interrupted": report.interrupted, **report.figures}

@@ -1,0 +1,86 @@
+"""The receiver's per-connection and per-session state (`_Conn`, `_Session`) and its options."""
+
+from __future__ import annotations
+
+import socket
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bitstream.format import (
+    StreamHeader,
+)
+from bitstream.stream import PacketParser
+from bitstream.transport import (
+    DEFAULT_TIMEOUT_S,
+    ControlParser,
+    SequenceTracker,
+)
+from codec.encoder import (
+    WireModel,
+)
+from codec.live.figures import FIGURES_PERIOD_S, LiveFigures
+from codec.live.playout import Playout
+
+
+@dataclass
+class ReceiveOptions:
+    """Where the receiver listens, how, and when it stops (``sessions``: completed sessions to
+    serve, 0 = until stopped; ``timeout``: seconds of silence before a peer is dropped)."""
+
+    host: str
+    port: int
+    udp: bool = False
+    sessions: int = 1
+    timeout: float = DEFAULT_TIMEOUT_S
+
+
+class _Conn:
+    """One TCP connection: before its header (pending), or the session's."""
+
+    def __init__(self, sock: socket.socket, peer: tuple, now: float):
+        self.sock = sock
+        self.peer = peer
+        self.name = f"{peer[0]}:{peer[1]}"
+        self.parser = PacketParser()
+        self.control: ControlParser | None = None
+        self.state = "header"
+        self.last_seen = now
+        self.session: _Session | None = None
+        self.waiting: StreamHeader | None = None  # header held while the last session plays out
+
+
+class _Session:
+    """The active session's decoding state."""
+
+    def __init__(self, conn: _Conn, header: StreamHeader, transport: str):
+        self.conn = conn
+        self.header = header
+        self.transport = transport
+        self.wire: WireModel | None = None
+        self.playout: Playout | None = None
+        self.tracker = SequenceTracker()
+        self.figures = LiveFigures("recv", transport, float(header.frame_rate))
+        self.udp_peer: tuple | None = None
+        self.held: list[tuple[bytes, tuple, float]] = []
+        self.model_bytes = 0
+        self.model_held = False
+        self.finishing = False
+        self.completed = False
+        self.reason = ""
+        self.events: list[str] = []
+        self.next_tick = time.monotonic() + FIGURES_PERIOD_S
+        self.last_frame: tuple[np.ndarray, np.ndarray] | None = None
+        self.render_s = 0.0
+        self.render_cpu_s = 0.0
+        self.model_cpu_s = 0.0
+        self.wakeups = 0
+        self.cpu_start = time.process_time()
+        self.wall_start = time.monotonic()
+        self.max_buffered = 0
+        self.datagram_offset = 0
+
+    def start(self, wire: WireModel) -> None:
+        self.wire = wire
+        self.playout = Playout(self.header, wire.model.neutral_pose)
