@@ -264,11 +264,12 @@ def bind_udp(host: str, port: int) -> socket.socket:
     return _udp_socket(host, port, bind=True)
 
 
-def listen_tcp_and_udp(host: str, port: int, attempts: int = 20) -> tuple[socket.socket, socket.socket]:
+def listen_tcp_and_udp(host: str, port: int, attempts: int = 20, *,
+                       backlog: int = 8) -> tuple[socket.socket, socket.socket]:
     """A listening TCP socket and a UDP socket on the same port (port 0: a free pair is found)."""
     last: TransportError | None = None
     for _ in range(attempts if port == 0 else 1):
-        tcp = listen_tcp(host, port)
+        tcp = listen_tcp(host, port, backlog)
         try:
             return tcp, bind_udp(host, tcp.getsockname()[1])
         except TransportError as exc:

@@ -13,9 +13,10 @@ JOIN_S = 20.0
 
 @contextlib.contextmanager
 def receiving(wire=None, *, udp=False, timeout=3.0, sessions=1, output=None, cache=None, view=None,
-              printer=None, on_frame=None):
-    """A Receiver serving in a thread; yields (receiver, result dict, thread); always stopped."""
-    rx = Receiver(ReceiveOptions("127.0.0.1", 0, udp=udp, sessions=sessions, timeout=timeout),
+              printer=None, on_frame=None, **options):
+    """A Receiver serving in a thread; yields (receiver, result dict, thread); always stopped.
+    ``options``: further `ReceiveOptions` fields (header_s, max_frames, max_pending, key)."""
+    rx = Receiver(ReceiveOptions("127.0.0.1", 0, udp=udp, sessions=sessions, timeout=timeout, **options),
                   ModelStore(wire, cache), output=output, view=view, printer=printer, on_frame=on_frame)
     result = {}
 

@@ -137,8 +137,8 @@ def test_stalled_clients_time_out(wire, carphone, values, pieces):
         good_session(wire, rx, carphone, values, n=10)
         report = finish(result, thread)
     stalled, good = report.sessions
-    assert "read timeout" in stalled.reason and len(stalled.values) == 10 and good.completed
-    assert any("read timeout" in r for r in report.refused)
+    assert "timeout" in stalled.reason and len(stalled.values) == 10 and good.completed
+    assert any("header timeout" in r for r in report.refused)
 
 
 def test_second_sender_is_refused_with_a_message(wire, pieces):

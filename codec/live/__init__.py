@@ -38,12 +38,13 @@ Both ends use the WIRE model (`codec.encoder.WireModel`), so they render identic
 
 from codec.live.analyser import FrameAnalyser, ReplayAnalyser
 from codec.live.clock import TIMESTAMP_MODULUS_US, unwrap_timestamp
+from codec.live.deadlines import MAX_PENDING
 from codec.live.figures import FigurePrinter, LiveFigures, format_figures
 from codec.live.model_store import ModelStore
 from codec.live.output import OutputSink
 from codec.live.packetiser import LiveEncoder
-from codec.live.playout import MAX_JUMP_FRAMES, Playout
-from codec.live.receiver import MAX_PENDING, Receiver
+from codec.live.playout import Playout
+from codec.live.receiver import Receiver
 from codec.live.report import ReceiveReport, SessionReport
 from codec.live.sender import (
     UDP_INTRA_FRAMES,
@@ -58,7 +59,7 @@ from codec.live.session import ReceiveOptions
 from codec.live.source import CameraSource, ClipSource
 
 __all__ = [
-    "MAX_JUMP_FRAMES", "MAX_PENDING", "TIMESTAMP_MODULUS_US", "UDP_INTRA_FRAMES", "CameraSource", "ClipSource",
+    "MAX_PENDING", "TIMESTAMP_MODULUS_US", "UDP_INTRA_FRAMES", "CameraSource", "ClipSource",
     "FigurePrinter", "FrameAnalyser", "LiveEncoder", "LiveFigures", "ModelStore", "OutputSink", "Playout",
     "ReceiveOptions", "ReceiveReport", "Receiver", "ReplayAnalyser", "SendOptions", "SendReport", "SessionReport",
     "default_intra_period", "format_figures", "run_sender", "sender_record", "sender_text", "unwrap_timestamp",

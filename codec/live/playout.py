@@ -5,6 +5,7 @@ concealing what is missing, each due at its time.
 from __future__ import annotations
 
 import collections
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,11 +15,8 @@ from bitstream.format import (
     StreamHeader,
 )
 from bitstream.pipeline import PacketDecoder
+from codec.live.budget import DEFAULT_MAX_FRAMES, ConcealBudget
 from codec.live.clock import unwrap_timestamp
-
-MAX_JUMP_FRAMES = 36000
-"""Most frames a packet or end marker may skip ahead (20 minutes at 30 frames/s): a forged index
-beyond that is ignored instead of making the receiver conceal billions of frames."""
 
 
 @dataclass
@@ -41,9 +39,14 @@ class Playout:
     holding the last parameters (the neutral pose and zero shape before any). ``end(total)``
     conceals up to the end marker's frame count. ``pop_due(now)`` hands out the frames in order as
     they fall due (see the module docstring for the pacing).
+
+    Bounded work: the frames concealed are limited by `ConcealBudget` (a jump beyond it is a
+    resynchronisation: a short hold, then the next frames received), and the frames given in all by
+    ``max_frames``; once it is reached ``full`` is set and nothing more is queued.
     """
 
-    def __init__(self, header: StreamHeader, neutral_pose: np.ndarray):
+    def __init__(self, header: StreamHeader, neutral_pose: np.ndarray, *, max_frames: int = DEFAULT_MAX_FRAMES,
+                 started: float | None = None):
         self.header = header
         self.fps = float(header.frame_rate)
         self.decoder = PacketDecoder(header)
@@ -52,7 +55,11 @@ class Playout:
         self.origin = self.last.copy()  # the coded vectors are relative to the neutral frame's (neutral_vector)
         self.queue: collections.deque[_Entry] = collections.deque()
         self._last_due = 0.0
-        self.implausible = 0
+        self.max_frames = int(max_frames)
+        self.full = False
+        self.received_frames = 0
+        self.budget = ConcealBudget(self.fps, header.intra_period, header.frames_per_packet,
+                                    time.monotonic() if started is None else started)
         self.recoveries: list[int] = []  # frames from the first concealed frame to the next decoded one
         self._concealed_run = 0
         self.values: list[np.ndarray] = []
@@ -60,12 +67,16 @@ class Playout:
 
     def _queue(self, due: float, index: int, values: np.ndarray, received: bool, capture: float | None,
                grouping: float) -> None:
+        if len(self.values) >= self.max_frames:
+            self.full = True
+            return
         due = max(due, self._last_due)
         self._last_due = due
         self.queue.append(_Entry(due, index, values, received, capture, grouping))
         self.values.append(values)
         self.received.append(received)
         if received:
+            self.received_frames += 1
             if self._concealed_run:
                 self.recoveries.append(self._concealed_run)
             self._concealed_run = 0
@@ -73,16 +84,21 @@ class Playout:
             self._concealed_run += 1
 
     def _conceal_to(self, stop: int, now: float) -> None:
-        while self.next_frame < stop:
-            self._queue(now, self.next_frame, self.last, False, None, 0.0)
-            self.next_frame += 1
+        """Conceal the frames before ``stop`` (stream index) that the budget grants; the rest of
+        the gap is skipped (a resynchronisation), so ``next_frame`` becomes ``stop`` either way."""
+        gap = stop - self.next_frame
+        if gap <= 0:
+            return
+        granted = self.budget.grant(gap, now, self.received_frames)
+        for k in range(granted):
+            if self.full:
+                break
+            self._queue(now, self.next_frame + k, self.last, False, None, 0.0)
+        self.next_frame = stop
 
     def packet(self, pkt: Packet, now: float) -> None:
         """Decode one packet (``now``: monotonic arrival time) and queue its frames."""
         first = pkt.first_frame
-        if first is not None and first - self.next_frame > MAX_JUMP_FRAMES:
-            self.implausible += 1
-            return
         frames, values = self.decoder.decode(pkt)
         values = values + self.origin
         if first is None or first + pkt.n_frames <= self.next_frame:
@@ -92,23 +108,22 @@ class Playout:
         grouping = (n - 1) / self.fps
         paced = pkt.timestamp_us is not None
         base = unwrap_timestamp(pkt.timestamp_us) if paced else 0.0
+        if not frames.size:  # an inter packet that cannot be decoded yet: its frames are concealed
+            self._conceal_to(first + n, now)
+            return
         for k in range(n):
             index = first + k
             if index < self.next_frame:
                 continue
             due = now + k / self.fps if paced else now
             capture = base + k / self.fps if paced else None
-            if frames.size:
-                self.last = values[k]
-                self._queue(due, index, values[k], True, capture, grouping)
-            else:
-                self._queue(due, index, self.last, False, None, 0.0)
+            self.last = values[k]
+            self._queue(due, index, values[k], True, capture, grouping)
             self.next_frame = index + 1
 
     def end(self, total_frames: int, now: float) -> None:
         """The end marker: conceal the frames still missing at the end of the stream."""
-        if 0 <= total_frames - self.next_frame <= MAX_JUMP_FRAMES:
-            self._conceal_to(total_frames, now)
+        self._conceal_to(total_frames, now)
 
     def pop_due(self, now: float) -> _Entry | None:
         if self.queue and self.queue[0].due <= now:

@@ -37,6 +37,7 @@ from codec.encoder import (
 )
 from codec.errors import SadmError
 from codec.live.clock import _wall
+from codec.live.deadlines import LISTEN_BACKLOG, PhaseClock
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter
 from codec.live.model_store import ModelStore
 from codec.live.output import OutputSink
@@ -44,8 +45,6 @@ from codec.live.playout import _Entry
 from codec.live.report import ReceiveReport, SessionReport, _session_record, _session_text
 from codec.live.session import ReceiveOptions, _Conn, _Session
 
-MAX_PENDING = 8
-"""Most connections the receiver holds at once (the session plus ones still in their handshake)."""
 MAX_HELD_DATAGRAMS = 64
 """Datagrams kept while the sender's UDP_SOURCE message is still on its way."""
 
@@ -65,9 +64,10 @@ class Receiver:
         self.printer = printer or FigurePrinter.silent()
         self.on_frame = on_frame
         if options.udp:
-            self.listener, self.udp = listen_tcp_and_udp(options.host, options.port)
+            self.listener, self.udp = listen_tcp_and_udp(options.host, options.port, backlog=LISTEN_BACKLOG)
         else:
-            self.listener, self.udp = listen_tcp(options.host, options.port), None
+            self.listener, self.udp = listen_tcp(options.host, options.port, LISTEN_BACKLOG), None
+        self.listener.setblocking(False)  # accepted in a loop until the kernel's queue is empty
         self.address = self.listener.getsockname()[:2]
         self._wake_r, self._wake_w = socket.socketpair()
         self._stop = False
@@ -118,7 +118,7 @@ class Receiver:
         return self.options.sessions > 0 and self.completed >= self.options.sessions and self.session is None
 
     def _timeout(self, now: float) -> float | None:
-        deadlines = [c.last_seen + self.options.timeout for c in self.conns]
+        deadlines = [c.clock.deadline for c in self.conns if c.session is None or not c.session.finishing]
         s = self.session
         if s is not None:
             if s.playout is not None and s.playout.next_due() is not None:
@@ -143,27 +143,33 @@ class Receiver:
 
     # ------------------------------------------------------------------------------ TCP
     def _accept(self) -> None:
-        try:
-            sock, peer = self.listener.accept()
-        except OSError:
-            return
-        sock.settimeout(self.options.timeout)
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        if len(self.conns) >= MAX_PENDING:
-            self._refuse_sock(sock, f"{peer[0]}:{peer[1]}", ControlKind.BUSY, "too many connections")
-            return
-        conn = _Conn(sock, peer, time.monotonic())
-        self.conns.append(conn)
-        self._sel.register(sock, selectors.EVENT_READ, conn)
+        """Accept every connection the kernel has queued. When ``max_pending`` connections are held,
+        the oldest one still without a valid header makes room (junk cannot lock a sender out); only
+        when every one has a header is the newcomer refused."""
+        for _ in range(LISTEN_BACKLOG):
+            try:
+                sock, peer = self.listener.accept()
+            except OSError:  # BlockingIOError: the queue is empty
+                return
+            sock.settimeout(self.options.timeout)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            now = time.monotonic()
+            if len(self.conns) >= max(self.options.max_pending, 1):
+                pending = [c for c in self.conns if c.state == "header"]
+                if not pending:
+                    self._refuse_sock(sock, f"{peer[0]}:{peer[1]}", ControlKind.BUSY, "too many connections")
+                    continue
+                oldest = min(pending, key=lambda c: c.accepted)
+                self._drop(oldest, f"dropped without a stream header after {now - oldest.accepted:.1f} s "
+                                   f"to make room for a new connection")
+            conn = _Conn(sock, peer, now, PhaseClock(self.options.header_deadline_s, self.options.timeout, now))
+            self.conns.append(conn)
+            self._sel.register(sock, selectors.EVENT_READ, conn)
 
     def _refuse_sock(self, sock: socket.socket, name: str, kind: ControlKind, reason: str) -> None:
         self.refused.append(f"{name}: {reason}")
         self.printer.notice(f"refused {name}: {reason}")
-        try:
-            sock.settimeout(1.0)
-            sock.sendall(encode_control(kind, reason))
-        except OSError:
-            pass
+        _send_nowait(sock, encode_control(kind, reason))
         sock.close()
 
     def _forget(self, conn: _Conn) -> None:
@@ -181,11 +187,7 @@ class Receiver:
             with contextlib.suppress(KeyError, ValueError):
                 self._sel.unregister(conn.sock)
         if kind is not None:
-            try:
-                conn.sock.settimeout(1.0)
-                conn.sock.sendall(encode_control(kind, reason))
-            except OSError:
-                pass
+            _send_nowait(conn.sock, encode_control(kind, reason))
         session = conn.session
         if session is not None and session is self.session:
             session.reason = reason
@@ -208,7 +210,6 @@ class Receiver:
         if not data:
             self._eof(conn)
             return
-        conn.last_seen = now
         try:
             if conn.control is not None:
                 for message in conn.control.feed(data):
@@ -223,6 +224,8 @@ class Receiver:
                     self._item(conn, item, now)
                     if conn not in self.conns:
                         return
+                if conn.state == "model":
+                    conn.clock.progress(now, conn.parser.account.model_bytes)
         except (BitstreamError, TransportError) as exc:  # unusable header or a broken control channel
             self._drop(conn, f"garbage from the client ({exc})")
 
@@ -260,6 +263,7 @@ class Receiver:
             if isinstance(item, Packet):
                 self._drop(conn, "packets arrived before the model", kind=ControlKind.REFUSED)
             return
+        conn.clock.progress(now)
         if isinstance(item, Packet):
             self._packet(s, item, now)
         elif isinstance(item, EndMarker):
@@ -270,6 +274,7 @@ class Receiver:
         if self.session is not None:
             if self.session.finishing:  # the last sender is done, its frames are playing out: wait
                 conn.state, conn.waiting = "waiting", header
+                conn.clock.enter("waiting", time.monotonic())
                 return
             self._drop(conn, f"busy with another sender ({self.session.conn.name})", kind=ControlKind.BUSY)
             return
@@ -289,12 +294,13 @@ class Receiver:
                 self._drop(conn, problem, kind=ControlKind.REFUSED)
                 return
             s.model_held = True
-            s.start(wire)
+            s.start(wire, self.options.max_frames)
             self._send(conn, ControlKind.HAVE_MODEL)
             self._streaming(conn)
             self.printer.notice(f"session from {name}: model {header.fingerprint.hex()[:12]} already held (0 bytes)")
         else:
             conn.state = "model"
+            conn.clock.enter("model", time.monotonic())
             self._send(conn, ControlKind.NEED_MODEL)
 
     def _model(self, conn: _Conn, s: _Session, item: ModelData) -> None:
@@ -315,7 +321,7 @@ class Receiver:
             return
         self.store.add(wire)
         s.model_cpu_s = time.thread_time() - cpu
-        s.start(wire)
+        s.start(wire, self.options.max_frames)
         self._send(conn, ControlKind.READY)
         self._streaming(conn)
         self.printer.notice(f"session from {conn.name}: model {s.header.fingerprint.hex()[:12]} received "
@@ -326,9 +332,11 @@ class Receiver:
             self.output.start(conn.session.header)
         if self.udp is not None:
             conn.state = "udp-source"
+            conn.clock.enter("stream", time.monotonic())
             conn.control = ControlParser()
         else:
             conn.state = "stream"
+            conn.clock.enter("stream", time.monotonic())
 
     def _send(self, conn: _Conn, kind: ControlKind, body: bytes | str = b"") -> None:
         with contextlib.suppress(OSError):  # a failure shows up as EOF or an error on the next read
@@ -338,6 +346,7 @@ class Receiver:
         s = conn.session
         if s is None:
             raise TransportError(f"unexpected {message.kind.name} message")
+        conn.clock.progress(time.monotonic())
         if message.kind == ControlKind.UDP_SOURCE and conn.state == "udp-source" and len(message.body) == 2:
             s.udp_peer = (conn.peer[0], int.from_bytes(message.body, "big"))
             conn.state = "udp-stream"
@@ -377,7 +386,6 @@ class Receiver:
                 continue
             if source[:2] != s.udp_peer:
                 continue  # a stranger's datagram (refused senders never get here)
-            s.conn.last_seen = now
             self._datagram(s, data, now)
 
     def _datagram(self, s: _Session, data: bytes, now: float) -> None:
@@ -385,7 +393,9 @@ class Receiver:
         s.datagram_offset += len(data)
         if got.item is None:
             s.events.append(f"datagram dropped: {got.reason}")
-        elif isinstance(got.item, EndMarker):
+            return
+        s.conn.clock.progress(now)
+        if isinstance(got.item, EndMarker):
             self._end(s, got.item.total_frames, now)
         else:
             self._packet(s, got.item, now)
@@ -400,6 +410,7 @@ class Receiver:
             return
         s.figures.packet(len(placed.payload), placed.size)
         s.playout.packet(placed, now)
+        self._bounds(s)
 
     def _end(self, s: _Session, total_frames: int | None, now: float) -> None:
         """The end of the stream: every frame is now placed; BYE tells the sender how many."""
@@ -407,9 +418,29 @@ class Receiver:
             return
         if total_frames is not None:
             s.playout.end(total_frames, now)
+            if self._bounds(s):
+                return
         s.finishing = True
         s.completed = True
         self._send(s.conn, ControlKind.BYE, str(len(s.playout.values)))
+
+    def _bounds(self, s: _Session) -> bool:
+        """Tell about resynchronisations (a jump beyond the concealment budget, `codec.live.budget`)
+        and end the session at ``max_frames``; True when the session was ended."""
+        budget = s.playout.budget
+        if budget.resyncs > s.resyncs_told:
+            s.resyncs_told = budget.resyncs
+            text = (f"frame index jumped further than {s.playout.received_frames} received frames and "
+                    f"{time.monotonic() - budget.started:.1f} s allow: resynchronised ({budget.skipped} frames "
+                    f"skipped in all, not concealed)")
+            s.events.append(text)
+            if budget.resyncs == 1:
+                self.printer.notice(f"{s.conn.name}: {text}")
+        if s.playout.full:
+            self._drop(s.conn, f"reached the limit of {self.options.max_frames} frames per session (--max-frames)",
+                       kind=ControlKind.REFUSED)
+            return True
+        return False
 
     def _play(self, now: float) -> None:
         """Show the frame that is due (one per loop turn, so sockets are served between renders)."""
@@ -455,9 +486,8 @@ class Receiver:
             s = conn.session
             if s is not None and s.finishing:
                 continue
-            if now - conn.last_seen > self.options.timeout:
-                what = "sent nothing" if conn.state != "header" or conn.parser.buffered == 0 else "stalled"
-                self._drop(conn, f"{what} for {self.options.timeout:g} s (read timeout)")
+            if conn.clock.expired(now):
+                self._drop(conn, conn.clock.reason(now))
 
     def _finish(self, s: _Session) -> None:
         """Close the session: show every frame still queued (they were received), then report.
@@ -470,9 +500,8 @@ class Receiver:
         else:
             self._report(s)
         if not self._done():
-            now = time.monotonic()
             for conn in [c for c in self.conns if c.state == "waiting"]:
-                conn.state, conn.last_seen = "header", now
+                conn.state = "header"
                 self._header(conn, conn.waiting)  # the first becomes the session, the others are busy
 
     def _report(self, s: _Session) -> None:
@@ -521,3 +550,11 @@ def _render(model, values: np.ndarray, header: StreamHeader) -> np.ndarray:
     pose, shape_params = values[:4], values[4 : 4 + n_s]
     texture = values[4 + n_s :] if header.n_texture else None
     return model.render(pose, shape_params, texture)
+
+
+def _send_nowait(sock: socket.socket, data: bytes) -> None:
+    """Send a short message if the kernel takes it at once (a peer that reads nothing cannot stall
+    the loop); any failure is ignored, the connection is being closed anyway."""
+    with contextlib.suppress(OSError):
+        sock.setblocking(False)
+        sock.send(data)

@@ -20,6 +20,8 @@ from bitstream.transport import (
 from codec.encoder import (
     WireModel,
 )
+from codec.live.budget import DEFAULT_MAX_FRAMES
+from codec.live.deadlines import MAX_PENDING, PhaseClock
 from codec.live.figures import FIGURES_PERIOD_S, LiveFigures
 from codec.live.playout import Playout
 
@@ -34,19 +36,30 @@ class ReceiveOptions:
     udp: bool = False
     sessions: int = 1
     timeout: float = DEFAULT_TIMEOUT_S
+    #: Seconds from connecting to a complete stream header (None: ``timeout``).
+    header_s: float | None = None
+    #: Most frames one session may give (``--max-frames``).
+    max_frames: int = DEFAULT_MAX_FRAMES
+    #: Most connections held at once (`codec.live.deadlines.MAX_PENDING`).
+    max_pending: int = MAX_PENDING
+
+    @property
+    def header_deadline_s(self) -> float:
+        return self.timeout if self.header_s is None else self.header_s
 
 
 class _Conn:
     """One TCP connection: before its header (pending), or the session's."""
 
-    def __init__(self, sock: socket.socket, peer: tuple, now: float):
+    def __init__(self, sock: socket.socket, peer: tuple, now: float, clock: PhaseClock):
         self.sock = sock
+        self.clock = clock
+        self.accepted = now
         self.peer = peer
         self.name = f"{peer[0]}:{peer[1]}"
         self.parser = PacketParser()
         self.control: ControlParser | None = None
         self.state = "header"
-        self.last_seen = now
         self.session: _Session | None = None
         self.waiting: StreamHeader | None = None  # header held while the last session plays out
 
@@ -81,6 +94,7 @@ class _Session:
         self.max_buffered = 0
         self.datagram_offset = 0
 
-    def start(self, wire: WireModel) -> None:
+    def start(self, wire: WireModel, max_frames: int) -> None:
         self.wire = wire
-        self.playout = Playout(self.header, wire.model.neutral_pose)
+        self.playout = Playout(self.header, wire.model.neutral_pose, max_frames=max_frames)
+        self.resyncs_told = 0
