@@ -123,7 +123,7 @@ def test_output_file_and_live_view(carphone, wire, values, tmp_path):
     out = str(tmp_path / "live.y4m")
     view = LiveView(0).start()
     try:
-        assert view._server.server_address[0] == "127.0.0.1"
+        assert view.address[0] == "127.0.0.1"
         with receiving(output=OutputSink(out), view=view) as (rx, result, thread):
             send(wire, rx, carphone.frames[72:92], carphone.fps, values[72:92])
             report = finish(result, thread)
