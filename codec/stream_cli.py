@@ -93,6 +93,7 @@ def _address(text: str, flag: str) -> tuple[str, int]:
 def cmd_send(args: argparse.Namespace) -> int:
     from codec.encoder import WireModel
     from codec.live import CameraSource, ClipSource, FigurePrinter, SendOptions, run_sender, sender_record, sender_text
+    from codec.live.signals import Abort, StopSignals
     from codec.model import FaceModel
 
     host, port = _address(args.to, "--to")
@@ -109,13 +110,17 @@ def cmd_send(args: argparse.Namespace) -> int:
     printer = FigurePrinter(args.json)
     transport = "udp" if args.udp else "tcp"
     try:
-        report = run_sender(wire, source, options, printer=printer)
+        with StopSignals():
+            report = run_sender(wire, source, options, printer=printer)
     except KeyboardInterrupt as stop:
         report = getattr(stop, "report", None)
         if report is not None:
             printer.result(sender_text(report, transport) + "\n  (interrupted: the stream was closed cleanly)",
                            sender_record(report, transport))
         raise
+    except Abort as stop:
+        printer.notice(str(stop))
+        raise KeyboardInterrupt from None
     printer.result(sender_text(report, transport), sender_record(report, transport))
     return 0
 
@@ -123,6 +128,7 @@ def cmd_send(args: argparse.Namespace) -> int:
 def cmd_receive(args: argparse.Namespace) -> int:
     from codec.encoder import WireModel
     from codec.live import FigurePrinter, ModelStore, OutputSink, ReceiveOptions, Receiver
+    from codec.live.signals import Abort, StopSignals
     from codec.model import FaceModel
 
     host, port = _address(args.listen, "--listen")
@@ -149,11 +155,24 @@ def cmd_receive(args: argparse.Namespace) -> int:
                     "transport": "udp" if args.udp else "tcp", "view": view.url if view else None})
     interrupted = False
     try:
-        receiver.serve()
-    except KeyboardInterrupt:
-        interrupted = True
+        with StopSignals():  # SIGTERM and SIGHUP end the call as Ctrl-C does; a second signal aborts
+            try:
+                receiver.serve()
+            except KeyboardInterrupt:
+                interrupted = True
+            except Abort:
+                raise
+            except BaseException:
+                if output is not None:
+                    output.close()  # the frames so far stay a complete file
+                raise
+            frames = output.close() if output is not None else 0
+    except Abort as stop:
+        if output is not None:
+            output.abort()
+        printer.notice(f"{stop}: {args.output} not written" if output is not None else str(stop))
+        raise KeyboardInterrupt from None
     finally:
-        frames = output.close() if output is not None else 0
         if view is not None:
             view.close()
     if output is not None:

@@ -6,9 +6,10 @@ from fractions import Fraction
 
 import numpy as np
 
-from bitstream.format import (
-    StreamHeader,
-)
+from bitstream.format import StreamHeader
+
+DEFAULT_MAX_OUTPUT_BYTES = 64 * 1024**3
+"""Most raw frame bytes one receiver run writes (64 GiB: 15 hours of QCIF); ``--max-output-bytes``."""
 
 
 class OutputSink:
@@ -16,14 +17,20 @@ class OutputSink:
 
     Opened at the first frame (its frame rate is the first session's); sessions whose frame size or
     rate differ are refused. ``close`` finishes the file, so after Ctrl-C the frames so far form a
-    valid file; with no frame at all nothing is written.
+    valid file; with no frame at all nothing is written. ``abort`` discards it (a second signal).
+
+    ``max_bytes`` bounds the output over the whole run, counted as raw frames (width x height x 3
+    bytes each, what a .y4m holds; an .mp4 is smaller): ``write`` returns False once it is reached.
     """
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, max_bytes: int = DEFAULT_MAX_OUTPUT_BYTES):
         from codec.video import output_kind
 
         output_kind(path)  # refuse a bad extension before listening
         self.path = path
+        self.max_bytes = int(max_bytes)
+        self.bytes = 0
+        self.full = False
         self.writer = None
         self.size: tuple[int, int] | None = None
         self.fps: Fraction | None = None
@@ -46,12 +53,18 @@ class OutputSink:
             self.size = (header.width, header.height)
             self.fps = header.frame_rate
 
-    def write(self, frame: np.ndarray) -> None:
+    def write(self, frame: np.ndarray) -> bool:
+        """Append a frame; False (and nothing written) once ``max_bytes`` is reached."""
+        if self.bytes + frame.nbytes > self.max_bytes:
+            self.full = True
+            return False
         if self.writer is None:
             from codec.video import VideoWriter
 
             self.writer = VideoWriter(self.path, self.fps)
         self.writer.write(frame)
+        self.bytes += frame.nbytes
+        return True
 
     def close(self) -> int:
         if self.writer is None:
@@ -59,3 +72,9 @@ class OutputSink:
         count = self.writer.count
         self.writer.close()
         return count
+
+    def abort(self) -> None:
+        """Discard the output (nothing is left under the name, nor a hidden partial file)."""
+        if self.writer is not None:
+            self.writer.abort()
+            self.writer = None

@@ -465,8 +465,10 @@ class Receiver:
         if self.on_frame is not None:
             self.on_frame(entry.index, frame, entry.received)
         latency = _wall() - entry.capture if entry.capture is not None else None  # displayed now
-        if self.output is not None:
-            self.output.write(frame)
+        if self.output is not None and not self.output.write(frame) and not self._stop:
+            self.printer.notice(f"the output reached its limit of {self.output.max_bytes} bytes "
+                                "(--max-output-bytes): stopping")
+            self._stop = True
         s.render_s += time.perf_counter() - started
         s.render_cpu_s += time.thread_time() - cpu
         s.figures.frame(latency, entry.grouping, concealed=not entry.received)
