@@ -45,6 +45,7 @@ import errno
 import random
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from .checksum import crc16
@@ -305,23 +306,28 @@ def item_kind(data: bytes) -> str:
 
 class TcpSink:
     """File-like sink for ``StreamWriter`` over a connected TCP socket: every write is sent whole
-    at once (the writer writes one item per call). Counts packets and bytes for the figures."""
+    at once (the writer writes one item per call). Counts packets and bytes for the figures.
+
+    ``seal`` (item bytes -> bytes on the wire), when set, transforms every item first (a keyed
+    call: ``codec.live.sealing``); ``bytes_sent`` counts what went on the wire."""
 
     def __init__(self, sock: socket.socket, timeout: float = DEFAULT_TIMEOUT_S):
         self.sock = sock
         self.timeout = timeout
         self.bytes_sent = 0
         self.packets_sent = 0
+        self.seal: Callable[[bytes], bytes] | None = None
 
     def write(self, data: bytes) -> int:
         self.sock.settimeout(self.timeout)
+        wire = self.seal(data) if self.seal is not None else data
         try:
-            self.sock.sendall(data)
+            self.sock.sendall(wire)
         except TimeoutError:
             raise TransportError(f"receiver accepted no data for {self.timeout:g} s") from None
         except OSError as exc:
             raise TransportError(f"receiver: {describe_socket_error(exc)}") from None
-        self.bytes_sent += len(data)
+        self.bytes_sent += len(wire)
         self.packets_sent += item_kind(data) == "packet"
         return len(data)
 
@@ -335,7 +341,9 @@ class DatagramSink:
 
     ``drop`` (0..1) drops that fraction of datagrams at random, from a ``random.Random(seed)``, to
     measure loss concealment reproducibly. Datagrams longer than MAX_DATAGRAM_BYTES are refused
-    (the live encoder splits packets before that).
+    (the live encoder splits packets before that). ``seal``, when set, transforms every datagram
+    (a keyed call). ``packets_dropped`` counts the dropped datagrams that held a packet (the end
+    marker's datagram is also sent inside an END control message, so it is never lost).
     """
 
     def __init__(self, udp: socket.socket, side: TcpSink, *, drop: float = 0.0, seed: int = 0):
@@ -347,26 +355,30 @@ class DatagramSink:
         self._rng = random.Random(seed)
         self.datagrams_sent = 0
         self.datagrams_dropped = 0
+        self.packets_dropped = 0
         self.bytes_sent = 0
         self.end_marker: bytes | None = None
+        self.seal: Callable[[bytes], bytes] | None = None
 
     def write(self, data: bytes) -> int:
         kind = item_kind(data)
         if kind in ("header", "model"):
             return self.side.write(data)
-        if len(data) > MAX_DATAGRAM_BYTES:
-            raise TransportError(f"{kind} of {len(data)} bytes does not fit a {MAX_DATAGRAM_BYTES}-byte datagram")
+        wire = self.seal(data) if self.seal is not None else data
+        if len(wire) > MAX_DATAGRAM_BYTES:
+            raise TransportError(f"{kind} of {len(wire)} bytes does not fit a {MAX_DATAGRAM_BYTES}-byte datagram")
         if kind == "end":
             self.end_marker = bytes(data)
         if self.drop and self._rng.random() < self.drop:
             self.datagrams_dropped += 1
+            self.packets_dropped += kind == "packet"
             return len(data)
         try:
-            self.udp.send(data)
+            self.udp.send(wire)
         except OSError as exc:
             raise TransportError(f"receiver: {describe_socket_error(exc)}") from None
         self.datagrams_sent += 1
-        self.bytes_sent += len(data)
+        self.bytes_sent += len(wire)
         return len(data)
 
     def flush(self) -> None:

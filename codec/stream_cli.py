@@ -26,6 +26,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add ``stream send`` and ``stream receive`` to the main parser's subcommands."""
     from bitstream.transport import DEFAULT_TIMEOUT_S
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY
+    from codec.live.budget import DEFAULT_MAX_FRAMES
+    from codec.live.output import DEFAULT_MAX_OUTPUT_BYTES
     from codec.refine import MAX_ITERATIONS
 
     stream = sub.add_parser("stream", help="a live call: send or receive over TCP or UDP")
@@ -61,6 +63,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                       help="frames between intra frames (default: 1 s over TCP, every packet over UDP)")
     send.add_argument("--timeout", type=_seconds, default=DEFAULT_TIMEOUT_S,
                       help=f"seconds to wait for the receiver (default {DEFAULT_TIMEOUT_S:g})")
+    send.add_argument("--key", metavar="FILE",
+                      help="seal the call with this pre-shared key (sadm stream keygen): encrypted, authenticated")
     send.add_argument("--json", action="store_true", help="figures and results as JSON lines on stdout")
     send.set_defaults(handler=cmd_send)
 
@@ -77,8 +81,50 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          help="stop after this many completed sessions (0: run until Ctrl-C; default 1)")
     receive.add_argument("--timeout", type=_seconds, default=DEFAULT_TIMEOUT_S,
                          help=f"drop a peer silent for this many seconds (default {DEFAULT_TIMEOUT_S:g})")
+    receive.add_argument("--header-timeout", type=_seconds, metavar="SECONDS",
+                         help="drop a connection without a complete stream header this long after it connects "
+                              "(default: --timeout)")
+    receive.add_argument("--max-frames", type=whole_number(1, 1 << 32), default=DEFAULT_MAX_FRAMES, metavar="N",
+                         help=f"end a session after N frames (default {DEFAULT_MAX_FRAMES}, one hour at 30 frames/s)")
+    receive.add_argument("--max-output-bytes", type=_byte_count, default=DEFAULT_MAX_OUTPUT_BYTES, metavar="BYTES",
+                         help="stop when the output holds this many raw frame bytes (suffix K, M or G; "
+                              f"default {DEFAULT_MAX_OUTPUT_BYTES // 1024**3}G)")
+    receive.add_argument("--key", metavar="FILE",
+                         help="accept only calls sealed with this pre-shared key; anything else is dropped silently")
     receive.add_argument("--json", action="store_true", help="figures and results as JSON lines on stdout")
     receive.set_defaults(handler=cmd_receive)
+
+    keygen = actions.add_parser("keygen", help="make a pre-shared key for --key (a file only its owner can read)")
+    keygen.add_argument("-o", "--output", required=True, metavar="FILE", help="where to write the key (mode 0600)")
+    keygen.set_defaults(handler=cmd_keygen)
+
+
+def _byte_count(text: str) -> int:
+    """``--max-output-bytes``: a whole number of bytes, with an optional K, M or G (powers of 1024)."""
+    scale = {"K": 1024, "M": 1024**2, "G": 1024**3}.get(text.strip()[-1:].upper(), 1)
+    digits = text.strip()[:-1] if scale > 1 else text.strip()
+    try:
+        value = int(digits) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a byte count (e.g. 500M or 4G)") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be at least 1 byte")
+    return value
+
+
+def _key(path: str | None):
+    from codec.live.keys import CallKey
+
+    return CallKey.load(path) if path is not None else None
+
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from codec.live.keys import CallKey
+
+    CallKey.generate().save(args.output)
+    print(f"wrote a call key to {args.output} (mode 0600): give it to the other end over a safe channel, "
+          "then use --key on both")
+    return 0
 
 
 def _address(text: str, flag: str) -> tuple[str, int]:
@@ -106,7 +152,7 @@ def cmd_send(args: argparse.Namespace) -> int:
     options = SendOptions(host=host, port=port, udp=args.udp, quality=args.quality, realtime=args.realtime,
                           drop=args.drop, seed=args.seed, frames_per_packet=args.frames_per_packet,
                           intra_period=args.intra_period, timeout=args.timeout,
-                          refine_iterations=args.refine_iterations if args.refine else 0)
+                          refine_iterations=args.refine_iterations if args.refine else 0, key=_key(args.key))
     printer = FigurePrinter(args.json)
     transport = "udp" if args.udp else "tcp"
     try:
@@ -132,11 +178,13 @@ def cmd_receive(args: argparse.Namespace) -> int:
     from codec.model import FaceModel
 
     host, port = _address(args.listen, "--listen")
-    output = OutputSink(args.output) if args.output else None
+    key = _key(args.key)
+    output = OutputSink(args.output, args.max_output_bytes) if args.output else None
     wire = WireModel.of(FaceModel.load(args.model)) if args.model else None
     store = ModelStore(wire, args.model_cache)
     printer = FigurePrinter(args.json)
-    options = ReceiveOptions(host=host, port=port, udp=args.udp, sessions=args.sessions, timeout=args.timeout)
+    options = ReceiveOptions(host=host, port=port, udp=args.udp, sessions=args.sessions, timeout=args.timeout,
+                             header_s=args.header_timeout, max_frames=args.max_frames, key=key)
     view = None
     if args.view is not None:
         from codec.live.view import LiveView
@@ -149,7 +197,7 @@ def cmd_receive(args: argparse.Namespace) -> int:
             view.close()
         raise
     bound = f"{receiver.address[0]}:{receiver.address[1]}"
-    via = "UDP (handshake on TCP)" if args.udp else "TCP"
+    via = ("UDP (handshake on TCP)" if args.udp else "TCP") + (", sealed with --key" if key is not None else "")
     printer.result(f"listening on {bound} ({via})" + (f"; live view at {view.url}" if view else ""),
                    {"type": "listening", "host": receiver.address[0], "port": receiver.address[1],
                     "transport": "udp" if args.udp else "tcp", "view": view.url if view else None})

@@ -38,6 +38,8 @@ class LiveFigures:
     lost_packets: int = 0
     dropped_datagrams: int = 0
     concealed_frames: int = 0
+    seal_bytes: int = 0
+    """Bytes each packet gains when the call is keyed (the Poly1305 tag), counted in the rates."""
     latencies: list[float] = field(default_factory=list)
     groupings: list[float] = field(default_factory=list)
     _window: dict = field(default_factory=dict)
@@ -49,6 +51,7 @@ class LiveFigures:
         self._window = {"t": now, "frames": 0, "payload": 0, "packets_bytes": 0, "packets": 0, "lat": [], "grp": []}
 
     def packet(self, payload_bytes: int, packet_bytes: int) -> None:
+        packet_bytes += self.seal_bytes
         self.packets += 1
         self.payload_bytes += payload_bytes
         self.packet_bytes += packet_bytes

@@ -39,10 +39,13 @@ from codec.errors import SadmError
 from codec.live.clock import _wall
 from codec.live.deadlines import LISTEN_BACKLOG, PhaseClock
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter
+from codec.live.keyed import KeyedInbound
+from codec.live.keys import HELLO_MAGIC, AuthError
 from codec.live.model_store import ModelStore
 from codec.live.output import OutputSink
 from codec.live.playout import _Entry
 from codec.live.report import ReceiveReport, SessionReport, _session_record, _session_text
+from codec.live.sealing import TAG_BYTES, UdpOpener
 from codec.live.session import ReceiveOptions, _Conn, _Session
 
 MAX_HELD_DATAGRAMS = 64
@@ -76,6 +79,8 @@ class Receiver:
         self.reports: list[SessionReport] = []
         self.refused: list[str] = []
         self.completed = 0
+        self.unauthenticated = 0
+        """Connections and datagrams dropped because they did not authenticate (with a key)."""
         self.transport = "udp" if options.udp else "tcp"
 
     # ------------------------------------------------------------------------------ control
@@ -163,13 +168,15 @@ class Receiver:
                 self._drop(oldest, f"dropped without a stream header after {now - oldest.accepted:.1f} s "
                                    f"to make room for a new connection")
             conn = _Conn(sock, peer, now, PhaseClock(self.options.header_deadline_s, self.options.timeout, now))
+            conn.inbound = KeyedInbound(self.options.key) if self.options.key is not None else None
             self.conns.append(conn)
             self._sel.register(sock, selectors.EVENT_READ, conn)
 
     def _refuse_sock(self, sock: socket.socket, name: str, kind: ControlKind, reason: str) -> None:
         self.refused.append(f"{name}: {reason}")
         self.printer.notice(f"refused {name}: {reason}")
-        _send_nowait(sock, encode_control(kind, reason))
+        if self.options.key is None:  # a keyed receiver says nothing to a peer it cannot authenticate
+            _send_nowait(sock, encode_control(kind, reason))
         sock.close()
 
     def _forget(self, conn: _Conn) -> None:
@@ -187,7 +194,9 @@ class Receiver:
             with contextlib.suppress(KeyError, ValueError):
                 self._sel.unregister(conn.sock)
         if kind is not None:
-            _send_nowait(conn.sock, encode_control(kind, reason))
+            message = self._answer(conn, kind, reason)
+            if message is not None:
+                _send_nowait(conn.sock, message)
         session = conn.session
         if session is not None and session is self.session:
             session.reason = reason
@@ -210,6 +219,24 @@ class Receiver:
         if not data:
             self._eof(conn)
             return
+        if conn.inbound is not None:
+            try:
+                data = conn.inbound.feed(data)
+            except AuthError:
+                self._unauthenticated(conn)
+                return
+            if conn.inbound.reply is not None:
+                reply, conn.inbound.reply = conn.inbound.reply, None
+                with contextlib.suppress(OSError):
+                    conn.sock.sendall(reply)
+            if not data:
+                if conn.inbound.failed:
+                    self._unauthenticated(conn)
+                return
+        elif conn.state == "header" and conn.parser.buffered == 0 and data.startswith(HELLO_MAGIC):
+            self._drop(conn, "the sender seals its call (--key) and this receiver has no key: start it with "
+                             "the same --key", kind=ControlKind.REFUSED)
+            return
         try:
             if conn.control is not None:
                 for message in conn.control.feed(data):
@@ -228,6 +255,20 @@ class Receiver:
                     conn.clock.progress(now, conn.parser.account.model_bytes)
         except (BitstreamError, TransportError) as exc:  # unusable header or a broken control channel
             self._drop(conn, f"garbage from the client ({exc})")
+            return
+        if conn.inbound is not None and conn.inbound.failed and conn in self.conns:
+            self._unauthenticated(conn)  # after the items that did authenticate
+
+    def _unauthenticated(self, conn: _Conn) -> None:
+        """Bytes that do not authenticate: close without a word (no decoding was done). A session
+        on that connection ends with the frames it had; only the first such peer is told on stderr."""
+        self.unauthenticated += 1
+        if conn.session is not None and conn.session is self.session:
+            self._drop(conn, "bytes that do not authenticate (--key)")
+            return
+        if self.unauthenticated == 1:
+            self.printer.notice(f"dropped {conn.name}: not authenticated (--key); further ones are only counted")
+        self._forget(conn)
 
     def _eof(self, conn: _Conn) -> None:
         s = conn.session
@@ -283,6 +324,9 @@ class Receiver:
             self._drop(conn, reason, kind=ControlKind.REFUSED)
             return
         s = _Session(conn, header, self.transport)
+        if conn.inbound is not None:
+            s.udp_opener = UdpOpener(conn.inbound.keys.sender_udp, header)
+            s.figures.seal_bytes = TAG_BYTES
         conn.session = s
         self.session = s
         wire = self.store.get(header.fingerprint)
@@ -338,9 +382,19 @@ class Receiver:
             conn.state = "stream"
             conn.clock.enter("stream", time.monotonic())
 
+    def _answer(self, conn: _Conn, kind: ControlKind, body: bytes | str = b"") -> bytes | None:
+        """A control message for ``conn``: sealed in a keyed call, None (say nothing) to a peer
+        that has not authenticated."""
+        message = encode_control(kind, body)
+        if conn.inbound is None:
+            return message
+        return conn.inbound.sealer.seal(message) if conn.inbound.authenticated else None
+
     def _send(self, conn: _Conn, kind: ControlKind, body: bytes | str = b"") -> None:
-        with contextlib.suppress(OSError):  # a failure shows up as EOF or an error on the next read
-            conn.sock.sendall(encode_control(kind, body))
+        message = self._answer(conn, kind, body)
+        if message is not None:
+            with contextlib.suppress(OSError):  # a failure shows up as EOF or an error on the next read
+                conn.sock.sendall(message)
 
     def _control(self, conn: _Conn, message) -> None:
         s = conn.session
@@ -389,6 +443,11 @@ class Receiver:
             self._datagram(s, data, now)
 
     def _datagram(self, s: _Session, data: bytes, now: float) -> None:
+        if s.udp_opener is not None:
+            data = s.udp_opener.open(data)
+            if data is None:
+                self.unauthenticated += 1
+                return  # forged, replayed or damaged: dropped before any decoding
         got = parse_datagram(data, s.header, s.datagram_offset)
         s.datagram_offset += len(data)
         if got.item is None:

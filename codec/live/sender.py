@@ -43,7 +43,10 @@ from codec.errors import SadmError
 from codec.live.analyser import FrameAnalyser
 from codec.live.clock import _wall_us
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter, LiveFigures
+from codec.live.keyed import sender_handshake
+from codec.live.keys import CallKey
 from codec.live.packetiser import LiveEncoder
+from codec.live.sealing import TAG_BYTES, SealedControlParser, TcpSealer, UdpSealer
 from codec.live.source import CameraSource, ClipSource
 
 BYE_WAIT_S = 3.0
@@ -68,6 +71,8 @@ class SendOptions:
     timeout: float = DEFAULT_TIMEOUT_S
     #: Refinement iterations per frame (`codec.refine`; 0: send the tracked parameters).
     refine_iterations: int = 0
+    #: Pre-shared key (``--key``): the call is sealed (`codec.live.sealing`); None: in the clear.
+    key: CallKey | None = None
 
 
 @dataclass
@@ -147,6 +152,13 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             sink = side
         writer = StreamWriter(sink, flush=True, index_every_packet=options.udp)
         control = ControlParser()
+        if options.key is not None:
+            keys = sender_handshake(tcp, options.key, options.timeout, f"receiver at {where}")
+            side.seal = TcpSealer(keys.sender_tcp).seal
+            if options.udp:
+                sink.seal = UdpSealer(keys.sender_udp, header).seal
+            control = SealedControlParser(keys.receiver_tcp)
+            figures.seal_bytes = TAG_BYTES
         model_bytes, needed = _handshake(writer, header, wire, tcp, control, options, where)
         if options.udp:
             side.write(encode_control(ControlKind.UDP_SOURCE, udp.getsockname()[1].to_bytes(2, "big")))
@@ -154,7 +166,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         printer.notice(f"streaming to {where} over {via}: header {writer.account.header_bytes} bytes, model "
                        f"{model_bytes} bytes " + ("(the receiver lacked it)" if needed else
                                                   "(the receiver already holds it)"))
-        encoder = LiveEncoder(header, writer, max_packet_bytes=MAX_DATAGRAM_BYTES if options.udp else None,
+        datagram = MAX_DATAGRAM_BYTES - figures.seal_bytes
+        encoder = LiveEncoder(header, writer, max_packet_bytes=datagram if options.udp else None,
                               origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
         interrupted = False
         try:
@@ -210,7 +223,13 @@ def _handshake(writer: StreamWriter, header: StreamHeader, wire: WireModel, tcp:
                control: ControlParser, options: SendOptions, where: str) -> tuple[int, bool]:
     """Header, answer, model if asked: returns (model bytes sent, whether the receiver needed it)."""
     writer.write_header(header)
-    reply = recv_control(tcp, control, options.timeout, f"receiver at {where}")
+    try:
+        reply = recv_control(tcp, control, options.timeout, f"receiver at {where}")
+    except TransportError as exc:
+        if options.key is None and "closed the connection" in str(exc):
+            raise SadmError(f"{exc} at the handshake (a receiver started with --key drops senders without "
+                            "its key)") from None
+        raise
     if reply.kind in (ControlKind.BUSY, ControlKind.REFUSED):
         raise SadmError(f"receiver at {where} refused the session: {reply.text}")
     if reply.kind == ControlKind.HAVE_MODEL:

@@ -23,7 +23,10 @@ from codec.encoder import (
 from codec.live.budget import DEFAULT_MAX_FRAMES
 from codec.live.deadlines import MAX_PENDING, PhaseClock
 from codec.live.figures import FIGURES_PERIOD_S, LiveFigures
+from codec.live.keyed import KeyedInbound
+from codec.live.keys import CallKey
 from codec.live.playout import Playout
+from codec.live.sealing import UdpOpener
 
 
 @dataclass
@@ -42,6 +45,8 @@ class ReceiveOptions:
     max_frames: int = DEFAULT_MAX_FRAMES
     #: Most connections held at once (`codec.live.deadlines.MAX_PENDING`).
     max_pending: int = MAX_PENDING
+    #: Pre-shared key (``--key``): only sealed calls with it get through; None: calls in the clear.
+    key: CallKey | None = None
 
     @property
     def header_deadline_s(self) -> float:
@@ -54,6 +59,7 @@ class _Conn:
     def __init__(self, sock: socket.socket, peer: tuple, now: float, clock: PhaseClock):
         self.sock = sock
         self.clock = clock
+        self.inbound: KeyedInbound | None = None  # a keyed receiver's hello check and opener
         self.accepted = now
         self.peer = peer
         self.name = f"{peer[0]}:{peer[1]}"
@@ -76,6 +82,7 @@ class _Session:
         self.tracker = SequenceTracker()
         self.figures = LiveFigures("recv", transport, float(header.frame_rate))
         self.udp_peer: tuple | None = None
+        self.udp_opener: UdpOpener | None = None
         self.held: list[tuple[bytes, tuple, float]] = []
         self.model_bytes = 0
         self.model_held = False
