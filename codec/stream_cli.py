@@ -203,7 +203,8 @@ def cmd_receive(args: argparse.Namespace) -> int:
                     "transport": "udp" if args.udp else "tcp", "view": view.url if view else None})
     interrupted = False
     try:
-        with StopSignals():  # SIGTERM and SIGHUP end the call as Ctrl-C does; a second signal aborts
+        # Ctrl-C, SIGTERM and SIGHUP stop the loop between two steps; a second signal aborts.
+        with StopSignals(on_first=receiver.stop) as signals:
             try:
                 receiver.serve()
             except KeyboardInterrupt:
@@ -214,6 +215,7 @@ def cmd_receive(args: argparse.Namespace) -> int:
                 if output is not None:
                     output.close()  # the frames so far stay a complete file
                 raise
+            interrupted = interrupted or bool(signals.received)
             frames = output.close() if output is not None else 0
     except Abort as stop:
         if output is not None:

@@ -308,7 +308,7 @@ class Receiver:
         if isinstance(item, Packet):
             self._packet(s, item, now)
         elif isinstance(item, EndMarker):
-            self._end(s, item.total_frames, now)
+            self._end(s, item.total_frames, now, item.n_packets)
 
     def _header(self, conn: _Conn, header: StreamHeader) -> None:
         name = conn.name
@@ -412,7 +412,7 @@ class Receiver:
             self._datagrams()  # what is already in the socket buffer comes before the end
             got = parse_datagram(message.body, s.header) if message.body else None
             if got is not None and isinstance(got.item, EndMarker):
-                self._end(s, got.item.total_frames, time.monotonic())
+                self._end(s, got.item.total_frames, time.monotonic(), got.item.n_packets)
             else:
                 self._end(s, None, time.monotonic())
         else:
@@ -455,7 +455,7 @@ class Receiver:
             return
         s.conn.clock.progress(now)
         if isinstance(got.item, EndMarker):
-            self._end(s, got.item.total_frames, now)
+            self._end(s, got.item.total_frames, now, got.item.n_packets)
         else:
             self._packet(s, got.item, now)
 
@@ -471,10 +471,16 @@ class Receiver:
         s.playout.packet(placed, now)
         self._bounds(s)
 
-    def _end(self, s: _Session, total_frames: int | None, now: float) -> None:
-        """The end of the stream: every frame is now placed; BYE tells the sender how many."""
+    def _end(self, s: _Session, total_frames: int | None, now: float, n_packets: int | None = None) -> None:
+        """The end of the stream: every frame is now placed; BYE tells the sender how many.
+
+        Lost packets, once the end marker says how many were written: written - placed (the
+        sender counts the same: the packets it wrote that never left, with ``--drop``); without
+        it, the gaps in the sequence numbers."""
         if s.finishing:
             return
+        if n_packets is not None:
+            s.figures.lost_packets = max(int(n_packets) - s.figures.packets, 0)
         if total_frames is not None:
             s.playout.end(total_frames, now)
             if self._bounds(s):

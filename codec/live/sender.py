@@ -191,6 +191,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             printer.notice(f"the receiver did not confirm the end of the stream ({exc})")
         if options.udp:
             figures.dropped_datagrams = sink.datagrams_dropped
+            figures.lost_packets = sink.packets_dropped
     except TransportError as exc:
         raise SadmError(f"{exc} (after {figures.frames} frames)") from None
     finally:
@@ -269,6 +270,7 @@ def _send_frames(source, analyser, encoder: LiveEncoder, figures: LiveFigures, s
         if now >= next_tick:
             if isinstance(sink, DatagramSink):
                 figures.dropped_datagrams = sink.datagrams_dropped
+                figures.lost_packets = sink.packets_dropped
             printer.figures(figures.window(now))
             next_tick += FIGURES_PERIOD_S * max(1, int((now - next_tick) / FIGURES_PERIOD_S) + 1)
 
@@ -280,7 +282,8 @@ def sender_text(report: SendReport, transport: str) -> str:
     model = (f"{report.model_bytes} bytes sent (the receiver lacked it)" if report.model_needed
              else "0 bytes (the receiver already held it)")
     lines = [f"sent {report.frames} frames in {f['packets']} packets"
-             + (f", {f['dropped_datagrams']} datagrams dropped on purpose (--drop)" if f["dropped_datagrams"] else "")
+             + (f", {f['lost_packets']} of them dropped on purpose (--drop; {f['dropped_datagrams']} datagrams "
+                "with the end marker's)" if f["dropped_datagrams"] else "")
              + ("" if report.receiver_frames is None else f"; the receiver got {report.receiver_frames} frames"),
              f"  per-frame bytes: payload {f['payload_bytes']}, packets {f['packet_bytes']}, with {over} headers "
              f"{f['wire_bytes']}; header {report.header_bytes} bytes; model: {model}",
