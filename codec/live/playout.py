@@ -18,6 +18,11 @@ from bitstream.pipeline import PacketDecoder
 from codec.live.budget import DEFAULT_MAX_FRAMES, ConcealBudget
 from codec.live.clock import unwrap_timestamp
 
+MAX_SPREAD_S = 10.0
+"""Longest a packet's frames are spread out in playout (seconds after it arrived): a header may
+declare a frame rate of a frame per 2**32 seconds, which would otherwise keep the receiver playing
+one packet out for years."""
+
 
 @dataclass
 class _Entry:
@@ -115,7 +120,7 @@ class Playout:
             index = first + k
             if index < self.next_frame:
                 continue
-            due = now + k / self.fps if paced else now
+            due = now + min(k / self.fps, MAX_SPREAD_S) if paced else now
             capture = base + k / self.fps if paced else None
             self.last = values[k]
             self._queue(due, index, values[k], True, capture, grouping)
