@@ -181,6 +181,12 @@ class _Served:
     def port(self) -> int:
         return self.rx.address[1]
 
+    def wait_idle(self) -> None:
+        """Until the receiver has no session (at most HANG_S)."""
+        deadline = time.monotonic() + HANG_S
+        while self.rx.session is not None and time.monotonic() < deadline:
+            time.sleep(0.01)
+
     def alive(self) -> bool:
         return self.thread.is_alive() and self.error is None
 
@@ -310,8 +316,13 @@ def fuzz(wire, corpora: list[Corpus], inputs: int, seed: int = 0, udp_share: flo
                     served[kind] = _Served(wire, kind)
             if (n + 1) % HEALTH_EVERY == 0 or n + 1 == inputs:
                 for kind, s in served.items():
+                    s.wait_idle()  # a mutated stream's frames may still be playing out (up to 10 s)
                     figures["health_checks"] += 1
-                    figures["health_failures"] += not healthy(s.port, corpora[0], kind)
+                    ok = healthy(s.port, corpora[0], kind)
+                    figures["health_failures"] += not ok
+                    if not ok and log:
+                        log.write(f"health check failed on the {'UDP' if kind else 'TCP'} receiver: "
+                                  f"{(s.rx.refused or ['?'])[-1]}\n")
                 if log:
                     log.write(f"{n + 1} inputs, {figures['crashes']} crashes, {figures['hangs']} hangs, "
                               f"max RSS {max_rss_mb():.0f} MB, {time.monotonic() - started:.0f} s\n")

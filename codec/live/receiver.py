@@ -523,7 +523,7 @@ class Receiver:
         if s.last_frame is not None and np.array_equal(s.last_frame[0], entry.values):
             frame = s.last_frame[1]  # a held frame: same parameters, same picture
         else:
-            frame = _render(s.wire.model, entry.values, s.header)
+            frame = s.render(entry.values)
             s.last_frame = (entry.values, frame)
         if self.view is not None:
             self.view.publish(frame)
@@ -576,21 +576,10 @@ class Receiver:
             self._show(s, s.playout.queue.popleft())
         if s.completed:
             self.completed += 1
-        playout = s.playout
-        totals = s.figures.totals()
+        report = s.report()
         if self.view is not None:
-            self.view.update_figures({**totals, "type": "session", "side": "recv", "transport": s.transport,
-                                      "t": totals["seconds"], "fps": s.figures.fps})
-        report = SessionReport(
-            peer=s.conn.name, transport=s.transport, completed=s.completed, reason=s.reason,
-            model_bytes=s.model_bytes, model_held=s.model_held, figures=totals,
-            values=np.array(playout.values) if playout and playout.values else np.zeros((0, s.header.n_components)),
-            received=np.array(playout.received if playout else [], dtype=bool),
-            recoveries_frames=list(playout.recoveries) if playout else [], fps=float(s.header.frame_rate),
-            events=s.events, max_buffered=s.max_buffered, cpu_render_s=s.render_s, render_cpu_s=s.render_cpu_s,
-            cpu_s=time.process_time() - s.cpu_start, wall_s=time.monotonic() - s.wall_start,
-            model_cpu_s=s.model_cpu_s, wakeups=s.wakeups,
-        )
+            self.view.update_figures({**report.figures, "type": "session", "side": "recv", "transport": s.transport,
+                                      "t": report.figures["seconds"], "fps": s.figures.fps})
         self.reports.append(report)
         self.printer.result(_session_text(report), {"type": "session", **_session_record(report)})
 
@@ -610,13 +599,6 @@ class Receiver:
                 if sock is not None:
                     sock.close()
             self.printer.close()
-
-
-def _render(model, values: np.ndarray, header: StreamHeader) -> np.ndarray:
-    n_s = header.n_shape
-    pose, shape_params = values[:4], values[4 : 4 + n_s]
-    texture = values[4 + n_s :] if header.n_texture else None
-    return model.render(pose, shape_params, texture)
 
 
 def _send_nowait(sock: socket.socket, data: bytes) -> None:

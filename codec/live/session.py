@@ -26,6 +26,7 @@ from codec.live.figures import FIGURES_PERIOD_S, LiveFigures
 from codec.live.keyed import KeyedInbound
 from codec.live.keys import CallKey
 from codec.live.playout import Playout
+from codec.live.report import SessionReport
 from codec.live.sealing import UdpOpener
 
 
@@ -105,3 +106,22 @@ class _Session:
         self.wire = wire
         self.playout = Playout(self.header, wire.model.neutral_pose, max_frames=max_frames)
         self.resyncs_told = 0
+
+    def render(self, values: np.ndarray) -> np.ndarray:
+        """The frame (H, W, 3 YCrCb) of one parameter vector, as the sender's model renders it."""
+        n_s = self.header.n_shape
+        texture = values[4 + n_s :] if self.header.n_texture else None
+        return self.wire.model.render(values[:4], values[4 : 4 + n_s], texture)
+
+    def report(self) -> SessionReport:
+        """What the session did (see `SessionReport`), with the figures over the whole session."""
+        playout = self.playout
+        return SessionReport(
+            peer=self.conn.name, transport=self.transport, completed=self.completed, reason=self.reason,
+            model_bytes=self.model_bytes, model_held=self.model_held, figures=self.figures.totals(),
+            values=np.array(playout.values) if playout.values else np.zeros((0, self.header.n_components)),
+            received=np.array(playout.received, dtype=bool), recoveries_frames=list(playout.recoveries),
+            fps=float(self.header.frame_rate), events=self.events, max_buffered=self.max_buffered,
+            cpu_render_s=self.render_s, render_cpu_s=self.render_cpu_s, cpu_s=time.process_time() - self.cpu_start,
+            wall_s=time.monotonic() - self.wall_start, model_cpu_s=self.model_cpu_s, wakeups=self.wakeups,
+        )

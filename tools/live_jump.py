@@ -1,0 +1,107 @@
+"""Issue 19's live case, rerun: a valid stream of ~140 bytes whose second packet jumps to frame 30000,
+sent to a real ``sadm stream receive -o out.y4m`` process over TCP and over UDP.
+
+Why: before the concealment budget (`codec.live.budget`) the receiver concealed every skipped
+frame, 30009 frames and 2.28 GB for 93 bytes. This shows what it writes now and what it costs.
+
+What runs: the receiver as a subprocess (``--json``, ``-m MODEL``, one session); the stream is
+the carphone model's header, one intra packet (frames 0-4), the same packet re-indexed to frame
+30000 (valid CRC), and an end marker claiming 30005 frames. Figures per transport: bytes sent,
+frames the receiver reports and writes, output bytes, the receiver's max RSS (MB, from wait4),
+seconds, and its notice about the jump.
+
+Run ``python3 -m tools.live_jump -m MODEL.npz [--json FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def jump_stream(wire, values, fps) -> tuple[bytes, list[bytes], bytes]:
+    """(header, [first packet, the packet re-indexed to 30000], end marker claiming 30005 frames)."""
+    from bitstream.format import encode_end, encode_packet
+    from tools.live_fuzz import make_corpus
+
+    corpus = make_corpus(wire, values, fps)
+    p, h = corpus.parsed[0], corpus.parsed_header
+    far = encode_packet(1, p.payload, p.n_frames, True, first_frame=30000, default_frames=h.frames_per_packet,
+                        n_components=h.n_components)
+    return corpus.header, [corpus.udp_packets[0], far], encode_end(30000 + p.n_frames, 2)
+
+
+def run_case(model_path: str, header: bytes, packets: list[bytes], end: bytes, udp: bool) -> dict:
+    from bitstream.transport import ControlKind, ControlParser, encode_control, recv_control
+
+    folder = tempfile.mkdtemp(prefix="sadm-jump-")
+    out = os.path.join(folder, "out.y4m")
+    command = [sys.executable, "-m", "codec.cli", "stream", "receive", "--listen", "127.0.0.1:0", "--json",
+               "-o", out, "-m", model_path] + (["--udp"] if udp else [])
+    started = time.monotonic()
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    port = json.loads(proc.stdout.readline())["port"]
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        parser = ControlParser()
+        sock.sendall(header)
+        assert recv_control(sock, parser, 10, "receiver").kind == ControlKind.HAVE_MODEL
+        if udp:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
+                u.bind(("127.0.0.1", 0))
+                sock.sendall(encode_control(ControlKind.UDP_SOURCE, u.getsockname()[1].to_bytes(2, "big")))
+                time.sleep(0.05)
+                for d in packets:
+                    u.sendto(d, ("127.0.0.1", port))
+                time.sleep(0.05)
+                sock.sendall(encode_control(ControlKind.END, end))
+        else:
+            sock.sendall(b"".join(packets) + end)
+        bye = recv_control(sock, parser, 60, "receiver")
+    _, status, usage = os.wait4(proc.pid, 0)
+    stdout, stderr = proc.stdout.read(), proc.stderr.read()
+    records = [json.loads(line) for line in stdout.splitlines() if line.startswith("{")]
+    written = next((r for r in records if r["type"] == "output"), {})
+    return {"transport": "udp" if udp else "tcp", "bytes_sent": len(header) + sum(map(len, packets)) + len(end),
+            "bye_frames": int(bye.text) if bye.text.isdigit() else None, "frames_written": written.get("frames"),
+            "output_bytes": os.path.getsize(out) if os.path.exists(out) else 0,
+            "max_rss_mb": round(usage.ru_maxrss / 1024, 1), "seconds": round(time.monotonic() - started, 2),
+            "exit_status": os.waitstatus_to_exitcode(status),
+            "notice": next((line for line in stderr.splitlines() if "jumped" in line), None)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python3 -m tools.live_jump", description=__doc__.split("\n\n")[0])
+    parser.add_argument("-m", "--model", required=True, help="model .npz (e.g. sadm train carphone on 0:72)")
+    parser.add_argument("--json", help="also write the records to this file")
+    args = parser.parse_args(argv)
+    from codec.encoder import WireModel, analyse_frames
+    from codec.model import FaceModel
+    from codec.synthesis import track_clip
+    from codec.video import carphone_path, read_video
+
+    model = FaceModel.load(args.model)
+    wire = WireModel.of(model)
+    clip = read_video(carphone_path(), "72:82")
+    tracked = track_clip(clip.frames, float(clip.fps), model=model)
+    values = analyse_frames(model, clip.frames, tracked.landmarks, tracked.found, texture=False)
+    header, packets, end = jump_stream(wire, values, clip.fps)
+    records = [run_case(args.model, header, packets, end, udp) for udp in (False, True)]
+    for r in records:
+        print(f"{r['transport'].upper()}: {r['bytes_sent']} bytes sent -> {r['frames_written']} frames written "
+              f"({r['output_bytes'] / 1e6:.1f} MB), max RSS {r['max_rss_mb']:.0f} MB, {r['seconds']:.1f} s; "
+              f"{r['notice']}")
+    print(json.dumps({"type": "live_jump", "results": records}))
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump({"type": "live_jump", "results": records}, handle, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
