@@ -5,14 +5,15 @@ count, the UDP frame index), so the cost should be the 16-byte tag per packet an
 This measures it instead of assuming it.
 
 What runs, over real sockets on 127.0.0.1: a `codec.live.Receiver` in a thread and
-`codec.live.run_sender` streaming carphone frames 72:120 at full speed (``--fast``; the rates are
-over the video's duration, frames / fps, so they do not depend on the pacing), with the model
-trained on frames 0:72 and the parameters the live tracker gives, once in the clear and once with a
-fresh key, over TCP and over UDP (10 frames per packet). Figures per call, from the sender's
-report: packets, packet bytes (sadm framing + payload [+ tag]), bytes per packet, and the rates
-(payload, packets, + IP/UDP or IP/TCP headers, kbit/s); and the bytes the key adds per packet.
+`codec.live.run_sender` streaming carphone (frames 0:120 by default, as the README's rate table)
+at full speed (``--fast``; the rates are over the video's duration, frames / fps, so they do not
+depend on the pacing), with the model trained on frames 0:72 and the parameters the tracker gives,
+once in the clear and once with a fresh key, over TCP and over UDP (10 frames per packet). Figures
+per call, from the sender's report: packets, packet bytes (sadm framing + payload [+ tag]), bytes
+per packet, and the rates (payload, packets, + IP/UDP or IP/TCP headers, kbit/s); and the bytes the
+key adds per packet.
 
-Run ``python3 -m tools.key_overhead [-m MODEL.npz] [--json FILE]``.
+Run ``python3 -m tools.key_overhead [-m MODEL.npz] [--frames A:B] [--json FILE]``.
 """
 
 from __future__ import annotations
@@ -49,13 +50,14 @@ def call(wire, frames, fps, values, *, udp: bool, key) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.key_overhead", description=__doc__.split("\n\n")[0])
     parser.add_argument("-m", "--model", help="model .npz (default: train carphone 0:72)")
+    parser.add_argument("--frames", default="0:120", help="frame range to send (default 0:120)")
     parser.add_argument("--json", help="also write the records to this file")
     args = parser.parse_args(argv)
     from codec.encoder import WireModel, analyse_frames
     from codec.live.keys import CallKey
     from codec.model import FaceModel, TrainConfig, train
     from codec.synthesis import track_clip
-    from codec.video import carphone_path, read_video
+    from codec.video import carphone_path, parse_frame_range, read_video
 
     clip = read_video(carphone_path())
     tracked = track_clip(clip.frames, float(clip.fps))
@@ -65,8 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write("training the carphone model on frames 0:72 ...\n")
         model, _, _ = train(clip.frames[:72], tracked.landmarks[:72], clip.fps, TrainConfig())
     wire = WireModel.of(model)
-    values = analyse_frames(model, clip.frames, tracked.landmarks, tracked.found, texture=False)[72:120]
-    frames = clip.frames[72:120]
+    start, stop = parse_frame_range(args.frames, len(clip.frames))
+    values = analyse_frames(model, clip.frames, tracked.landmarks, tracked.found, texture=False)[start:stop]
+    frames = clip.frames[start:stop]
     records = []
     for udp in (False, True):
         plain = call(wire, frames, clip.fps, values, udp=udp, key=None)
