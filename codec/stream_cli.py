@@ -1,8 +1,9 @@
 """`sadm stream send` and `sadm stream receive`: a live call over TCP or UDP (see `codec.live`).
 
 Registered into the main parser by `codec.cli`. Every failure the user can cause ends in one line
-``sadm: error: ...``; Ctrl-C on either end closes the stream (sender: end marker) or the output
-(receiver) cleanly, then exits with status 130.
+``sadm: error: ...``; Ctrl-C, SIGTERM or SIGHUP on either end closes the stream (sender: end
+marker) or the output (receiver) cleanly, then exits with status 130; a second one aborts (the
+receiver's output is discarded). ``stream keygen`` makes the pre-shared key of ``--key``.
 """
 
 from __future__ import annotations

@@ -147,6 +147,14 @@ def test_a_keyed_call_works_end_to_end_and_costs_16_bytes_per_packet(wire, carph
     assert sealed.figures["packet_bytes"] - plain.figures["packet_bytes"] == TAG_BYTES * packets
 
 
+def test_the_model_travels_sealed_to_a_receiver_without_it(wire, carphone, values, key):
+    with receiving(None, key=key) as (rx, result, thread):
+        sent = send(wire, rx, carphone, values, key=key)
+        report = finish(result, thread)
+    s = report.sessions[0]
+    assert sent.model_needed and s.model_bytes > len(wire.data) and s.completed and sent.receiver_frames == 20
+
+
 def silent_close(sock: socket.socket) -> bool:
     """True when the peer closes without sending a single byte."""
     sock.settimeout(SOCK_S)

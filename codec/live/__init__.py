@@ -15,15 +15,20 @@ modulo 2**35 (`TIMESTAMP_MODULUS_US`).
 Receiver: one thread, one ``selectors`` loop over the listening socket, the connections, the UDP
 socket and a wake-up socket; it sleeps in the kernel until a socket is readable or the next frame is
 due, so waiting costs no CPU. Connections may be pending (before their stream header) in numbers
-(up to `MAX_PENDING`); the first to send a valid header becomes the session. A second sender whose
+(up to `MAX_PENDING`; when full, the oldest without a valid header makes room); the first to send a
+valid header becomes the session. A second sender whose
 header arrives while that session is active is REFUSED with a BUSY message and disconnected (not
 queued: a live call has one far end, and a queued sender would only stream into a buffer); once the
 active sender has sent its end marker, a new header waits until the last frames have played out.
-Garbage, an absurd length field, a disconnect mid-packet, a stall (no byte for ``timeout`` seconds)
-or a model that does not match the stream end that connection only; the receiver keeps listening,
+Garbage, an absurd length field, a disconnect mid-packet, a missed deadline of its phase (header,
+model, packets: `codec.live.deadlines`), bytes that do not authenticate (``--key``:
+`codec.live.sealing`) or a model that does not match the stream end that connection only; the
+receiver keeps listening,
 and its output keeps the frames written so far (every session's frames, appended in order). It
-stops after ``sessions`` sessions that reached their end marker, on `Receiver.stop`, or on Ctrl-C,
-and in every case shows the frames already received and leaves the output a complete file.
+stops after ``sessions`` sessions that reached their end marker, on `Receiver.stop`, or on Ctrl-C
+(SIGTERM, SIGHUP: `codec.live.signals`), and in every case shows the frames already received and
+leaves the output a complete file. What a session may conceal and give is bounded
+(`codec.live.budget`).
 
 Playout: frames are placed by index; a frame that never arrives (lost packet, or an inter packet
 that cannot be decoded before the next intra frame) is concealed by holding the last parameters, so
