@@ -192,3 +192,13 @@ def test_fifty_junk_connections_do_not_lock_out_a_real_sender(wire, stream, pend
     assert report.sessions[0].completed and len(report.sessions[0].values) == 30
     if pending == 8:
         assert any("make room" in r for r in report.refused)
+
+
+@pytest.mark.parametrize("fps, intra_period, frames_per_packet", [(30.0, 65535, 255), (4e9, 30, 10), (1e-6, 0, 1)])
+def test_the_budget_holds_whatever_the_header_declares(fps, intra_period, frames_per_packet):
+    from codec.live.budget import MAX_FPS, MAX_MARGIN_FRAMES, RESYNC_HOLD_S, ConcealBudget
+
+    budget = ConcealBudget(fps, intra_period, frames_per_packet, started=0.0)
+    granted = [budget.grant(1 << 31, now=1.0, received_frames=0) for _ in range(100)]  # a chain of jumps
+    assert granted[0] <= round(RESYNC_HOLD_S * MAX_FPS) and budget.resyncs == 100
+    assert sum(granted) <= MAX_MARGIN_FRAMES + (1.0 + SLACK_S) * MAX_FPS

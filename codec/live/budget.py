@@ -6,7 +6,8 @@ frames a session may conceal in all, from what it has really received and how lo
 
     allowance = margin + LOSS_RATIO * received frames + (elapsed s + SLACK_S) * min(fps, MAX_FPS)
 
-- ``margin``: one intra period (a lost intra packet costs up to the next one) plus two packets;
+- ``margin``: one intra period (a lost intra packet costs up to the next one) plus two packets,
+  at most MAX_MARGIN_FRAMES (a header may declare a 65535-frame intra period);
 - ``LOSS_RATIO`` concealed frames per received frame: a stream that lost 80 % of its packets is
   still concealed frame for frame (``--drop 0.5`` needs 1);
 - elapsed time at the frame rate: a real-time sender cannot be further ahead than the clock, so a
@@ -25,6 +26,8 @@ SLACK_S = 2.0
 """Seconds of frames allowed on top of the time elapsed (start-up, jitter)."""
 MAX_FPS = 120.0
 """Frame rate the time term counts at most (a header may declare up to 2**32 frames/s)."""
+MAX_MARGIN_FRAMES = 600
+"""Largest margin (frames: 20 s at 30 frames/s), whatever intra period and packet size the header declares."""
 RESYNC_HOLD_S = 0.5
 """Longest hold of the last picture when a jump is a resynchronisation (seconds)."""
 DEFAULT_MAX_FRAMES = 108_000
@@ -41,7 +44,7 @@ class ConcealBudget:
     def __init__(self, fps: float, intra_period: int, frames_per_packet: int, started: float):
         self.rate = min(max(float(fps), 0.0), MAX_FPS)
         period = intra_period if intra_period > 0 else round(self.rate)
-        self.margin = period + 2 * frames_per_packet
+        self.margin = min(period + 2 * frames_per_packet, MAX_MARGIN_FRAMES)
         self.started = started
         self.concealed = 0
         self.resyncs = 0
