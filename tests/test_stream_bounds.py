@@ -202,3 +202,22 @@ def test_the_budget_holds_whatever_the_header_declares(fps, intra_period, frames
     granted = [budget.grant(1 << 31, now=1.0, received_frames=0) for _ in range(100)]  # a chain of jumps
     assert granted[0] <= round(RESYNC_HOLD_S * MAX_FPS) and budget.resyncs == 100
     assert sum(granted) <= MAX_MARGIN_FRAMES + (1.0 + SLACK_S) * MAX_FPS
+
+
+def test_phase_deadlines_move_only_with_progress():
+    from bitstream.format import MODEL_CHUNK_BYTES
+    from codec.live.deadlines import MIN_MODEL_BYTES_PER_S, PhaseClock
+
+    clock = PhaseClock(header_s=2.0, timeout_s=5.0, now=100.0)
+    assert clock.deadline == 102.0 and clock.expired(102.1) and "header" in clock.reason(102.1)
+    clock.enter("model", 101.0)
+    first = clock.deadline
+    assert first == 101.0 + 2.0 + MODEL_CHUNK_BYTES / MIN_MODEL_BYTES_PER_S
+    clock.progress(103.0, model_bytes=0)  # no chunk completed: no more time
+    assert clock.deadline == first
+    clock.progress(103.0, model_bytes=MODEL_CHUNK_BYTES)  # one chunk: one chunk's time more, from the start
+    assert clock.deadline == first + MODEL_CHUNK_BYTES / MIN_MODEL_BYTES_PER_S
+    clock.enter("stream", 104.0)
+    assert clock.deadline == 109.0
+    clock.progress(108.0)
+    assert clock.deadline == 113.0 and "packet timeout" in clock.reason(114.0)
