@@ -13,7 +13,10 @@ Session, over TCP (one connection, receiver on HOST:PORT)::
     receiver -> sender   BYE "<frames the session gives>"   (as soon as the end marker arrives)
 
 So the sender-to-receiver bytes of a TCP session are a valid stream file (with or without the
-embedded model), and ``nc HOST PORT < clip.sadm`` is a valid, if deaf, sender.
+embedded model), and ``nc HOST PORT < clip.sadm`` is a valid, if deaf, sender. A keyed call
+(``--key``) starts with a 37-byte hello each way (``codec.live.keys``) and seals every item and
+control message, datagrams included, with a 16-byte tag (``codec.live.sealing``, via the sinks'
+``seal``); this module only carries the bytes.
 
 Over UDP the same handshake runs on a short TCP side channel to the same HOST:PORT (reliable, so
 the model - ~37 kB in its compact wire form - needs no chunk carousel or retransmission scheme of
