@@ -13,7 +13,10 @@ Session, over TCP (one connection, receiver on HOST:PORT)::
     receiver -> sender   BYE "<frames the session gives>"   (as soon as the end marker arrives)
 
 So the sender-to-receiver bytes of a TCP session are a valid stream file (with or without the
-embedded model), and ``nc HOST PORT < clip.sadm`` is a valid, if deaf, sender.
+embedded model), and ``nc HOST PORT < clip.sadm`` is a valid, if deaf, sender. A keyed call
+(``--key``) starts with a 37-byte hello each way (``codec.live.keys``) and seals every item and
+control message, datagrams included, with a 16-byte tag (``codec.live.sealing``, via the sinks'
+``seal``); this module only carries the bytes.
 
 Over UDP the same handshake runs on a short TCP side channel to the same HOST:PORT (reliable, so
 the model - ~37 kB in its compact wire form - needs no chunk carousel or retransmission scheme of
@@ -45,6 +48,7 @@ import errno
 import random
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from .checksum import crc16
@@ -264,11 +268,12 @@ def bind_udp(host: str, port: int) -> socket.socket:
     return _udp_socket(host, port, bind=True)
 
 
-def listen_tcp_and_udp(host: str, port: int, attempts: int = 20) -> tuple[socket.socket, socket.socket]:
+def listen_tcp_and_udp(host: str, port: int, attempts: int = 20, *,
+                       backlog: int = 8) -> tuple[socket.socket, socket.socket]:
     """A listening TCP socket and a UDP socket on the same port (port 0: a free pair is found)."""
     last: TransportError | None = None
     for _ in range(attempts if port == 0 else 1):
-        tcp = listen_tcp(host, port)
+        tcp = listen_tcp(host, port, backlog)
         try:
             return tcp, bind_udp(host, tcp.getsockname()[1])
         except TransportError as exc:
@@ -304,23 +309,28 @@ def item_kind(data: bytes) -> str:
 
 class TcpSink:
     """File-like sink for ``StreamWriter`` over a connected TCP socket: every write is sent whole
-    at once (the writer writes one item per call). Counts packets and bytes for the figures."""
+    at once (the writer writes one item per call). Counts packets and bytes for the figures.
+
+    ``seal`` (item bytes -> bytes on the wire), when set, transforms every item first (a keyed
+    call: ``codec.live.sealing``); ``bytes_sent`` counts what went on the wire."""
 
     def __init__(self, sock: socket.socket, timeout: float = DEFAULT_TIMEOUT_S):
         self.sock = sock
         self.timeout = timeout
         self.bytes_sent = 0
         self.packets_sent = 0
+        self.seal: Callable[[bytes], bytes] | None = None
 
     def write(self, data: bytes) -> int:
         self.sock.settimeout(self.timeout)
+        wire = self.seal(data) if self.seal is not None else data
         try:
-            self.sock.sendall(data)
+            self.sock.sendall(wire)
         except TimeoutError:
             raise TransportError(f"receiver accepted no data for {self.timeout:g} s") from None
         except OSError as exc:
             raise TransportError(f"receiver: {describe_socket_error(exc)}") from None
-        self.bytes_sent += len(data)
+        self.bytes_sent += len(wire)
         self.packets_sent += item_kind(data) == "packet"
         return len(data)
 
@@ -334,7 +344,9 @@ class DatagramSink:
 
     ``drop`` (0..1) drops that fraction of datagrams at random, from a ``random.Random(seed)``, to
     measure loss concealment reproducibly. Datagrams longer than MAX_DATAGRAM_BYTES are refused
-    (the live encoder splits packets before that).
+    (the live encoder splits packets before that). ``seal``, when set, transforms every datagram
+    (a keyed call). ``packets_dropped`` counts the dropped datagrams that held a packet (the end
+    marker's datagram is also sent inside an END control message, so it is never lost).
     """
 
     def __init__(self, udp: socket.socket, side: TcpSink, *, drop: float = 0.0, seed: int = 0):
@@ -346,26 +358,30 @@ class DatagramSink:
         self._rng = random.Random(seed)
         self.datagrams_sent = 0
         self.datagrams_dropped = 0
+        self.packets_dropped = 0
         self.bytes_sent = 0
         self.end_marker: bytes | None = None
+        self.seal: Callable[[bytes], bytes] | None = None
 
     def write(self, data: bytes) -> int:
         kind = item_kind(data)
         if kind in ("header", "model"):
             return self.side.write(data)
-        if len(data) > MAX_DATAGRAM_BYTES:
-            raise TransportError(f"{kind} of {len(data)} bytes does not fit a {MAX_DATAGRAM_BYTES}-byte datagram")
+        wire = self.seal(data) if self.seal is not None else data
+        if len(wire) > MAX_DATAGRAM_BYTES:
+            raise TransportError(f"{kind} of {len(wire)} bytes does not fit a {MAX_DATAGRAM_BYTES}-byte datagram")
         if kind == "end":
             self.end_marker = bytes(data)
         if self.drop and self._rng.random() < self.drop:
             self.datagrams_dropped += 1
+            self.packets_dropped += kind == "packet"
             return len(data)
         try:
-            self.udp.send(data)
+            self.udp.send(wire)
         except OSError as exc:
             raise TransportError(f"receiver: {describe_socket_error(exc)}") from None
         self.datagrams_sent += 1
-        self.bytes_sent += len(data)
+        self.bytes_sent += len(wire)
         return len(data)
 
     def flush(self) -> None:

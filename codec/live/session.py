@@ -1,0 +1,127 @@
+"""The receiver's per-connection and per-session state (`_Conn`, `_Session`) and its options."""
+
+from __future__ import annotations
+
+import socket
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bitstream.format import (
+    StreamHeader,
+)
+from bitstream.stream import PacketParser
+from bitstream.transport import (
+    DEFAULT_TIMEOUT_S,
+    ControlParser,
+    SequenceTracker,
+)
+from codec.encoder import (
+    WireModel,
+)
+from codec.live.budget import DEFAULT_MAX_FRAMES
+from codec.live.deadlines import MAX_PENDING, PhaseClock
+from codec.live.figures import FIGURES_PERIOD_S, LiveFigures
+from codec.live.keyed import KeyedInbound
+from codec.live.keys import CallKey
+from codec.live.playout import Playout
+from codec.live.report import SessionReport
+from codec.live.sealing import UdpOpener
+
+
+@dataclass
+class ReceiveOptions:
+    """Where the receiver listens, how, and when it stops (``sessions``: completed sessions to
+    serve, 0 = until stopped; ``timeout``: seconds of silence before a peer is dropped)."""
+
+    host: str
+    port: int
+    udp: bool = False
+    sessions: int = 1
+    timeout: float = DEFAULT_TIMEOUT_S
+    #: Seconds from connecting to a complete stream header (None: ``timeout``).
+    header_s: float | None = None
+    #: Most frames one session may give (``--max-frames``).
+    max_frames: int = DEFAULT_MAX_FRAMES
+    #: Most connections held at once (`codec.live.deadlines.MAX_PENDING`).
+    max_pending: int = MAX_PENDING
+    #: Pre-shared key (``--key``): only sealed calls with it get through; None: calls in the clear.
+    key: CallKey | None = None
+
+    @property
+    def header_deadline_s(self) -> float:
+        return self.timeout if self.header_s is None else self.header_s
+
+
+class _Conn:
+    """One TCP connection: before its header (pending), or the session's."""
+
+    def __init__(self, sock: socket.socket, peer: tuple, now: float, clock: PhaseClock):
+        self.sock = sock
+        self.clock = clock
+        self.inbound: KeyedInbound | None = None  # a keyed receiver's hello check and opener
+        self.accepted = now
+        self.peer = peer
+        self.name = f"{peer[0]}:{peer[1]}"
+        self.parser = PacketParser()
+        self.control: ControlParser | None = None
+        self.state = "header"
+        self.session: _Session | None = None
+        self.waiting: StreamHeader | None = None  # header held while the last session plays out
+
+
+class _Session:
+    """The active session's decoding state."""
+
+    def __init__(self, conn: _Conn, header: StreamHeader, transport: str):
+        self.conn = conn
+        self.header = header
+        self.transport = transport
+        self.wire: WireModel | None = None
+        self.playout: Playout | None = None
+        self.tracker = SequenceTracker()
+        self.figures = LiveFigures("recv", transport, float(header.frame_rate))
+        self.udp_peer: tuple | None = None
+        self.udp_opener: UdpOpener | None = None
+        self.held: list[tuple[bytes, tuple, float]] = []
+        self.model_bytes = 0
+        self.model_held = False
+        self.finishing = False
+        self.completed = False
+        self.reason = ""
+        self.events: list[str] = []
+        self.next_tick = time.monotonic() + FIGURES_PERIOD_S
+        self.last_frame: tuple[np.ndarray, np.ndarray] | None = None
+        self.render_s = 0.0
+        self.render_cpu_s = 0.0
+        self.model_cpu_s = 0.0
+        self.wakeups = 0
+        self.cpu_start = time.process_time()
+        self.wall_start = time.monotonic()
+        self.max_buffered = 0
+        self.datagram_offset = 0
+
+    def start(self, wire: WireModel, max_frames: int) -> None:
+        self.wire = wire
+        self.playout = Playout(self.header, wire.model.neutral_pose, max_frames=max_frames)
+        self.resyncs_told = 0
+
+    def render(self, values: np.ndarray) -> np.ndarray:
+        """The frame (H, W, 3 YCrCb) of one parameter vector, as the sender's model renders it."""
+        n_s = self.header.n_shape
+        texture = values[4 + n_s :] if self.header.n_texture else None
+        return self.wire.model.render(values[:4], values[4 : 4 + n_s], texture)
+
+    def report(self) -> SessionReport:
+        """What the session did (see `SessionReport`), with the figures over the whole session."""
+        playout = self.playout
+        return SessionReport(
+            peer=self.conn.name, transport=self.transport, completed=self.completed, reason=self.reason,
+            model_bytes=self.model_bytes, model_held=self.model_held, figures=self.figures.totals(),
+            values=np.array(playout.values) if playout.values else np.zeros((0, self.header.n_components)),
+            received=np.array(playout.received, dtype=bool), recoveries_frames=list(playout.recoveries),
+            fps=float(self.header.frame_rate), events=self.events, max_buffered=self.max_buffered,
+            cpu_render_s=self.render_s, render_cpu_s=self.render_cpu_s, cpu_s=time.process_time() - self.cpu_start,
+            wall_s=time.monotonic() - self.wall_start, model_cpu_s=self.model_cpu_s, wakeups=self.wakeups,
+        )
