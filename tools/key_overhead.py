@@ -23,6 +23,8 @@ import json
 import sys
 import threading
 
+from tools import records as records_module
+
 
 def call(wire, frames, fps, values, *, udp: bool, key) -> dict:
     """One call on loopback; the sender's figures and what the receiver got."""
@@ -51,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.key_overhead", description=__doc__.split("\n\n")[0])
     parser.add_argument("-m", "--model", help="model .npz (default: train carphone 0:72)")
     parser.add_argument("--frames", default="0:120", help="frame range to send (default 0:120)")
-    parser.add_argument("--json", help="also write the records to this file")
+    records_module.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
     from codec.encoder import WireModel, analyse_frames
     from codec.live.keys import CallKey
@@ -83,10 +85,20 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['receiver_frames']} of {r['frames']} frames"
                   + (f"; the key adds {r['added_bytes_per_packet']:.1f} bytes/packet" if r["keyed"] else ""))
     print(json.dumps({"type": "key_overhead", "results": records}))
-    if args.json:
-        with open(args.json, "w") as handle:
-            json.dump({"type": "key_overhead", "results": records}, handle, indent=1)
+    records_module.save(args.record, "key_overhead", {"frames": args.frames, "results": records}, argv)
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as a table: bytes per packet and rates, in the clear and keyed, per transport."""
+    lines = ["| transport, 10 frames per packet | bytes per packet | payload, kbit/s | + sadm framing, kbit/s "
+             "| + IP/UDP or IP/TCP headers, kbit/s |", "|---|---|---|---|---|"]
+    for r in record["figures"]["results"]:
+        added = f" (+{r['added_bytes_per_packet']:.1f})" if r["keyed"] else ""
+        lines.append(f"| {r['transport'].upper()}, {'`--key`' if r['keyed'] else 'in the clear'} | "
+                     f"{r['bytes_per_packet']:.1f}{added} | {r['kbps_payload']:.3f} | {r['kbps_packets']:.3f} | "
+                     f"{r['kbps_wire']:.3f} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tools import records as records_module
+
 HANG_S = 15.0
 """Longest the receiver may take to finish one input (seconds) before it counts as a hang."""
 HEALTH_EVERY = 200
@@ -339,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--inputs", type=int, default=10000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("-m", "--model", help="model .npz (default: train carphone 0:72)")
-    parser.add_argument("--json", help="also write the figures to this file")
+    records_module.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
     from codec.encoder import WireModel, analyse_frames
     from codec.model import FaceModel, TrainConfig, train
@@ -359,9 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     figures = {"type": "live_fuzz", "seed": args.seed,
                **fuzz(wire, corpora, args.inputs, args.seed, log=sys.stderr)}
     print(json.dumps(figures))
-    if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(figures, handle, indent=1)
+    records_module.save(args.record, "live_fuzz", figures, argv)
     return 0 if figures["crashes"] == figures["hangs"] == figures["health_failures"] == 0 else 1
 
 
@@ -372,3 +372,14 @@ def corpora_of(wire, values: np.ndarray, fps) -> list[Corpus]:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def markdown(record: dict) -> str:
+    """The record as one row: inputs by transport, crashes, hangs, health checks, memory, time."""
+    f = record["figures"]
+    keys = ("inputs", "crashes", "hangs", "health_checks", "health_failures", "max_rss_mb", "seconds")
+    shown = [k for k in keys if k in f]
+    return "\n".join(["| " + " | ".join(k.replace("_", " ") for k in shown) + " |",
+                      "|" + "---|" * len(shown),
+                      "| " + " | ".join(f"{f[k]:.0f}" if isinstance(f[k], float) else str(f[k]) for k in shown) + " |"])
+

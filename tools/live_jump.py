@@ -24,6 +24,8 @@ import sys
 import tempfile
 import time
 
+from tools import records as records_module
+
 
 def jump_stream(wire, values, fps) -> tuple[bytes, list[bytes], bytes]:
     """(header, [first packet, the packet re-indexed to 30000], end marker claiming 30005 frames)."""
@@ -77,30 +79,60 @@ def run_case(model_path: str, header: bytes, packets: list[bytes], end: bytes, u
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.live_jump", description=__doc__.split("\n\n")[0])
-    parser.add_argument("-m", "--model", required=True, help="model .npz (e.g. sadm train carphone on 0:72)")
-    parser.add_argument("--json", help="also write the records to this file")
+    parser.add_argument("-m", "--model", help="model .npz (default: train carphone 0:72 into a scratch folder)")
+    records_module.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
+
+    with tempfile.TemporaryDirectory() as scratch:
+        model_path = args.model or _trained_carphone(scratch)
+        return _run(model_path, args, argv)
+
+
+def _trained_carphone(folder: str) -> str:
+    """A model trained on carphone 0:72 (what `sadm train carphone --frames 0:72` writes), saved in ``folder``."""
+    from codec.model import TrainConfig, train
+    from codec.synthesis import track_clip
+    from codec.video import carphone_path, read_video
+
+    sys.stderr.write("training the carphone model on frames 0:72 ...\n")
+    clip = read_video(carphone_path(), "0:72")
+    tracked = track_clip(clip.frames, float(clip.fps))
+    model, _, _ = train(clip.frames, tracked.landmarks, clip.fps, TrainConfig())
+    path = os.path.join(folder, "carphone.npz")
+    model.save(path)
+    return path
+
+
+def _run(model_path: str, args: argparse.Namespace, argv: list[str] | None) -> int:
     from codec.encoder import WireModel, analyse_frames
     from codec.model import FaceModel
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
 
-    model = FaceModel.load(args.model)
+    model = FaceModel.load(model_path)
     wire = WireModel.of(model)
     clip = read_video(carphone_path(), "72:82")
     tracked = track_clip(clip.frames, float(clip.fps), model=model)
     values = analyse_frames(model, clip.frames, tracked.landmarks, tracked.found, texture=False)
     header, packets, end = jump_stream(wire, values, clip.fps)
-    records = [run_case(args.model, header, packets, end, udp) for udp in (False, True)]
+    records = [run_case(model_path, header, packets, end, udp) for udp in (False, True)]
     for r in records:
         print(f"{r['transport'].upper()}: {r['bytes_sent']} bytes sent -> {r['frames_written']} frames written "
               f"({r['output_bytes'] / 1e6:.1f} MB), max RSS {r['max_rss_mb']:.0f} MB, {r['seconds']:.1f} s; "
               f"{r['notice']}")
     print(json.dumps({"type": "live_jump", "results": records}))
-    if args.json:
-        with open(args.json, "w") as handle:
-            json.dump({"type": "live_jump", "results": records}, handle, indent=1)
+    records_module.save(args.record, "live_jump", {"results": records}, argv)
     return 0
+
+
+def markdown(record: dict) -> str:
+    """The record as a table: what the receiver wrote for the forged jump, per transport."""
+    lines = ["| transport | bytes sent | frames written | output, MB | receiver max RSS, MB | seconds | notice |",
+             "|---|---|---|---|---|---|---|"]
+    for r in record["figures"]["results"]:
+        lines.append(f"| {r['transport'].upper()} | {r['bytes_sent']} | {r['frames_written']} | "
+                     f"{r['output_bytes'] / 1e6:.1f} | {r['max_rss_mb']:.0f} | {r['seconds']:.1f} | {r['notice']} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -97,6 +97,12 @@ BENCHES: tuple[Bench, ...] = (
           "The tracker against detecting every frame, and the optional One-Euro smoothing's jitter and lag."),
     Bench("loss_bench", "tools.loss_bench", (), "Packet loss over UDP",
           "Carphone streamed over UDP on 127.0.0.1 with datagrams dropped at random, 20 seeds per rate."),
+    Bench("key_overhead", "tools.key_overhead", (), "What `--key` costs a live call",
+          "Carphone 0:120 streamed on 127.0.0.1 in the clear and sealed (ChaCha20-Poly1305), over TCP and UDP."),
+    Bench("live_jump", "tools.live_jump", (), "A forged frame jump against the live receiver (issue 19)",
+          "A valid stream whose second packet jumps to frame 30000, sent to a `sadm stream receive -o` process."),
+    Bench("live_fuzz", "tools.live_fuzz", ("--inputs", "10000"), "Fuzzing the live receiver",
+          "Mutated streams over TCP and UDP on 127.0.0.1; a good session checked every 200 inputs."),
     Bench("conventional_probe", "tools.conventional_probe", (), "Conventional codecs on carphone",
           "Each low-delay codec's floor and its quality near 8, 16 and 32 kbit/s, full frame and face crop."),
 )
