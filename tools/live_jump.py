@@ -89,17 +89,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _trained_carphone(folder: str) -> str:
-    """A model trained on carphone 0:72 (what `sadm train carphone --frames 0:72` writes), saved in ``folder``."""
-    from codec.model import TrainConfig, train
-    from codec.synthesis import track_clip
-    from codec.video import carphone_path, read_video
+    """A model trained on carphone 0:72 by `sadm train` in a child process, saved in ``folder``: the
+    receiver's max RSS is read from wait4, and a child forked from a process that had trained a
+    model in memory would count that memory too."""
+    from codec.video import carphone_path
 
     sys.stderr.write("training the carphone model on frames 0:72 ...\n")
-    clip = read_video(carphone_path(), "0:72")
-    tracked = track_clip(clip.frames, float(clip.fps))
-    model, _, _ = train(clip.frames, tracked.landmarks, clip.fps, TrainConfig())
     path = os.path.join(folder, "carphone.npz")
-    model.save(path)
+    subprocess.run([sys.executable, "-m", "codec.cli", "train", carphone_path(), "--frames", "0:72", "-o", path],
+                   check=True, stdout=subprocess.DEVNULL)
     return path
 
 
