@@ -75,12 +75,14 @@ def _read_stream(path: str) -> bytes:
 
 def cmd_encode(args: argparse.Namespace) -> int:
     from codec.cli import check_frame_size, warn_missing_faces
-    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.model import FaceModel
+    from codec.parameters import render_parameters
     from codec.refine import refine_clip
     from codec.synthesis import track_clip
     from codec.video import AtomicPath, read_video
+    from codec.wire import WireModel
 
     if args.refine and args.texture:
         raise SadmError("--refine chooses the shape SADM renders from; it does not apply to --texture streams")

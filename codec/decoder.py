@@ -22,9 +22,10 @@ from bitstream.format import StreamHeader
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
-from codec.encoder import WireModel, iter_rendered, neutral_vector, render_parameters
 from codec.errors import SadmError
 from codec.model import FaceModel
+from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
+from codec.wire import WireModel
 
 
 @dataclass
@@ -77,7 +78,7 @@ def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
 
 def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.ndarray:
     """Fill lost rows by holding the last received parameters (the neutral frame's before any)."""
-    neutral = neutral_vector(wire.model, values.shape[1] - 4 - wire.model.shape.n_components)
+    neutral = neutral_vector(wire.model, ParameterLayout.for_width(wire.model, values.shape[1]).n_texture)
     rows = np.vstack([neutral[None], values])  # row 0: what is shown before the first received frame
     latest = np.maximum.accumulate(np.where(received, np.arange(1, len(values) + 1), 0))
     return rows[latest]

@@ -124,9 +124,10 @@ def _codec_figures(model, clip, tracked, test_slice, out_dir: str, say) -> dict:
     the same from encoder-refined parameters (`sadm encode --refine`)."""
     from codec.compact import to_compact_bytes
     from codec.decoder import decode_bytes, render_clip
-    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.refine import refine_clip
+    from codec.wire import WireModel
 
     wire = WireModel.exact_of(model)  # as `sadm encode -m model.npz`: the receiver holds the model file
     frames, landmarks, found = clip.frames[test_slice], tracked.landmarks[test_slice], tracked.found[test_slice]

@@ -5,36 +5,34 @@ Per frame the encoder sends the pose (4 values) and b_s (n_s values); with the t
 frame's true b_g. Quantisation, closed-loop prediction, range coding and framing are the
 `bitstream` package's; this module only decides what the vectors are.
 
-Both ends render with the same WIRE model, named by the fingerprint in the stream header:
-
-* the model file itself (``WireModel.exact``) when the receiver holds the ``.npz`` (``sadm encode``
-  without ``--embed-model``): no compaction loss, the decoded frames are the ones ``sadm synth``
-  would make from the same quantised parameters;
-* its compact form (``WireModel.of``, `codec.compact`, 37 kB on carphone) when the model travels
-  with the stream (``--embed-model``) or over a live connection; a receiver holding the ``.npz``
-  rebuilds the same compact form from it.
-
-Either way the decoder's frames equal the encoder's local reconstruction, bit for bit.
+Both ends render with the same WIRE model (`codec.wire.WireModel`), and both take the vectors apart
+with one layout (`codec.parameters`): this module and `codec.decoder` import those, never each other,
+and the decoder's frames equal the encoder's local reconstruction, bit for bit.
 """
 
 from __future__ import annotations
 
 import io
-from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from fractions import Fraction
 
 import numpy as np
 
 from bitstream import quant
-from bitstream.checksum import model_fingerprint
 from bitstream.format import StreamHeader, snap_steps
 from bitstream.pipeline import EncodedStream, encode_stream, intra_mask_for
 from bitstream.prediction import fit_momentum
 from bitstream.tables import fit_scales_from
-from codec.compact import from_compact_bytes, to_compact_bytes
 from codec.errors import SadmError
 from codec.model import FaceModel
+
+# iter_rendered, render_parameters, split_vectors and WireModel stay importable from here for code
+# written before `codec.parameters` and `codec.wire` existed; new code imports them from those.
+from codec.parameters import N_POSE, neutral_vector, parameter_vectors
+from codec.parameters import iter_rendered as iter_rendered
+from codec.parameters import render_parameters as render_parameters
+from codec.parameters import split_vectors as split_vectors
+from codec.wire import WireModel
 
 #: Default quality: measured with ``tools/quant_sweep.py`` on carphone's two held-out splits, the
 #: one quality whose decoded face stayed within 0.15 dB of `sadm synth` on both within 36
@@ -57,44 +55,6 @@ MIN_CLIP_FRAMES_FOR_TABLES = 16
 
 
 @dataclass
-class WireModel:
-    """The model as both ends use it: its fingerprint, the model, and (compact form only) the
-    bytes that ``--embed-model`` or a live handshake sends (``None`` for the exact form)."""
-
-    data: bytes | None
-    fingerprint: bytes
-    model: FaceModel
-
-    @property
-    def exact(self) -> bool:
-        """True when this is the model file itself rather than its compact form."""
-        return self.data is None
-
-    @classmethod
-    def exact_of(cls, model: FaceModel) -> WireModel:
-        """The model file as it is (fingerprint `FaceModel.fingerprint`): for streams whose receiver
-        holds the ``.npz``; nothing to embed."""
-        return cls(data=None, fingerprint=model.fingerprint(), model=model)
-
-    @classmethod
-    def for_stream(cls, model: FaceModel, embed: bool) -> WireModel:
-        """The compact form when the model goes in the stream, else the exact model file."""
-        return cls.of(model) if embed else cls.exact_of(model)
-
-    @classmethod
-    def of(cls, model: FaceModel) -> WireModel:
-        """The compact form (what ``--embed-model`` and live handshakes send)."""
-        data = to_compact_bytes(model)
-        rebuilt = from_compact_bytes(data, "model")
-        rebuilt.training = model.training  # the sender keeps its training parameters (entropy tables)
-        return cls(data=data, fingerprint=model_fingerprint(data), model=rebuilt)
-
-    @classmethod
-    def from_bytes(cls, data: bytes, where: str = "stream") -> WireModel:
-        return cls(data=data, fingerprint=model_fingerprint(data), model=from_compact_bytes(data, where))
-
-
-@dataclass
 class EncoderSettings:
     """What `encode_parameters` needs beyond the parameters: quality, layers, packetisation."""
 
@@ -110,32 +70,6 @@ class EncoderSettings:
     def __post_init__(self) -> None:
         if self.tables not in TABLE_SOURCES:
             raise SadmError(f"entropy tables from {self.tables!r}: choose one of {', '.join(TABLE_SOURCES)}")
-
-
-def parameter_vectors(model: FaceModel, poses: np.ndarray, shape_params: np.ndarray,
-                      texture_params: np.ndarray | None = None) -> np.ndarray:
-    """Rows [pose, b_s(, b_g)] per frame: the (T, D) vectors the bitstream codes."""
-    parts = [poses, shape_params] + ([texture_params] if texture_params is not None else [])
-    return np.hstack(parts).astype(np.float64)
-
-
-def neutral_vector(model: FaceModel, n_texture: int = 0) -> np.ndarray:
-    """The parameter vector of the neutral frame: its pose, zero b_s (and zero b_g). What a
-    receiver shows, and a sender codes, before the first face or the first received packet.
-
-    It is also what the bitstream's vectors are relative to (both ends subtract / add it): intra
-    frames then code how far the face is from where the neutral frame has it (a few steps), not the
-    absolute pose (hundreds), and the stream needs no offsets of its own, since the receiver has the
-    model and so the neutral pose."""
-    return np.concatenate([model.neutral_pose, np.zeros(model.shape.n_components + n_texture)])
-
-
-def split_vectors(model: FaceModel, values: np.ndarray,
-                  texture: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Inverse of `parameter_vectors`: (poses, b_s, b_g or None)."""
-    n_s = model.shape.n_components
-    poses, shape = values[:, :4], values[:, 4 : 4 + n_s]
-    return poses, shape, (values[:, 4 + n_s :] if texture else None)
 
 
 def make_header(wire: WireModel, settings: EncoderSettings, fps: Fraction | float, clip: np.ndarray | None = None,
@@ -185,7 +119,7 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps: Fraction | floa
     fps_fraction = model.fps if fps is None else fps
     return StreamHeader(
         fps_num=fps_fraction.numerator, fps_den=fps_fraction.denominator, width=model.width,
-        height=model.height, n_pose=4, n_shape=model.shape.n_components,
+        height=model.height, n_pose=N_POSE, n_shape=model.shape.n_components,
         n_texture=n_texture, steps=steps, scales=scales,
         intra_period=intra_period, frames_per_packet=settings.frames_per_packet,
         fingerprint=wire.fingerprint, model_embedded=settings.embed_model, momentum=momentum,
@@ -233,15 +167,3 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
                             model=wire.data if settings.embed_model else None,
                             timestamps_us=timestamps_us, extra_intra=shot_changes, rounding=settings.rounding)
     return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin), header
-
-
-def iter_rendered(model: FaceModel, values: np.ndarray, texture: bool) -> Iterator[np.ndarray]:
-    """Decoded frames (H, W, 3) YCrCb, one at a time, from (T, D) reconstructed parameter vectors."""
-    poses, shape, tex = split_vectors(model, values, texture)
-    for i in range(len(values)):
-        yield model.render(poses[i], shape[i], None if tex is None else tex[i])
-
-
-def render_parameters(model: FaceModel, values: np.ndarray, texture: bool) -> np.ndarray:
-    """Decoded frames (T, H, W, 3) YCrCb from (T, D) reconstructed parameter vectors."""
-    return np.stack(list(iter_rendered(model, values, texture)))

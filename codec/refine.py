@@ -30,6 +30,7 @@ import numpy as np
 
 from codec.metrics import hull_mask
 from codec.model import FaceModel
+from codec.parameters import ParameterLayout
 from codec.progress import progress
 
 #: Search units for the pose [log scale, rotation (rad), tx (px), ty (px)].
@@ -55,8 +56,8 @@ TextureTarget = np.ndarray | str | None
 
 def _render_luma(model: FaceModel, frame: np.ndarray, values: np.ndarray, mask: np.ndarray,
                  texture_params: TextureTarget) -> np.ndarray:
-    n_s = model.shape.n_components
-    pose, shape_params = values[:4], model.shape.pca.clamp(values[4 : 4 + n_s])
+    layout = ParameterLayout.of(model)
+    pose, shape_params = values[layout.pose], model.shape.pca.clamp(values[layout.shape])
     if isinstance(texture_params, str):
         if texture_params != SPAN:
             raise ValueError(f"texture target {texture_params!r}: None, b_g or {SPAN!r}")
@@ -84,8 +85,8 @@ def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, val
     is the tracked (pose (4,), b_s) vector. Never worse than ``values`` by the face error.
     ``texture_params``: as in `face_error` (`SPAN`: fit the model, see the module docstring).
     """
-    n_s = model.shape.n_components
-    start = np.asarray(values, dtype=np.float64)[: 4 + n_s]
+    layout = ParameterLayout.of(model)
+    start = np.asarray(values, dtype=np.float64)[layout.geometry]
     units = np.concatenate([SEARCH_UNITS, SHAPE_UNIT_SIGMAS * model.shape.pca.sigmas])
     mask = hull_mask(landmarks, frame.shape[:2])
     if not mask.any():
@@ -114,7 +115,7 @@ def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, val
         if damping > MAX_DAMPING:
             break
     best = start + step * units
-    best[4:] = model.shape.pca.clamp(best[4:])
+    best[layout.shape] = model.shape.pca.clamp(best[layout.shape])
     return best
 
 
@@ -153,5 +154,6 @@ def fit_landmarks(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, f
             pose, shape_params = model.analyse(landmarks[index])
             fitted = refine_frame(model, frames[index], landmarks[index], np.concatenate([pose, shape_params]),
                                   iterations=iterations, texture_params=SPAN)
-            out[index] = model.shape.to_image(fitted[:4], fitted[4:])
+            layout = ParameterLayout.of(model)
+            out[index] = model.shape.to_image(fitted[layout.pose], fitted[layout.shape])
     return out

@@ -30,18 +30,12 @@ from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import PacketDecoder
 from bitstream.stream import Event, ModelData, PacketParser, StreamWriter
 from codec.decoder import model_misfit
-from codec.encoder import (
-    DEFAULT_FRAMES_PER_PACKET,
-    DEFAULT_QUALITY,
-    EncoderSettings,
-    WireModel,
-    make_header,
-    neutral_vector,
-    split_vectors,
-)
+from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, EncoderSettings, make_header
 from codec.errors import SadmError
 from codec.live import FrameAnalyser, LiveEncoder
+from codec.parameters import neutral_vector, split_vectors
 from codec.refine import MAX_ITERATIONS
+from codec.wire import WireModel
 
 
 def _check_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:

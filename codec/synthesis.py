@@ -17,6 +17,7 @@ import numpy as np
 from codec.landmarks import TrackedLandmarks, landmark_box, track_frames
 from codec.metrics import frame_scores
 from codec.model import FaceModel
+from codec.parameters import ParameterLayout
 from codec.progress import progress
 
 #: Rendering variants scored beside SADM: name -> description.
@@ -86,6 +87,7 @@ def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, foun
     pose = shape_params = None
     zeros = np.zeros(model.texture.n_components)
     mean_pose = mean_shape = None  # the mean texture's own geometry when refining
+    layout = ParameterLayout.of(model)
     for index in progress(range(len(frames)), len(frames), "synth"):
         frame, points = frames[index], landmarks[index]
         region = points if score_landmarks is None else score_landmarks[index]
@@ -96,11 +98,11 @@ def synthesise(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, foun
             if refine_iterations > 0:
                 tracked = np.concatenate([pose, shape_params])
                 refined = refine_frame(model, frame, region, tracked, iterations=refine_iterations)
-                pose, shape_params = refined[:4], refined[4:]
+                pose, shape_params = refined[layout.pose], refined[layout.shape]
                 if references:
                     refined = refine_frame(model, frame, region, tracked, iterations=refine_iterations,
                                            texture_params=zeros)
-                    mean_pose, mean_shape = refined[:4], refined[4:]
+                    mean_pose, mean_shape = refined[layout.pose], refined[layout.shape]
         elif pose is None:
             pose, shape_params = model.neutral_pose, np.zeros(model.shape.n_components)
             mean_pose, mean_shape = pose, shape_params

@@ -93,7 +93,7 @@ def carphone(tmp_path_factory) -> Carphone:
 @pytest.fixture(scope="session")
 def wire(carphone):
     """The carphone model's compact wire form: what a live stream sends and both ends render with."""
-    from codec.encoder import WireModel
+    from codec.wire import WireModel
 
     return WireModel.of(carphone.model)
 

@@ -261,7 +261,9 @@ def tiny_files(tmp_path_factory):
     """A folder with a small synthetic model, a 20-frame stream coded with it and a bad stream."""
     from tiny_model import train_tiny_model
 
-    from codec.encoder import EncoderSettings, WireModel, encode_parameters, neutral_vector
+    from codec.encoder import EncoderSettings, encode_parameters
+    from codec.parameters import neutral_vector
+    from codec.wire import WireModel
 
     folder = tmp_path_factory.mktemp("tiny_cli")
     model = train_tiny_model()

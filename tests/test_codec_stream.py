@@ -9,9 +9,11 @@ from expected_figures import below
 from bitstream.format import encode_header, parse_header
 from codec.cli import main
 from codec.decoder import decode_bytes, render_clip
-from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
 from codec.errors import SadmError
+from codec.parameters import render_parameters
 from codec.video import read_video
+from codec.wire import WireModel
 
 
 @pytest.fixture(scope="module")

@@ -15,9 +15,11 @@ from bitstream import OutputLimits, StreamReader
 from bitstream.format import EndMarker, Packet, StreamHeader, encode_end, encode_header, encode_packet
 from bitstream.output_bound import RESYNC_HOLD_FRAMES
 from codec.decoder import damage_report, decode_bytes
-from codec.encoder import EncoderSettings, WireModel, encode_parameters, neutral_vector
+from codec.encoder import EncoderSettings, encode_parameters
+from codec.parameters import neutral_vector
 from codec.session import FrameDecoder
 from codec.video import read_video
+from codec.wire import WireModel
 
 
 @pytest.fixture(scope="module")

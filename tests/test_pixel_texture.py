@@ -14,10 +14,10 @@ from codec.metrics import clip_scores
 @pytest.fixture(scope="module")
 def small():
     """A small model (carphone 0:40, 10 texture components, linear SADM) and test frames 40:46."""
-    from codec.encoder import WireModel
     from codec.model import TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
+    from codec.wire import WireModel
 
     train_clip = read_video(carphone_path(), "0:40")
     tracked = track_clip(train_clip.frames, float(train_clip.fps))

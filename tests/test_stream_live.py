@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from stream_helpers import finish, receiving
 
-from codec.encoder import EncoderSettings, analyse_frames, encode_parameters, render_parameters
+from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
 from codec.live import (
     ClipSource,
     FigurePrinter,
@@ -24,6 +24,7 @@ from codec.live import (
     SendOptions,
     run_sender,
 )
+from codec.parameters import render_parameters
 from codec.video import read_video
 
 

@@ -97,11 +97,11 @@ def face_psnr(originals, outputs, landmarks, found) -> np.ndarray:
 
 def run(model_path: str | None, repeats: int, frame_range: str, intra_period: int | None,
         frames_per_packet: int, log=sys.stderr) -> dict:
-    from codec.encoder import WireModel
     from codec.live import FrameAnalyser, ReplayAnalyser
     from codec.model import FaceModel, TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, parse_frame_range, read_video
+    from codec.wire import WireModel
 
     clip = read_video(carphone_path())
     tracked = track_clip(clip.frames, float(clip.fps))

@@ -60,11 +60,13 @@ def sweep_split(path: str, train_range: str, test_range: str, qualities: list[in
                 workdir: str) -> list[dict]:
     """Rows (one per quality x rounding) for one train/test split of the clip at ``path``."""
     from codec.decoder import decode_bytes, render_clip
-    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.model import FaceModel, TrainConfig, train
+    from codec.parameters import render_parameters
     from codec.synthesis import track_clip
     from codec.video import read_video
+    from codec.wire import WireModel
 
     clip = read_video(path, train_range)
     tracked = track_clip(clip.frames, float(clip.fps))

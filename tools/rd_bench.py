@@ -521,9 +521,10 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
     """SADM, texture updating and the pixel methods on the test frames; streams written to ``out``."""
     from codec import pixel_texture
     from codec.decoder import decode_bytes, render_clip
-    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.model import FaceModel
     from codec.refine import DEFAULT_ITERATIONS, refine_clip
+    from codec.wire import WireModel
 
     frames, landmarks, found = clip.frames, tracked.landmarks, tracked.found
     n, fps = len(frames), clip.fps

@@ -36,8 +36,8 @@ def _scores(model, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
             mean_texture: bool = False) -> dict[str, float]:
     """Mean face, head and full-frame PSNR (dB) over the frames with a face of the frames rendered
     (unquantised) from (pose, b_s) ``values``: SADM's texture, or the mean texture (b_g = 0)."""
-    from codec.encoder import render_parameters
     from codec.metrics import clip_scores
+    from codec.parameters import render_parameters
 
     if mean_texture:
         values = np.hstack([values, np.zeros((len(values), model.texture.n_components))])
@@ -82,12 +82,14 @@ def face_flicker(frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray) -
 def measure_split(path: str, train_range: str, test_range: str, iterations: int, quality: int) -> dict:
     """Every figure of one split (see the module docstring); ``frames`` holds the test frames and
     both decoded clips, for the figure."""
-    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.model import TrainConfig, train
+    from codec.parameters import render_parameters
     from codec.refine import refine_clip
     from codec.synthesis import track_clip
     from codec.video import read_video
+    from codec.wire import WireModel
 
     clip = read_video(path, train_range)
     tracked = track_clip(clip.frames, float(clip.fps))
