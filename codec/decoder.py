@@ -18,14 +18,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from bitstream.format import StreamHeader
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.errors import SadmError
 from codec.model import FaceModel
 from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
-from codec.wire import WireModel
+from codec.wire import WireModel, check_stream_model
+
+# `model_misfit` lived here before `codec.wire`; codec.live imports it from here.
+from codec.wire import model_misfit as model_misfit
 
 
 @dataclass
@@ -50,16 +52,14 @@ class DecodedClip:
 
 def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
                   wire: WireModel | None = None) -> WireModel:
-    """The model to decode with: the embedded one, else ``wire`` or ``-m MODEL`` if its fingerprint
+    """The model to decode with: the embedded one, else ``wire``, else ``-m MODEL`` if its fingerprint
     matches the stream's (the model file itself, or its compact form for a stream that was sent
-    with, or live against, the compact model)."""
+    with, or live against, the compact model). `check_stream_model` then checks it against the stream."""
     expected = stream.header.fingerprint
     if stream.model is not None and stream.model.fingerprint_ok:
         return WireModel.from_bytes(stream.model.data, where)
     if wire is not None:
-        if wire.fingerprint != expected:
-            raise SadmError(f"{where}: the model does not match the stream's fingerprint")
-        return wire
+        return wire  # `check_stream_model` compares its fingerprint
     if model_path is None:
         if stream.header.model_embedded:
             raise SadmError(f"{where}: the embedded model is damaged or missing; pass -m MODEL.npz")
@@ -84,20 +84,6 @@ def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.nda
     return rows[latest]
 
 
-def model_misfit(wire: WireModel, header: StreamHeader) -> str | None:
-    """Why this model cannot decode a stream with this header (None: it can).
-
-    The fingerprint is checked where the model is chosen; this is the rest: the stream's shape and
-    texture component counts and its frame size (pixels) must be the model's.
-    """
-    model = wire.model
-    if header.n_shape != model.shape.n_components or header.n_texture not in (0, model.texture.n_components):
-        return f"stream component counts {header.counts} do not fit the model"
-    if (header.width, header.height) != (model.width, model.height):
-        return f"stream frame size {header.width}x{header.height} differs from the model's"
-    return None
-
-
 def decode_bytes(data: bytes, model_path: str | None = None, where: str = "stream",
                  wire: WireModel | None = None, limits: OutputLimits | None = None) -> DecodedClip:
     """Parse and decode a whole stream into per-frame parameters (no rendering yet), at most as
@@ -110,9 +96,7 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
     wire = resolve_model(stream, model_path, where, wire)
     header = stream.header
     model = wire.model
-    problem = model_misfit(wire, header)
-    if problem:
-        raise SadmError(f"{where}: {problem}")
+    check_stream_model(wire, header, where)
     playout = stream.playout(limits)
     values = playout.values + neutral_vector(model, header.n_texture)  # the coded origin; lost rows stay NaN
     return DecodedClip(values=conceal(values, playout.received, wire), received=playout.received, stream=stream,

@@ -29,13 +29,12 @@ from bitstream.format import EndMarker, Packet, StreamHeader
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import PacketDecoder
 from bitstream.stream import Event, ModelData, PacketParser, StreamWriter
-from codec.decoder import model_misfit
 from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, EncoderSettings, make_header
 from codec.errors import SadmError
 from codec.live import FrameAnalyser, LiveEncoder
 from codec.parameters import neutral_vector, split_vectors
 from codec.refine import MAX_ITERATIONS
-from codec.wire import WireModel
+from codec.wire import WireModel, check_stream_model
 
 
 def _check_frame(frame: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -238,12 +237,7 @@ class FrameDecoder:
         if self.wire is None:
             raise SadmError("stream: no model to decode with (the stream embeds none, or it was damaged); "
                             "pass FrameDecoder(wire)")
-        if self.wire.fingerprint != header.fingerprint:
-            raise SadmError(f"stream: names model {header.fingerprint.hex()}, "
-                            f"this one is {self.wire.fingerprint.hex()}")
-        problem = model_misfit(self.wire, header)
-        if problem:
-            raise SadmError(f"stream: {problem}")
+        check_stream_model(self.wire, header, "stream")
         self._origin = neutral_vector(self.wire.model, header.n_texture)
         self._last = self._origin
 

@@ -1,4 +1,4 @@
-"""The model as both ends of a stream use it (`WireModel`).
+"""The model as both ends of a stream use it (`WireModel`), and the one check that a model fits a stream.
 
 Both ends render with the same WIRE model, named by the fingerprint in the stream header:
 
@@ -17,7 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from bitstream.checksum import model_fingerprint
+from bitstream.format import StreamHeader
 from codec.compact import from_compact_bytes, to_compact_bytes
+from codec.errors import SadmError
 from codec.model import FaceModel
 
 
@@ -58,3 +60,26 @@ class WireModel:
     def from_bytes(cls, data: bytes, where: str = "stream") -> WireModel:
         return cls(data=data, fingerprint=model_fingerprint(data), model=from_compact_bytes(data, where))
 
+
+def model_misfit(wire: WireModel, header: StreamHeader) -> str | None:
+    """Why this model cannot decode a stream with this header, fingerprint aside (None: it can).
+
+    The stream's shape and texture component counts and its frame size (pixels) must be the model's.
+    """
+    model = wire.model
+    if header.n_shape != model.shape.n_components or header.n_texture not in (0, model.texture.n_components):
+        return f"stream component counts {header.counts} do not fit the model"
+    if (header.width, header.height) != (model.width, model.height):
+        return f"stream frame size {header.width}x{header.height} differs from the model's"
+    return None
+
+
+def check_stream_model(wire: WireModel, header: StreamHeader, where: str) -> None:
+    """The model-stream check every decoder makes before the first frame: the stream names this
+    model (fingerprint) and the model fits it (`model_misfit`); else a SadmError naming ``where``."""
+    if wire.fingerprint != header.fingerprint:
+        raise SadmError(f"{where}: the model does not match the stream (it names model "
+                        f"{header.fingerprint.hex()}, this one is {wire.fingerprint.hex()})")
+    problem = model_misfit(wire, header)
+    if problem:
+        raise SadmError(f"{where}: {problem}")

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from bitstream import Packet, StreamReader
-from codec.decoder import decode_bytes, model_misfit, render_clip
+from codec.decoder import decode_bytes, render_clip
 from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
 from codec.errors import SadmError
 from codec.session import FrameDecoder, FrameEncoder
 from codec.synthesis import track_clip
-from codec.wire import WireModel
+from codec.wire import WireModel, model_misfit
 
 TEST = slice(72, 96)
 
