@@ -112,11 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_codec_commands(sub) -> None:
     """The codec (encode, decode, info), streaming and benchmark commands, each in its own module."""
     from codec import codec_cli, stream_cli
-    from tools import rd_bench
+    from codec.bench import command as bench
 
     codec_cli.add_commands(sub)
     stream_cli.add_commands(sub)
-    rd_bench.add_commands(sub)
+    bench.add_commands(sub)
 
 
 # ------------------------------------------------------------------------------------------ train

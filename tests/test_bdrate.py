@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from tools.bdrate import METHODS, bd_psnr, bd_rate
+from codec.bench.bdrate import METHODS, bd_psnr, bd_rate
 
 # A typical four-point ladder (kbit/s, dB), deliberately not sorted.
 RATE_A = np.array([32.0, 8.0, 16.0, 64.0])

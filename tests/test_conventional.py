@@ -5,8 +5,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from codec.errors import SadmError
-from tools.conventional import (
+from codec.bench.conventional import (
     CODECS,
     CodecUnavailable,
     available_codecs,
@@ -16,6 +15,7 @@ from tools.conventional import (
     fps_fraction,
     lowest_reachable_rate,
 )
+from codec.errors import SadmError
 
 N, H, W = 12, 72, 88  # not multiples of 16 on purpose; SVT-AV1 needs >= 64
 FPS = 30.0

@@ -42,3 +42,21 @@ def _imports_of(path: Path, package: str) -> set[str]:
 
 def test_the_decoder_does_not_import_the_encoder():
     assert not _imports_of(ROOT / "codec" / "decoder.py", "codec.encoder")
+
+
+def test_the_product_never_imports_tools():
+    offenders = {module_name(p): sorted(_imports_of(p, "tools")) for pkg in ("codec", "bitstream")
+                 for p in sources(pkg) if _imports_of(p, "tools")}
+    assert not offenders
+
+
+def test_bitstream_imports_nothing_from_codec():
+    offenders = {module_name(p): sorted(_imports_of(p, "codec")) for p in sources("bitstream")
+                 if _imports_of(p, "codec")}
+    assert not offenders
+
+
+def test_the_checks_see_function_level_imports():
+    """The walk must catch an import hidden in a function, as `sadm bench` once imported tools/."""
+    module = ROOT / "codec" / "cli.py"
+    assert "codec.codec_cli" in imported_modules(module)  # imported inside a function there

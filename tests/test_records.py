@@ -1,11 +1,11 @@
-"""tools.records: one JSON record format for every benchmark's figures (fast, no clip)."""
+"""codec.bench.records: one JSON record format for every benchmark's figures (fast, no clip)."""
 
 import json
 
 import numpy as np
 import pytest
 
-from tools import records
+from codec.bench import records
 
 CPUINFO = """processor\t: 0
 vendor_id\t: AuthenticAMD

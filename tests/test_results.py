@@ -5,7 +5,8 @@ import shutil
 
 import pytest
 
-from tools import records, results
+from codec.bench import records
+from tools import results
 
 
 def test_the_committed_readme_and_results_are_what_the_records_generate():

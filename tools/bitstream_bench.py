@@ -1,6 +1,6 @@
 """Bitstream bench: bits/frame (symbols, framing, total) and entropy-coder speed on synthetic data.
 
-Run ``python3 -m tools.bitstream_bench [--record FILE]`` (a `tools.records` record of every table;
+Run ``python3 -m tools.bitstream_bench [--record FILE]`` (a `codec.bench.records` record of every table;
 :func:`markdown` renders it for docs/results.md). Data: ``bitstream.synthetic.talking_head_track`` (pose + 5
 shape parameters, smooth motion plus landmark jitter, tuned to cost about what the carphone
 prototype did at quality 50), scales trained on a different seed. Baselines, measured in the same
@@ -133,7 +133,7 @@ def speed(n_frames: int, frames_per_packet: int, repeats: int) -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     """Print every table."""
-    from tools import records
+    from codec.bench import records
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=9000, help="frames per synthetic clip (default 5 min)")

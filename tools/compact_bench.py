@@ -1,7 +1,7 @@
 """Size and fidelity of the compact model form (codec/compact.py), printed as tables.
 
 Run ``python3 -m tools.compact_bench`` (about a minute; ``--no-sweep`` skips the settings sweep;
-``--record FILE`` writes every figure as a `tools.records` record, which :func:`markdown` renders).
+``--record FILE`` writes every figure as a `codec.bench.records` record, which :func:`markdown` renders).
 Models are trained on carphone frames 0:72 and scored on the held-out frames 72:120:
 
 * sizes - the float model (``FaceModel.save``, with and without the training parameters) and the
@@ -143,7 +143,7 @@ def sweep(model: FaceModel, scorer: Scorer) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from tools import records
+    from codec.bench import records
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--no-sweep", action="store_true", help="skip the sweep over quantisation settings")

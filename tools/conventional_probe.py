@@ -5,7 +5,7 @@ on, and what quality it gives at the rates SADM is compared with, both for the w
 fixed window around the face (which a face codec could fairly be compared with).
 
 Run: ``python3 -m tools.conventional_probe [--frames 72:120] [--rate-control both] [--record FILE]``
-(``--record``: every row as a `tools.records` record, which :func:`markdown` renders).
+(``--record``: every row as a `codec.bench.records` record, which :func:`markdown` renders).
 
 Printed per codec and region: the floor (`lowest_reachable_rate`), then targets 8, 16, 32 kbit/s
 with the achieved rate (kbit/s, from the bytes) and the mean per-frame luma PSNR (dB, BT.601 luma
@@ -26,7 +26,7 @@ import warnings
 import cv2
 import numpy as np
 
-from tools.conventional import (
+from codec.bench.conventional import (
     RATE_CONTROLS,
     CodecUnavailable,
     CodedClip,
@@ -111,9 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         "--rate-control",
         default="both",
         choices=[*RATE_CONTROLS, "both"],
-        help="how the 8/16/32 kbit/s points are reached (see tools.conventional.encode_decode)",
+        help="how the 8/16/32 kbit/s points are reached (see codec.bench.conventional.encode_decode)",
     )
-    from tools import records
+    from codec.bench import records
 
     records.add_record_option(parser)
     args = parser.parse_args(argv)

@@ -1,4 +1,4 @@
-"""`sadm demo`'s figures and printed text as a record (`tools.records`).
+"""`sadm demo`'s figures and printed text as a record (`codec.bench.records`).
 
 Why: the README shows what `sadm demo` prints; this runs the demo exactly as `sadm demo` does
 (`codec.demo.demo`, same outputs in ``--out``, default ``sadm-demo`` as the command's) and writes
@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from tools import records
+from codec.bench import records
 
 
 def main(argv: list[str] | None = None) -> int:

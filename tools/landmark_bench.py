@@ -1,7 +1,7 @@
 """Speed, jitter and lag of the landmark tracker (codec/landmarks.py), printed as figures.
 
 Run ``python3 -m tools.landmark_bench [--record FILE]`` (``--record``: every figure as a
-`tools.records` record, which :func:`markdown` renders for docs/results.md).
+`codec.bench.records` record, which :func:`markdown` renders for docs/results.md).
 Everything is measured in this one process on one core:
 
 * speed - frames/s of tracking on carphone (176x144) and on carphone upscaled to 720x528 (cubic),
@@ -137,7 +137,7 @@ def _timed(frames: np.ndarray, **kwargs) -> tuple[float, float, object]:
 def main(argv: list[str] | None = None) -> None:
     import argparse
 
-    from tools import records
+    from codec.bench import records
 
     parser = argparse.ArgumentParser(prog="python3 -m tools.landmark_bench", description=__doc__.splitlines()[0])
     records.add_record_option(parser)

@@ -24,7 +24,7 @@ Figures per P, over all R runs:
 * lost: datagrams dropped by the sender (packets and end marker; the end marker also travels on the
   TCP side channel, so its loss costs nothing).
 
-Run ``python3 -m tools.loss_bench [-m MODEL] [--repeats R] [--record FILE]`` (a `tools.records` record;
+Run ``python3 -m tools.loss_bench [-m MODEL] [--repeats R] [--record FILE]`` (a `codec.bench.records` record;
 :func:`markdown` renders it for docs/results.md).
 """
 
@@ -176,7 +176,7 @@ def main(argv=None) -> int:
     parser.add_argument("--intra-period", type=int,
                         help="frames between intra frames (default: the sender's UDP default, every packet)")
     parser.add_argument("--frames-per-packet", type=int, default=10)
-    from tools import records
+    from codec.bench import records
 
     records.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)

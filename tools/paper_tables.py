@@ -26,7 +26,7 @@ Outputs: ``DIR/paper_tables.md`` (markdown for the README), ``DIR/paper_tables.j
 number, per-frame series included) and ``DIR/fig3_per_frame_psnr.png``.
 
 Run ``python3 -m tools.paper_tables [CLIP] [--record FILE]`` or ``python3 tools/paper_tables.py [CLIP]``;
-the record (`tools.records`) holds what paper_tables.json holds, and :func:`markdown` renders it
+the record (`codec.bench.records`) holds what paper_tables.json holds, and :func:`markdown` renders it
 for docs/results.md.
 """
 
@@ -442,7 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="texture PCA components (default 15, as the paper's Table 1)")
     parser.add_argument("--noise", type=_floats, default=_floats(DEFAULT_NOISE),
                         help=f"landmark noise sigmas for Table 2, px (default {DEFAULT_NOISE})")
-    from tools import records
+    from codec.bench import records
 
     records.add_record_option(parser)
     parser.add_argument("--no-pose-input", action="store_true",
@@ -504,7 +504,7 @@ def main(argv: list[str] | None = None) -> int:
         json.dump(to_json(results, meta), handle, indent=1)
     plot_fig3(results, files["png"])
     print(f"\nwrote {', '.join(files.values())} ({time.perf_counter() - started:.1f} s)")
-    from tools import records
+    from codec.bench import records
 
     records.save(args.record, "paper_tables", to_json(results, {**meta, "clip": os.path.basename(path)}), argv)
     return 0

@@ -15,7 +15,7 @@ The reference is the same model rendering the same tracked parameters unquantise
 
 Run ``python3 -m tools.quant_sweep [CLIP] [--splits 0:72/72:120 48:120/0:48] [--qualities 0,50,52]
 [--roundings 0.5,0.35] [--record FILE]``. CLIP defaults to the bundled carphone; the record
-(`tools.records`) holds every row, which :func:`markdown` renders as the table in docs/results.md.
+(`codec.bench.records`) holds every row, which :func:`markdown` renders as the table in docs/results.md.
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--qualities", type=_ints, default=[0, 40, 50, 52, 55, 60, 100])
     parser.add_argument("--roundings", type=_floats, default=[0.5, 0.35],
                         help="dead-zone rounding offsets (0.5 = round to nearest)")
-    from tools import records
+    from codec.bench import records
 
     records.add_record_option(parser)
     args = parser.parse_args(argv)

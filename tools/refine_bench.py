@@ -13,7 +13,7 @@ of both coded clips beside the original's, since a per-frame search could make a
 
 Run ``python3 -m tools.refine_bench [CLIP] [--splits 0:72/72:120 48:120/0:48] [--iterations N]
 [--quality Q] [--record FILE] [--png FILE]``; ``--png`` writes original | decoded tracked | decoded
-refined for three test frames of the first split; the record (`tools.records`) holds every figure,
+refined for three test frames of the first split; the record (`codec.bench.records`) holds every figure,
 which :func:`markdown` renders as the table in docs/results.md.
 """
 
@@ -26,9 +26,9 @@ import time
 
 import numpy as np
 
+from codec.bench import records
 from codec.encoder import DEFAULT_QUALITY
 from codec.refine import DEFAULT_ITERATIONS
-from tools import records
 from tools.quant_sweep import add_clip_and_splits
 
 

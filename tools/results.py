@@ -1,7 +1,7 @@
 """Regenerate docs/results.md and the README's generated blocks from the committed records.
 
 Why: a figure a reader cannot regenerate, or whose machine and versions are unknown, is a claim,
-not a result. Every benchmark in tools/ writes a `tools.records` record; this reads the records in
+not a result. Every benchmark in tools/ writes a `codec.bench.records` record; this reads the records in
 ``docs/records/*.json`` and writes
 
 * ``docs/results.md``: every table, each under the command that produced it and the machine, library
@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from tools.records import ROOT, read_records
+from codec.bench.records import ROOT, read_records
 
 RECORDS = ROOT / "docs" / "records"
 RESULTS = ROOT / "docs" / "results.md"

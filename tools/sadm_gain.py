@@ -16,7 +16,7 @@ input, and the ensemble on b_s alone. Every figure is mean face-region luma PSNR
 `codec.metrics`) over the test frames; "gain" is against the mean texture of the same model.
 
 Run ``python3 -m tools.sadm_gain [CLIP] [--splits 0:72/72:120 48:120/0:48] [--landmarks fitted|tracked]
-[--shape-components N] [--texture-components N] [--record FILE]``; the record (`tools.records`) holds
+[--shape-components N] [--texture-components N] [--record FILE]``; the record (`codec.bench.records`) holds
 every figure, and :func:`markdown` renders it as the table in docs/results.md.
 """
 
@@ -27,9 +27,9 @@ import os
 import sys
 import time
 
+from codec.bench import records
 from codec.model import TrainConfig
 from codec.sadm import POSE_TERMS, REGRESSORS
-from tools import records
 from tools.quant_sweep import add_clip_and_splits
 
 #: (row label, regressor, pose entries as input or None for b_s only), beside the model as trained.

@@ -23,7 +23,7 @@ processes), with frames per CPU second beside it ([...], the figure to trust on 
 Baseline ratios are computed in the same process: synthesis against the static paste (the cheapest
 background), tracking against detect-every-frame.
 
-Run ``python3 -m tools.synth_bench [CLIP] [--record FILE]`` (a `tools.records` record; :func:`markdown`
+Run ``python3 -m tools.synth_bench [CLIP] [--record FILE]`` (a `codec.bench.records` record; :func:`markdown`
 renders it for docs/results.md) or ``python3 tools/synth_bench.py``.
 """
 
@@ -66,7 +66,7 @@ from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from tools import records  # noqa: E402
+from codec.bench import records  # noqa: E402
 
 SYNTH_BAR_FPS = 300.0
 TRACK_BARS_FPS = {"176x144": 60.0, "720x528": 25.0}

@@ -1,4 +1,4 @@
-"""`sadm bench` (tools.rd_bench): rate accounting, BD orientation, the bar, bad input, a small end-to-end run.
+"""`sadm bench` (codec.bench): rate accounting, BD orientation, the bar, bad input, a small end-to-end run.
 
 The end-to-end runs use a few carphone frames (train 0:40, test 40:52), 10 texture components, the
 linear regressor and one process, so the whole file stays within a few seconds.
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from expected_figures import below
 
+from codec.bench.scoring import Point, bar_check, bd_table, curves, rate_measures
 from codec.cli import main
-from tools.rd_bench import Point, bar_check, bd_table, curves, rate_measures
 
 SMALL = ["--regressor", "linear", "--texture-components", "10", "--jobs", "1"]
 
@@ -103,8 +103,8 @@ def test_end_to_end_outputs(bench):
 
 
 def test_the_record_holds_every_point_and_the_command_without_the_record_option(bench):
-    from tools import records
-    from tools.rd_bench import headline, markdown
+    from codec.bench import records
+    from codec.bench.report import headline, markdown
 
     out, result = bench
     record = records.read_record(os.path.join(os.path.dirname(out), "rd.json"))
@@ -189,7 +189,7 @@ def test_existing_output_folder(bench, tmp_path, capsys):
 
 
 def test_overlap_labels_and_missing_codecs(tmp_path, capsys, monkeypatch):
-    import tools.conventional as conventional
+    import codec.bench.conventional as conventional
 
     # x265 "not built into PyAV"; x264 found by the probe but failing as unavailable when run.
     monkeypatch.setattr(conventional, "available_codecs", lambda: ["libx264"])
