@@ -21,6 +21,7 @@ import numpy as np
 
 from bitstream.errors import BitstreamError
 from codec.argtypes import real_number, whole_number
+from codec.clip_checks import check_frame_size, warn_missing_faces
 from codec.errors import SadmError
 
 if TYPE_CHECKING:  # annotations only: the command line imports the heavy modules when a command runs
@@ -213,12 +214,6 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
-def check_frame_size(model: FaceModel, clip: Clip, path: str) -> None:
-    if (clip.width, clip.height) != (model.width, model.height):
-        raise SadmError(f"{path}: frames are {clip.width}x{clip.height}, the model was trained on "
-                        f"{model.width}x{model.height}")
-
-
 def run_and_write(model: FaceModel, clip: Clip, tracked: TrackedLandmarks, output: str, side_by_side_path: str | None,
                   *, noise: float = 0.0, seam: str = "feather", background: str = "layered",
                   refine_iterations: int = 0, landmarks: np.ndarray | None = None) -> SynthResult:
@@ -246,28 +241,6 @@ def print_synth_report(result: SynthResult, output: str, count: int) -> None:
                                                  if missing else ""))
     print("mean luma PSNR, dB          face    head    full")
     print("\n".join(score_rows(result, describe=True)))
-
-
-#: Ranges listed by `warn_missing_faces` before "...".
-MAX_LISTED_RANGES = 8
-
-
-def frame_ranges(mask: np.ndarray, first: int = 0, limit: int = MAX_LISTED_RANGES) -> str:
-    """The frames where ``mask`` is True as ranges, numbered in the source clip (``first``: the
-    clip's first frame there): ``"3-7, 12, 40-41"``, the first ``limit`` ranges then ``...``."""
-    mask = np.asarray(mask, dtype=bool)
-    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
-    runs = [(int(a) + first, int(b) - 1 + first) for a, b in zip(edges[::2], edges[1::2], strict=True)]
-    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:limit])
-    return text + (", ..." if len(runs) > limit else "")
-
-
-def warn_missing_faces(found: np.ndarray, first: int, what: str) -> None:
-    """One warning on stderr naming the frames without a face (numbered in the source clip)."""
-    missing = ~np.asarray(found, dtype=bool)
-    if missing.any():
-        sys.stderr.write(f"sadm: warning: no face found on {int(missing.sum())} of {missing.size} frames "
-                         f"({frame_ranges(missing, first)}); they {what}\n")
 
 
 # ------------------------------------------------------------------------------------------- demo

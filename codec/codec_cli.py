@@ -74,7 +74,7 @@ def _read_stream(path: str) -> bytes:
 
 
 def cmd_encode(args: argparse.Namespace) -> int:
-    from codec.cli import check_frame_size, warn_missing_faces
+    from codec.clip_checks import check_frame_size, warn_missing_faces
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.model import FaceModel

@@ -8,22 +8,33 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def imported_modules(path: Path) -> set[str]:
-    """Every module ``path`` imports, at any depth (function-level imports included), absolute names."""
+def import_targets(path: Path) -> list[tuple[str, str | None]]:
+    """(module, name) per import in ``path`` at any depth (function-level and TYPE_CHECKING imports
+    included), module names absolute; ``name`` is what a ``from module import name`` takes (None
+    for ``import module``), which may itself be a module."""
     tree = ast.parse(path.read_text(), str(path))
     package = ".".join(path.relative_to(ROOT).with_suffix("").parts[:-1])
-    names: set[str] = set()
+    found: list[tuple[str, str | None]] = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names.update(alias.name for alias in node.names)
+            found += [(alias.name, None) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
                 module = f"{base}.{node.module}" if node.module else base
             else:
                 module = node.module or ""
-            names.add(module)
-            names.update(f"{module}.{alias.name}" for alias in node.names)  # `from pkg import module`
+            found += [(module, alias.name) for alias in node.names]
+    return found
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every module ``path`` imports, and for ``from pkg import name`` also ``pkg.name`` (it may be a module)."""
+    names: set[str] = set()
+    for module, name in import_targets(path):
+        names.add(module)
+        if name is not None:
+            names.add(f"{module}.{name}")
     return names
 
 
@@ -60,3 +71,64 @@ def test_the_checks_see_function_level_imports():
     """The walk must catch an import hidden in a function, as `sadm bench` once imported tools/."""
     module = ROOT / "codec" / "cli.py"
     assert "codec.codec_cli" in imported_modules(module)  # imported inside a function there
+
+
+def import_graph(packages: tuple[str, ...] = ("codec", "bitstream"),
+                 exclude: tuple[str, ...] = ("codec.live", "codec.live_view")) -> dict[str, set[str]]:
+    """Module -> the modules of ``packages`` it imports (``from pkg import name`` counts as pkg.name
+    when that is a module, else as pkg; a package is its ``__init__``). ``exclude``: modules (and
+    packages) left out of the graph."""
+    paths = [p for pkg in packages for p in sources(pkg)]
+    known = {module_name(p) for p in paths}
+
+    def excluded(name: str) -> bool:
+        return any(name == e or name.startswith(e + ".") for e in exclude)
+
+    graph: dict[str, set[str]] = {}
+    for path in paths:
+        name = module_name(path)
+        if excluded(name):
+            continue
+        targets = set()
+        for module, imported_name in import_targets(path):
+            # `from pkg import module` depends on that module; `from module import name` on the module
+            target = f"{module}.{imported_name}" if f"{module}.{imported_name}" in known else module
+            while target and target not in known:
+                target = target.rpartition(".")[0]
+            if target and target != name and not excluded(target):
+                targets.add(target)
+        graph[name] = targets
+    return graph
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle as a list of modules (first == last), or None."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        path.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return path[path.index(nxt):] + [nxt]
+            if nxt not in state and (found := visit(nxt)):
+                return found
+        path.pop()
+        state[node] = 2
+        return None
+
+    for start in sorted(graph):
+        if start not in state and (found := visit(start)):
+            return found
+    return None
+
+
+def test_find_cycle_finds_one_and_only_one():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+
+
+def test_the_import_graph_has_no_cycle():
+    """codec/ and bitstream/, every import at any depth (the live modules join once they are a package)."""
+    assert find_cycle(import_graph()) is None
