@@ -1,0 +1,100 @@
+"""The compact model container's constants and limits, and `CompactConfig` (the precision each part is
+kept at): what the writer (`codec.compact_writer`) and the reader (`codec.compact_reader`) share.
+The format itself is described in `codec.compact`."""
+
+from __future__ import annotations
+
+import lzma
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from codec.errors import SadmError
+
+MAGIC = b"SADMcm"
+VERSION = 2
+#: Largest compact model accepted (as the bitstream's largest embedded model).
+MAX_BYTES = 16 * 1024 * 1024
+MAX_HEAD_BYTES = 1 << 16
+MAX_SECTIONS = 16
+#: Largest frame / texture grid side, component count, array side and array element count.
+MAX_FRAME_SIDE = 4096
+MAX_GRID_SIDE = 1024
+MAX_COMPONENTS = 255
+MAX_ARRAY_SIDE = 1 << 20
+MAX_ELEMENTS = 1 << 23
+#: Most bytes the array sections may decompress to, all together (checked from the head before any
+#: is decompressed; carphone's: about 0.3 MB).
+MAX_ARRAY_BYTES = 64 << 20
+MAX_SADM_MEMBERS = 8
+#: Pixels kept around the head band's bounding box when the neutral frame is cropped.
+NEUTRAL_MARGIN_PX = 8
+#: Fraction bits of pixel coordinates (1/256 px).
+PIXEL_BITS = 8
+#: Everything stored in float16 must lie within this magnitude (float16 itself stops at 65504).
+FLOAT16_LIMIT = 60000.0
+
+_LZMA_DICT = 1 << 20
+_LZMA_ENCODE = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME, "dict_size": _LZMA_DICT}]
+_LZMA_DECODE = [{"id": lzma.FILTER_LZMA2, "dict_size": _LZMA_DICT}]
+_DTYPES = {"f2": "<f2", "f4": "<f4", "f8": "<f8", "i1": "|i1", "i2": "<i2", "i4": "<i4", "i8": "<i8",
+           "u1": "|u1", "u2": "<u2", "p2": "<f2"}
+_NAME = re.compile(r"[a-z][a-z0-9_]{0,39}\Z")
+_SECTION_NAME = re.compile(rb"[a-z]{1,15}\Z")
+ARRAY_SECTIONS = ("shape", "mesh", "sadm", "tmean", "tbasis")
+#: The arrays each array section may hold (the ``sadm`` section: `_SADM_ARRAY`); anything else is refused.
+SECTION_ARRAYS = {
+    "shape": {"shape_mean", "shape_basis", "shape_eigenvalues", "shape_total_variance", "texture_eigenvalues",
+              "texture_total_variance"},
+    "mesh": {"texture_points", "texture_triangles", "neutral_landmarks", "neutral_pose", "mesh_neutral_points",
+             "mesh_band_reference", "mesh_border", "mesh_triangles", "mesh_head_triangles"},
+    "tmean": {"texture_mean_residual"},
+    "tbasis": {"texture_basis_step", "texture_basis_q"},
+}
+#: SADM section arrays: the pose normalisation, the shared support-vector table, and member i's own
+#: (``sadm<i>_<name>``, i < MAX_SADM_MEMBERS; which names each kind needs is checked when it is built).
+_SADM_ARRAY = re.compile(r"(sadm_pose_mean|sadm_pose_scale|sadm_support_table|sadm[0-7]_[a-z][a-z0-9_]*)\Z")
+IMAGE_SECTIONS = ("neutral", "plate")
+SECTIONS = ("head", *ARRAY_SECTIONS, *IMAGE_SECTIONS)
+_PLANE_JPEG, _PLANE_PNG = 0, 1
+#: Arrays each regressor kind stores (mlp: ``layers`` plus w<i>, b<i>).
+_KIND_ARRAYS = {"linear": {"weights"}, "poly2": {"weights", "bias"},
+                "svr": {"support", "dual", "bias", "gamma"}, "krr": {"support", "dual", "bias", "gamma"}}
+
+
+@dataclass(frozen=True)
+class CompactConfig:
+    """How coarsely to code the model (the decoder needs none of this: it reads what was used)."""
+
+    #: Quantisation step of sigma_i * (basis vector i), in grey levels (all components alike).
+    #: `tools.compact_bench` on carphone (5/30, ensemble): 2 costs 39.6 kB and 0.06 dB of held-out
+    #: face PSNR, 3 costs 35.5 kB and 0.19 dB (SADM's sharper faces show the basis's coarseness).
+    texture_step: float = 2.0
+    #: Rounding step of the mean texture, grey levels (a power of two).
+    mean_step: float = 1.0
+    #: JPEG quality of the luma and of the chroma planes of the neutral frame and the plate.
+    jpeg_luma: int = 90
+    jpeg_chroma: int = 80
+    #: Encode/decode rounds allowed to reach a JPEG fixed point before falling back to PNG.
+    jpeg_iterations: int = 24
+    #: Keep only the box around the head band of the neutral frame (all that the default ``layered``
+    #: composition reads); outside it the decoded neutral frame is the plate.
+    crop_neutral: bool = True
+    #: Mantissa bits kept of the SADM arrays' float16 values (10: all of them).
+    sadm_mantissa_bits: int = 6
+
+    def check(self) -> None:
+        if not (np.isfinite(self.texture_step) and 0.0 < self.texture_step <= 1024.0):
+            raise SadmError(f"compact model: texture step {self.texture_step} must be in (0, 1024]")
+        mantissa, _ = np.frexp(self.mean_step)
+        if not (np.isfinite(self.mean_step) and 2.0**-6 <= self.mean_step <= 16.0 and mantissa == 0.5):
+            raise SadmError(f"compact model: mean step {self.mean_step} must be a power of two in [1/64, 16]")
+        for name in ("jpeg_luma", "jpeg_chroma"):
+            quality = getattr(self, name)
+            if not (isinstance(quality, int) and 1 <= quality <= 100):
+                raise SadmError(f"compact model: {name} {quality!r} must be an integer in 1..100")
+        if not (isinstance(self.jpeg_iterations, int) and 1 <= self.jpeg_iterations <= 100):
+            raise SadmError(f"compact model: jpeg_iterations {self.jpeg_iterations!r} must be in 1..100")
+        if not (isinstance(self.sadm_mantissa_bits, int) and 1 <= self.sadm_mantissa_bits <= 10):
+            raise SadmError(f"compact model: sadm_mantissa_bits {self.sadm_mantissa_bits!r} must be in 1..10")

@@ -1,0 +1,301 @@
+"""Model -> compact bytes: each part quantised to its `CompactConfig` precision, packed into sections
+(see `codec.compact` for the format); the images and the mean texture are `codec.compact_pixels`'."""
+
+from __future__ import annotations
+
+import json
+import lzma
+import struct
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from codec.compact_format import (
+    _DTYPES,
+    _LZMA_ENCODE,
+    FLOAT16_LIMIT,
+    MAGIC,
+    MAX_COMPONENTS,
+    MAX_FRAME_SIDE,
+    MAX_GRID_SIDE,
+    MAX_HEAD_BYTES,
+    MAX_SADM_MEMBERS,
+    NEUTRAL_MARGIN_PX,
+    PIXEL_BITS,
+    SECTIONS,
+    VERSION,
+    CompactConfig,
+)
+from codec.compact_pixels import _encode_image, _med_encode, _texture_masks
+from codec.errors import SadmError
+from codec.mesh import N_RING
+from codec.model import FaceModel
+from codec.texture import TextureLayout, TextureSpace
+
+
+class _Encoder:
+    def __init__(self, model: FaceModel, config: CompactConfig):
+        self.model = model
+        self.config = config
+        self.head: dict = {}
+        self.payloads: dict[str, bytes] = {}
+
+    def encode(self) -> bytes:
+        m, cfg = self.model, self.config
+        layout = m.texture.space.layout
+        if m.texture.n_components > MAX_COMPONENTS or m.shape.n_components > MAX_COMPONENTS:
+            raise SadmError(f"compact model: at most {MAX_COMPONENTS} components per model")
+        if max(m.width, m.height) > MAX_FRAME_SIDE or max(layout.width, layout.height) > MAX_GRID_SIDE:
+            raise SadmError(f"compact model: frames up to {MAX_FRAME_SIDE} and texture grids up to "
+                            f"{MAX_GRID_SIDE} pixels a side")
+        self.head = {
+            "fps": [m.fps.numerator, m.fps.denominator],
+            "meta": m.meta,
+            "frame": [m.height, m.width],
+            "grid": [layout.height, layout.width],
+            "texture_size": int(m.texture.space.size),
+            "n_shape": m.shape.n_components,
+            "n_texture": m.texture.n_components,
+            "texture_step": float(cfg.texture_step),
+            "mean_step": float(cfg.mean_step),
+            "jpeg": [cfg.jpeg_luma, cfg.jpeg_chroma],
+            "sadm": {"kinds": [member.kind for member in m.sadm.members], "pose": m.sadm.uses_pose,
+                     "pose_terms": list(m.sadm.pose_terms)},
+            "arrays": {},
+        }
+        self._arrays("shape", self._shape_arrays())
+        self._arrays("mesh", self._mesh_arrays())
+        self._arrays("sadm", self._sadm_arrays())
+        self._arrays("tmean", self._mean_arrays())
+        self._arrays("tbasis", self._basis_arrays())
+        luma, chroma = cfg.jpeg_luma, cfg.jpeg_chroma
+        x0, y0, x1, y1 = box = self._neutral_box() if cfg.crop_neutral else [0, 0, m.width, m.height]
+        self.head["neutral_box"] = box
+        self.payloads["neutral"] = _encode_image(m.neutral_frame[y0:y1, x0:x1], luma, chroma, cfg.jpeg_iterations)
+        self.payloads["plate"] = _encode_image(m.plate, luma, chroma, cfg.jpeg_iterations)
+        try:
+            head = json.dumps(self.head, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+        except (TypeError, ValueError) as exc:
+            raise SadmError(f"compact model: the model's meta is not plain JSON ({exc})") from None
+        if len(head) > MAX_HEAD_BYTES:
+            raise SadmError(f"compact model: header of {len(head)} bytes (meta too large?)")
+        head = zlib.compress(head, 9)
+        out = bytearray(MAGIC) + bytes([VERSION])
+        for name in SECTIONS:
+            payload = head if name == "head" else self.payloads[name]
+            out += bytes([len(name)]) + name.encode() + struct.pack("<I", len(payload)) + payload
+        out += struct.pack("<I", zlib.crc32(out) & 0xFFFFFFFF)
+        return bytes(out)
+
+    def _neutral_box(self) -> list[int]:
+        """[x0, y0, x1, y1]: the head band's bounding box in the neutral frame plus a margin, on the
+        8-pixel JPEG block grid. Computed from the STORED (fixed-point) band points, so that coding the
+        compacted model again gives the same box."""
+        m = self.model
+        points = _fixed(m.frame_mesh.neutral_points, PIXEL_BITS).values()[N_RING : 2 * N_RING]
+        low = np.floor((points.min(axis=0) - NEUTRAL_MARGIN_PX) / 8).astype(int) * 8
+        high = np.ceil((points.max(axis=0) + NEUTRAL_MARGIN_PX) / 8).astype(int) * 8
+        x0, y0 = max(int(low[0]), 0), max(int(low[1]), 0)
+        x1, y1 = min(int(high[0]), m.width), min(int(high[1]), m.height)
+        return [x0, y0, x1, y1] if x1 > x0 and y1 > y0 else [0, 0, m.width, m.height]
+
+    def _arrays(self, section: str, arrays: list[tuple[str, np.ndarray | _Fixed]]) -> None:
+        spec, blob = [], bytearray()
+        codes = {np.dtype(v): k for k, v in _DTYPES.items() if k != "p2"}
+        for name, value in arrays:
+            extra = []
+            if isinstance(value, _Planar16):
+                bits = value.bits.astype("<u2")
+                spec.append([name, "p2", list(bits.shape)])
+                blob += (bits >> 8).astype(np.uint8).tobytes() + (bits & 0xFF).astype(np.uint8).tobytes()
+                continue
+            if isinstance(value, _Fixed):
+                value, extra = value.q, [value.exponent]
+            value = np.asarray(value)
+            if value.dtype.byteorder == ">":
+                value = value.astype(value.dtype.newbyteorder("<"))
+            spec.append([name, codes[value.dtype], list(value.shape), *extra])
+            blob += value.tobytes()
+        self.head["arrays"][section] = spec
+        self.payloads[section] = lzma.compress(bytes(blob), format=lzma.FORMAT_RAW, filters=_LZMA_ENCODE)
+
+    def _shape_arrays(self) -> list[tuple[str, np.ndarray]]:
+        shape, texture = self.model.shape.pca, self.model.texture.pca
+        return [("shape_mean", _fixed(shape.mean, PIXEL_BITS)), ("shape_basis", _fixed(shape.basis)),
+                ("shape_eigenvalues", _f4(shape.eigenvalues)),
+                ("shape_total_variance", np.array(shape.total_variance, "<f8")),
+                ("texture_eigenvalues", _f4(texture.eigenvalues)),
+                ("texture_total_variance", np.array(texture.total_variance, "<f8"))]
+
+    def _mesh_arrays(self) -> list[tuple[str, np.ndarray]]:
+        m = self.model
+        layout = m.texture.space.layout
+        points: np.ndarray | _Fixed = _fixed(layout.points, PIXEL_BITS)
+        # Fixed-point points unless that moves a pixel in or out of the mesh (the basis is per pixel).
+        rebuilt = TextureSpace(TextureLayout(points.values(), layout.triangles, layout.height, layout.width))
+        space = m.texture.space
+        if not (np.array_equal(rebuilt.luma.mask, space.luma.mask)
+                and np.array_equal(rebuilt.chroma.mask, space.chroma.mask)):
+            points = np.asarray(layout.points, "<f8")
+        mesh = m.frame_mesh
+        return [("texture_points", points), ("texture_triangles", _index(layout.triangles)),
+                ("neutral_landmarks", _fixed(m.neutral_landmarks, PIXEL_BITS)), ("neutral_pose", _f4(m.neutral_pose)),
+                ("mesh_neutral_points", _fixed(mesh.neutral_points, PIXEL_BITS)),
+                ("mesh_band_reference", _fixed(mesh.band_reference, PIXEL_BITS)),
+                ("mesh_border", _fixed(mesh.border, PIXEL_BITS)), ("mesh_triangles", _index(mesh.triangles)),
+                ("mesh_head_triangles", _index(mesh.head_triangles))]
+
+    def _sadm_arrays(self) -> list[tuple[str, np.ndarray]]:
+        sadm = self.model.sadm
+        if not 1 <= len(sadm.members) <= MAX_SADM_MEMBERS:
+            raise SadmError(f"compact model: {len(sadm.members)} SADM members")
+        out: list[tuple[str, np.ndarray]] = []
+        if sadm.uses_pose:
+            out += [("sadm_pose_mean", _f4(sadm.pose_mean)), ("sadm_pose_scale", _f4(sadm.pose_scale))]
+        bits = self.config.sadm_mantissa_bits
+        table: list[bytes] = []
+        rows: dict[bytes, int] = {}
+        supports: list[tuple[int, np.ndarray]] = []
+        for i, member in enumerate(sadm.members):
+            for key in sorted(member.arrays):
+                value = np.asarray(member.arrays[key])
+                if key == "support" and value.ndim == 2:
+                    support = _half_or_single(value, bits)
+                    if isinstance(support, _Planar16):
+                        supports.append((i, support.bits))
+                        continue
+                out.append((f"sadm{i}_{key}", _sadm_value(value, bits)))
+        if supports:
+            # Kernel members' support vectors are training inputs: store each distinct one once.
+            width = supports[0][1].shape[1]
+            if any(s.shape[1] != width for _, s in supports):
+                raise SadmError("compact model: SADM support vectors of different lengths")
+            for i, support in supports:
+                index = []
+                for row in support:
+                    key = row.tobytes()
+                    if key not in rows:
+                        rows[key] = len(table)
+                        table.append(key)
+                    index.append(rows[key])
+                out.append((f"sadm{i}_support_index", _index(np.array(index, np.int64))))
+            joined = np.frombuffer(b"".join(table), np.uint16).reshape(len(table), width)
+            out.append(("sadm_support_table", _Planar16(joined)))
+        return out
+
+    def _mean_arrays(self) -> list[tuple[str, np.ndarray]]:
+        space = self.model.texture.space
+        step = self.config.mean_step
+        values = np.asarray(self.model.texture.pca.mean, np.float64) / step
+        if not np.isfinite(values).all() or np.abs(values).max(initial=0.0) > 8191:
+            raise SadmError("compact model: texture mean out of range")
+        residuals = _med_encode(np.rint(values).astype(np.int64), _texture_masks(space))
+        return [("texture_mean_residual", _smallest_int(residuals))]
+
+    def _basis_arrays(self) -> list[tuple[str, np.ndarray]]:
+        texture = self.model.texture
+        steps = _basis_steps(_f4(texture.pca.eigenvalues), self.config.texture_step)
+        q = np.rint(np.asarray(texture.pca.basis, np.float64).T / steps.astype(np.float64)[:, None])
+        if not np.isfinite(q).all() or np.abs(q).max(initial=0.0) > 2**30:
+            raise SadmError("compact model: texture basis out of range")
+        return [("texture_basis_step", steps), ("texture_basis_q", _smallest_int(q.astype(np.int64)))]
+
+
+@dataclass
+class _Fixed:
+    """int16 values ``q`` standing for ``q * 2**-exponent``."""
+
+    q: np.ndarray
+    exponent: int
+
+    def values(self) -> np.ndarray:
+        return np.ldexp(self.q.astype(np.float64), -self.exponent)
+
+
+def _fixed(value: np.ndarray, max_exponent: int = 30) -> _Fixed:
+    """Fixed point in int16 with the finest power-of-two step (at most ``max_exponent`` fraction bits)
+    that holds the largest magnitude. Re-quantising the result picks the same step and integers."""
+    value = np.asarray(value, np.float64)
+    if not np.isfinite(value).all():
+        raise SadmError("compact model: the model holds non-finite values")
+    largest = float(np.abs(value).max(initial=0.0))
+    exponent = max_exponent
+    while exponent > -16 and largest * 2.0**exponent > 32767:
+        exponent -= 1
+    if largest * 2.0**exponent > 32767:
+        raise SadmError("compact model: coordinates out of range")
+    return _Fixed(np.rint(np.ldexp(value, exponent)).astype("<i2"), exponent)
+
+
+def _f4(value: np.ndarray) -> np.ndarray:
+    value = np.asarray(value, np.float64)
+    if not np.isfinite(value).all():
+        raise SadmError("compact model: the model holds non-finite values")
+    return value.astype("<f4")
+
+
+def _basis_steps(eigenvalues32: np.ndarray, texture_step: float) -> np.ndarray:
+    """Per-component steps on the unit basis vectors (float32): texture_step / sigma_i."""
+    sigmas = np.sqrt(np.maximum(eigenvalues32.astype(np.float64), 0.0))
+    return (texture_step / np.maximum(sigmas, 1e-6)).astype("<f4")
+
+
+@dataclass
+class _Planar16:
+    """float16 bit patterns, stored as two byte planes (high bytes, then low bytes: the high bytes --
+    sign, exponent, top of the mantissa -- compress well once apart from the noisy low ones)."""
+
+    bits: np.ndarray  # uint16
+
+
+def _round_mantissa(bits: np.ndarray, keep: int) -> np.ndarray:
+    """float16 bit patterns rounded (to nearest, ties to even) to ``keep`` of their 10 mantissa bits;
+    rounding an already rounded pattern changes nothing."""
+    drop = 10 - keep
+    if drop <= 0:
+        return bits
+    wide = bits.astype(np.uint32)
+    magnitude, sign = wide & 0x7FFF, wide & 0x8000
+    magnitude = ((magnitude + (1 << (drop - 1)) - 1 + ((magnitude >> drop) & 1)) >> drop) << drop
+    return (sign | magnitude).astype(np.uint16)
+
+
+def _half_or_single(value: np.ndarray, mantissa_bits: int = 10) -> _Planar16 | np.ndarray:
+    """float16 (mantissa rounded) if every value fits, else float32. Decided on the rounded values,
+    so that coding the result again decides alike."""
+    single = np.asarray(value, np.float64).astype(np.float32)
+    if not np.isfinite(single).all():
+        raise SadmError("compact model: SADM holds non-finite values")
+    with np.errstate(over="ignore"):
+        bits = _round_mantissa(single.astype(np.float16).view(np.uint16), mantissa_bits)
+    half = bits.view(np.float16)
+    if np.isfinite(half).all() and np.abs(half.astype(np.float32)).max(initial=0.0) <= FLOAT16_LIMIT:
+        return _Planar16(bits)
+    return single.astype("<f4")
+
+
+def _sadm_value(value: np.ndarray, mantissa_bits: int) -> np.ndarray | _Planar16:
+    if value.dtype.kind in "iu":
+        return value.astype("<i8")
+    if value.ndim == 0:
+        if not np.isfinite(value):
+            raise SadmError("compact model: SADM holds non-finite values")
+        return value.astype("<f8")
+    return _half_or_single(value, mantissa_bits)
+
+
+def _index(value: np.ndarray) -> np.ndarray:
+    value = np.asarray(value, np.int64)
+    if value.size and (value.min() < 0 or value.max() > 65535):
+        raise SadmError("compact model: index arrays must lie in 0..65535")
+    return value.astype("|u1" if value.size == 0 or value.max() < 256 else "<u2")
+
+
+def _smallest_int(value: np.ndarray) -> np.ndarray:
+    low, high = (int(value.min()), int(value.max())) if value.size else (0, 0)
+    for dtype in ("|i1", "<i2", "<i4"):
+        info = np.iinfo(dtype)
+        if info.min <= low and high <= info.max:
+            return value.astype(dtype)
+    raise SadmError("compact model: integer array out of range")
