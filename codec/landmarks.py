@@ -38,6 +38,9 @@ How a frame is processed (all coordinates are pixels of the full-resolution luma
 
 A frame without a usable face gives ``found=False`` and landmarks that are all NaN: nothing is
 invented, and any arithmetic on them visibly propagates the gap.
+
+The smoother is `codec.landmark_filters`', the geometry and measures of a set of points
+`codec.landmark_geometry`'s; this module is the tracker and what it returns.
 """
 
 from __future__ import annotations
@@ -54,6 +57,17 @@ import numpy as np
 
 from codec.errors import SadmError
 from codec.exact_image import phase_shift, warp_affine_u8
+from codec.landmark_filters import (
+    DEFAULT_BETA,
+    DEFAULT_D_CUTOFF,
+    DEFAULT_MIN_CUTOFF,
+    DEFAULT_TRANSLATION_BETA,
+    OneEuroFilter,
+)
+from codec.landmark_geometry import _box_distance, _face_size, _ncc, _pose, _rotation, detector_plan, landmark_box
+
+# Kept importable from here (as before the filters and geometry had modules of their own).
+from codec.landmark_geometry import jitter as jitter
 
 N_POINTS = 68
 """Points of the iBUG 300-W markup that dlib's predictor returns."""
@@ -77,23 +91,6 @@ consecutive frames, over shifts of up to +-5 thumbnail pixels (+-12% of the fram
 Carphone's camera shake: >= 0.98; the whole frame translated by 25 px at 176x144: 0.86; two
 frames 2 s apart: 0.86; a mirrored frame 0.2; a blank frame 0.0."""
 
-DEFAULT_MIN_CUTOFF = 1.0
-"""One-Euro cutoff frequency at rest, Hz. Lower smooths still faces more (at 30 fps, 1 Hz is an
-exponential average with weight 0.17 on the new frame)."""
-
-DEFAULT_BETA = 0.2
-"""One-Euro speed coefficient of the shape (landmarks minus their centroid): Hz of extra cutoff
-per px/s of a coordinate's speed, for a face :data:`REFERENCE_FACE_PX` across (speeds are
-rescaled to that face size, so the same value works for 176x144 and 720x528 frames). Higher
-follows fast expression changes more closely but jitters more."""
-
-DEFAULT_TRANSLATION_BETA = 2.0
-"""One-Euro speed coefficient of the landmark centroid (the face's translation), same units. The
-centroid averages 68 points, so its noise is ~8x lower than a point's and it can be given a high
-coefficient: fast head motion passes with about 0.1 frame of delay."""
-
-DEFAULT_D_CUTOFF = 2.0
-"""One-Euro cutoff of the low-pass on the speed estimate, Hz."""
 
 REFERENCE_FACE_PX = 50.0
 """Face size (square root of the area of the landmarks' bounding box, pixels) for which the beta
@@ -102,7 +99,8 @@ coefficients are stated; carphone's face is ~49 px."""
 _CANON_BOX = 128  # side of the predictor's box inside the canonical crop, px
 _CANON_CROP = 256  # side of the canonical crop, px (the box plus a margin of half a box each side)
 _MAX_DOWNSCALE = 1.5  # the crop warp may downscale at most this much; beyond, use a pyramid level
-_DETECT_SHORT_SIDE = 288  # detector input short side, px: faces >= ~28% of the frame height are found
+
+
 _MAX_CANDIDATES = 8  # faces considered when several are detected
 _GEOMETRY_STEPS = (1 / 64, 1 / 64, 1 / 4096)  # crop centre (px), side (px), roll (rad) snapped to these
 _PC_SIZE = 64  # side of the crops that phase correlation compares, px
@@ -110,8 +108,7 @@ _PC_MIN_SHIFT = 1.0  # measured shifts below this (canonical-crop px) are ignore
 _SAMPLE_BLUR = 2.0  # Gaussian sigma applied to the crop before sampling, canonical-crop px
 _THUMB_SIZE = (40, 30)  # (w, h) of the shot-change thumbnail, px
 _THUMB_MARGIN = 5  # the shot-change search covers shifts of up to this many thumbnail px
-_LEFT_EYE = slice(36, 42)  # image-left eye (the person's right eye)
-_RIGHT_EYE = slice(42, 48)
+
 
 # Sampling grid around each landmark for the fit-quality correlation, in units of the face's RMS
 # landmark radius (about a third of the face width): 3x3 points, 0.12 radius apart.
@@ -157,126 +154,6 @@ def _models():
     except RuntimeError as err:
         raise SadmError(f"{path}: cannot load landmark model: {err}") from None
     return dlib, dlib.get_frontal_face_detector(), predictor
-
-
-# ---------------------------------------------------------------------------------------------
-# geometry helpers
-
-
-def _rotation(theta: float) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, -s], [s, c]])
-
-
-def _pose(points: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Centroid (px), RMS distance of the points from it (px) and roll angle (radians, from the
-    line through the eye centres) of a (68, 2) landmark set."""
-    centre = points.mean(axis=0)
-    radius = float(np.sqrt(((points - centre) ** 2).sum(axis=1).mean()))
-    eyes = points[_RIGHT_EYE].mean(axis=0) - points[_LEFT_EYE].mean(axis=0)
-    return centre, radius, math.atan2(eyes[1], eyes[0])
-
-
-def landmark_box(points: np.ndarray) -> tuple[float, float, float, float]:
-    """Bounding box ``(left, top, right, bottom)`` of a landmark set, pixels.
-
-    This is the convention of ``reference_box`` in :class:`LandmarkTracker`.
-    """
-    lo = points.min(axis=0)
-    hi = points.max(axis=0)
-    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-
-
-def _box_distance(a: Sequence[float], b: Sequence[float]) -> float:
-    """Dissimilarity of two (left, top, right, bottom) boxes: centre distance in units of ``b``'s
-    size plus the absolute log size ratio (0 for identical boxes)."""
-    ca = np.array([(a[0] + a[2]) / 2, (a[1] + a[3]) / 2])
-    cb = np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2])
-    sa = math.sqrt(max(a[2] - a[0], 1e-6) * max(a[3] - a[1], 1e-6))
-    sb = math.sqrt(max(b[2] - b[0], 1e-6) * max(b[3] - b[1], 1e-6))
-    return float(np.linalg.norm(ca - cb) / sb + abs(math.log(sa / sb)))
-
-
-def _face_size(points: np.ndarray) -> float:
-    """Square root of the area of the landmarks' bounding box, pixels."""
-    left, top, right, bottom = landmark_box(points)
-    return math.sqrt(max(right - left, 1.0) * max(bottom - top, 1.0))
-
-
-def _ncc(a: np.ndarray, b: np.ndarray) -> float:
-    """Normalised cross-correlation of two sample vectors; 0 if either is constant."""
-    a = a - a.mean()
-    b = b - b.mean()
-    denom = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
-    return float((a * b).sum()) / denom if denom > 1e-9 else 0.0
-
-
-def detector_plan(height: int, width: int) -> tuple[float, int]:
-    """How to run the detector on a ``height`` x ``width`` frame: ``(resize factor, upsample)``.
-
-    dlib's detector scans an 80 px window over an image pyramid, so faces smaller than ~80 px are
-    missed unless the image is upsampled first, and large frames waste time on faces no talking
-    head has. The detector input is brought near :data:`_DETECT_SHORT_SIDE` (288 px) on its short
-    side: 176x144 -> (1.0, 1) (dlib doubles it); 720x528 -> (0.545, 0) (cv2 downscale to 393x288).
-    Either way faces down to ~28% of the frame's short side are found.
-    """
-    factor = _DETECT_SHORT_SIDE / max(1, min(height, width))
-    if factor > 1.25:
-        return 1.0, max(1, round(math.log2(factor)))
-    if factor < 0.8:
-        return factor, 0
-    return 1.0, 0
-
-
-# ---------------------------------------------------------------------------------------------
-# smoothing
-
-
-class OneEuroFilter:
-    """One-Euro filter (Casiez, Roussel, Vogel, CHI 2012) applied independently to every element.
-
-    Each coordinate is low-passed with cutoff ``min_cutoff + beta * |speed|`` Hz, the speed (px/s)
-    itself coming from a low-pass at ``d_cutoff`` Hz of the frame-to-frame difference. Still
-    coordinates are smoothed hard (jitter removed); fast ones get a high cutoff (little lag).
-    ``speed_scale`` passed per call multiplies the speeds before ``beta`` is applied, which lets
-    the tracker state ``beta`` for a reference face size.
-    """
-
-    def __init__(
-        self, fps: float, min_cutoff: float = DEFAULT_MIN_CUTOFF, beta: float = DEFAULT_BETA,
-        d_cutoff: float = DEFAULT_D_CUTOFF,
-    ) -> None:
-        if not fps > 0:
-            raise ValueError(f"fps must be positive, got {fps}")
-        if min_cutoff <= 0 or d_cutoff <= 0 or beta < 0:
-            raise ValueError("One-Euro cutoffs must be positive and beta non-negative")
-        self.dt = 1.0 / fps
-        self.min_cutoff = min_cutoff
-        self.beta = beta
-        self.d_cutoff = d_cutoff
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget the past: the next sample passes through unchanged."""
-        self._x: np.ndarray | None = None
-        self._dx: np.ndarray | None = None
-
-    def _alpha(self, cutoff: np.ndarray | float) -> np.ndarray | float:
-        tau = 1.0 / (2.0 * math.pi * cutoff)
-        return 1.0 / (1.0 + tau / self.dt)
-
-    def __call__(self, x: np.ndarray, speed_scale: float = 1.0) -> np.ndarray:
-        """Filter one sample (any shape, same every call); returns the smoothed sample."""
-        x = np.asarray(x, dtype=np.float64)
-        if self._x is None:
-            self._x = x.copy()
-            self._dx = np.zeros_like(x)
-            return x.copy()
-        dx = (x - self._x) / self.dt
-        self._dx = self._dx + self._alpha(self.d_cutoff) * (dx - self._dx)
-        cutoff = self.min_cutoff + self.beta * speed_scale * np.abs(self._dx)
-        self._x = self._x + self._alpha(cutoff) * (x - self._x)
-        return self._x.copy()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -696,19 +573,3 @@ def detector_box_calibration(luma: np.ndarray) -> BoxCalibration | None:
     c, r, th = _pose(x)
     offset = _rotation(-th) @ (crop.centre - c) / r
     return BoxCalibration(offset=(float(offset[0]), float(offset[1])), size=float(crop.side / r))
-
-
-def jitter(landmarks: np.ndarray) -> float:
-    """Landmark jitter of an (N, 68, 2) track, pixels: RMS of the frame-to-frame second difference
-    divided by sqrt(6), i.e. the standard deviation of white noise that would give the same second
-    differences. Smooth motion contributes little (its second difference is its acceleration), so
-    on a still or slowly moving face this is the per-frame landmark noise. Triples of frames with
-    a NaN are skipped; NaN if none is left."""
-    pts = np.asarray(landmarks, dtype=np.float64)
-    if len(pts) < 3:
-        return float("nan")
-    d2 = pts[2:] - 2 * pts[1:-1] + pts[:-2]
-    ok = np.isfinite(d2).all(axis=(1, 2))
-    if not ok.any():
-        return float("nan")
-    return float(np.sqrt(np.mean(d2[ok] ** 2)) / math.sqrt(6.0))

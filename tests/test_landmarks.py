@@ -58,13 +58,6 @@ def test_missing_model_package_is_a_one_line_sadm_error(monkeypatch):
     assert "\n" not in str(err.value) and "face-recognition-models" in str(err.value)
 
 
-def test_detector_plan_upsamples_small_and_downscales_large_frames():
-    assert lm.detector_plan(144, 176) == (1.0, 1)
-    factor, upsample = lm.detector_plan(528, 720)
-    assert upsample == 0 and factor == pytest.approx(288 / 528)
-    assert lm.detector_plan(288, 352) == (1.0, 0)
-
-
 # -- carphone ----------------------------------------------------------------------------------
 
 
@@ -161,25 +154,6 @@ def test_fast_translation_is_followed_without_big_lag(lumas, amplitude, freq):
         assert np.sqrt(np.mean(err**2)) < rms_bound
         assert err.max() < max_bound
         assert abs(delay_frames(centre, truth)) <= 0.25
-
-
-def test_one_euro_filter_smooths_noise_and_follows_a_ramp():
-    rng = np.random.default_rng(1)
-    f = lm.OneEuroFilter(30.0, min_cutoff=1.0, beta=0.2)
-    noisy = [f(np.array([5.0 + e])) for e in rng.normal(0, 0.3, 90)]
-    assert np.std(np.concatenate(noisy[30:])) < 0.3 / 2
-    f.reset()
-    ramp = np.arange(60) * 4.0  # 120 px/s
-    out = np.concatenate([f(np.array([x])) for x in ramp])
-    assert np.abs(out[20:] - ramp[20:]).max() < 4.0  # under one frame of motion behind
-
-
-def test_jitter_of_white_noise_is_its_standard_deviation():
-    rng = np.random.default_rng(2)
-    pts = 50.0 + rng.normal(0, 0.7, (400, 68, 2))
-    assert lm.jitter(pts) == pytest.approx(0.7, rel=0.05)
-    pts[10] = np.nan
-    assert lm.jitter(pts) == pytest.approx(0.7, rel=0.05)
 
 
 # -- no face, several faces, shot changes ------------------------------------------------------
