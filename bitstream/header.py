@@ -12,16 +12,16 @@ import numpy as np
 from .checksum import FINGERPRINT_BYTES, crc16
 from .errors import BitstreamError
 from .layout import (
-    _FLAG_MODEL,
-    _FLAG_MOMENTUM,
-    _FLAG_OFFSETS,
-    _FLAG_TEXTURE,
-    _FLAG_TOTAL,
-    _HEADER_BODY,
-    _KNOWN_FLAGS,
     COMMON_FRAME_RATES,
     COMMON_FRAME_SIZES,
+    FLAG_MODEL,
+    FLAG_MOMENTUM,
+    FLAG_OFFSETS,
+    FLAG_TEXTURE,
+    FLAG_TOTAL,
     FORMAT_VERSION,
+    HEADER_BODY,
+    KNOWN_FLAGS,
     MAGIC,
     MAX_COMPONENTS,
     MAX_DIMENSION,
@@ -30,14 +30,14 @@ from .layout import (
     MAX_FRAMES_PER_PACKET,
     MAX_INTRA_PERIOD,
     STEP_CODE_VALUES,
-    _nibble_bytes,
-    _one_line,
-    _pack_nibbles,
-    _rate_code,
-    _size_code,
-    _unpack_nibbles,
+    frame_rate_code,
+    frame_size_code,
+    nibble_bytes,
+    one_line,
+    pack_nibbles,
     snap_steps,
     step_codes,
+    unpack_nibbles,
 )
 from .prediction import MOMENTUM_CODE_VALUES, momentum_codes
 from .quant import QuantizerSteps
@@ -157,13 +157,13 @@ class StreamHeader:
 
 def encode_header(h: StreamHeader) -> bytes:
     """Serialise a stream header (magic .. CRC-16)."""
-    flags = (_FLAG_TEXTURE if h.texture_present else 0) | (_FLAG_MODEL if h.model_embedded else 0)
-    flags |= _FLAG_OFFSETS if h.intra_offsets is not None else 0
-    flags |= _FLAG_MOMENTUM if h.momentum is not None else 0
-    flags |= _FLAG_TOTAL if h.total_frames is not None else 0
-    rate_code = _rate_code(h.frame_rate)
-    size_code = _size_code(h.width, h.height)
-    body = _HEADER_BODY.build(
+    flags = (FLAG_TEXTURE if h.texture_present else 0) | (FLAG_MODEL if h.model_embedded else 0)
+    flags |= FLAG_OFFSETS if h.intra_offsets is not None else 0
+    flags |= FLAG_MOMENTUM if h.momentum is not None else 0
+    flags |= FLAG_TOTAL if h.total_frames is not None else 0
+    rate_code = frame_rate_code(h.frame_rate)
+    size_code = frame_size_code(h.width, h.height)
+    body = HEADER_BODY.build(
         dict(flags=flags, codes=dict(size_code=size_code, rate_code=rate_code),
              fps_num=h.fps_num if rate_code == 0 else None, fps_den=h.fps_den if rate_code == 0 else None,
              width=h.width if size_code == 0 else None, height=h.height if size_code == 0 else None,
@@ -175,8 +175,8 @@ def encode_header(h: StreamHeader) -> bytes:
     if h.intra_offsets is not None:
         parts.append(h.intra_offsets.astype("<f2").tobytes())
     if h.momentum is not None:
-        parts.append(_pack_nibbles(momentum_codes(h.momentum)))
-    parts.append(_pack_nibbles(intra_scale_codes(h.scales.intra[0])))
+        parts.append(pack_nibbles(momentum_codes(h.momentum)))
+    parts.append(pack_nibbles(intra_scale_codes(h.scales.intra[0])))
     parts.append(scale_codes(h.scales.inter).tobytes())
     data = b"".join(parts)
     return data + crc16(data).to_bytes(2, "big")
@@ -216,24 +216,24 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
             "re-encode the clip with this sadm"
         )
     try:
-        body = _HEADER_BODY.parse(bytes(buf[5 : 5 + _HEADER_BODY_MAX]))
+        body = HEADER_BODY.parse(bytes(buf[5 : 5 + _HEADER_BODY_MAX]))
     except cs.StreamError:
         raise IncompleteError(len(buf) + 1) from None
     except cs.ConstructError as exc:
-        raise BitstreamError(f"stream header at byte {offset}: {_one_line(exc)}") from None
-    if body.flags & ~_KNOWN_FLAGS:
+        raise BitstreamError(f"stream header at byte {offset}: {one_line(exc)}") from None
+    if body.flags & ~KNOWN_FLAGS:
         raise BitstreamError(f"stream header at byte {offset + 5}: unknown flag bits 0x{body.flags:02x}")
     if body.codes.rate_code > len(COMMON_FRAME_RATES):
         raise BitstreamError(f"stream header at byte {offset + 6}: unknown frame-rate code {body.codes.rate_code}")
     if body.codes.size_code > len(COMMON_FRAME_SIZES):
         raise BitstreamError(f"stream header at byte {offset + 6}: unknown frame-size code {body.codes.size_code}")
     body_len = body.end
-    n_texture = body.n_texture if body.flags & _FLAG_TEXTURE else 0
+    n_texture = body.n_texture if body.flags & FLAG_TEXTURE else 0
     d = body.n_pose + body.n_shape + n_texture
-    has_off = bool(body.flags & _FLAG_OFFSETS)
-    has_mom = bool(body.flags & _FLAG_MOMENTUM)
+    has_off = bool(body.flags & FLAG_OFFSETS)
+    has_mom = bool(body.flags & FLAG_MOMENTUM)
     pos = 5 + body_len
-    size = pos + d + (2 * d if has_off else 0) + (_nibble_bytes(d) if has_mom else 0) + _nibble_bytes(d) + 2 * d + 2
+    size = pos + d + (2 * d if has_off else 0) + (nibble_bytes(d) if has_mom else 0) + nibble_bytes(d) + 2 * d + 2
     if len(buf) < size:
         raise IncompleteError(size)
     raw = bytes(buf[:size])
@@ -250,12 +250,12 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
         pos += 2 * d
     momentum = None
     if has_mom:  # all 16 codes are valid coefficients
-        momentum = MOMENTUM_CODE_VALUES[_unpack_nibbles(raw[pos : pos + _nibble_bytes(d)], d)]
-        pos += _nibble_bytes(d)
-    intra_codes = _unpack_nibbles(raw[pos : pos + _nibble_bytes(d)], d)
+        momentum = MOMENTUM_CODE_VALUES[unpack_nibbles(raw[pos : pos + nibble_bytes(d)], d)]
+        pos += nibble_bytes(d)
+    intra_codes = unpack_nibbles(raw[pos : pos + nibble_bytes(d)], d)
     if not intra_codes.all():
         raise BitstreamError(f"stream header at byte {offset + pos}: intra scale code 0 is invalid")
-    pos += _nibble_bytes(d)
+    pos += nibble_bytes(d)
     stored = SCALE_CODE_VALUES[np.frombuffer(raw, dtype=np.uint8, count=2 * d, offset=pos)].reshape(2, d)
     scales = np.concatenate([INTRA_SCALE_CODE_VALUES[intra_codes][None], np.zeros((1, d), dtype=np.int64),
                              stored])
@@ -264,7 +264,7 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
         body.fps_num, body.fps_den = rate.numerator, rate.denominator
     if body.codes.size_code:
         body.width, body.height = COMMON_FRAME_SIZES[body.codes.size_code - 1]
-    if bool(body.flags & _FLAG_TEXTURE) != (n_texture > 0):
+    if bool(body.flags & FLAG_TEXTURE) != (n_texture > 0):
         raise BitstreamError(f"stream header at byte {offset}: texture flag disagrees with {n_texture} components")
     try:
         return StreamHeader(
@@ -272,7 +272,7 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
             n_pose=body.n_pose, n_shape=body.n_shape, n_texture=n_texture, steps=steps,
             scales=ScaleTables.from_array(scales), intra_period=body.intra_period,
             frames_per_packet=body.frames_per_packet, fingerprint=bytes(body.fingerprint),
-            intra_offsets=offsets, model_embedded=bool(body.flags & _FLAG_MODEL), momentum=momentum,
+            intra_offsets=offsets, model_embedded=bool(body.flags & FLAG_MODEL), momentum=momentum,
             total_frames=body.total_frames, version=version,
             offset=offset, size=size,
         )

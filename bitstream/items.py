@@ -12,9 +12,7 @@ from .checksum import crc16, crc32
 from .errors import BitstreamError
 from .header import IncompleteError, StreamHeader
 from .layout import (
-    _END_PREFIX,
-    _MODEL_PREFIX,
-    _PACKET_PREFIX,
+    END_PREFIX,
     MAX_FRAME_INDEX,
     MAX_FRAMES_PER_PACKET,
     MAX_MODEL_BYTES,
@@ -23,8 +21,10 @@ from .layout import (
     MAX_PREFIX_BYTES,
     MAX_TIMESTAMP_US,
     MODEL_CHUNK_BYTES,
-    _one_line,
+    MODEL_PREFIX,
+    PACKET_PREFIX,
     item_kind_of,
+    one_line,
     payload_bound,
 )
 
@@ -105,7 +105,7 @@ def encode_packet(
     if timestamp_us is not None and not 0 <= timestamp_us <= MAX_TIMESTAMP_US:
         raise BitstreamError(f"packet: timestamp {timestamp_us} us outside 0..{MAX_TIMESTAMP_US}")
     has_count = n_frames != default_frames
-    prefix = _PACKET_PREFIX.build(
+    prefix = PACKET_PREFIX.build(
         dict(
             seq=seq,
             info=dict(has_count=has_count, has_timestamp=timestamp_us is not None,
@@ -131,14 +131,14 @@ def encode_model_chunks(model: bytes, chunk_bytes: int = MODEL_CHUNK_BYTES) -> l
         raise BitstreamError(f"model needs {len(pieces)} chunks, more than {MAX_MODEL_CHUNKS}")
     out = []
     for i, piece in enumerate(pieces):
-        data = _MODEL_PREFIX.build(dict(index=i, count=len(pieces), total=len(model), length=len(piece))) + piece
+        data = MODEL_PREFIX.build(dict(index=i, count=len(pieces), total=len(model), length=len(piece))) + piece
         out.append(data + crc32(data).to_bytes(4, "big"))
     return out
 
 
 def encode_end(total_frames: int, n_packets: int) -> bytes:
     """Serialise the end marker."""
-    data = _END_PREFIX.build(dict(total_frames=total_frames, n_packets=n_packets))
+    data = END_PREFIX.build(dict(total_frames=total_frames, n_packets=n_packets))
     return data + crc16(data).to_bytes(2, "big")
 
 
@@ -156,7 +156,7 @@ def _prefix(struct: cs.Struct, buf: memoryview, pos: int, name: str):
     except cs.StreamError:
         raise IncompleteError(len(buf) - pos + 1) from None
     except cs.ConstructError as exc:
-        raise InvalidItemError(f"bad {name} field: {_one_line(exc)}") from None
+        raise InvalidItemError(f"bad {name} field: {one_line(exc)}") from None
 
 
 def parse_item(buf: memoryview, pos: int, header: StreamHeader, offset: int) -> Packet | ModelChunk | EndMarker:
@@ -185,7 +185,7 @@ def _check_crc(buf: memoryview, start: int, end: int, n_crc: int, what: str) -> 
 
 
 def _parse_packet(buf: memoryview, pos: int, header: StreamHeader, offset: int) -> Packet:
-    p = _prefix(_PACKET_PREFIX, buf, pos, "packet")
+    p = _prefix(PACKET_PREFIX, buf, pos, "packet")
     n_frames = p.n_frames if p.info.has_count else header.frames_per_packet
     if not 1 <= n_frames <= MAX_FRAMES_PER_PACKET:
         raise InvalidItemError(f"packet frame count {n_frames} outside 1..{MAX_FRAMES_PER_PACKET}")
@@ -209,7 +209,7 @@ def _parse_packet(buf: memoryview, pos: int, header: StreamHeader, offset: int) 
 
 
 def _parse_model(buf: memoryview, pos: int, offset: int) -> ModelChunk:
-    p = _prefix(_MODEL_PREFIX, buf, pos, "model chunk")
+    p = _prefix(MODEL_PREFIX, buf, pos, "model chunk")
     if not (1 <= p.count <= MAX_MODEL_CHUNKS and p.index < p.count):
         raise InvalidItemError(f"model chunk index {p.index} of {p.count} out of range")
     if not 1 <= p.total <= MAX_MODEL_BYTES:
@@ -225,7 +225,7 @@ def _parse_model(buf: memoryview, pos: int, offset: int) -> ModelChunk:
 
 
 def _parse_end(buf: memoryview, pos: int, offset: int) -> EndMarker:
-    p = _prefix(_END_PREFIX, buf, pos, "end marker")
+    p = _prefix(END_PREFIX, buf, pos, "end marker")
     end = pos + p.end
     if len(buf) < end + 2:
         raise IncompleteError(end + 2 - pos)

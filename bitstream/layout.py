@@ -62,8 +62,8 @@ ITEM_KINDS = {**{bytes([SYNC, PACKET_KIND | flags]): "packet" for flags in range
 ITEM_SYNCS = frozenset(ITEM_KINDS)
 """The markers a reader resynchronises on."""
 
-_FLAG_TEXTURE, _FLAG_MODEL, _FLAG_OFFSETS, _FLAG_MOMENTUM, _FLAG_TOTAL = 1, 2, 4, 8, 16
-_KNOWN_FLAGS = _FLAG_TEXTURE | _FLAG_MODEL | _FLAG_OFFSETS | _FLAG_MOMENTUM | _FLAG_TOTAL
+FLAG_TEXTURE, FLAG_MODEL, FLAG_OFFSETS, FLAG_MOMENTUM, FLAG_TOTAL = 1, 2, 4, 8, 16
+KNOWN_FLAGS = FLAG_TEXTURE | FLAG_MODEL | FLAG_OFFSETS | FLAG_MOMENTUM | FLAG_TOTAL
 
 
 def item_kind_of(marker: bytes) -> str | None:
@@ -71,7 +71,7 @@ def item_kind_of(marker: bytes) -> str | None:
     return ITEM_KINDS.get(bytes(marker[:2]))
 
 
-_HEADER_BODY = cs.Struct(
+HEADER_BODY = cs.Struct(
     "flags" / cs.Int8ub,
     "codes" / cs.BitStruct("size_code" / cs.BitsInteger(4), "rate_code" / cs.BitsInteger(4)),
     "fps_num" / cs.If(cs.this.codes.rate_code == 0, BoundedVarInt(5)),
@@ -80,15 +80,15 @@ _HEADER_BODY = cs.Struct(
     "height" / cs.If(cs.this.codes.size_code == 0, BoundedVarInt(3)),
     "n_pose" / cs.Int8ub,
     "n_shape" / cs.Int8ub,
-    "n_texture" / cs.If(cs.this.flags & _FLAG_TEXTURE != 0, cs.Int8ub),
+    "n_texture" / cs.If(cs.this.flags & FLAG_TEXTURE != 0, cs.Int8ub),
     "intra_period" / BoundedVarInt(3),
     "frames_per_packet" / cs.Int8ub,
-    "total_frames" / cs.If(cs.this.flags & _FLAG_TOTAL != 0, BoundedVarInt(5)),
+    "total_frames" / cs.If(cs.this.flags & FLAG_TOTAL != 0, BoundedVarInt(5)),
     "fingerprint" / cs.Bytes(FINGERPRINT_BYTES),
     "end" / cs.Tell,
 )
 
-_PACKET_PREFIX = cs.Struct(
+PACKET_PREFIX = cs.Struct(
     "sync" / cs.Const(bytes([SYNC])),
     "info"
     / cs.BitStruct(
@@ -106,7 +106,7 @@ _PACKET_PREFIX = cs.Struct(
     "end" / cs.Tell,
 )
 
-_MODEL_PREFIX = cs.Struct(
+MODEL_PREFIX = cs.Struct(
     "sync" / cs.Const(MODEL_SYNC),
     "index" / BoundedVarInt(3),
     "count" / BoundedVarInt(3),
@@ -115,7 +115,7 @@ _MODEL_PREFIX = cs.Struct(
     "end" / cs.Tell,
 )
 
-_END_PREFIX = cs.Struct(
+END_PREFIX = cs.Struct(
     "sync" / cs.Const(END_SYNC),
     "total_frames" / BoundedVarInt(5),
     "n_packets" / BoundedVarInt(5),
@@ -154,16 +154,16 @@ def snap_steps(steps: object) -> np.ndarray:
     return STEP_CODE_VALUES[step_codes(steps)]
 
 
-def _rate_code(rate: Fraction) -> int:
+def frame_rate_code(rate: Fraction) -> int:
     return COMMON_FRAME_RATES.index(rate) + 1 if rate in COMMON_FRAME_RATES else 0
 
 
-def _size_code(width: int, height: int) -> int:
+def frame_size_code(width: int, height: int) -> int:
     size = (int(width), int(height))
     return COMMON_FRAME_SIZES.index(size) + 1 if size in COMMON_FRAME_SIZES else 0
 
 
-def _pack_nibbles(codes: np.ndarray) -> bytes:
+def pack_nibbles(codes: np.ndarray) -> bytes:
     """4-bit codes, two per byte, the first in the high nibble; a zero nibble pads an odd count."""
     c = np.asarray(codes, dtype=np.uint8)
     if c.size % 2:
@@ -171,15 +171,15 @@ def _pack_nibbles(codes: np.ndarray) -> bytes:
     return ((c[0::2] << 4) | c[1::2]).astype(np.uint8).tobytes()
 
 
-def _unpack_nibbles(raw: bytes, count: int) -> np.ndarray:
+def unpack_nibbles(raw: bytes, count: int) -> np.ndarray:
     b = np.frombuffer(raw, dtype=np.uint8)
     return np.stack([b >> 4, b & 0x0F], axis=1).reshape(-1)[:count]
 
 
-def _nibble_bytes(count: int) -> int:
+def nibble_bytes(count: int) -> int:
     return (count + 1) // 2
 
 
-def _one_line(exc: BaseException) -> str:
+def one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[-1] if text else type(exc).__name__

@@ -81,8 +81,8 @@ from codec.compact_format import MAGIC, CompactConfig
 from codec.compact_format import MAX_BYTES as MAX_BYTES
 from codec.compact_format import SECTIONS as SECTIONS
 from codec.compact_format import VERSION as VERSION
-from codec.compact_reader import _as_bytes, _decode, _split
-from codec.compact_writer import _Encoder
+from codec.compact_reader import as_bytes, decode_compact, split_sections
+from codec.compact_writer import CompactWriter
 from codec.errors import SadmError
 from codec.model import FaceModel
 
@@ -91,13 +91,13 @@ def to_compact_bytes(model: FaceModel, config: CompactConfig | None = None) -> b
     """The model's compact form (see the module docstring); deterministic."""
     config = config or CompactConfig()
     config.check()
-    return _Encoder(model, config).encode()
+    return CompactWriter(model, config).encode()
 
 
 def from_compact_bytes(data: bytes, where: str = "stream") -> FaceModel:
     """Rebuild a model from `to_compact_bytes` output; any damage raises `SadmError`."""
     try:
-        return _decode(data, where)
+        return decode_compact(data, where)
     except SadmError:
         raise
     except (ValueError, TypeError, IndexError, KeyError, ArithmeticError, struct.error, lzma.LZMAError,
@@ -113,7 +113,7 @@ def compact_model(model: FaceModel, config: CompactConfig | None = None) -> Face
 
 def section_sizes(data: bytes, where: str = "stream") -> dict[str, int]:
     """Bytes per section (payload plus its name/length framing); ``container`` is magic, version, CRC."""
-    sections = _split(_as_bytes(data, where), where)
+    sections = split_sections(as_bytes(data, where), where)
     sizes = {name: len(payload) + 1 + len(name) + 4 for name, payload in sections.items()}
     sizes["container"] = len(MAGIC) + 1 + 4
     return sizes

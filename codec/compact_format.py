@@ -36,14 +36,14 @@ PIXEL_BITS = 8
 FLOAT16_LIMIT = 60000.0
 
 _LZMA_DICT = 1 << 20
-_LZMA_ENCODE = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME, "dict_size": _LZMA_DICT}]
-_LZMA_DECODE = [{"id": lzma.FILTER_LZMA2, "dict_size": _LZMA_DICT}]
-_DTYPES = {"f2": "<f2", "f4": "<f4", "f8": "<f8", "i1": "|i1", "i2": "<i2", "i4": "<i4", "i8": "<i8",
+LZMA_ENCODE = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME, "dict_size": _LZMA_DICT}]
+LZMA_DECODE = [{"id": lzma.FILTER_LZMA2, "dict_size": _LZMA_DICT}]
+DTYPES = {"f2": "<f2", "f4": "<f4", "f8": "<f8", "i1": "|i1", "i2": "<i2", "i4": "<i4", "i8": "<i8",
            "u1": "|u1", "u2": "<u2", "p2": "<f2"}
-_NAME = re.compile(r"[a-z][a-z0-9_]{0,39}\Z")
-_SECTION_NAME = re.compile(rb"[a-z]{1,15}\Z")
+ARRAY_NAME = re.compile(r"[a-z][a-z0-9_]{0,39}\Z")
+SECTION_NAME = re.compile(rb"[a-z]{1,15}\Z")
 ARRAY_SECTIONS = ("shape", "mesh", "sadm", "tmean", "tbasis")
-#: The arrays each array section may hold (the ``sadm`` section: `_SADM_ARRAY`); anything else is refused.
+#: The arrays each array section may hold (the ``sadm`` section: `SADM_ARRAY_NAME`); anything else is refused.
 SECTION_ARRAYS = {
     "shape": {"shape_mean", "shape_basis", "shape_eigenvalues", "shape_total_variance", "texture_eigenvalues",
               "texture_total_variance"},
@@ -54,12 +54,12 @@ SECTION_ARRAYS = {
 }
 #: SADM section arrays: the pose normalisation, the shared support-vector table, and member i's own
 #: (``sadm<i>_<name>``, i < MAX_SADM_MEMBERS; which names each kind needs is checked when it is built).
-_SADM_ARRAY = re.compile(r"(sadm_pose_mean|sadm_pose_scale|sadm_support_table|sadm[0-7]_[a-z][a-z0-9_]*)\Z")
+SADM_ARRAY_NAME = re.compile(r"(sadm_pose_mean|sadm_pose_scale|sadm_support_table|sadm[0-7]_[a-z][a-z0-9_]*)\Z")
 IMAGE_SECTIONS = ("neutral", "plate")
 SECTIONS = ("head", *ARRAY_SECTIONS, *IMAGE_SECTIONS)
-_PLANE_JPEG, _PLANE_PNG = 0, 1
+PLANE_JPEG, PLANE_PNG = 0, 1
 #: Arrays each regressor kind stores (mlp: ``layers`` plus w<i>, b<i>).
-_KIND_ARRAYS = {"linear": {"weights"}, "poly2": {"weights", "bias"},
+KIND_ARRAYS = {"linear": {"weights"}, "poly2": {"weights", "bias"},
                 "svr": {"support", "dual", "bias", "gamma"}, "krr": {"support", "dual", "bias", "gamma"}}
 
 

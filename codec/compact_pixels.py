@@ -9,7 +9,7 @@ import struct
 import cv2
 import numpy as np
 
-from codec.compact_format import _PLANE_JPEG, _PLANE_PNG
+from codec.compact_format import PLANE_JPEG, PLANE_PNG
 from codec.errors import SadmError
 from codec.texture import TextureSpace
 
@@ -17,7 +17,7 @@ from codec.texture import TextureSpace
 # Images: one greyscale plane per channel, JPEG iterated to a fixed point, PNG as the fallback
 
 
-def _encode_image(image: np.ndarray, luma_quality: int, chroma_quality: int, iterations: int) -> bytes:
+def encode_image(image: np.ndarray, luma_quality: int, chroma_quality: int, iterations: int) -> bytes:
     image = np.asarray(image)
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
         raise SadmError("compact model: frames must be (H, W, 3) uint8")
@@ -38,15 +38,15 @@ def _encode_plane(plane: np.ndarray, quality: int, iterations: int) -> tuple[int
         if not ok:
             break
         data = _strip_jpeg(buf.tobytes())
-        decoded = _decode_plane(_PLANE_JPEG, data, h, w, "compact model")
+        decoded = _decode_plane(PLANE_JPEG, data, h, w, "compact model")
         if np.array_equal(decoded, current):
-            return _PLANE_JPEG, data
+            return PLANE_JPEG, data
         current = decoded
     # No fixed point: store the ORIGINAL plane losslessly (a second pass then decides the same way).
     ok, buf = cv2.imencode(".png", plane, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         raise SadmError("compact model: could not encode an image plane")
-    return _PLANE_PNG, buf.tobytes()
+    return PLANE_PNG, buf.tobytes()
 
 
 def _strip_jpeg(data: bytes) -> bytes:
@@ -107,9 +107,9 @@ def _check_png(data: bytes, h: int, w: int) -> None:
 
 def _decode_plane(kind: int, data: bytes, h: int, w: int, where: str) -> np.ndarray:
     try:
-        if kind == _PLANE_JPEG:
+        if kind == PLANE_JPEG:
             _check_jpeg(data, h, w)
-        elif kind == _PLANE_PNG:
+        elif kind == PLANE_PNG:
             _check_png(data, h, w)
         else:
             raise SadmError(f"unknown image plane kind {kind}")
@@ -124,7 +124,7 @@ def _decode_plane(kind: int, data: bytes, h: int, w: int, where: str) -> np.ndar
     return plane
 
 
-def _decode_image(payload: bytes, h: int, w: int, where: str) -> np.ndarray:
+def decode_image(payload: bytes, h: int, w: int, where: str) -> np.ndarray:
     planes, pos = [], 0
     for _ in range(3):
         if pos + 5 > len(payload):
@@ -145,13 +145,13 @@ def _decode_image(payload: bytes, h: int, w: int, where: str) -> np.ndarray:
 # The mean texture: LOCO-I median prediction in the reference grid (exact integer arithmetic)
 
 
-def _texture_masks(space: TextureSpace) -> list[np.ndarray]:
+def texture_masks(space: TextureSpace) -> list[np.ndarray]:
     """The masks of the texture vector's three parts, in vector order: luma, Cr, Cb."""
     return [space.luma.mask, space.chroma.mask, space.chroma.mask]
 
 
-def _med_encode(values: np.ndarray, masks: list[np.ndarray]) -> np.ndarray:
-    """Prediction residuals of a texture vector of ints, plane by plane (see `_med_decode`)."""
+def med_encode(values: np.ndarray, masks: list[np.ndarray]) -> np.ndarray:
+    """Prediction residuals of a texture vector of ints, plane by plane (see `med_decode`)."""
     out, start = [], 0
     for mask in masks:
         count = int(mask.sum())
@@ -180,7 +180,7 @@ def _med_predict(grid: np.ndarray, mask: np.ndarray) -> np.ndarray:
                     np.where(has_a & has_b, (a + b) // 2, np.where(has_a, a, np.where(has_b, b, last))))
 
 
-def _med_decode(residuals: np.ndarray, masks: list[np.ndarray]) -> np.ndarray:
+def med_decode(residuals: np.ndarray, masks: list[np.ndarray]) -> np.ndarray:
     """The texture vector of ints from its residuals (the sequential decoder of `_med_predict`)."""
     values = np.empty(len(residuals), np.int64)
     res = residuals.tolist()

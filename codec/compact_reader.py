@@ -12,13 +12,11 @@ import zlib
 import numpy as np
 
 from codec.compact_format import (
-    _DTYPES,
-    _KIND_ARRAYS,
-    _LZMA_DECODE,
-    _NAME,
-    _SADM_ARRAY,
-    _SECTION_NAME,
+    ARRAY_NAME,
     ARRAY_SECTIONS,
+    DTYPES,
+    KIND_ARRAYS,
+    LZMA_DECODE,
     MAGIC,
     MAX_ARRAY_BYTES,
     MAX_ARRAY_SIDE,
@@ -30,11 +28,13 @@ from codec.compact_format import (
     MAX_HEAD_BYTES,
     MAX_SADM_MEMBERS,
     MAX_SECTIONS,
+    SADM_ARRAY_NAME,
     SECTION_ARRAYS,
+    SECTION_NAME,
     SECTIONS,
     VERSION,
 )
-from codec.compact_pixels import _decode_image, _med_decode, _texture_masks
+from codec.compact_pixels import decode_image, med_decode, texture_masks
 from codec.errors import SadmError
 from codec.mesh import N_RING
 from codec.model import MODEL_FORMAT, MODEL_VERSION, FaceModel
@@ -45,13 +45,13 @@ from codec.texture import TextureLayout, TextureSpace
 # Decoder
 
 
-def _as_bytes(data, where: str) -> bytes:
+def as_bytes(data, where: str) -> bytes:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise SadmError(f"{where}: compact model must be bytes, not {type(data).__name__}")
     return bytes(data)
 
 
-def _split(data: bytes, where: str) -> dict[str, bytes]:
+def split_sections(data: bytes, where: str) -> dict[str, bytes]:
     """Check magic, version, CRC and framing; the sections by name (``head`` first)."""
     if len(data) > MAX_BYTES:
         raise SadmError(f"{where}: compact model of {len(data)} bytes exceeds {MAX_BYTES}")
@@ -70,7 +70,7 @@ def _split(data: bytes, where: str) -> dict[str, bytes]:
             raise SadmError(f"{where}: compact model has more than {MAX_SECTIONS} sections")
         n = body[pos]
         name_bytes = body[pos + 1 : pos + 1 + n]
-        if not _SECTION_NAME.match(name_bytes) or pos + 1 + n + 4 > len(body):
+        if not SECTION_NAME.match(name_bytes) or pos + 1 + n + 4 > len(body):
             raise SadmError(f"{where}: bad section name at byte {pos}")
         name = name_bytes.decode()
         (length,) = struct.unpack_from("<I", body, pos + 1 + n)
@@ -128,8 +128,8 @@ def _read_head(payload: bytes) -> dict:
 
 
 def _allowed_array(section: str, name: str) -> bool:
-    """Whether ``section`` may hold an array called ``name`` (`SECTION_ARRAYS`, `_SADM_ARRAY`)."""
-    return _SADM_ARRAY.match(name) is not None if section == "sadm" else name in SECTION_ARRAYS[section]
+    """Whether ``section`` may hold an array called ``name`` (`SECTION_ARRAYS`, `SADM_ARRAY_NAME`)."""
+    return SADM_ARRAY_NAME.match(name) is not None if section == "sadm" else name in SECTION_ARRAYS[section]
 
 
 def _array_layout(spec, section: str) -> tuple[list, int]:
@@ -140,7 +140,7 @@ def _array_layout(spec, section: str) -> tuple[list, int]:
     layout, total = [], 0
     for entry in spec:
         if not (isinstance(entry, list) and len(entry) in (3, 4) and isinstance(entry[0], str)
-                and _NAME.match(entry[0]) and isinstance(entry[1], str) and entry[1] in _DTYPES
+                and ARRAY_NAME.match(entry[0]) and isinstance(entry[1], str) and entry[1] in DTYPES
                 and isinstance(entry[2], list) and len(entry[2]) <= 3):
             raise SadmError(f"bad array entry in section {section!r}")
         if not _allowed_array(section, entry[0]):
@@ -149,7 +149,7 @@ def _array_layout(spec, section: str) -> tuple[list, int]:
         count = int(np.prod(shape, dtype=np.int64))
         if count > MAX_ELEMENTS:
             raise SadmError(f"array {entry[0]} of {count} elements is too large")
-        dtype = np.dtype(_DTYPES[entry[1]])
+        dtype = np.dtype(DTYPES[entry[1]])
         exponent = None
         if len(entry) == 4:
             exponent = _int(entry[3], -16, 30, f"array {entry[0]} exponent")
@@ -163,7 +163,7 @@ def _array_layout(spec, section: str) -> tuple[list, int]:
 
 
 def _unpack_arrays(layout: list, total: int, payload: bytes, section: str) -> dict[str, np.ndarray]:
-    decoder = lzma.LZMADecompressor(format=lzma.FORMAT_RAW, filters=_LZMA_DECODE)
+    decoder = lzma.LZMADecompressor(format=lzma.FORMAT_RAW, filters=LZMA_DECODE)
     raw = decoder.decompress(payload, max_length=total + 1)
     if len(raw) == total and not decoder.eof and not decoder.needs_input:
         raw += decoder.decompress(b"", max_length=1)
@@ -206,8 +206,8 @@ def _triangles(arrays: dict[str, np.ndarray], name: str, n_points: int) -> np.nd
     return tri
 
 
-def _decode(data, where: str) -> FaceModel:
-    sections = _split(_as_bytes(data, where), where)
+def decode_compact(data, where: str) -> FaceModel:
+    sections = split_sections(as_bytes(data, where), where)
     try:
         return _build(sections, where)
     except SadmError as exc:
@@ -292,7 +292,7 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
 
     # -- texture mean and basis
     residuals = _need(arrays, "texture_mean_residual", (size,), "i")
-    mean = _med_decode(residuals.astype(np.int64), _texture_masks(space))
+    mean = med_decode(residuals.astype(np.int64), texture_masks(space))
     steps = _need(arrays, "texture_basis_step", (n_texture,))
     if (steps <= 0).any():
         raise SadmError("texture basis steps must be positive")
@@ -300,7 +300,7 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
     basis = (q.astype(np.float32) * steps.astype(np.float32)[:, None]).T
 
     # -- images
-    plate = _decode_image(sections["plate"], height, width, "background plate")
+    plate = decode_image(sections["plate"], height, width, "background plate")
 
     # -- SADM
     sadm = _sadm_arrays(arrays, sadm_head["kinds"], pose_terms if sadm_head["pose"] else None, n_shape, n_texture)
@@ -342,7 +342,7 @@ def _neutral_frame(head: dict, payload: bytes, plate: np.ndarray) -> np.ndarray:
     if x1 <= x0 or y1 <= y0:
         raise SadmError("empty neutral frame box")
     neutral = plate.copy()
-    neutral[y0:y1, x0:x1] = _decode_image(payload, y1 - y0, x1 - x0, "neutral frame")
+    neutral[y0:y1, x0:x1] = decode_image(payload, y1 - y0, x1 - x0, "neutral frame")
     return neutral
 
 
@@ -372,7 +372,7 @@ def _sadm_arrays(arrays: dict[str, np.ndarray], kinds: list[str], pose_terms: li
             member["support"] = table[index]
             names = (names - {"support_index"}) | {"support"}
         member.update({k: arrays[prefix + k] for k in names if k != "support" or "support" not in member})
-        expected = _KIND_ARRAYS.get(kind)
+        expected = KIND_ARRAYS.get(kind)
         if kind == "mlp":
             layers = member.get("layers")
             if layers is None or layers.dtype.kind != "i" or layers.shape != (1,) or not 1 <= int(layers[0]) <= 8:

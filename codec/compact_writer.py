@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from codec.compact_format import (
-    _DTYPES,
-    _LZMA_ENCODE,
+    DTYPES,
     FLOAT16_LIMIT,
+    LZMA_ENCODE,
     MAGIC,
     MAX_COMPONENTS,
     MAX_FRAME_SIDE,
@@ -27,14 +27,14 @@ from codec.compact_format import (
     VERSION,
     CompactConfig,
 )
-from codec.compact_pixels import _encode_image, _med_encode, _texture_masks
+from codec.compact_pixels import encode_image, med_encode, texture_masks
 from codec.errors import SadmError
 from codec.mesh import N_RING
 from codec.model import FaceModel
 from codec.texture import TextureLayout, TextureSpace
 
 
-class _Encoder:
+class CompactWriter:
     def __init__(self, model: FaceModel, config: CompactConfig):
         self.model = model
         self.config = config
@@ -72,8 +72,8 @@ class _Encoder:
         luma, chroma = cfg.jpeg_luma, cfg.jpeg_chroma
         x0, y0, x1, y1 = box = self._neutral_box() if cfg.crop_neutral else [0, 0, m.width, m.height]
         self.head["neutral_box"] = box
-        self.payloads["neutral"] = _encode_image(m.neutral_frame[y0:y1, x0:x1], luma, chroma, cfg.jpeg_iterations)
-        self.payloads["plate"] = _encode_image(m.plate, luma, chroma, cfg.jpeg_iterations)
+        self.payloads["neutral"] = encode_image(m.neutral_frame[y0:y1, x0:x1], luma, chroma, cfg.jpeg_iterations)
+        self.payloads["plate"] = encode_image(m.plate, luma, chroma, cfg.jpeg_iterations)
         try:
             head = json.dumps(self.head, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
         except (TypeError, ValueError) as exc:
@@ -102,7 +102,7 @@ class _Encoder:
 
     def _arrays(self, section: str, arrays: list[tuple[str, np.ndarray | _Fixed]]) -> None:
         spec, blob = [], bytearray()
-        codes = {np.dtype(v): k for k, v in _DTYPES.items() if k != "p2"}
+        codes = {np.dtype(v): k for k, v in DTYPES.items() if k != "p2"}
         for name, value in arrays:
             extra = []
             if isinstance(value, _Planar16):
@@ -118,7 +118,7 @@ class _Encoder:
             spec.append([name, codes[value.dtype], list(value.shape), *extra])
             blob += value.tobytes()
         self.head["arrays"][section] = spec
-        self.payloads[section] = lzma.compress(bytes(blob), format=lzma.FORMAT_RAW, filters=_LZMA_ENCODE)
+        self.payloads[section] = lzma.compress(bytes(blob), format=lzma.FORMAT_RAW, filters=LZMA_ENCODE)
 
     def _shape_arrays(self) -> list[tuple[str, np.ndarray]]:
         shape, texture = self.model.shape.pca, self.model.texture.pca
@@ -190,7 +190,7 @@ class _Encoder:
         values = np.asarray(self.model.texture.pca.mean, np.float64) / step
         if not np.isfinite(values).all() or np.abs(values).max(initial=0.0) > 8191:
             raise SadmError("compact model: texture mean out of range")
-        residuals = _med_encode(np.rint(values).astype(np.int64), _texture_masks(space))
+        residuals = med_encode(np.rint(values).astype(np.int64), texture_masks(space))
         return [("texture_mean_residual", _smallest_int(residuals))]
 
     def _basis_arrays(self) -> list[tuple[str, np.ndarray]]:

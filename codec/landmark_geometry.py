@@ -15,12 +15,12 @@ _LEFT_EYE = slice(36, 42)  # image-left eye (the person's right eye)
 _RIGHT_EYE = slice(42, 48)
 
 
-def _rotation(theta: float) -> np.ndarray:
+def rotation_matrix(theta: float) -> np.ndarray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s], [s, c]])
 
 
-def _pose(points: np.ndarray) -> tuple[np.ndarray, float, float]:
+def landmark_pose(points: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Centroid (px), RMS distance of the points from it (px) and roll angle (radians, from the
     line through the eye centres) of a (68, 2) landmark set."""
     centre = points.mean(axis=0)
@@ -39,7 +39,7 @@ def landmark_box(points: np.ndarray) -> tuple[float, float, float, float]:
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
-def _box_distance(a: Sequence[float], b: Sequence[float]) -> float:
+def box_distance(a: Sequence[float], b: Sequence[float]) -> float:
     """Dissimilarity of two (left, top, right, bottom) boxes: centre distance in units of ``b``'s
     size plus the absolute log size ratio (0 for identical boxes)."""
     ca = np.array([(a[0] + a[2]) / 2, (a[1] + a[3]) / 2])
@@ -49,13 +49,13 @@ def _box_distance(a: Sequence[float], b: Sequence[float]) -> float:
     return float(np.linalg.norm(ca - cb) / sb + abs(math.log(sa / sb)))
 
 
-def _face_size(points: np.ndarray) -> float:
+def face_size(points: np.ndarray) -> float:
     """Square root of the area of the landmarks' bounding box, pixels."""
     left, top, right, bottom = landmark_box(points)
     return math.sqrt(max(right - left, 1.0) * max(bottom - top, 1.0))
 
 
-def _ncc(a: np.ndarray, b: np.ndarray) -> float:
+def ncc(a: np.ndarray, b: np.ndarray) -> float:
     """Normalised cross-correlation of two sample vectors; 0 if either is constant."""
     a = a - a.mean()
     b = b - b.mean()

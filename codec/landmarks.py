@@ -64,7 +64,15 @@ from codec.landmark_filters import (
     DEFAULT_TRANSLATION_BETA,
     OneEuroFilter,
 )
-from codec.landmark_geometry import _box_distance, _face_size, _ncc, _pose, _rotation, detector_plan, landmark_box
+from codec.landmark_geometry import (
+    box_distance,
+    detector_plan,
+    face_size,
+    landmark_box,
+    landmark_pose,
+    ncc,
+    rotation_matrix,
+)
 
 # Kept importable from here (as before the filters and geometry had modules of their own).
 from codec.landmark_geometry import jitter as jitter
@@ -267,7 +275,7 @@ class _Crop:
         self.level = level
         self.centre = centre
         self.side = side
-        self.A = (_CANON_BOX / side) * _rotation(-theta)  # frame px -> crop px, linear part
+        self.A = (_CANON_BOX / side) * rotation_matrix(-theta)  # frame px -> crop px, linear part
         mid = (_CANON_CROP - _CANON_BOX) // 2 + (_CANON_BOX - 1) / 2.0
         self.t = np.array([mid, mid]) - self.A @ centre
         self._frame = frame
@@ -310,8 +318,8 @@ class _Crop:
 
     def samples(self, u: np.ndarray) -> np.ndarray:
         """Blurred crop intensities on the quality grid around each landmark (crop px ``u``)."""
-        _, radius, theta = _pose(u)
-        offsets = radius * _GRID @ _rotation(theta).T
+        _, radius, theta = landmark_pose(u)
+        offsets = radius * _GRID @ rotation_matrix(theta).T
         pts = (u[:, None, :] + offsets[None]).reshape(1, -1, 2).astype(np.float32)
         blurred = cv2.GaussianBlur(self.image, (0, 0), _SAMPLE_BLUR).astype(np.float32)
         return cv2.remap(
@@ -428,7 +436,7 @@ class LandmarkTracker:
         for centre, side in boxes:
             crop = _Crop(frame, centre, side, 0.0)
             u, x = crop.fit()
-            cost = 0.0 if anchor is None else _box_distance(landmark_box(x), anchor)
+            cost = 0.0 if anchor is None else box_distance(landmark_box(x), anchor)
             if best is None or cost < best[0]:
                 best = (cost, x, crop, u)
             if anchor is None:
@@ -440,9 +448,9 @@ class LandmarkTracker:
 
     def _follow(self, frame: _Frame) -> tuple[np.ndarray, _Crop, np.ndarray]:
         """Fit in the calibrated box of the previous landmarks, moved by the measured motion."""
-        c, r, th = _pose(self._raw)
+        c, r, th = landmark_pose(self._raw)
         side = r * BOX_CALIBRATION.size
-        centre = c + r * (_rotation(th) @ np.asarray(BOX_CALIBRATION.offset))
+        centre = c + r * (rotation_matrix(th) @ np.asarray(BOX_CALIBRATION.offset))
         crop = _Crop(frame, centre, side, th)
         if self._prev is not None and self._prev.shape == frame.shape:
             dx, dy = phase_shift(crop.motion_patch(self._prev), crop.motion_patch(frame))
@@ -473,8 +481,8 @@ class LandmarkTracker:
         if self._raw is not None and not self.detect_every_frame:
             x, crop, u = self._follow(frame)
             samples = crop.samples(u)
-            quality = min(1.0, max(0.0, _ncc(samples, self._prev_samples)))
-            if _ncc(samples, self._ref_samples) < DRIFT_THRESHOLD:
+            quality = min(1.0, max(0.0, ncc(samples, self._prev_samples)))
+            if ncc(samples, self._ref_samples) < DRIFT_THRESHOLD:
                 quality = 0.0
             if quality >= self.quality_threshold:
                 fit = x, samples
@@ -493,7 +501,7 @@ class LandmarkTracker:
                 if restart or self._ref_samples is None:
                     self._ref_samples = samples
                     self._reset_filters()
-                    self._face_px = _face_size(x)
+                    self._face_px = face_size(x)
                 quality = 1.0
                 fit = x, samples
 
@@ -570,6 +578,6 @@ def detector_box_calibration(luma: np.ndarray) -> BoxCalibration | None:
     if got is None:
         return None
     x, crop, _ = got
-    c, r, th = _pose(x)
-    offset = _rotation(-th) @ (crop.centre - c) / r
+    c, r, th = landmark_pose(x)
+    offset = rotation_matrix(-th) @ (crop.centre - c) / r
     return BoxCalibration(offset=(float(offset[0]), float(offset[1])), size=float(crop.side / r))

@@ -155,8 +155,8 @@ def blob(tiny):
 
 def test_a_compact_model_with_an_unknown_array_is_refused(tiny, monkeypatch):
     model, _ = tiny
-    shape_arrays = compact_writer._Encoder._shape_arrays
-    monkeypatch.setattr(compact_writer._Encoder, "_shape_arrays",
+    shape_arrays = compact_writer.CompactWriter._shape_arrays
+    monkeypatch.setattr(compact_writer.CompactWriter, "_shape_arrays",
                         lambda self: [*shape_arrays(self), ("extra", np.zeros(1000))])
     with pytest.raises(SadmError, match="unknown array 'extra' in section 'shape'"):
         from_compact_bytes(to_compact_bytes(model), "test")
@@ -164,8 +164,8 @@ def test_a_compact_model_with_an_unknown_array_is_refused(tiny, monkeypatch):
 
 def test_a_compact_model_member_array_of_no_member_is_refused(tiny, monkeypatch):
     model, _ = tiny
-    sadm_arrays = compact_writer._Encoder._sadm_arrays
-    monkeypatch.setattr(compact_writer._Encoder, "_sadm_arrays",
+    sadm_arrays = compact_writer.CompactWriter._sadm_arrays
+    monkeypatch.setattr(compact_writer.CompactWriter, "_sadm_arrays",
                         lambda self: [*sadm_arrays(self), ("sadm5_weights", np.zeros((2, 2)))])
     with pytest.raises(SadmError, match="'sadm5_weights' belongs to no SADM member"):
         from_compact_bytes(to_compact_bytes(model), "test")
@@ -173,8 +173,8 @@ def test_a_compact_model_member_array_of_no_member_is_refused(tiny, monkeypatch)
 
 def test_the_compact_array_sections_are_capped_together(blob, monkeypatch):
     from_compact_bytes(blob)  # within the cap as it is
-    sizes = [compact_reader._array_layout(spec, name)[1]
-             for name, spec in compact_reader._read_head(compact_reader._split(blob, "t")["head"])["arrays"].items()]
+    head = compact_reader._read_head(compact_reader.split_sections(blob, "t")["head"])
+    sizes = [compact_reader._array_layout(spec, name)[1] for name, spec in head["arrays"].items()]
     monkeypatch.setattr(compact_reader, "MAX_ARRAY_BYTES", max(sizes) + 1)  # each section fits, not all of them
     with pytest.raises(SadmError, match="array sections declare"):
         from_compact_bytes(blob, "test")

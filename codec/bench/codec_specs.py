@@ -169,7 +169,7 @@ def _vp9_floor(preset: str) -> list[tuple[str, float, dict[str, str]]]:
     ]
 
 
-_SPECS: dict[str, _Spec] = {
+SPECS: dict[str, _Spec] = {
     "libx264": _Spec(
         "h264",
         ("h264",),

@@ -68,7 +68,7 @@ from functools import cache
 import av
 import numpy as np
 
-from codec.bench.codec_specs import _SPECS
+from codec.bench.codec_specs import SPECS
 from codec.errors import SadmError
 
 __all__ = [
@@ -170,19 +170,19 @@ def fps_fraction(fps: float | Fraction) -> Fraction:
 
 
 def _decoder_for(codec: str) -> str:
-    for name in _SPECS[codec].decoders:
+    for name in SPECS[codec].decoders:
         try:
             av.codec.Codec(name, "r")
         except Exception:  # noqa: BLE001 - PyAV raises several types for "not built in"
             continue
         return name
-    raise CodecUnavailable(f"no decoder for {codec} in this PyAV (tried {', '.join(_SPECS[codec].decoders)})")
+    raise CodecUnavailable(f"no decoder for {codec} in this PyAV (tried {', '.join(SPECS[codec].decoders)})")
 
 
 @cache
 def _probe(codec: str) -> str | None:
     """None if `codec` can encode a tiny clip here and be decoded, else the reason it cannot."""
-    if codec not in _SPECS:
+    if codec not in SPECS:
         return f"unknown codec {codec!r}; known: {', '.join(CODECS)}"
     try:
         av.codec.Codec(codec, "w")
@@ -195,7 +195,7 @@ def _probe(codec: str) -> str | None:
         ctx.pix_fmt = "yuv420p"
         ctx.time_base = Fraction(1, 30)
         ctx.framerate = Fraction(30)
-        ctx.options = _SPECS[codec].rate_options(_SPECS[codec].default_preset)
+        ctx.options = SPECS[codec].rate_options(SPECS[codec].default_preset)
         ctx.bit_rate = 100_000
         ctx.open()
         del ctx  # PyAV frees the context when it is collected
@@ -219,7 +219,7 @@ def _require(codec: str) -> None:
 
 def _coded_size(codec: str, w: int, h: int) -> tuple[int, int]:
     """Picture size the encoder is given: even (4:2:0) and at least the codec's minimum."""
-    m = _SPECS[codec].min_size
+    m = SPECS[codec].min_size
     return max(w + (w & 1), m), max(h + (h & 1), m)
 
 
@@ -254,7 +254,7 @@ def _run(
 ) -> CodedClip:
     """Encode `frames_bgr` (or its crop) with `options`, decode it back, account for the bytes."""
     _require(codec)
-    spec = _SPECS[codec]
+    spec = SPECS[codec]
     frames = _as_frames(frames_bgr)
     n = len(frames)
     box = _check_box(crop, frames.shape) if crop is not None else (0, 0, frames.shape[2], frames.shape[1])
@@ -413,7 +413,7 @@ def encode_decode(
         raise ValueError(f"target_kbps must be > 0, got {target_kbps}")
     if rate_control not in RATE_CONTROLS:
         raise ValueError(f"rate_control must be one of {RATE_CONTROLS}, got {rate_control!r}")
-    spec = _SPECS[codec]
+    spec = SPECS[codec]
     preset = preset or spec.default_preset
     if rate_control == "target":
         options = {**spec.rate_options(preset), **(extra_options or {})}
@@ -469,7 +469,7 @@ def encode_decode_quality(
     any rate-control transient.  `CodedClip.target_kbps` is ``nan``.
     """
     _require(codec)
-    spec = _SPECS[codec]
+    spec = SPECS[codec]
     preset = preset or spec.default_preset
     options = {**spec.quality_options(preset, float(quality)), **(extra_options or {})}
     return _run(frames_bgr, fps, codec, math.nan, options, crop, f"crf{float(quality):g}")
@@ -494,7 +494,7 @@ def lowest_reachable_rate(
     the floor (`CodedClip.frame_bytes[0]`), so a shorter clip has a higher floor.
     """
     _require(codec)
-    spec = _SPECS[codec]
+    spec = SPECS[codec]
     preset = preset or spec.default_preset
     worst_q = spec.quality_range[1]
     candidates = [(f"crf{worst_q:g}", math.nan, spec.quality_options(preset, worst_q))]
