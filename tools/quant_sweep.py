@@ -15,7 +15,7 @@ The reference is the same model rendering the same tracked parameters unquantise
 
 Run ``python3 -m tools.quant_sweep [CLIP] [--splits 0:72/72:120 48:120/0:48] [--qualities 0,50,52]
 [--roundings 0.5,0.35] [--record FILE]``. CLIP defaults to the bundled carphone; the record
-(`tools.records`) holds every row, which :func:`markdown` renders as the table in docs/results.md.
+(`codec.bench.records`) holds every row, which :func:`markdown` renders as the table in docs/results.md.
 """
 
 from __future__ import annotations
@@ -60,11 +60,13 @@ def sweep_split(path: str, train_range: str, test_range: str, qualities: list[in
                 workdir: str) -> list[dict]:
     """Rows (one per quality x rounding) for one train/test split of the clip at ``path``."""
     from codec.decoder import decode_bytes, render_clip
-    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.model import FaceModel, TrainConfig, train
+    from codec.parameters import render_parameters
     from codec.synthesis import track_clip
     from codec.video import read_video
+    from codec.wire import WireModel
 
     clip = read_video(path, train_range)
     tracked = track_clip(clip.frames, float(clip.fps))
@@ -101,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--qualities", type=_ints, default=[0, 40, 50, 52, 55, 60, 100])
     parser.add_argument("--roundings", type=_floats, default=[0.5, 0.35],
                         help="dead-zone rounding offsets (0.5 = round to nearest)")
-    from tools import records
+    from codec.bench import records
 
     records.add_record_option(parser)
     args = parser.parse_args(argv)

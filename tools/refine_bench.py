@@ -13,7 +13,7 @@ of both coded clips beside the original's, since a per-frame search could make a
 
 Run ``python3 -m tools.refine_bench [CLIP] [--splits 0:72/72:120 48:120/0:48] [--iterations N]
 [--quality Q] [--record FILE] [--png FILE]``; ``--png`` writes original | decoded tracked | decoded
-refined for three test frames of the first split; the record (`tools.records`) holds every figure,
+refined for three test frames of the first split; the record (`codec.bench.records`) holds every figure,
 which :func:`markdown` renders as the table in docs/results.md.
 """
 
@@ -26,9 +26,9 @@ import time
 
 import numpy as np
 
+from codec.bench import records
 from codec.encoder import DEFAULT_QUALITY
 from codec.refine import DEFAULT_ITERATIONS
-from tools import records
 from tools.quant_sweep import add_clip_and_splits
 
 
@@ -36,8 +36,8 @@ def _scores(model, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
             mean_texture: bool = False) -> dict[str, float]:
     """Mean face, head and full-frame PSNR (dB) over the frames with a face of the frames rendered
     (unquantised) from (pose, b_s) ``values``: SADM's texture, or the mean texture (b_g = 0)."""
-    from codec.encoder import render_parameters
     from codec.metrics import clip_scores
+    from codec.parameters import render_parameters
 
     if mean_texture:
         values = np.hstack([values, np.zeros((len(values), model.texture.n_components))])
@@ -82,12 +82,14 @@ def face_flicker(frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray) -
 def measure_split(path: str, train_range: str, test_range: str, iterations: int, quality: int) -> dict:
     """Every figure of one split (see the module docstring); ``frames`` holds the test frames and
     both decoded clips, for the figure."""
-    from codec.encoder import EncoderSettings, WireModel, analyse_frames, encode_parameters, render_parameters
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.model import TrainConfig, train
+    from codec.parameters import render_parameters
     from codec.refine import refine_clip
     from codec.synthesis import track_clip
     from codec.video import read_video
+    from codec.wire import WireModel
 
     clip = read_video(path, train_range)
     tracked = track_clip(clip.frames, float(clip.fps))
