@@ -26,9 +26,6 @@ from codec.model import FaceModel
 from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
 from codec.wire import WireModel, check_stream_model
 
-# `model_misfit` lived here before `codec.wire`; codec.live imports it from here.
-from codec.wire import model_misfit as model_misfit
-
 
 @dataclass
 class DecodedClip:

@@ -25,13 +25,7 @@ from bitstream.prediction import fit_momentum
 from bitstream.tables import fit_scales_from
 from codec.errors import SadmError
 from codec.model import FaceModel
-
-# iter_rendered, render_parameters, split_vectors and WireModel stay importable from here for code
-# written before `codec.parameters` and `codec.wire` existed; new code imports them from those.
 from codec.parameters import N_POSE, neutral_vector, parameter_vectors
-from codec.parameters import iter_rendered as iter_rendered
-from codec.parameters import render_parameters as render_parameters
-from codec.parameters import split_vectors as split_vectors
 from codec.wire import WireModel
 
 #: Default quality: measured with ``tools/quant_sweep.py`` on carphone's two held-out splits, the

@@ -138,10 +138,10 @@ def _address(text: str, flag: str) -> tuple[str, int]:
 
 
 def cmd_send(args: argparse.Namespace) -> int:
-    from codec.encoder import WireModel
     from codec.live import CameraSource, ClipSource, FigurePrinter, SendOptions, run_sender, sender_record, sender_text
     from codec.live.signals import Abort, StopSignals
     from codec.model import FaceModel
+    from codec.wire import WireModel
 
     host, port = _address(args.to, "--to")
     if port == 0:
@@ -173,10 +173,10 @@ def cmd_send(args: argparse.Namespace) -> int:
 
 
 def cmd_receive(args: argparse.Namespace) -> int:
-    from codec.encoder import WireModel
     from codec.live import FigurePrinter, ModelStore, OutputSink, ReceiveOptions, Receiver
     from codec.live.signals import Abort, StopSignals
     from codec.model import FaceModel
+    from codec.wire import WireModel
 
     host, port = _address(args.listen, "--listen")
     key = _key(args.key)

@@ -74,7 +74,7 @@ def test_the_checks_see_function_level_imports():
 
 
 def import_graph(packages: tuple[str, ...] = ("codec", "bitstream"),
-                 exclude: tuple[str, ...] = ("codec.live", "codec.live_view")) -> dict[str, set[str]]:
+                 exclude: tuple[str, ...] = ()) -> dict[str, set[str]]:
     """Module -> the modules of ``packages`` it imports (``from pkg import name`` counts as pkg.name
     when that is a module, else as pkg; a package is its ``__init__``). ``exclude``: modules (and
     packages) left out of the graph."""
@@ -130,5 +130,5 @@ def test_find_cycle_finds_one_and_only_one():
 
 
 def test_the_import_graph_has_no_cycle():
-    """codec/ and bitstream/, every import at any depth (the live modules join once they are a package)."""
+    """codec/ and bitstream/ (the live package included), every import at any depth."""
     assert find_cycle(import_graph()) is None

@@ -22,9 +22,10 @@ import pytest
 from bitstream.format import encode_model_chunks
 from bitstream.stream import StreamWriter
 from bitstream.transport import ControlKind, ControlParser, recv_control
-from codec.encoder import EncoderSettings, make_header, neutral_vector
+from codec.encoder import EncoderSettings, make_header
 from codec.live import LiveEncoder
 from codec.live.clock import _wall_us
+from codec.parameters import neutral_vector
 from codec.video import read_video
 
 SOCK_S = 5.0

@@ -55,11 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", default="0:120", help="frame range to send (default 0:120)")
     records_module.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
-    from codec.encoder import WireModel, analyse_frames
+    from codec.encoder import analyse_frames
     from codec.live.keys import CallKey
     from codec.model import FaceModel, TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, parse_frame_range, read_video
+    from codec.wire import WireModel
 
     clip = read_video(carphone_path())
     tracked = track_clip(clip.frames, float(clip.fps))

@@ -343,10 +343,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-m", "--model", help="model .npz (default: train carphone 0:72)")
     records_module.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
-    from codec.encoder import WireModel, analyse_frames
+    from codec.encoder import analyse_frames
     from codec.model import FaceModel, TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
+    from codec.wire import WireModel
 
     clip = read_video(carphone_path())
     tracked = track_clip(clip.frames, float(clip.fps))

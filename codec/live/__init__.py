@@ -38,7 +38,7 @@ packet arrived, so every frame waits the same (n - 1) / fps "grouping delay" (th
 waited for the group's last frame) plus the processing and transport time. Without timestamps
 (``--fast``) frames are shown as soon as they are decoded.
 
-Both ends use the WIRE model (`codec.encoder.WireModel`), so they render identical frames.
+Both ends use the WIRE model (`codec.wire.WireModel`), so they render identical frames.
 """
 
 from codec.live.analyser import FrameAnalyser, ReplayAnalyser

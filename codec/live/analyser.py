@@ -8,9 +8,7 @@ import time
 
 import numpy as np
 
-from codec.encoder import (
-    neutral_vector,
-)
+from codec.parameters import neutral_vector
 
 
 class FrameAnalyser:

@@ -6,10 +6,8 @@ from __future__ import annotations
 
 import os
 
-from codec.encoder import (
-    WireModel,
-)
 from codec.errors import SadmError
+from codec.wire import WireModel
 
 
 class ModelStore:

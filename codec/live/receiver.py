@@ -31,10 +31,6 @@ from bitstream.transport import (
     listen_tcp_and_udp,
     parse_datagram,
 )
-from codec.decoder import model_misfit
-from codec.encoder import (
-    WireModel,
-)
 from codec.errors import SadmError
 from codec.live.clock import _wall
 from codec.live.deadlines import LISTEN_BACKLOG, PhaseClock
@@ -47,6 +43,7 @@ from codec.live.playout import _Entry
 from codec.live.report import ReceiveReport, SessionReport, _session_record, _session_text
 from codec.live.sealing import TAG_BYTES, UdpOpener
 from codec.live.session import ReceiveOptions, _Conn, _Session
+from codec.wire import WireModel, model_misfit
 
 MAX_HELD_DATAGRAMS = 64
 """Datagrams kept while the sender's UDP_SOURCE message is still on its way."""

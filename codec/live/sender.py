@@ -35,9 +35,7 @@ from codec.encoder import (
     DEFAULT_FRAMES_PER_PACKET,
     DEFAULT_QUALITY,
     EncoderSettings,
-    WireModel,
     make_header,
-    neutral_vector,
 )
 from codec.errors import SadmError
 from codec.live.analyser import FrameAnalyser
@@ -48,6 +46,8 @@ from codec.live.keys import CallKey
 from codec.live.packetiser import LiveEncoder
 from codec.live.sealing import TAG_BYTES, SealedControlParser, TcpSealer, UdpSealer
 from codec.live.source import CameraSource, ClipSource
+from codec.parameters import neutral_vector
+from codec.wire import WireModel
 
 BYE_WAIT_S = 3.0
 """How long the sender waits for the receiver's BYE after its end marker (seconds); the receiver

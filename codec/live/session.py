@@ -17,9 +17,6 @@ from bitstream.transport import (
     ControlParser,
     SequenceTracker,
 )
-from codec.encoder import (
-    WireModel,
-)
 from codec.live.budget import DEFAULT_MAX_FRAMES
 from codec.live.deadlines import MAX_PENDING, PhaseClock
 from codec.live.figures import FIGURES_PERIOD_S, LiveFigures
@@ -28,6 +25,7 @@ from codec.live.keys import CallKey
 from codec.live.playout import Playout
 from codec.live.report import SessionReport
 from codec.live.sealing import UdpOpener
+from codec.wire import WireModel
 
 
 @dataclass
