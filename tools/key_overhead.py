@@ -20,10 +20,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import threading
 
 from tools import records as records_module
+from tools.carphone_call import carphone_call
 
 
 def call(wire, frames, fps, values, *, udp: bool, key) -> dict:
@@ -57,19 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from codec.encoder import analyse_frames
     from codec.live.keys import CallKey
-    from codec.model import FaceModel, TrainConfig, train
-    from codec.synthesis import track_clip
-    from codec.video import carphone_path, parse_frame_range, read_video
-    from codec.wire import WireModel
+    from codec.video import parse_frame_range
 
-    clip = read_video(carphone_path())
-    tracked = track_clip(clip.frames, float(clip.fps))
-    if args.model:
-        model = FaceModel.load(args.model)
-    else:
-        sys.stderr.write("training the carphone model on frames 0:72 ...\n")
-        model, _, _ = train(clip.frames[:72], tracked.landmarks[:72], clip.fps, TrainConfig())
-    wire = WireModel.of(model)
+    setup = carphone_call(args.model)
+    clip, tracked, model, wire = setup.clip, setup.tracked, setup.model, setup.wire
     start, stop = parse_frame_range(args.frames, len(clip.frames))
     values = analyse_frames(model, clip.frames, tracked.landmarks, tracked.found, texture=False)[start:stop]
     frames = clip.frames[start:stop]

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tools import records as records_module
+from tools.carphone_call import carphone_call
 
 HANG_S = 15.0
 """Longest the receiver may take to finish one input (seconds) before it counts as a hang."""
@@ -344,19 +345,9 @@ def main(argv: list[str] | None = None) -> int:
     records_module.add_record_option(parser, json_alias=True)
     args = parser.parse_args(argv)
     from codec.encoder import analyse_frames
-    from codec.model import FaceModel, TrainConfig, train
-    from codec.synthesis import track_clip
-    from codec.video import carphone_path, read_video
-    from codec.wire import WireModel
 
-    clip = read_video(carphone_path())
-    tracked = track_clip(clip.frames, float(clip.fps))
-    if args.model:
-        model = FaceModel.load(args.model)
-    else:
-        sys.stderr.write("training the carphone model on frames 0:72 ...\n")
-        model, _, _ = train(clip.frames[:72], tracked.landmarks[:72], clip.fps, TrainConfig())
-    wire = WireModel.of(model)
+    setup = carphone_call(args.model)
+    clip, tracked, model, wire = setup.clip, setup.tracked, setup.model, setup.wire
     values = analyse_frames(model, clip.frames, tracked.landmarks, tracked.found, texture=False)
     corpora = corpora_of(wire, values, clip.fps)
     figures = {"type": "live_fuzz", "seed": args.seed,

@@ -98,19 +98,11 @@ def face_psnr(originals, outputs, landmarks, found) -> np.ndarray:
 def run(model_path: str | None, repeats: int, frame_range: str, intra_period: int | None,
         frames_per_packet: int, log=sys.stderr) -> dict:
     from codec.live import FrameAnalyser, ReplayAnalyser
-    from codec.model import FaceModel, TrainConfig, train
-    from codec.synthesis import track_clip
-    from codec.video import carphone_path, parse_frame_range, read_video
-    from codec.wire import WireModel
+    from codec.video import parse_frame_range
+    from tools.carphone_call import carphone_call
 
-    clip = read_video(carphone_path())
-    tracked = track_clip(clip.frames, float(clip.fps))
-    if model_path:
-        model = FaceModel.load(model_path)
-    else:
-        log.write("training the carphone model on frames 0:72 ...\n")
-        model, _, _ = train(clip.frames[:72], tracked.landmarks[:72], clip.fps, TrainConfig())
-    wire = WireModel.of(model)
+    setup = carphone_call(model_path, log)
+    clip, tracked, wire = setup.clip, setup.tracked, setup.wire
     start, stop = parse_frame_range(frame_range, len(clip.frames))
     frames = clip.frames[start:stop]
     landmarks, found = tracked.landmarks[start:stop], tracked.found[start:stop]
