@@ -61,3 +61,27 @@ def test_an_unknown_benchmark_name_is_refused(capsys):
     with pytest.raises(SystemExit) as exit_:
         results.main(["--run", "no_such_bench"])
     assert exit_.value.code == 2 and "unknown benchmark no_such_bench" in capsys.readouterr().err
+
+
+def test_the_expected_figures_are_the_records_and_keep_their_margins():
+    """tests/expected/figures.json copies the recorded figures beside the bounds tests assert; a rerun
+    benchmark without `python3 -m tools.expected --write`, or a bound left without a margin, fails."""
+    from tools.expected import main
+
+    assert main(["--check"]) == 0
+
+
+def test_the_expected_check_catches_a_stale_copy_and_a_bound_without_margin():
+    import json
+
+    from tools.expected import EXPECTED, RECORDS, problems
+    from tools.records import read_records
+
+    expected = json.loads(EXPECTED.read_text(encoding="utf-8"))
+    records = read_records(RECORDS)
+    stale = json.loads(json.dumps(expected))
+    stale["demo.sadm_gain_db"]["from_record"]["values"] = [9.99]
+    assert any("demo.sadm_gain_db" in p for p in problems(stale, records))
+    tight = json.loads(json.dumps(expected))
+    tight["demo.sadm_gain_db"]["at_least"] = 5.0
+    assert any("not above the bound" in p for p in problems(tight, records))
