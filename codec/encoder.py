@@ -121,22 +121,34 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps: Fraction | floa
     )
 
 
+def frame_parameters(model: FaceModel, frame: np.ndarray, points: np.ndarray, texture: bool) -> np.ndarray:
+    """(D,) parameters of one frame from its 68 landmarks (pixels): pose and b_s, and with
+    ``texture`` the frame's own b_g (its texture sampled on the model's mesh and projected)."""
+    pose, shape_params = model.analyse(points)
+    parts = [pose, shape_params]
+    if texture:
+        face = model.face_points(pose, shape_params)
+        parts.append(model.texture.pca.project(model.texture.space.sample(frame, face)))
+    return np.concatenate(parts)
+
+
+def held_parameters(model: FaceModel, previous: np.ndarray | None, texture: bool) -> np.ndarray:
+    """What a frame without a face is coded as: the previous frame's parameters, which cost almost
+    nothing to code, or the neutral frame's before the first face."""
+    if previous is not None:
+        return previous
+    return neutral_vector(model, model.texture.n_components if texture else 0)
+
+
 def analyse_frames(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
                    texture: bool) -> np.ndarray:
-    """(T, D) parameter vectors of tracked frames; a frame without a face repeats the previous one's
-    parameters (the neutral pose before the first face), which costs almost nothing to code."""
+    """(T, D) parameter vectors of tracked frames (`frame_parameters`; a frame without a face is
+    `held_parameters`)."""
     rows = []
     previous = None
     for frame, points, ok in zip(frames, landmarks, found, strict=True):
-        if ok:
-            pose, shape_params = model.analyse(points)
-            parts = [pose, shape_params]
-            if texture:
-                face = model.face_points(pose, shape_params)
-                parts.append(model.texture.pca.project(model.texture.space.sample(frame, face)))
-            previous = np.concatenate(parts)
-        elif previous is None:
-            previous = neutral_vector(model, model.texture.n_components if texture else 0)
+        previous = frame_parameters(model, frame, points, texture) if ok else held_parameters(model, previous,
+                                                                                               texture)
         rows.append(previous)
     return np.stack(rows)
 

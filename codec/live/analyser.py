@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from codec.parameters import neutral_vector
+from codec.encoder import frame_parameters, held_parameters
 
 
 class FrameAnalyser:
@@ -40,16 +40,15 @@ class FrameAnalyser:
         result = self.tracker.track(frame[..., 0])
         self.shot_change = bool(result.shot_change)
         if result.found:
-            pose, shape_params = self.model.analyse(result.landmarks)
-            self.previous = np.concatenate([pose, shape_params])
+            self.previous = frame_parameters(self.model, frame, result.landmarks, texture=False)
             if self.refine_iterations > 0:
                 from codec.refine import refine_frame
 
                 self.previous = refine_frame(self.model, frame, result.landmarks, self.previous,
                                              iterations=self.refine_iterations)
             self.faces += 1
-        elif self.previous is None:
-            self.previous = neutral_vector(self.model)
+        else:
+            self.previous = held_parameters(self.model, self.previous, texture=False)
         self.seconds += time.perf_counter() - started
         return self.previous
 
