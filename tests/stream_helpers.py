@@ -42,3 +42,15 @@ def finish(result, thread):
     assert not thread.is_alive(), "receiver did not finish"
     assert "error" not in result, result.get("error")
     return result["report"]
+
+
+def stream_items(wire, values, fps):
+    """A file-coded stream of ``values`` cut into its items: (parsed items, their bytes, the
+    encoder's reconstruction); items are the header, the packets and the end marker."""
+    from bitstream.stream import EndMarker, Packet, StreamHeader, StreamReader
+    from codec.encoder import EncoderSettings, encode_parameters
+
+    data, encoded, _ = encode_parameters(wire, values, EncoderSettings(), fps)
+    items = [i for i in StreamReader(data) if isinstance(i, (StreamHeader, Packet, EndMarker))]
+    return items, [data[i.offset : i.offset + i.size] for i in items], encoded.reconstruction
+

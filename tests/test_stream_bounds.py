@@ -12,12 +12,10 @@ import socket
 import time
 
 import pytest
-from stream_helpers import finish, receiving
+from stream_helpers import finish, receiving, stream_items
 
-from bitstream.format import Packet, StreamHeader, encode_end, encode_packet
-from bitstream.stream import EndMarker, StreamReader
+from bitstream.format import StreamHeader, encode_end, encode_packet
 from bitstream.transport import ControlKind, ControlParser, encode_control, recv_control
-from codec.encoder import EncoderSettings, encode_parameters
 from codec.errors import SadmError
 from codec.live import ClipSource, ReplayAnalyser, SendOptions, run_sender
 from codec.live.budget import LOSS_RATIO, SLACK_S
@@ -28,9 +26,7 @@ SOCK_S = 5.0
 @pytest.fixture(scope="module")
 def stream(carphone, wire, values):
     """A 30-frame stream as items: header bytes, parsed header, packets (parsed and bytes), end."""
-    data, _, header = encode_parameters(wire, values[72:102], EncoderSettings(), carphone.fps)
-    items = [i for i in StreamReader(data) if isinstance(i, (StreamHeader, Packet, EndMarker))]
-    cut = [data[i.offset : i.offset + i.size] for i in items]
+    items, cut, _ = stream_items(wire, values[72:102], carphone.fps)
     return {"header_bytes": cut[0], "header": items[0], "packets": items[1:4], "packet_bytes": cut[1:4],
             "end": cut[4]}
 

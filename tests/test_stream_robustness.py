@@ -17,13 +17,11 @@ import time
 
 import numpy as np
 import pytest
-from stream_helpers import JOIN_S, finish, receiving
+from stream_helpers import JOIN_S, finish, receiving, stream_items
 
-from bitstream.format import Packet, StreamHeader, encode_model_chunks
-from bitstream.stream import EndMarker, StreamReader
+from bitstream.format import encode_model_chunks
 from bitstream.transport import ControlKind, ControlParser, recv_control
 from codec.cli import main
-from codec.encoder import EncoderSettings, encode_parameters
 from codec.errors import SadmError
 from codec.live import ClipSource, OutputSink, ReplayAnalyser, SendOptions, run_sender
 from codec.video import read_video
@@ -34,11 +32,9 @@ SOCK_S = 5.0
 @pytest.fixture(scope="module")
 def pieces(carphone, wire, values):
     """A 30-frame TCP stream cut into its items: header bytes, packet bytes (3), end marker bytes."""
-    data, encoded, header = encode_parameters(wire, values[72:102], EncoderSettings(), carphone.fps)
-    items = [i for i in StreamReader(data) if isinstance(i, (StreamHeader, Packet, EndMarker))]
-    cut = [data[i.offset : i.offset + i.size] for i in items]
+    _, cut, reconstruction = stream_items(wire, values[72:102], carphone.fps)
     assert len(cut) == 5
-    return {"header": cut[0], "packets": cut[1:4], "end": cut[4], "reconstruction": encoded.reconstruction}
+    return {"header": cut[0], "packets": cut[1:4], "end": cut[4], "reconstruction": reconstruction}
 
 
 class InterruptingSource(ClipSource):
