@@ -76,11 +76,6 @@ import cv2
 import numpy as np
 
 from codec.compact_format import MAGIC, CompactConfig
-
-# The format's constants stay importable from here, as before the writer and reader had modules of their own.
-from codec.compact_format import MAX_BYTES as MAX_BYTES
-from codec.compact_format import SECTIONS as SECTIONS
-from codec.compact_format import VERSION as VERSION
 from codec.compact_reader import as_bytes, decode_compact, split_sections
 from codec.compact_writer import CompactWriter
 from codec.errors import SadmError

@@ -74,9 +74,6 @@ from codec.landmark_geometry import (
     rotation_matrix,
 )
 
-# Kept importable from here (as before the filters and geometry had modules of their own).
-from codec.landmark_geometry import jitter as jitter
-
 N_POINTS = 68
 """Points of the iBUG 300-W markup that dlib's predictor returns."""
 

@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 
 from codec.compact import (
-    VERSION,
     CompactConfig,
     compact_model,
     from_compact_bytes,
     section_sizes,
     to_compact_bytes,
 )
+from codec.compact_format import VERSION
 from codec.errors import SadmError
 from codec.landmarks import track_frames
 from codec.model import FaceModel, TrainConfig, TrainingData, train

@@ -14,6 +14,7 @@ from expected_figures import below
 
 from codec import landmarks as lm
 from codec.errors import SadmError
+from codec.landmark_geometry import jitter
 from tools.landmark_bench import (
     CLIP_FPS,
     delay_frames,
@@ -125,10 +126,10 @@ def test_detector_box_calibration_is_near_the_tracker_constant(lumas):
 
 
 def test_smoothing_reduces_jitter(lumas, tracked):
-    assert lm.jitter(tracked.landmarks) < 0.75 * lm.jitter(tracked.raw_landmarks)
+    assert jitter(tracked.landmarks) < 0.75 * jitter(tracked.raw_landmarks)
     still = lm.track_frames(still_clip(lumas[0], 40), CLIP_FPS)
     assert still.found.all() and still.detected.sum() == 1
-    assert lm.jitter(still.landmarks) < 0.4 * lm.jitter(still.raw_landmarks)
+    assert jitter(still.landmarks) < 0.4 * jitter(still.raw_landmarks)
 
 
 def test_unsmoothed_output_is_the_raw_fit(lumas, tracked):

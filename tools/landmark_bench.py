@@ -6,7 +6,7 @@ Everything is measured in this one process on one core:
 
 * speed - frames/s of tracking on carphone (176x144) and on carphone upscaled to 720x528 (cubic),
   against the detect-every-frame baseline, with the number of frames that ran the detector;
-* jitter - :func:`codec.landmarks.jitter` (white-noise-equivalent px) with and without smoothing,
+* jitter - :func:`codec.landmark_geometry.jitter` (white-noise-equivalent px) with and without smoothing,
   on carphone's stillest second, on all of carphone, and on a still synthetic clip (one frame
   repeated with sensor noise added, where any landmark motion is jitter);
 * lag - a carphone frame translated along a known fast trajectory (:func:`fast_trajectory`);
@@ -142,6 +142,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python3 -m tools.landmark_bench", description=__doc__.splitlines()[0])
     records.add_record_option(parser)
     args = parser.parse_args(argv)
+    from codec.landmark_geometry import jitter
     from codec.landmarks import (
         BOX_CALIBRATION,
         DEFAULT_BETA,
@@ -151,7 +152,6 @@ def main(argv: list[str] | None = None) -> None:
         LandmarkTracker,
         detector_box_calibration,
         detector_plan,
-        jitter,
     )
 
     # One core: pin the process and keep OpenCV from starting worker threads.
