@@ -74,8 +74,8 @@ def test_the_expected_figures_are_the_records_and_keep_their_margins():
 def test_the_expected_check_catches_a_stale_copy_and_a_bound_without_margin():
     import json
 
+    from codec.bench.records import read_records
     from tools.expected import EXPECTED, RECORDS, problems
-    from tools.records import read_records
 
     expected = json.loads(EXPECTED.read_text(encoding="utf-8"))
     records = read_records(RECORDS)

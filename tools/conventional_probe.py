@@ -162,7 +162,7 @@ def markdown(record: dict) -> str:
         lines.append(f"| {r['codec']}, {r['region']} | {r['point']} | {r['kbps']:.2f} | {r['psnr']:.2f} | {inbox} | "
                      f"{r['encode_ms']:.1f} | {r['key_bytes']} | {r['run']} |")
     lines += ["", f"carphone frames {f['frames']}, face box (x, y, w, h) {tuple(f['face_box'])}; low delay, "
-              "single-threaded (`tools.conventional`)."]
+              "single-threaded (`codec.bench.conventional`)."]
     return "\n".join(lines) + "\n"
 
 

@@ -20,7 +20,7 @@ import json
 import sys
 from collections.abc import Callable
 
-from tools.records import ROOT, read_records
+from codec.bench.records import ROOT, read_records
 
 EXPECTED = ROOT / "tests" / "expected" / "figures.json"
 RECORDS = ROOT / "docs" / "records"

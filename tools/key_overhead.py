@@ -22,7 +22,7 @@ import argparse
 import json
 import threading
 
-from tools import records as records_module
+from codec.bench import records as records_module
 from tools.carphone_call import carphone_call
 
 

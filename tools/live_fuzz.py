@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tools import records as records_module
+from codec.bench import records as records_module
 from tools.carphone_call import carphone_call
 
 HANG_S = 15.0

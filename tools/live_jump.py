@@ -24,7 +24,7 @@ import sys
 import tempfile
 import time
 
-from tools import records as records_module
+from codec.bench import records as records_module
 
 
 def jump_stream(wire, values, fps) -> tuple[bytes, list[bytes], bytes]:

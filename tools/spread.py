@@ -12,7 +12,7 @@ which machines differ, each reproduced here in a fresh process running `sadm dem
 * ``blas-1-thread`` - one BLAS and OpenMP thread instead of the machine's count.
 
 Prints each figure per configuration and its spread (largest minus smallest), and writes the
-figures as a `tools.records` record to ``--record FILE``. Run ``python3 -m tools.spread`` (four demos,
+figures as a `codec.bench.records` record to ``--record FILE``. Run ``python3 -m tools.spread`` (four demos,
 1-3 minutes each on 2 cores).
 """
 
@@ -25,7 +25,7 @@ import subprocess
 import sys
 import tempfile
 
-from tools import records
+from codec.bench import records
 
 #: (name, regular expression on the demo's output); each captures one number.
 FIGURES: tuple[tuple[str, str], ...] = (
