@@ -266,10 +266,6 @@ class _Crop:
         centre = np.round(np.asarray(centre, np.float64) / centre_step) * centre_step
         side = round(float(side) / side_step) * side_step
         theta = round(float(theta) / theta_step) * theta_step
-        level = 0
-        while side / 2**level > _MAX_DOWNSCALE * _CANON_BOX and level < 6:
-            level += 1
-        self.level = level
         self.centre = centre
         self.side = side
         self.A = (_CANON_BOX / side) * rotation_matrix(-theta)  # frame px -> crop px, linear part
@@ -278,29 +274,31 @@ class _Crop:
         self._frame = frame
         self._image: np.ndarray | None = None
 
-    def _matrix(self) -> np.ndarray:
-        # Pixel i of pyramid level n sits at frame pixel 2**n * i, so scale A to the level's grid.
-        return np.hstack([self.A * 2.0**self.level, self.t[:, None]])
+    def _resample(self, frame: _Frame, scale: float = 1.0) -> np.ndarray:
+        """``frame`` through this crop's geometry at ``scale`` times the canonical size, bit-exact,
+        from the pyramid level that keeps the downscale under _MAX_DOWNSCALE."""
+        level = 0
+        while self.side / 2**level > _MAX_DOWNSCALE * _CANON_BOX * scale and level < 6:
+            level += 1
+        # Pixel i of pyramid level n sits at frame pixel 2**n * i, so scale A to the level's grid;
+        # canonical pixel i covers scaled pixel (i - offset) * scale, as an area average would.
+        offset = 0.5 * (1.0 / scale - 1.0)
+        matrix = np.hstack([self.A * 2.0**level * scale, ((self.t - offset) * scale)[:, None]])
+        size = round(_CANON_CROP * scale)
+        return warp_affine_u8(frame.level(level), matrix, (size, size))
 
     @property
     def image(self) -> np.ndarray:
         """The crop as the predictor sees it: bit-exact on every machine (made once, on demand)."""
         if self._image is None:
-            self._image = warp_affine_u8(self._frame.level(self.level), self._matrix(), (_CANON_CROP, _CANON_CROP))
+            self._image = self._resample(self._frame)
         return self._image
 
     def motion_patch(self, frame: _Frame) -> np.ndarray:
         """``frame`` through this crop's geometry at a quarter of its size (_PC_SIZE px square, from
         the pyramid level that keeps the downscale under _MAX_DOWNSCALE), bit-exact: what the
         motion estimate compares."""
-        scale = _PC_SIZE / _CANON_CROP
-        level = 0
-        while self.side / 2**level > _MAX_DOWNSCALE * _CANON_BOX * scale and level < 6:
-            level += 1
-        # Crop pixel i (canonical) covers quarter-size pixel (i - 1.5) / 4, as an area average would.
-        offset = 0.5 * (1.0 / scale - 1.0)
-        matrix = np.hstack([self.A * 2.0**level * scale, ((self.t - offset) * scale)[:, None]])
-        return warp_affine_u8(frame.level(level), matrix, (_PC_SIZE, _PC_SIZE))
+        return self._resample(frame, _PC_SIZE / _CANON_CROP)
 
     def to_frame(self, u: np.ndarray) -> np.ndarray:
         return (u - self.t) @ np.linalg.inv(self.A).T
