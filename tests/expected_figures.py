@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import functools
 import json
-from pathlib import Path
 
-_FILE = Path(__file__).with_name("expected") / "figures.json"
+from tools.expected import EXPECTED
 
 
 @functools.lru_cache(maxsize=1)
 def _figures() -> dict:
-    return json.loads(_FILE.read_text(encoding="utf-8"))
+    return json.loads(EXPECTED.read_text(encoding="utf-8"))
 
 
 def at_least(name: str) -> float:

@@ -81,7 +81,8 @@ def run_demo(code: str, env_changes: dict[str, str], out: str) -> dict[str, floa
     result = subprocess.run([sys.executable, "-c", code, "demo", "--out", out], capture_output=True, text=True,
                             env=env, check=False)
     if result.returncode != 0:
-        raise SystemExit(f"spread: sadm demo failed ({result.stderr.strip().splitlines()[-1:]})")
+        last = (result.stderr.strip().splitlines() or ["no message"])[-1]
+        raise SystemExit(f"spread: sadm demo ({' '.join(env_changes) or 'as is'}) failed: {last}")
     return parse_figures(result.stdout)
 
 
