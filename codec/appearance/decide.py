@@ -1,0 +1,130 @@
+"""The encoder's choice for each frame: nothing, a correction, or an innovation (rate-distortion).
+
+cost = distortion + lambda * bits, with distortion the squared error (grey levels^2) of the
+shape-normalised texture the decoder will draw against the frame's own (luma, plus chroma at a
+quarter weight: the 6:1:1 weighting of video coding, per chroma sample at half resolution), and
+bits what the option costs in the stream (the correction's ideal code length, the innovation's
+bytes, and ``ITEM_BITS`` of framing for any update). The options are evaluated on the state as it
+is, exactly as the decoder will see it (closed loop), then the chosen one is applied to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Protocol
+
+import numpy as np
+
+from codec.appearance.layer import SLOT_ONE, AppearanceLayer, FrameUpdate
+
+ITEM_BITS = 8 * 9
+"""Framing of one appearance item (sync, fields, CRC), bits: counted in every update's cost."""
+CHROMA_WEIGHT = 0.25
+
+
+class ResidualCodec(Protocol):
+    """An image codec for innovations (`codec.appearance.innovation`)."""
+
+    def encode(self, residual: np.ndarray) -> bytes: ...
+
+    def decode(self, data: bytes) -> tuple[np.ndarray, int]: ...
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The option taken for one frame: ``kind`` (none / correction / innovation), the update as the
+    decoder will decode it, the bytes to send (correction payload, innovation payload), the bits
+    counted, and the texture error (grey levels^2 per weighted sample) it leaves."""
+
+    kind: str
+    update: FrameUpdate | None
+    correction: bytes
+    innovation: bytes
+    bits: float
+    mse: float
+    codes: np.ndarray | None = None
+    """The frame's codes after the update (set once it is applied)."""
+
+
+class Decider:
+    """Chooses and applies each frame's update on an encoder-side `AppearanceLayer`."""
+
+    def __init__(self, layer: AppearanceLayer, codec: ResidualCodec | None, lam: float,
+                 *, allow_innovation: bool = True):
+        self.layer = layer
+        self.codec = codec
+        self.lam = float(lam)
+        self.allow_innovation = allow_innovation and codec is not None
+        space = layer.model.texture.space
+        n = len(layer.mean)
+        weights = np.full(n, CHROMA_WEIGHT, np.float32)
+        weights[: space.n_luma] = 1.0
+        self.weights = weights
+        self.samples = float(weights.sum())
+
+    def _error(self, target: np.ndarray, codes: np.ndarray) -> float:
+        diff = target - self.layer.texture(codes)
+        return float(np.dot(self.weights, diff * diff)) / self.samples
+
+    def _fit_codes(self, target: np.ndarray, prediction: np.ndarray, skip_slot: int | None) -> np.ndarray:
+        """Codes nearest the target texture: least squares on the model's basis and the learned
+        slots in use (``skip_slot`` left out), rounded to the code grid."""
+        layer, state = self.layer, self.layer.state
+        used = [s for s in range(state.n_slots) if s != skip_slot]
+        columns = [layer.basis]
+        if used:
+            slot_vectors = state.slot_codes[used].astype(np.float32) / state.slot_gain[used, None]
+            columns.append(slot_vectors.T)
+        design = np.hstack(columns) if len(columns) > 1 else columns[0]
+        w = np.sqrt(self.weights)[:, None]
+        solution, *_ = np.linalg.lstsq(design * w, (target - layer.mean) * w[:, 0], rcond=None)
+        codes = prediction.copy()
+        base = np.clip(solution[: state.n_base], -layer.limit, layer.limit)
+        codes[: state.n_base] = np.rint(base / state.base_steps)
+        for k, s in enumerate(used):
+            codes[state.n_base + s] = int(np.rint(solution[state.n_base + k] / (1.0 / SLOT_ONE)))
+        return codes
+
+    def choose(self, frame: int, pose: np.ndarray, shape_params: np.ndarray, target: np.ndarray) -> Choice:
+        """Evaluate the options for a frame whose own texture is ``target`` (texture space, grey
+        levels), apply the cheapest to the layer's state, and return it."""
+        layer = self.layer
+        width = layer.coded_width
+        plain, _ = layer.start(pose, shape_params, innovation=False)
+        options = [Choice("none", None, b"", b"", 0.0, self._error(target, plain.codes))]
+        codes = self._fit_codes(target, plain.codes, None)
+        delta = (codes - plain.codes)[:width]
+        if np.any(delta):
+            corrected = plain.codes.copy()
+            corrected[:width] += delta
+            bits = layer.corrections.bits(delta) + ITEM_BITS
+            options.append(Choice("correction", FrameUpdate(delta=delta.astype(np.int32)), b"", b"", bits,
+                                  self._error(target, corrected)))
+        if self.allow_innovation:
+            options.append(self._innovation(pose, shape_params, target))
+        best = min(options, key=lambda c: c.mse * self.samples + self.lam * c.bits)
+        if best.kind == "correction":
+            best = Choice(best.kind, best.update, layer.corrections.encode(best.update.delta), b"", best.bits,
+                          best.mse)
+        codes = layer.apply(frame, pose, shape_params, best.update)
+        return replace(best, codes=codes)
+
+    def _innovation(self, pose: np.ndarray, shape_params: np.ndarray, target: np.ndarray) -> Choice:
+        layer = self.layer
+        width = layer.coded_width
+        base, slot = layer.start(pose, shape_params, innovation=True)
+        codes = self._fit_codes(target, base.codes, slot)
+        codes[layer.state.n_base + slot] = 0
+        delta = (codes - base.codes)[:width]
+        residual = target - layer.texture(codes)
+        data = self.codec.encode(residual)
+        decoded, gain = self.codec.decode(data)
+        final = codes.copy()
+        final[layer.state.n_base + slot] = SLOT_ONE
+        texture = layer.texture(codes) + decoded.astype(np.float32) / gain
+        diff = target - texture
+        mse = float(np.dot(self.weights, diff * diff)) / self.samples
+        correction = layer.corrections.encode(delta) if np.any(delta) else b""
+        bits = 8 * (len(data) + len(correction)) + ITEM_BITS
+        update = FrameUpdate(delta=delta.astype(np.int32) if np.any(delta) else None, residual=decoded, gain=gain)
+        return Choice("innovation", update, correction, data, bits, mse)
