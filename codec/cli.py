@@ -25,8 +25,8 @@ from codec.clip_checks import check_frame_size, warn_missing_faces
 from codec.errors import SadmError
 
 if TYPE_CHECKING:  # annotations only: the command line imports the heavy modules when a command runs
-    from codec.landmarks import TrackedLandmarks
-    from codec.model import FaceModel, TrainReport
+    from codec.model.face_model import FaceModel, TrainReport
+    from codec.model.landmarks import TrackedLandmarks
     from codec.synthesis import SynthResult
     from codec.video import Clip
 
@@ -63,8 +63,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     import codec
-    from codec.compose import BACKGROUNDS, SEAMS
-    from codec.sadm import CHOICES, DEFAULT_REGRESSOR
+    from codec.model.compose import BACKGROUNDS, SEAMS
+    from codec.model.sadm import CHOICES, DEFAULT_REGRESSOR
 
     parser = _Parser(prog="sadm", description="Model-based talking-head video codec (SADM).")
     parser.add_argument("--version", action="version", version=f"sadm {codec.__version__}")
@@ -122,7 +122,7 @@ def _add_codec_commands(sub) -> None:
 
 # ------------------------------------------------------------------------------------------ train
 def cmd_train(args: argparse.Namespace) -> int:
-    from codec.model import TrainConfig, train
+    from codec.model.face_model import TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import read_video
 
@@ -154,7 +154,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def print_train_report(report: TrainReport, model: FaceModel, size: int, path: str, seconds: float,
                        skipped: int = 0) -> None:
-    from codec.sadm import CV_BLOCKS
+    from codec.model.sadm import CV_BLOCKS
 
     print(f"trained on {report.frames} frames" + (f" ({skipped} without a face left out)" if skipped else ""))
     print(f"  shape:   {report.shape_components} components, {100 * report.shape_variance_kept:.1f}% of variance")
@@ -178,7 +178,7 @@ def print_train_report(report: TrainReport, model: FaceModel, size: int, path: s
 
 # ------------------------------------------------------------------------------------------ synth
 def cmd_synth(args: argparse.Namespace) -> int:
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
     from codec.synthesis import track_clip
     from codec.video import output_kind, read_video
 

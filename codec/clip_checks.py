@@ -11,7 +11,7 @@ import numpy as np
 from codec.errors import SadmError
 
 if TYPE_CHECKING:
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
     from codec.video import Clip
 
 

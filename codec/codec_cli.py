@@ -77,7 +77,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
     from codec.clip_checks import check_frame_size, warn_missing_faces
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
     from codec.parameters import render_parameters
     from codec.refine import refine_clip
     from codec.synthesis import track_clip

@@ -22,7 +22,7 @@ from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.errors import SadmError
-from codec.model import FaceModel
+from codec.model.face_model import FaceModel
 from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
 from codec.wire import WireModel, check_stream_model
 

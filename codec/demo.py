@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from codec.errors import SadmError
-from codec.model import TrainConfig, train
+from codec.model.face_model import TrainConfig, train
 from codec.refine import fit_landmarks
 from codec.synthesis import SynthResult, score_rows, side_by_side, synthesise, track_clip
 from codec.video import read_video, write_png, write_video
@@ -122,10 +122,10 @@ def _gain(result: SynthResult) -> float:
 def _codec_figures(model, clip, tracked, test_slice, out_dir: str, say) -> dict:
     """Encode and decode the held-out frames as a real stream and print its rate and quality, then
     the same from encoder-refined parameters (`sadm encode --refine`)."""
-    from codec.compact import to_compact_bytes
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
+    from codec.model.compact import to_compact_bytes
     from codec.refine import refine_clip
     from codec.wire import WireModel
 

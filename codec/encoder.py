@@ -24,7 +24,7 @@ from bitstream.pipeline import EncodedStream, encode_stream, intra_mask_for
 from bitstream.prediction import fit_momentum
 from bitstream.tables import fit_scales_from
 from codec.errors import SadmError
-from codec.model import FaceModel
+from codec.model.face_model import FaceModel
 from codec.parameters import N_POSE, neutral_vector, parameter_vectors
 from codec.wire import WireModel
 

@@ -3,7 +3,7 @@
 Why one module: the encoder builds these vectors, the bitstream codes them, the decoder, the
 refiner and the live receiver take them apart again. The layout is written down here once:
 
-* pose, `N_POSE` values ``[log_scale, rotation, tx, ty]`` (`codec.shape.apply_pose`; tx, ty in pixels);
+* pose, `N_POSE` values ``[log_scale, rotation, tx, ty]`` (`codec.model.shape.apply_pose`; tx, ty in pixels);
 * b_s, the model's shape components (`ShapeModel.n_components`), in units of the shape basis;
 * b_g, the texture components, only when the texture layer is sent (``sadm encode --texture``).
 
@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
 
 #: Pose values per frame: log scale, rotation (radians), translation x and y (pixels).
 N_POSE = 4

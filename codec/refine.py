@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from codec.metrics import hull_mask
-from codec.model import FaceModel
+from codec.model.face_model import FaceModel
 from codec.parameters import ParameterLayout
 from codec.progress import progress
 

@@ -140,7 +140,7 @@ def _address(text: str, flag: str) -> tuple[str, int]:
 def cmd_send(args: argparse.Namespace) -> int:
     from codec.live import CameraSource, ClipSource, FigurePrinter, SendOptions, run_sender, sender_record, sender_text
     from codec.live.signals import Abort, StopSignals
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
     from codec.wire import WireModel
 
     host, port = _address(args.to, "--to")
@@ -175,7 +175,7 @@ def cmd_send(args: argparse.Namespace) -> int:
 def cmd_receive(args: argparse.Namespace) -> int:
     from codec.live import FigurePrinter, ModelStore, OutputSink, ReceiveOptions, Receiver
     from codec.live.signals import Abort, StopSignals
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
     from codec.wire import WireModel
 
     host, port = _address(args.listen, "--listen")

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from codec.landmarks import TrackedLandmarks, landmark_box, track_frames
 from codec.metrics import frame_scores
-from codec.model import FaceModel
+from codec.model.face_model import FaceModel
+from codec.model.landmarks import TrackedLandmarks, landmark_box, track_frames
 from codec.parameters import ParameterLayout
 from codec.progress import progress
 

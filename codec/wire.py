@@ -5,7 +5,7 @@ Both ends render with the same WIRE model, named by the fingerprint in the strea
 * the model file itself (``WireModel.exact``) when the receiver holds the ``.npz`` (``sadm encode``
   without ``--embed-model``): no compaction loss, the decoded frames are the ones ``sadm synth``
   would make from the same quantised parameters;
-* its compact form (``WireModel.of``, `codec.compact`, 37 kB on carphone) when the model travels
+* its compact form (``WireModel.of``, `codec.model.compact`, 37 kB on carphone) when the model travels
   with the stream (``--embed-model``) or over a live connection; a receiver holding the ``.npz``
   rebuilds the same compact form from it.
 
@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 from bitstream.checksum import model_fingerprint
 from bitstream.format import StreamHeader
-from codec.compact import from_compact_bytes, to_compact_bytes
 from codec.errors import SadmError
-from codec.model import FaceModel
+from codec.model.compact import from_compact_bytes, to_compact_bytes
+from codec.model.face_model import FaceModel
 
 
 @dataclass

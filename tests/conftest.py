@@ -75,7 +75,7 @@ class Carphone:
 
 @pytest.fixture(scope="session")
 def carphone(tmp_path_factory) -> Carphone:
-    from codec.model import TrainConfig, train
+    from codec.model.face_model import TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
 

@@ -17,7 +17,7 @@ import pytest
 from expected_figures import at_least
 
 from codec.cli import main
-from codec.model import FaceModel
+from codec.model.face_model import FaceModel
 from codec.video import read_video, write_video
 
 FLOAT = r"-?\d+\.\d\d"

@@ -150,7 +150,7 @@ def test_shot_changes_get_intra_frames_and_decode_exactly(carphone):
 def test_stream_for_a_receiver_holding_the_model_file_uses_the_exact_model(carphone):
     """Without --embed-model the stream names the .npz itself: decoding with -m renders with the model
     file (no compaction loss), bit for bit what the encoder reconstructed."""
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
 
     loaded = FaceModel.load(carphone.model_path)
     exact = WireModel.for_stream(loaded, embed=False)
@@ -172,7 +172,7 @@ def test_stream_for_a_receiver_holding_the_model_file_uses_the_exact_model(carph
 
 def test_stream_coded_against_the_compact_model_decodes_with_the_model_file(carphone):
     """A live or embedded stream names the compact form; a receiver with the .npz rebuilds it."""
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
 
     compact = WireModel.for_stream(FaceModel.load(carphone.model_path), embed=True)
     test = slice(72, 80)
@@ -252,7 +252,7 @@ def test_model_file_that_does_not_match_names_all_three_fingerprints(coded, carp
     other = carphone.model.refit_sadm("linear")
     path = str(tmp_path / "other.npz")
     other.save(path)
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
 
     with pytest.raises(SadmError) as info:
         decode_bytes(data, model_path=path, where="clip.sadm")

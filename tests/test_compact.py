@@ -1,4 +1,4 @@
-"""The compact model form (codec/compact.py): round trip, idempotence, size, fidelity, and damage.
+"""The compact model form (codec/model/compact.py): round trip, idempotence, size, fidelity, and damage.
 
 One small model (carphone frames 0:40, 5 shape / 10 texture components, ensemble SADM) is shared
 by every test.
@@ -15,18 +15,18 @@ import zlib
 import numpy as np
 import pytest
 
-from codec.compact import (
+from codec.errors import SadmError
+from codec.model.compact import (
     CompactConfig,
     compact_model,
     from_compact_bytes,
     section_sizes,
     to_compact_bytes,
 )
-from codec.compact_format import VERSION
-from codec.errors import SadmError
-from codec.landmarks import track_frames
-from codec.model import FaceModel, TrainConfig, TrainingData, train
-from codec.sadm import fit_sadm
+from codec.model.compact_format import VERSION
+from codec.model.face_model import FaceModel, TrainConfig, TrainingData, train
+from codec.model.landmarks import track_frames
+from codec.model.sadm import fit_sadm
 from codec.video import carphone_path, read_video
 
 TRAIN, HELD_OUT = slice(0, 40), slice(40, 52)

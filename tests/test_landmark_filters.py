@@ -1,10 +1,10 @@
-"""The landmark smoother (codec/landmark_filters.py): a One-Euro filter per coordinate."""
+"""The landmark smoother (codec/model/landmark_filters.py): a One-Euro filter per coordinate."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from codec.landmark_filters import OneEuroFilter
+from codec.model.landmark_filters import OneEuroFilter
 
 
 def test_one_euro_filter_smooths_noise_and_follows_a_ramp():

@@ -1,11 +1,11 @@
-"""Geometry and measures of 68 landmarks (codec/landmark_geometry.py): detector scale, jitter."""
+"""Geometry and measures of 68 landmarks (codec/model/landmark_geometry.py): detector scale, jitter."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from codec.landmark_geometry import detector_plan, jitter
+from codec.model.landmark_geometry import detector_plan, jitter
 
 
 def test_detector_plan_upsamples_small_and_downscales_large_frames():

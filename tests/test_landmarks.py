@@ -1,4 +1,4 @@
-"""Landmark tracking on carphone and on synthetic clips made from it (codec/landmarks.py).
+"""Landmark tracking on carphone and on synthetic clips made from it (codec/model/landmarks.py).
 
 Speed is not tested here (timing tests flake); ``python3 -m tools.landmark_bench`` prints it.
 """
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from expected_figures import below
 
-from codec import landmarks as lm
 from codec.errors import SadmError
-from codec.landmark_geometry import jitter
+from codec.model import landmarks as lm
+from codec.model.landmark_geometry import jitter
 from tools.landmark_bench import (
     CLIP_FPS,
     delay_frames,

@@ -67,6 +67,31 @@ def test_bitstream_imports_nothing_from_codec():
     assert not offenders
 
 
+#: The core modules every layer of codec may use (the errors users see, progress bars, video and
+#: atomic file I/O); each imports no other codec module but these.
+SHARED = frozenset({"codec.errors", "codec.progress", "codec.video"})
+
+
+def _within(name: str, package: str) -> bool:
+    return name == package or name.startswith(package + ".")
+
+
+def test_the_shared_modules_import_no_other_codec_module():
+    graph = import_graph(("codec",))
+    offenders = {name: sorted(graph[name] - SHARED) for name in SHARED if graph[name] - SHARED}
+    assert not offenders
+
+
+def test_the_face_model_imports_nothing_above_it():
+    """codec.model (landmarks, shape, texture, SADM, FaceModel, its files) is the lowest layer: no
+    import of the codec core (encoder, decoder, wire, ...), codec.live, codec.bench or codec.cli."""
+    graph = import_graph(("codec",))
+    offenders = {name: sorted(t for t in targets if not _within(t, "codec.model") and t not in SHARED)
+                 for name, targets in graph.items() if _within(name, "codec.model")}
+    assert {name for name, bad in offenders.items() if bad} == set(), offenders
+    assert "codec.model.face_model" in graph  # the walk saw the package
+
+
 def test_the_checks_see_function_level_imports():
     """The walk must catch an import hidden in a function, as `sadm bench` once imported tools/."""
     module = ROOT / "codec" / "cli.py"

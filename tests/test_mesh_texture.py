@@ -1,5 +1,5 @@
-"""Mesh geometry, piecewise-affine warping and the texture space (codec/mesh.py, codec/texture.py,
-codec/compose.warp_region) on synthetic images with known answers."""
+"""Mesh geometry, piecewise-affine warping and the texture space (codec/model/mesh.py, codec/model/texture.py,
+codec/model/compose.warp_region) on synthetic images with known answers."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
-from codec.compose import warp_region
-from codec.mesh import (
+from codec.model.compose import warp_region
+from codec.model.mesh import (
     N_FACE_POINTS,
     N_LANDMARKS,
     N_RING,
@@ -23,8 +23,8 @@ from codec.mesh import (
     triangle_areas,
     triangulate,
 )
-from codec.shape import apply_pose
-from codec.texture import TextureLayout, TextureSpace
+from codec.model.shape import apply_pose
+from codec.model.texture import TextureLayout, TextureSpace
 
 SIZE = 160  # synthetic frames are SIZE x SIZE
 CENTRE = np.array([80.0, 75.0])

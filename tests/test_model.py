@@ -1,4 +1,4 @@
-"""The trained FaceModel (codec/model.py) end to end on carphone: persistence, rendering, quality."""
+"""The trained FaceModel (codec/model/face_model.py) end to end on carphone: persistence, rendering, quality."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 from codec.errors import SadmError
 from codec.metrics import hull_mask, psnr
-from codec.model import MODEL_VERSION, FaceModel
+from codec.model.face_model import MODEL_VERSION, FaceModel
 from codec.synthesis import synthesise
 
 pytestmark = pytest.mark.e2e

@@ -1,4 +1,4 @@
-"""Model files are checked before they are read (codec/model_file.py, codec/compact.py).
+"""Model files are checked before they are read (codec/model/model_file.py, codec/model/compact.py).
 
 A model `.npz` with an extra 3 GiB array of zeros is a few MB on disk; reading every array before
 validating any would allocate all of it. These files are built with zipfile and a streamed `.npy`
@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from tiny_model import train_tiny_model
 
-import codec.compact_reader as compact_reader
-import codec.compact_writer as compact_writer
-from codec.compact import from_compact_bytes, to_compact_bytes
+import codec.model.compact_reader as compact_reader
+import codec.model.compact_writer as compact_writer
 from codec.errors import SadmError
-from codec.model import FaceModel
-from codec.model_file import MAX_MODEL_BYTES
+from codec.model.compact import from_compact_bytes, to_compact_bytes
+from codec.model.face_model import FaceModel
+from codec.model.model_file import MAX_MODEL_BYTES
 
 HUGE = 3 << 30  # 3 GiB
 

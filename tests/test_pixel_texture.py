@@ -1,4 +1,4 @@
-"""Raw texture updating by pixels (`codec.pixel_texture`): rendering, image round trips, byte account."""
+"""Raw texture updating by pixels (`codec.bench.pixel_texture`): rendering, image round trips, byte account."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from codec import pixel_texture as pt
+from codec.bench import pixel_texture as pt
 from codec.errors import SadmError
 from codec.metrics import clip_scores
 
@@ -14,7 +14,7 @@ from codec.metrics import clip_scores
 @pytest.fixture(scope="module")
 def small():
     """A small model (carphone 0:40, 10 texture components, linear SADM) and test frames 40:46."""
-    from codec.model import TrainConfig, train
+    from codec.model.face_model import TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
     from codec.wire import WireModel

@@ -1,5 +1,5 @@
 """The same results on every machine (issue 13): bit-exact resampling and motion estimation
-(codec/exact_image.py), a tracker whose landmarks do not depend on the CPU's arithmetic, training
+(codec/model/exact_image.py), a tracker whose landmarks do not depend on the CPU's arithmetic, training
 whose choices do not hang on the last bits, and PCA on the smaller side."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from codec.exact_image import hann_window, phase_shift, warp_affine_u8
-from codec.pca import fit_pca
-from codec.sadm import SELECTION_TOLERANCE, first_within_tolerance
+from codec.model.exact_image import hann_window, phase_shift, warp_affine_u8
+from codec.model.pca import fit_pca
+from codec.model.sadm import SELECTION_TOLERANCE, first_within_tolerance
 
 
 def _texture(seed: int = 0, size: int = 200, blur: float = 3.0) -> np.ndarray:
@@ -122,7 +122,7 @@ def test_training_makes_the_same_choices_without_opencv_simd():
     """Training's texture sampling goes through OpenCV, whose SIMD paths round differently; the
     choices it makes (components, hyper-parameters) must not depend on that, and the model only
     within a small fraction of a grey level."""
-    from codec.model import TrainConfig, train
+    from codec.model.face_model import TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
 

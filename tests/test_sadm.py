@@ -1,4 +1,4 @@
-"""SADM regressors (codec/sadm.py) on synthetic mappings with known answers."""
+"""SADM regressors (codec/model/sadm.py) on synthetic mappings with known answers."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from codec.errors import SadmError
-from codec.sadm import (
+from codec.model.sadm import (
     CHOICES,
     CV_BLOCKS,
     ENSEMBLE_MEMBERS,

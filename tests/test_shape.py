@@ -1,4 +1,4 @@
-"""PCA (codec/pca.py) and the shape model (codec/shape.py) on synthetic data with known answers."""
+"""PCA (codec/model/pca.py) and the shape model (codec/model/shape.py) on synthetic data with known answers."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from codec.errors import SadmError
-from codec.pca import CLAMP_SIGMAS, fit_pca
-from codec.shape import (
+from codec.model.pca import CLAMP_SIGMAS, fit_pca
+from codec.model.shape import (
     apply_pose,
     compose_pose,
     fit_shape_model,

@@ -12,7 +12,7 @@ from conftest import make_face68
 def train_tiny_model(frames: int = 24, seed: int = 0):
     """A `FaceModel` (176x144, 5 shape and 5 texture components, linear SADM) trained on noise
     frames with jittered schematic landmarks."""
-    from codec.model import TrainConfig, train
+    from codec.model.face_model import TrainConfig, train
 
     rng = np.random.default_rng(seed)
     base = make_face68() * 0.6 + [88.0, 70.0]

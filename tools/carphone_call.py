@@ -25,7 +25,7 @@ class CarphoneCall:
 
 def carphone_call(model_path: str | None, log: TextIO = sys.stderr) -> CarphoneCall:
     """Read and track all of carphone; load ``model_path`` or train on frames 0:72."""
-    from codec.model import FaceModel, TrainConfig, train
+    from codec.model.face_model import FaceModel, TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
     from codec.wire import WireModel

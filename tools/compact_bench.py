@@ -1,4 +1,4 @@
-"""Size and fidelity of the compact model form (codec/compact.py), printed as tables.
+"""Size and fidelity of the compact model form (codec/model/compact.py), printed as tables.
 
 Run ``python3 -m tools.compact_bench`` (about a minute; ``--no-sweep`` skips the settings sweep;
 ``--record FILE`` writes every figure as a `codec.bench.records` record, which :func:`markdown` renders).
@@ -31,9 +31,9 @@ import time
 
 import numpy as np
 
-from codec.compact import CompactConfig, from_compact_bytes, section_sizes, to_compact_bytes
 from codec.metrics import hull_mask
-from codec.model import FaceModel, TrainConfig, train
+from codec.model.compact import CompactConfig, from_compact_bytes, section_sizes, to_compact_bytes
+from codec.model.face_model import FaceModel, TrainConfig, train
 from codec.synthesis import synthesise, track_clip
 from codec.video import carphone_path, read_video
 

@@ -1,4 +1,4 @@
-"""Speed, jitter and lag of the landmark tracker (codec/landmarks.py), printed as figures.
+"""Speed, jitter and lag of the landmark tracker (codec/model/landmarks.py), printed as figures.
 
 Run ``python3 -m tools.landmark_bench [--record FILE]`` (``--record``: every figure as a
 `codec.bench.records` record, which :func:`markdown` renders for docs/results.md).
@@ -6,7 +6,7 @@ Everything is measured in this one process on one core:
 
 * speed - frames/s of tracking on carphone (176x144) and on carphone upscaled to 720x528 (cubic),
   against the detect-every-frame baseline, with the number of frames that ran the detector;
-* jitter - :func:`codec.landmark_geometry.jitter` (white-noise-equivalent px) with and without smoothing,
+* jitter - :func:`codec.model.landmark_geometry.jitter` (white-noise-equivalent px) with and without smoothing,
   on carphone's stillest second, on all of carphone, and on a still synthetic clip (one frame
   repeated with sensor noise added, where any landmark motion is jitter);
 * lag - a carphone frame translated along a known fast trajectory (:func:`fast_trajectory`);
@@ -108,7 +108,7 @@ def lag_figures(frames: np.ndarray, shifts: np.ndarray, fps: float, smooth: bool
     The truth is the centroid of the raw fit on the first (unmoved) frame plus each shift. Returns
     RMS and max error (px) and the delay (frames) over frames ``start`` onwards, plus how often
     the detector ran and whether every frame was found."""
-    from codec.landmarks import track_frames
+    from codec.model.landmarks import track_frames
 
     res = track_frames(frames, fps, smooth=smooth)
     centre = res.landmarks.mean(axis=1)
@@ -126,7 +126,7 @@ def lag_figures(frames: np.ndarray, shifts: np.ndarray, fps: float, smooth: bool
 def _timed(frames: np.ndarray, **kwargs) -> tuple[float, float, object]:
     """Track ``frames``: (frames per wall-clock second, frames per CPU second, result). The CPU
     figure is the one to trust when other processes share the core."""
-    from codec.landmarks import track_frames
+    from codec.model.landmarks import track_frames
 
     t0, c0 = time.perf_counter(), time.process_time()
     res = track_frames(frames, CLIP_FPS, **kwargs)
@@ -142,8 +142,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python3 -m tools.landmark_bench", description=__doc__.splitlines()[0])
     records.add_record_option(parser)
     args = parser.parse_args(argv)
-    from codec.landmark_geometry import jitter
-    from codec.landmarks import (
+    from codec.model.landmark_geometry import jitter
+    from codec.model.landmarks import (
         BOX_CALIBRATION,
         DEFAULT_BETA,
         DEFAULT_D_CUTOFF,

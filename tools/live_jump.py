@@ -103,7 +103,7 @@ def _trained_carphone(folder: str) -> str:
 
 def _run(model_path: str, args: argparse.Namespace, argv: list[str] | None) -> int:
     from codec.encoder import analyse_frames
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
     from codec.wire import WireModel

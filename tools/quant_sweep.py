@@ -62,7 +62,7 @@ def sweep_split(path: str, train_range: str, test_range: str, qualities: list[in
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
-    from codec.model import FaceModel, TrainConfig, train
+    from codec.model.face_model import FaceModel, TrainConfig, train
     from codec.parameters import render_parameters
     from codec.synthesis import track_clip
     from codec.video import read_video

@@ -84,7 +84,7 @@ def measure_split(path: str, train_range: str, test_range: str, iterations: int,
     both decoded clips, for the figure."""
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
-    from codec.model import TrainConfig, train
+    from codec.model.face_model import TrainConfig, train
     from codec.parameters import render_parameters
     from codec.refine import refine_clip
     from codec.synthesis import track_clip

@@ -10,7 +10,7 @@ fitted to the model (`codec.refine.fit_landmarks`, one fit per split, shared by 
 ``--landmarks tracked`` dlib's landmarks as they are. Faces are scored on the tracked landmarks' hull.
 
 Rows: the mean texture (b_g = 0) and the true b_g (the texture model's ceiling) as references;
-SADM with each regressor (`codec.sadm.REGRESSORS`), the ensemble (the default), ``auto`` (which
+SADM with each regressor (`codec.model.sadm.REGRESSORS`), the ensemble (the default), ``auto`` (which
 names what its cross-validation picked), the ensemble with the full pose including the roll as
 input, and the ensemble on b_s alone. Every figure is mean face-region luma PSNR in dB (see
 `codec.metrics`) over the test frames; "gain" is against the mean texture of the same model.
@@ -28,8 +28,8 @@ import sys
 import time
 
 from codec.bench import records
-from codec.model import TrainConfig
-from codec.sadm import POSE_TERMS, REGRESSORS
+from codec.model.face_model import TrainConfig
+from codec.model.sadm import POSE_TERMS, REGRESSORS
 from tools.quant_sweep import add_clip_and_splits
 
 #: (row label, regressor, pose entries as input or None for b_s only), beside the model as trained.
@@ -48,7 +48,7 @@ def measure_split(path: str, train_range: str, test_range: str, config: TrainCon
     ``config``: what to train (default: `sadm train`'s defaults), e.g. more shape components.
     ``fitted``: render from the landmarks fitted to the model (as `sadm synth`), else as tracked.
     """
-    from codec.model import train
+    from codec.model.face_model import train
     from codec.refine import fit_landmarks
     from codec.synthesis import synthesise, track_clip
     from codec.video import read_video

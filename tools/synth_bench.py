@@ -14,7 +14,7 @@ What is timed, all in this one process, pinned to one core with one BLAS/OpenMP/
   counts; each regressor refitted on the same training parameters.
 * **stages** - the same work split into its parts, each timed on its own (ms/frame): SADM predict
   (per regressor), texture reconstruct + ``to_image``, the meshes (face points, frame mesh target),
-  ``compose_background`` (per mode) and ``paste_face`` (functions of codec/compose.py).
+  ``compose_background`` (per mode) and ``paste_face`` (functions of codec/model/compose.py).
 * **tracking** - ``track_frames`` through all carphone frames at 176x144 and upscaled (cubic) to
   720x528, against the detect-every-frame baseline (``detect_every_frame=True``).
 
@@ -101,7 +101,7 @@ def _bar(value: float, bar: float) -> str:
 def bench_synthesis(model, params: list[tuple[np.ndarray, np.ndarray]], regressors: list[str], repeats: int,
                     progress) -> tuple[dict, dict]:
     """frames/s of ``render`` per regressor x background, and the per-stage times (ms/frame)."""
-    from codec.compose import compose_background, paste_face
+    from codec.model.compose import compose_background, paste_face
 
     n = len(params)
     models = {}
@@ -153,7 +153,7 @@ def bench_synthesis(model, params: list[tuple[np.ndarray, np.ndarray]], regresso
 
 def bench_tracking(lumas_by_size: dict[str, np.ndarray], fps: float, repeats: int, progress) -> dict:
     """Tracking frames/s (the codec's settings) and the detect-every-frame baseline, per frame size."""
-    from codec.landmarks import track_frames
+    from codec.model.landmarks import track_frames
     from codec.synthesis import SMOOTH_LANDMARKS
 
     out = {}
@@ -236,9 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     from codec.errors import SadmError
-    from codec.landmarks import LandmarkTracker
-    from codec.model import TrainConfig, train
-    from codec.sadm import CHOICES
+    from codec.model.face_model import TrainConfig, train
+    from codec.model.landmarks import LandmarkTracker
+    from codec.model.sadm import CHOICES
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
 

@@ -14,7 +14,7 @@ Methods (curve names in the outputs):
   `codec.refine`, the search for the pose and b_s that the decoder renders closest to each frame);
   its encode time includes the search.
 * ``texture``: texture updating by parameters, `sadm encode --texture` (b_g sent every frame).
-* ``pixel-jpeg``, ``pixel-webp``: raw texture updating by pixels (`codec.pixel_texture`): the
+* ``pixel-jpeg``, ``pixel-webp``: raw texture updating by pixels (`codec.bench.pixel_texture`): the
   shape-normalised face texture sent every frame as a JPEG / WebP image, plus the pose + b_s stream
   (at ``--shape-quality``), at ``--image-qualities``.
 * ``x264``, ``x265``, ``av1`` (SVT-AV1), ``vp9`` on the full frame, and ``<codec>-crop`` on a

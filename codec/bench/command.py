@@ -55,7 +55,7 @@ def _methods(text: str) -> list[str]:
 
 
 def _regressors(text: str) -> list[str]:
-    from codec.sadm import REGRESSORS
+    from codec.model.sadm import REGRESSORS
 
     known = (*REGRESSORS, "ensemble")
     names = list(known) if text == "all" else [v.strip() for v in text.split(",") if v.strip()]
@@ -68,7 +68,7 @@ _jobs = whole_number(1)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from codec.sadm import CHOICES, DEFAULT_REGRESSOR
+    from codec.model.sadm import CHOICES, DEFAULT_REGRESSOR
 
     parser.add_argument("video", help="clip (.mp4, .y4m, PNG folder), or 'carphone' for the bundled clip")
     parser.add_argument("--train", required=True, help="half-open frame range A:B to train the model on")

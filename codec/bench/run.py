@@ -66,7 +66,7 @@ def default_jobs() -> int:
 def run_bench(args: argparse.Namespace) -> dict:
     """Everything `sadm bench` does; returns the JSON-ready result (with a printable ``summary``)."""
     from codec.bench.conventional import available_codecs, face_crop_box
-    from codec.model import TrainConfig, train
+    from codec.model.face_model import TrainConfig, train
     from codec.synthesis import track_clip
     from codec.video import AtomicPath, Clip, parse_frame_range, read_video, ycc_to_bgr
 
@@ -239,7 +239,7 @@ def write_outputs(out: str, result: dict, test_clip, still_index: int, first_fra
 
 def command_line(args: argparse.Namespace) -> str:
     """The ``sadm bench`` command that reproduces this run (defaults left out)."""
-    from codec.sadm import DEFAULT_REGRESSOR
+    from codec.model.sadm import DEFAULT_REGRESSOR
 
     parts = ["sadm", "bench", args.video, "--train", args.train, "--test", args.test, "--out", args.out]
     lists = (("--methods", args.methods, list(METHODS)), ("--qualities", args.qualities, list(DEFAULT_QUALITIES)),

@@ -199,10 +199,10 @@ def _write(path: str, data: bytes) -> None:
 def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: float, progress: Progress,
              still_index: int) -> tuple[list[Point], dict]:
     """SADM, texture updating and the pixel methods on the test frames; streams written to ``out``."""
-    from codec import pixel_texture
+    from codec.bench import pixel_texture
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
-    from codec.model import FaceModel
+    from codec.model.face_model import FaceModel
     from codec.refine import DEFAULT_ITERATIONS, refine_clip
     from codec.wire import WireModel
 

@@ -21,7 +21,7 @@ class FrameAnalyser:
     """
 
     def __init__(self, model, fps: float, *, refine_iterations: int = 0):
-        from codec.landmarks import LandmarkTracker, landmark_box
+        from codec.model.landmarks import LandmarkTracker, landmark_box
         from codec.synthesis import SMOOTH_LANDMARKS
 
         self.model = model

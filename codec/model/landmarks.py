@@ -39,8 +39,8 @@ How a frame is processed (all coordinates are pixels of the full-resolution luma
 A frame without a usable face gives ``found=False`` and landmarks that are all NaN: nothing is
 invented, and any arithmetic on them visibly propagates the gap.
 
-The smoother is `codec.landmark_filters`', the geometry and measures of a set of points
-`codec.landmark_geometry`'s; this module is the tracker and what it returns.
+The smoother is `codec.model.landmark_filters`', the geometry and measures of a set of points
+`codec.model.landmark_geometry`'s; this module is the tracker and what it returns.
 """
 
 from __future__ import annotations
@@ -56,15 +56,15 @@ import cv2
 import numpy as np
 
 from codec.errors import SadmError
-from codec.exact_image import phase_shift, warp_affine_u8
-from codec.landmark_filters import (
+from codec.model.exact_image import phase_shift, warp_affine_u8
+from codec.model.landmark_filters import (
     DEFAULT_BETA,
     DEFAULT_D_CUTOFF,
     DEFAULT_MIN_CUTOFF,
     DEFAULT_TRANSLATION_BETA,
     OneEuroFilter,
 )
-from codec.landmark_geometry import (
+from codec.model.landmark_geometry import (
     box_distance,
     detector_plan,
     face_size,
@@ -256,7 +256,7 @@ class _Crop:
     warped to a _CANON_CROP square with the box _CANON_BOX px wide and upright in its middle.
 
     The geometry is snapped to a grid (`_GEOMETRY_STEPS`) and the crop the predictor sees is
-    resampled bit-exactly (`codec.exact_image`), so that the same landmarks come out on every CPU:
+    resampled bit-exactly (`codec.model.exact_image`), so that the same landmarks come out on every CPU:
     the predictor's trees turn a one-level pixel difference into up to a pixel of landmark motion,
     and the motion estimate that places the box differs between machines in its last bits.
     """

@@ -53,7 +53,7 @@ ARRAY_KINDS: dict[str, tuple[str, int]] = {
     "sadm_pose_terms": ("iu", 1),
     "train_poses": ("f", 2), "train_shape_params": ("f", 2), "train_texture_params": ("f", 2),
 }
-#: SADM member arrays (``sadm<i>_<name>``, i < 8): the regressors' own (`codec.sadm.ArrayMap`);
+#: SADM member arrays (``sadm<i>_<name>``, i < 8): the regressors' own (`codec.model.sadm.ArrayMap`);
 #: an MLP's layer arrays are ``w<j>`` and ``b<j>``.
 SADM_MEMBER: dict[str, tuple[str, int]] = {
     "kind": ("U", 0), "weights": ("f", 2), "bias": ("f", 1), "support": ("f", 2), "dual": ("f", 2),

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from codec.errors import SadmError
-from codec.pca import Pca, fit_pca
+from codec.model.pca import Pca, fit_pca
 
 POSE_SIZE = 4
 

@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from codec.mesh import ReferenceSampler
-from codec.pca import Pca, fit_pca
+from codec.model.mesh import ReferenceSampler
+from codec.model.pca import Pca, fit_pca
 
 #: Reference pixels left around the mesh's bounding box.
 MARGIN_PX = 2

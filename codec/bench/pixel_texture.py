@@ -42,11 +42,11 @@ import numpy as np
 
 from bitstream.errors import BitstreamError
 from bitstream.varint import decode_varint, encode_varint
-from codec.compose import compose_background, paste_face
 from codec.decoder import decode_bytes
 from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
 from codec.errors import SadmError
-from codec.model import FaceModel
+from codec.model.compose import compose_background, paste_face
+from codec.model.face_model import FaceModel
 from codec.parameters import split_vectors
 from codec.wire import WireModel
 

@@ -1,6 +1,6 @@
 """The compact model container's constants and limits, and `CompactConfig` (the precision each part is
-kept at): what the writer (`codec.compact_writer`) and the reader (`codec.compact_reader`) share.
-The format itself is described in `codec.compact`."""
+kept at): what the writer (`codec.model.compact_writer`) and the reader (`codec.model.compact_reader`) share.
+The format itself is described in `codec.model.compact`."""
 
 from __future__ import annotations
 

@@ -9,9 +9,9 @@ import struct
 import cv2
 import numpy as np
 
-from codec.compact_format import PLANE_JPEG, PLANE_PNG
 from codec.errors import SadmError
-from codec.texture import TextureSpace
+from codec.model.compact_format import PLANE_JPEG, PLANE_PNG
+from codec.model.texture import TextureSpace
 
 # ----------------------------------------------------------------------------------------------
 # Images: one greyscale plane per channel, JPEG iterated to a fixed point, PNG as the fallback

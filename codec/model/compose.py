@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from codec.mesh import (
+from codec.model.mesh import (
     N_RING,
     affine_maps,
     border_points,
@@ -32,7 +32,7 @@ from codec.mesh import (
     sample_maps,
     triangulate,
 )
-from codec.shape import apply_pose, invert_pose
+from codec.model.shape import apply_pose, invert_pose
 
 #: The head band sits this fraction outside the face outline (the ring is at 0.12) ...
 BAND_EXPAND = 0.20

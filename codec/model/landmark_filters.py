@@ -1,5 +1,5 @@
 """The landmark smoother: a One-Euro filter per coordinate, and its default coefficients (Hz, and Hz
-per px/s of speed). The tracker (`codec.landmarks`) runs one on the shape and one on the translation."""
+per px/s of speed). The tracker (`codec.model.landmarks`) runs one on the shape and one on the translation."""
 
 from __future__ import annotations
 

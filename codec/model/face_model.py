@@ -6,7 +6,7 @@ The model, not its caller, knows how parameters become pixels (as ``AAM.instance
 
 Model files are one ``.npz`` (no pickles: loaded with ``allow_pickle=False``); every array's name,
 dtype and shape is checked from the file's headers before any is read, and the total is capped
-(`codec.model_file`), then the ``format`` and ``version`` entries; a file from another format
+(`codec.model.model_file`), then the ``format`` and ``version`` entries; a file from another format
 version is refused with a message saying so.
 """
 
@@ -23,7 +23,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from bitstream.checksum import FINGERPRINT_BYTES
-from codec.compose import (
+from codec.errors import SadmError
+from codec.model.compose import (
     BACKGROUNDS,
     SEAMS,
     FrameMesh,
@@ -31,14 +32,13 @@ from codec.compose import (
     compose_background,
     paste_face,
 )
-from codec.errors import SadmError
-from codec.mesh import extend_landmarks, triangulate
-from codec.model_file import read_model_arrays
-from codec.pca import Pca
+from codec.model.mesh import extend_landmarks, triangulate
+from codec.model.model_file import read_model_arrays
+from codec.model.pca import Pca
+from codec.model.sadm import DEFAULT_REGRESSOR, Sadm, SelectionReport, fit_sadm
+from codec.model.shape import ShapeModel, apply_pose, fit_shape_model
+from codec.model.texture import TextureLayout, TextureModel, TextureSpace, fit_texture_model
 from codec.progress import progress
-from codec.sadm import DEFAULT_REGRESSOR, Sadm, SelectionReport, fit_sadm
-from codec.shape import ShapeModel, apply_pose, fit_shape_model
-from codec.texture import TextureLayout, TextureModel, TextureSpace, fit_texture_model
 from codec.video import AtomicPath
 
 MODEL_FORMAT = "sadm-model"
@@ -215,7 +215,7 @@ class FaceModel:
     @classmethod
     def load(cls, path: str | os.PathLike) -> FaceModel:
         """Read a model file, refusing other formats and versions with a one-line message (each
-        array's name, dtype and shape are checked before any is read: `codec.model_file`)."""
+        array's name, dtype and shape are checked before any is read: `codec.model.model_file`)."""
         path = str(path)
         if not os.path.isfile(path):
             raise SadmError(f"{path}: no such model file")

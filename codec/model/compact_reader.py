@@ -1,5 +1,5 @@
 """Compact bytes -> model: the container split and checked section by section against the limits
-in `codec.compact_format` before anything is decompressed, then the model rebuilt (see `codec.compact`)."""
+in `codec.model.compact_format` before anything is decompressed, then the model rebuilt (see `codec.model.compact`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import zlib
 
 import numpy as np
 
-from codec.compact_format import (
+from codec.errors import SadmError
+from codec.model.compact_format import (
     ARRAY_NAME,
     ARRAY_SECTIONS,
     DTYPES,
@@ -34,12 +35,11 @@ from codec.compact_format import (
     SECTIONS,
     VERSION,
 )
-from codec.compact_pixels import decode_image, med_decode, texture_masks
-from codec.errors import SadmError
-from codec.mesh import N_RING
-from codec.model import MODEL_FORMAT, MODEL_VERSION, FaceModel
-from codec.sadm import REGRESSORS, valid_pose_terms
-from codec.texture import TextureLayout, TextureSpace
+from codec.model.compact_pixels import decode_image, med_decode, texture_masks
+from codec.model.face_model import MODEL_FORMAT, MODEL_VERSION, FaceModel
+from codec.model.mesh import N_RING
+from codec.model.sadm import REGRESSORS, valid_pose_terms
+from codec.model.texture import TextureLayout, TextureSpace
 
 # ----------------------------------------------------------------------------------------------
 # Decoder

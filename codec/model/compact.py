@@ -61,8 +61,8 @@ the bounds the header allows, and all array sections together decompress to at m
 ``MAX_ARRAY_BYTES``, checked from the head before any is decompressed. A model that
 decodes has been rendered once (neutral pose) before it is returned.
 
-Modules: this one is the API; `codec.compact_writer` and `codec.compact_reader` are the two
-directions, `codec.compact_pixels` the images and the mean texture, `codec.compact_format` the
+Modules: this one is the API; `codec.model.compact_writer` and `codec.model.compact_reader` are the two
+directions, `codec.model.compact_pixels` the images and the mean texture, `codec.model.compact_format` the
 constants, limits and `CompactConfig` they share.
 """
 
@@ -75,11 +75,11 @@ import zlib
 import cv2
 import numpy as np
 
-from codec.compact_format import MAGIC, CompactConfig
-from codec.compact_reader import as_bytes, decode_compact, split_sections
-from codec.compact_writer import CompactWriter
 from codec.errors import SadmError
-from codec.model import FaceModel
+from codec.model.compact_format import MAGIC, CompactConfig
+from codec.model.compact_reader import as_bytes, decode_compact, split_sections
+from codec.model.compact_writer import CompactWriter
+from codec.model.face_model import FaceModel
 
 
 def to_compact_bytes(model: FaceModel, config: CompactConfig | None = None) -> bytes:

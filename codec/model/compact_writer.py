@@ -1,5 +1,5 @@
 """Model -> compact bytes: each part quantised to its `CompactConfig` precision, packed into sections
-(see `codec.compact` for the format); the images and the mean texture are `codec.compact_pixels`'."""
+(see `codec.model.compact` for the format); the images and the mean texture are `codec.model.compact_pixels`'."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codec.compact_format import (
+from codec.errors import SadmError
+from codec.model.compact_format import (
     DTYPES,
     FLOAT16_LIMIT,
     LZMA_ENCODE,
@@ -27,11 +28,10 @@ from codec.compact_format import (
     VERSION,
     CompactConfig,
 )
-from codec.compact_pixels import encode_image, med_encode, texture_masks
-from codec.errors import SadmError
-from codec.mesh import N_RING
-from codec.model import FaceModel
-from codec.texture import TextureLayout, TextureSpace
+from codec.model.compact_pixels import encode_image, med_encode, texture_masks
+from codec.model.face_model import FaceModel
+from codec.model.mesh import N_RING
+from codec.model.texture import TextureLayout, TextureSpace
 
 
 class CompactWriter:
