@@ -16,7 +16,7 @@ import pytest
 from expected_figures import below
 
 from codec.bench.scoring import Point, bar_check, bd_table, curves, rate_measures
-from codec.cli import main
+from codec.cli.main import main
 
 SMALL = ["--regressor", "linear", "--texture-components", "10", "--jobs", "1"]
 

@@ -1,6 +1,6 @@
-"""The ``sadm`` command line (codec/cli.py): train, synth, demo, and its one-line errors.
+"""The ``sadm`` command line (codec/cli/main.py): train, synth, demo, and its one-line errors.
 
-Successful runs call ``codec.cli.main`` in-process; the error cases run ``python -m codec.cli`` in a
+Successful runs call ``codec.cli.main.main`` in-process; the error cases run ``python -m codec.cli`` in a
 subprocess, so that everything written to stderr (also by C libraries) and the exit code are real.
 """
 
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from expected_figures import at_least
 
-from codec.cli import main
+from codec.cli.main import main
 from codec.model.face_model import FaceModel
 from codec.video import read_video, write_video
 
@@ -239,7 +239,7 @@ def test_demo_writes_its_outputs(tmp_path, capsys):
 def test_argument_types_name_the_value_and_its_range():
     import argparse
 
-    from codec.argtypes import real_number, whole_number
+    from codec.cli.argtypes import real_number, whole_number
 
     assert whole_number(1, 3)("2") == 2
     for bad in ("0", "4", "x", "1.5"):

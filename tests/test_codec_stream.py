@@ -7,7 +7,7 @@ import pytest
 from expected_figures import below
 
 from bitstream.format import encode_header, parse_header
-from codec.cli import main
+from codec.cli.main import main
 from codec.decoder import decode_bytes, render_clip
 from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
 from codec.errors import SadmError

@@ -92,10 +92,19 @@ def test_the_face_model_imports_nothing_above_it():
     assert "codec.model.face_model" in graph  # the walk saw the package
 
 
+def test_only_the_command_line_imports_the_command_line():
+    """codec.cli sits on top: no module of codec outside it (core, model, live, bench) imports it."""
+    graph = import_graph(("codec",))
+    offenders = {name: sorted(t for t in targets if _within(t, "codec.cli"))
+                 for name, targets in graph.items() if not _within(name, "codec.cli")}
+    assert {name for name, bad in offenders.items() if bad} == set(), offenders
+    assert "codec.cli.main" in graph and graph["codec.cli.main"] & {"codec.cli.coding", "codec.cli.stream"}
+
+
 def test_the_checks_see_function_level_imports():
     """The walk must catch an import hidden in a function, as `sadm bench` once imported tools/."""
-    module = ROOT / "codec" / "cli.py"
-    assert "codec.codec_cli" in imported_modules(module)  # imported inside a function there
+    module = ROOT / "codec" / "cli" / "main.py"
+    assert "codec.cli.coding" in imported_modules(module)  # imported inside a function there
 
 
 def import_graph(packages: tuple[str, ...] = ("codec", "bitstream"),

@@ -23,7 +23,7 @@ def test_the_command_synopsis_lists_every_flag_of_the_file_commands():
     command's lines of the README's synopsis."""
     import argparse
 
-    from codec.cli import build_parser
+    from codec.cli.main import build_parser
 
     block = README.read_text().split("## Commands", 1)[1].split("```sh\n", 1)[1].split("```", 1)[0]
     lines: dict[str, str] = {}

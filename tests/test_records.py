@@ -89,15 +89,15 @@ def test_a_benchmark_writes_its_record_and_renders_it(tmp_path, capsys):
 
 
 def test_the_demo_record_holds_what_sadm_demo_printed(tmp_path, monkeypatch, capsys):
-    import codec.demo
+    import codec.cli.demo
     from tools import demo_record
 
-    def fake_demo(out_dir: str) -> codec.demo.DemoReport:
-        report = codec.demo.DemoReport(figures={"gain_db": 0.5, "out": out_dir})
+    def fake_demo(out_dir: str) -> codec.cli.demo.DemoReport:
+        report = codec.cli.demo.DemoReport(figures={"gain_db": 0.5, "out": out_dir})
         report.say("  SADM gain over the mean texture: +0.50 dB (face)")
         return report
 
-    monkeypatch.setattr(codec.demo, "demo", fake_demo)
+    monkeypatch.setattr(codec.cli.demo, "demo", fake_demo)
     path = tmp_path / "demo.json"
     assert demo_record.main(["--out", str(tmp_path / "d"), "--record", str(path)]) == 0
     record = records.read_record(path)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from expected_figures import below
 
-from codec.cli import main
+from codec.cli.main import main
 from codec.metrics import hull_mask
 from codec.refine import SPAN, face_error, fit_landmarks, refine_clip, refine_frame
 

@@ -243,7 +243,7 @@ def test_a_keyed_sender_to_a_receiver_without_a_key_is_told_in_one_line(wire, ca
 
 
 def test_a_missing_or_bad_key_file_is_one_line_on_both_commands(carphone, tmp_path, capsys):
-    from codec.cli import main
+    from codec.cli.main import main
 
     (tmp_path / "bad.key").write_text("not a key\n")
     for key in ("missing.key", "bad.key"):

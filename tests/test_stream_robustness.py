@@ -21,7 +21,7 @@ from stream_helpers import JOIN_S, finish, receiving, stream_items
 
 from bitstream.format import encode_model_chunks
 from bitstream.transport import ControlKind, ControlParser, recv_control
-from codec.cli import main
+from codec.cli.main import main
 from codec.errors import SadmError
 from codec.live import ClipSource, OutputSink, ReplayAnalyser, SendOptions, run_sender
 from codec.video import read_video

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from codec.cli import build_parser
+from codec.cli.main import build_parser
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 

@@ -1,7 +1,7 @@
 """`sadm demo`'s figures and printed text as a record (`codec.bench.records`).
 
 Why: the README shows what `sadm demo` prints; this runs the demo exactly as `sadm demo` does
-(`codec.demo.demo`, same outputs in ``--out``, default ``sadm-demo`` as the command's) and writes
+(`codec.cli.demo.demo`, same outputs in ``--out``, default ``sadm-demo`` as the command's) and writes
 its figures and the text it printed, so the README's block is generated from a record rather than
 pasted. The product (`codec`) never imports `tools`; this module imports the product.
 
@@ -21,7 +21,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="sadm-demo", help="folder for the demo's outputs (default sadm-demo)")
     records.add_record_option(parser)
     args = parser.parse_args(argv)
-    from codec.demo import demo
+    from codec.cli.demo import demo
     from codec.errors import SadmError
 
     try:

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import sys
 
-from codec.bench.command import add_arguments, add_commands, cmd_bench
 from codec.bench.methods import ALIASES, CONVENTIONAL, METHODS, OURS, OVERLAP_LABEL, REFINED
 from codec.bench.plotting import plot_per_frame, plot_rd, side_by_side_still
 from codec.bench.report import headline, markdown, summary, table_markdown, write_csv
 from codec.bench.run import assemble, command_line, default_jobs, run_bench, write_outputs
 from codec.bench.running import ConventionalRunner, Progress, conventional_point, run_ours
 from codec.bench.scoring import Point, bar_check, bd_table, curves, rate_measures, score_frames, texture_payoff
+from codec.cli.bench import add_arguments, add_commands, cmd_bench
 
 __all__ = [
     "ALIASES", "CONVENTIONAL", "METHODS", "OURS", "OVERLAP_LABEL", "REFINED", "ConventionalRunner", "Point",
@@ -28,7 +28,7 @@ __all__ = [
 
 def main(argv: list[str] | None = None) -> int:
     """``python3 -m tools.rd_bench ...`` is ``sadm bench ...``."""
-    from codec.cli import main as sadm_main
+    from codec.cli.main import main as sadm_main
 
     return sadm_main(["bench", *(sys.argv[1:] if argv is None else argv)])
 

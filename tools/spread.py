@@ -40,8 +40,9 @@ FIGURES: tuple[tuple[str, str], ...] = (
     ("refined_face_db", r"encoder-side refinement .* decoded face PSNR (\d+\.\d+) dB"),
 )
 
-_SCALAR_OPENCV = "import cv2, sys; cv2.setUseOptimized(False); from codec.cli import main; sys.exit(main(sys.argv[1:]))"
-_PLAIN = "import sys; from codec.cli import main; sys.exit(main(sys.argv[1:]))"
+_SCALAR_OPENCV = ("import cv2, sys; cv2.setUseOptimized(False); from codec.cli.main import main; "
+                  "sys.exit(main(sys.argv[1:]))")
+_PLAIN = "import sys; from codec.cli.main import main; sys.exit(main(sys.argv[1:]))"
 
 
 def blas_kernel() -> str | None:

@@ -46,12 +46,13 @@ curve (face PSNR; `codec.bench.bdrate`, PCHIP) where the curves overlap, saying 
 
 Also runnable as ``python3 -m tools.rd_bench VIDEO --train A:B --test C:D --out DIR``.
 
-The package, one job a module: `methods` (the curves and their defaults), `command` (the ``sadm
-bench`` command line), `run` (the whole run and its output folder), `running` (coding the test
-frames with our methods and, in worker processes, the conventional codecs), `scoring` (rates,
-PSNR, BD and the bar), `plotting` and `report` (figures, tables, the printed summary);
-`conventional` runs the conventional codecs, `bdrate` computes BD-rate and BD-PSNR, `records`
-writes the JSON record every benchmark shares. Part of the product (``sadm bench``), so it imports
-nothing from ``tools/``; `tools.rd_bench` is the same command under ``python3 -m``.
+The package, one job a module: `methods` (the curves and their defaults), `run` (the whole run
+and its output folder), `running` (coding the test frames with our methods and, in worker
+processes, the conventional codecs), `scoring` (rates, PSNR, BD and the bar), `plotting` and
+`report` (figures, tables, the printed summary); `conventional` runs the conventional codecs,
+`pixel_texture` the pixel baseline, `bdrate` computes BD-rate and BD-PSNR, `records` writes the
+JSON record every benchmark shares. The ``sadm bench`` command line is `codec.cli.bench`. Part of
+the product, so it imports nothing from ``tools/``; `tools.rd_bench` is the same command under
+``python3 -m``.
 """
 

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from codec.argtypes import real_number, whole_number
+from codec.cli.argtypes import real_number, whole_number
 from codec.clip_checks import check_frame_size, warn_missing_faces
 from codec.errors import SadmError
 
@@ -112,11 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_codec_commands(sub) -> None:
     """The codec (encode, decode, info), streaming and benchmark commands, each in its own module."""
-    from codec import codec_cli, stream_cli
-    from codec.bench import command as bench
+    from codec.cli import bench, coding, stream
 
-    codec_cli.add_commands(sub)
-    stream_cli.add_commands(sub)
+    coding.add_commands(sub)
+    stream.add_commands(sub)
     bench.add_commands(sub)
 
 
@@ -245,7 +244,7 @@ def print_synth_report(result: SynthResult, output: str, count: int) -> None:
 
 # ------------------------------------------------------------------------------------------- demo
 def cmd_demo(args: argparse.Namespace) -> int:
-    from codec.demo import run_demo
+    from codec.cli.demo import run_demo
 
     return run_demo(args.out)
 

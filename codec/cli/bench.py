@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import math
 
-from codec.argtypes import whole_number
 from codec.bench.methods import (
     ALIASES,
     DEFAULT_IMAGE_QUALITIES,
@@ -16,6 +15,7 @@ from codec.bench.methods import (
 )
 from codec.bench.run import command_line, run_bench
 from codec.bench.scoring import jsonable
+from codec.cli.argtypes import whole_number
 from codec.encoder import DEFAULT_QUALITY
 
 

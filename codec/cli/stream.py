@@ -1,6 +1,6 @@
 """`sadm stream send` and `sadm stream receive`: a live call over TCP or UDP (see `codec.live`).
 
-Registered into the main parser by `codec.cli`. Every failure the user can cause ends in one line
+Registered into the main parser by `codec.cli.main`. Every failure the user can cause ends in one line
 ``sadm: error: ...``; Ctrl-C, SIGTERM or SIGHUP on either end closes the stream (sender: end
 marker) or the output (receiver) cleanly, then exits with status 130; a second one aborts (the
 receiver's output is discarded). ``stream keygen`` makes the pre-shared key of ``--key``.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from codec.argtypes import real_number, whole_number
+from codec.cli.argtypes import real_number, whole_number
 from codec.errors import SadmError
 
 _drop = real_number(0.0, 1.0, include_hi=False, hint=", e.g. 0.05 for 5 %")

@@ -1,6 +1,6 @@
 """`sadm encode`, `sadm decode`, `sadm info`: the codec commands on files.
 
-Registered into the main parser by `codec.cli`. Streams are written to a temporary name and renamed
+Registered into the main parser by `codec.cli.main`. Streams are written to a temporary name and renamed
 when complete; decoding writes one frame per coded frame (concealed frames included), within the
 bound of `bitstream.output_bound` (``--max-frames``, ``--max-bytes``: the hard cap).
 """
@@ -13,7 +13,7 @@ import os
 import sys
 import time
 
-from codec.argtypes import byte_size, whole_number
+from codec.cli.argtypes import byte_size, whole_number
 from codec.errors import SadmError
 
 CALL_SECONDS = 600.0  # the "10-minute call" the model's cost is amortised over
