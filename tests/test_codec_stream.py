@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from expected_figures import below
 
 from bitstream.format import encode_header, parse_header
 from codec.cli.main import main
@@ -14,6 +13,7 @@ from codec.errors import SadmError
 from codec.parameters import render_parameters
 from codec.video import read_video
 from codec.wire import WireModel
+from tests.expected_figures import below
 
 
 @pytest.fixture(scope="module")

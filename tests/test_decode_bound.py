@@ -9,7 +9,6 @@ import sys
 
 import numpy as np
 import pytest
-from tiny_model import train_tiny_model
 
 from bitstream import OutputLimits, StreamReader
 from bitstream.format import EndMarker, Packet, StreamHeader, encode_end, encode_header, encode_packet
@@ -20,6 +19,7 @@ from codec.parameters import neutral_vector
 from codec.session import FrameDecoder
 from codec.video import read_video
 from codec.wire import WireModel
+from tests.tiny_model import train_tiny_model
 
 
 @pytest.fixture(scope="module")

@@ -7,11 +7,11 @@ import re
 
 import numpy as np
 import pytest
-from expected_figures import below
 
 from codec.cli.main import main
 from codec.metrics import hull_mask
 from codec.refine import SPAN, face_error, fit_landmarks, refine_clip, refine_frame
+from tests.expected_figures import below
 
 TEST = slice(72, 80)
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 from fractions import Fraction
 
 import numpy as np
-from conftest import make_face68
+
+from tests.conftest import make_face68
 
 
 def train_tiny_model(frames: int = 24, seed: int = 0):

@@ -13,7 +13,7 @@ Everything is measured in this one process on one core:
   error of the tracked landmark centroid against the truth, and its delay (frames), with and
   without smoothing.
 
-The helpers here (clip loading, synthetic clips, delay) are shared with tests/test_landmarks.py.
+The helpers here (clip loading, synthetic clips, delay) are shared with tests/model/test_landmarks.py.
 """
 
 from __future__ import annotations

@@ -17,7 +17,6 @@ import time
 
 import numpy as np
 import pytest
-from stream_helpers import finish, receiving
 
 from bitstream.format import Packet, StreamHeader, encode_model_chunks, encode_packet
 from bitstream.stream import EndMarker, StreamReader
@@ -28,6 +27,7 @@ from codec.live import ClipSource, ReplayAnalyser, SendOptions, run_sender
 from codec.live.keyed import sender_handshake
 from codec.live.keys import AuthError, CallKey
 from codec.live.sealing import TAG_BYTES, SealedControlParser, TcpOpener, TcpSealer, UdpOpener, UdpSealer
+from tests.stream_helpers import finish, receiving
 
 SOCK_S = 5.0
 

@@ -13,10 +13,10 @@ from fractions import Fraction
 import cv2
 import numpy as np
 import pytest
-from expected_figures import below
 
 from codec.bench.scoring import Point, bar_check, bd_table, curves, rate_measures
 from codec.cli.main import main
+from tests.expected_figures import below
 
 SMALL = ["--regressor", "linear", "--texture-components", "10", "--jobs", "1"]
 

@@ -10,11 +10,11 @@ import importlib.util
 import cv2
 import numpy as np
 import pytest
-from expected_figures import below
 
 from codec.errors import SadmError
 from codec.model import landmarks as lm
 from codec.model.landmark_geometry import jitter
+from tests.expected_figures import below
 from tools.landmark_bench import (
     CLIP_FPS,
     delay_frames,

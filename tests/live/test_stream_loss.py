@@ -5,9 +5,9 @@ placed; on 127.0.0.1 nothing else is lost, so the two counts are equal."""
 from __future__ import annotations
 
 import pytest
-from stream_helpers import finish, receiving
 
 from codec.live import ClipSource, ReplayAnalyser, SendOptions, run_sender, sender_text
+from tests.stream_helpers import finish, receiving
 
 
 @pytest.mark.parametrize("drop, seed", [(0.5, 0), (0.5, 7), (0.2, 3)])

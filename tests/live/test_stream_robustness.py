@@ -17,7 +17,6 @@ import time
 
 import numpy as np
 import pytest
-from stream_helpers import JOIN_S, finish, receiving, stream_items
 
 from bitstream.format import encode_model_chunks
 from bitstream.transport import ControlKind, ControlParser, recv_control
@@ -25,6 +24,7 @@ from codec.cli.main import main
 from codec.errors import SadmError
 from codec.live import ClipSource, OutputSink, ReplayAnalyser, SendOptions, run_sender
 from codec.video import read_video
+from tests.stream_helpers import JOIN_S, finish, receiving, stream_items
 
 SOCK_S = 5.0
 

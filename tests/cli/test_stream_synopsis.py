@@ -10,7 +10,7 @@ import pytest
 
 from codec.cli.main import build_parser
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+README = Path(__file__).resolve().parents[2] / "README.md"
 
 
 def _stream_parsers() -> dict[str, argparse.ArgumentParser]:

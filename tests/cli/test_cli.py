@@ -14,11 +14,11 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from expected_figures import at_least
 
 from codec.cli.main import main
 from codec.model.face_model import FaceModel
 from codec.video import read_video, write_video
+from tests.expected_figures import at_least
 
 FLOAT = r"-?\d+\.\d\d"
 #: What `codec.progress` writes every few seconds when stderr is not a terminal (not an error line).
@@ -259,11 +259,10 @@ def test_argument_types_name_the_value_and_its_range():
 @pytest.fixture(scope="module")
 def tiny_files(tmp_path_factory):
     """A folder with a small synthetic model, a 20-frame stream coded with it and a bad stream."""
-    from tiny_model import train_tiny_model
-
     from codec.encoder import EncoderSettings, encode_parameters
     from codec.parameters import neutral_vector
     from codec.wire import WireModel
+    from tests.tiny_model import train_tiny_model
 
     folder = tmp_path_factory.mktemp("tiny_cli")
     model = train_tiny_model()
@@ -278,7 +277,7 @@ def tiny_files(tmp_path_factory):
 def test_version_is_the_package_version(tmp_path):
     from pathlib import Path
 
-    pyproject = (Path(__file__).parents[1] / "pyproject.toml").read_text()
+    pyproject = (Path(__file__).parents[2] / "pyproject.toml").read_text()
     version = re.search(r'^version = "([^"]+)"', pyproject, re.MULTILINE).group(1)
     result = _run_subprocess(["--version"], tmp_path)
     assert result.returncode == 0 and result.stdout.strip() == f"sadm {version}"

@@ -12,13 +12,13 @@ import socket
 import time
 
 import pytest
-from stream_helpers import finish, receiving, stream_items
 
 from bitstream.format import StreamHeader, encode_end, encode_packet
 from bitstream.transport import ControlKind, ControlParser, encode_control, recv_control
 from codec.errors import SadmError
 from codec.live import ClipSource, ReplayAnalyser, SendOptions, run_sender
 from codec.live.budget import LOSS_RATIO, SLACK_S
+from tests.stream_helpers import finish, receiving, stream_items
 
 SOCK_S = 5.0
 

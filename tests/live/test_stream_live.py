@@ -13,7 +13,6 @@ import urllib.request
 
 import numpy as np
 import pytest
-from stream_helpers import finish, receiving
 
 from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
 from codec.live import (
@@ -26,6 +25,7 @@ from codec.live import (
 )
 from codec.parameters import render_parameters
 from codec.video import read_video
+from tests.stream_helpers import finish, receiving
 
 
 def send(wire, rx, frames, fps, vals, printer=None, **options):

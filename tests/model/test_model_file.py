@@ -14,7 +14,6 @@ import zipfile
 
 import numpy as np
 import pytest
-from tiny_model import train_tiny_model
 
 import codec.model.compact_reader as compact_reader
 import codec.model.compact_writer as compact_writer
@@ -22,6 +21,7 @@ from codec.errors import SadmError
 from codec.model.compact import from_compact_bytes, to_compact_bytes
 from codec.model.face_model import FaceModel
 from codec.model.model_file import MAX_MODEL_BYTES
+from tests.tiny_model import train_tiny_model
 
 HUGE = 3 << 30  # 3 GiB
 

@@ -13,8 +13,8 @@ import re
 
 import numpy as np
 import pytest
-from expected_figures import at_least
 
+from tests.expected_figures import at_least
 from tools.paper_tables import PAPER_TABLE1, PAPER_TABLE2, ncc
 
 

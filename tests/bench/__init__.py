@@ -1,0 +1,1 @@
+"""Tests of `codec.bench`: ``sadm bench``, BD-rate, the conventional codecs, the pixel baseline, records."""

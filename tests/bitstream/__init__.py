@@ -1,0 +1,1 @@
+"""Tests of `bitstream`: quantisation, prediction, entropy coding, framing, the stream, the output bound."""
