@@ -26,13 +26,17 @@ So a stream of P decodable packets yields at most (frames in those packets) + (P
 with the bytes received, not with the numbers written in them. Every decision that drops frames
 is reported as an Event of kind ``BOUND``.
 
-`FrameTimeline` applies the rule as frames arrive (`sadm decode`, ``codec.session.FrameDecoder``;
-a live receiver can use the same object per session).
+`FrameTimeline` applies the rule as frames arrive, for the concealing decoder every receiver is
+built on (`bitstream.concealment`: `sadm decode`, ``codec.session.FrameDecoder``, the live
+receiver). A live session replaces rule 2 with its ``budget`` (`codec.live.budget.ConcealBudget`:
+an allowance that grows with the frames received and the time elapsed, since a live stream has no
+intra-period promise to hold the sender to); rules 1 and 3 are the same.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from .format import StreamHeader
 from .stream import Event, EventKind
@@ -86,6 +90,14 @@ class OutputLimits:
         return f"--max-frames {self.max_frames}"
 
 
+class GapBudget(Protocol):
+    """A live session's rule for gaps (`codec.live.budget.ConcealBudget`), in place of
+    `concealable_gap`: how many of ``gap`` missing frames to conceal at ``now`` (monotonic
+    seconds), given the ``received_frames`` output so far. It counts its own resynchronisations."""
+
+    def grant(self, gap: int, now: float, received_frames: int) -> int: ...
+
+
 @dataclass(frozen=True)
 class Placement:
     """What to output for a run of decoded frames: ``held`` concealed frames (the last shown frame
@@ -100,15 +112,19 @@ class Placement:
 class FrameTimeline:
     """Applies the rule above to one stream's decoded frames, in order.
 
-    ``declared``: the stream's declared frame count (None: unknown). Call `place` for each run of
-    decoded frames (ascending stream indices), `finish` at the end of the stream; read ``events``,
+    ``declared``: the stream's declared frame count (None: unknown); ``budget``: a live session's
+    gap rule (None: `concealable_gap`'s, with a BOUND event per resynchronisation). Call `place`
+    for each run of decoded frames (ascending stream indices), `conceal_to` for frames known to be
+    missing (a packet that cannot be decoded), `finish` at the end of the stream; read ``events``,
     ``output`` (frames output so far), ``concealed`` and ``dropped`` (frames neither decoded nor
-    concealed) and ``stopped`` (the cap was reached).
+    concealed) and ``stopped`` (the cap was reached). ``now`` (monotonic seconds) is for the
+    budget only.
     """
 
     header: StreamHeader
     limits: OutputLimits = field(default_factory=OutputLimits)
     declared: int | None = None
+    budget: GapBudget | None = None
     events: list[Event] = field(default_factory=list)
     output: int = 0
     concealed: int = 0
@@ -127,7 +143,12 @@ class FrameTimeline:
         """Most frames this stream may output (the cap; None: no cap)."""
         return self.limits.frames_for(self.frame_bytes)
 
-    def place(self, first: int, count: int, offset: int = 0) -> Placement:
+    @property
+    def received(self) -> int:
+        """Decoded frames output so far."""
+        return self.output - self.concealed
+
+    def place(self, first: int, count: int, offset: int = 0, now: float = 0.0) -> Placement:
         """Decoded stream frames ``first .. first + count - 1`` arrived (``offset``: the packet's
         byte position, for events): how many frames to hold before them and which to output."""
         start, end = max(int(first), self.next), int(first) + int(count)
@@ -140,33 +161,49 @@ class FrameTimeline:
             end = min(end, self.declared)
         if self.stopped or start >= end:
             return Placement(0, start, 0)
-        held = self._gap(start - self.next, offset, f"frame {start}")
+        held = self._gap(start - self.next, offset, f"frame {start}", now)
         count = self._room(end - start, offset)
         self.next = start + count
         return Placement(held, start, count)
 
-    def finish(self, total: int | None, offset: int = 0) -> int:
+    def conceal_to(self, stop: int, offset: int = 0, now: float = 0.0) -> int:
+        """The frames before stream frame ``stop`` are missing (a live receiver knows a packet's
+        frames are lost when it cannot decode it, and shows them on time): how many to hold now."""
+        return self._skip_to(int(stop), offset, f"frame {int(stop)}", now)
+
+    def finish(self, total: int | None, offset: int = 0, now: float = 0.0) -> int:
         """End of the stream, whose end marker says ``total`` frames (None: no end marker): how
         many frames to hold at the end."""
-        if total is None or self.stopped:
+        if total is None:
             return 0
-        if self.declared is not None:
-            total = min(int(total), self.declared)
-        return self._gap(total - self.next, offset, "the end") if total > self.next else 0
+        return self._skip_to(int(total), offset, "the end", now)
 
     # ----------------------------------------------------------------------------- internals
-    def _gap(self, gap: int, offset: int, until: str) -> int:
+    def _skip_to(self, stop: int, offset: int, until: str, now: float) -> int:
+        """Frames to hold for the frames missing before ``stop`` (at most the declared count)."""
+        if self.declared is not None:
+            stop = min(stop, self.declared)
+        if self.stopped or stop <= self.next:
+            return 0
+        held = self._gap(stop - self.next, offset, until, now)
+        self.next = stop
+        return held
+
+    def _gap(self, gap: int, offset: int, until: str, now: float) -> int:
         """Frames to hold for ``gap`` missing frames before ``until`` (counts them as output)."""
         if gap <= 0:
             return 0
-        limit = concealable_gap(self.header)
-        held = gap
-        if gap > limit:
-            held = min(gap, RESYNC_HOLD_FRAMES)
-            self.events.append(Event(EventKind.BOUND, offset, 0,
-                                     f"{gap} frames missing before {until}, more than the {limit} a loss can "
-                                     f"leave at this intra period: resynchronised, {held} held, "
-                                     f"{gap - held} not output"))
+        if self.budget is not None:
+            held = self.budget.grant(gap, now, self.received)
+        else:
+            limit = concealable_gap(self.header)
+            held = gap
+            if gap > limit:
+                held = min(gap, RESYNC_HOLD_FRAMES)
+                self.events.append(Event(EventKind.BOUND, offset, 0,
+                                         f"{gap} frames missing before {until}, more than the {limit} a loss can "
+                                         f"leave at this intra period: resynchronised, {held} held, "
+                                         f"{gap - held} not output"))
         room = self._room(held, offset)
         self.dropped += gap - room
         self.concealed += room

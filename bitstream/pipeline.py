@@ -18,6 +18,7 @@ import numpy as np
 
 from . import quant
 from .accounting import StreamAccount
+from .concealment import ConcealingDecoder, stack_rows
 from .entropy import EntropyCoder
 from .errors import BitstreamError
 from .format import MAX_FRAMES_PER_PACKET, EndMarker, Packet, StreamHeader
@@ -171,9 +172,10 @@ class PacketDecoder:
 
 @dataclass
 class Playout:
-    """The frames a decoder outputs for a stream (`bitstream.output_bound`'s rule applied):
-    ``values`` (T, D) with NaN rows for the frames to conceal, ``received`` (T,) bool, and the
-    timeline (its events say what was not output and why)."""
+    """The frames a decoder outputs for a stream (`bitstream.output_bound`'s rule applied, by
+    `bitstream.concealment.ConcealingDecoder`): ``values`` (T, D), a concealed row holding the
+    last received one (the origin's before any), ``received`` (T,) bool, and the timeline (its
+    events say what was not output and why)."""
 
     values: np.ndarray
     received: np.ndarray
@@ -222,33 +224,28 @@ class DecodedStream:
             return self.end.total_frames
         return int(self.frames.max()) + 1 if self.frames.size else 0
 
-    def playout(self, limits: OutputLimits | None = None) -> Playout:
-        """The output frames: decoded ones in order, the gaps between them concealed (NaN rows)
-        as far as `bitstream.output_bound` allows, up to the end marker's count; bounded by the
-        bytes received, the declared length and ``limits`` (default `OutputLimits()`)."""
-        timeline = FrameTimeline(self.header, limits or OutputLimits(), declared=self.declared_frames)
-        sources = []  # per output row: row of self.values, or -1 for a concealed frame
+    def playout(self, limits: OutputLimits | None = None, origin: np.ndarray | None = None) -> Playout:
+        """The output frames: decoded ones in order, the gaps between them concealed as far as
+        `bitstream.output_bound` allows, up to the end marker's count; bounded by the bytes
+        received, the declared length and ``limits`` (default `OutputLimits()`). ``origin`` (D,):
+        what the coded vectors are relative to (None: zeros, the vectors as coded)."""
+        decoder = ConcealingDecoder(self.header, origin, limits, declared=self.declared_frames)
+        shown = []
         frames = self.frames
         offsets = self.offsets if self.offsets is not None else np.zeros(frames.size, dtype=np.int64)
         starts = np.flatnonzero(np.diff(frames, prepend=-2) != 1).tolist()  # where each run of frames begins
         for lo, hi in zip(starts, [*starts[1:], frames.size][: len(starts)], strict=True):
-            first = int(frames[lo])
-            placed = timeline.place(first, hi - lo, int(offsets[lo]))
-            row = lo + placed.start - first
-            sources += [np.full(placed.held, -1, dtype=np.int64), np.arange(row, row + placed.count)]
-            if timeline.stopped:
+            shown.append(decoder.packet(int(frames[lo]), self.values[lo:hi], offset=int(offsets[lo])))
+            if decoder.timeline.stopped:
                 break
         end_offset = self.end.offset if self.end is not None else 0
-        sources.append(np.full(timeline.finish(None if self.end is None else self.end.total_frames, end_offset),
-                               -1, dtype=np.int64))
-        source = np.concatenate(sources) if sources else np.zeros(0, dtype=np.int64)
-        received = source >= 0
-        values = np.full((source.size, self.header.n_components), np.nan)
-        values[received] = self.values[source[received]]
-        return Playout(values, received, timeline)
+        shown.append(decoder.end(None if self.end is None else self.end.total_frames, offset=end_offset))
+        values, received = stack_rows(shown, self.header.n_components)
+        return Playout(values, received, decoder.timeline)
 
     def dense(self, limits: OutputLimits | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(values (T, D) with NaN rows for lost frames, received (T,) bool): `playout`'s rows."""
+        """(values (T, D), received (T,) bool): `playout`'s rows (a lost frame holds the last
+        received row, zeros before any)."""
         out = self.playout(limits)
         return out.values, out.received
 

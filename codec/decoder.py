@@ -3,8 +3,9 @@
     stream bytes -> header (+ embedded model) -> packets -> (pose, b_s[, b_g]) per frame
                  -> FaceModel.render: shape -> SADM texture -> warp -> compose -> frame
 
-Lost or corrupt packets become concealed frames: the last received parameters are held, so there is
-one output frame per coded frame, as far as `bitstream.output_bound` allows: a jump longer than a
+Lost or corrupt packets become concealed frames: the last received parameters are held
+(`bitstream.concealment`, the decoder every receiver is built on), so there is one output frame
+per coded frame, as far as `bitstream.output_bound` allows: a jump longer than a
 loss can leave is a resynchronisation (a short hold, not every missing frame), nothing past the
 stream's declared length is output, and a hard cap (``OutputLimits``) bounds frames and bytes.
 Frames are rendered one at a time (`iter_frames`), so memory does not grow with the clip.
@@ -23,7 +24,7 @@ from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.errors import SadmError
 from codec.model import FaceModel
-from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
+from codec.parameters import iter_rendered, neutral_vector, render_parameters
 from codec.wire import WireModel, check_stream_model
 
 
@@ -73,14 +74,6 @@ def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
     return compact
 
 
-def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.ndarray:
-    """Fill lost rows by holding the last received parameters (the neutral frame's before any)."""
-    neutral = neutral_vector(wire.model, ParameterLayout.for_width(wire.model, values.shape[1]).n_texture)
-    rows = np.vstack([neutral[None], values])  # row 0: what is shown before the first received frame
-    latest = np.maximum.accumulate(np.where(received, np.arange(1, len(values) + 1), 0))
-    return rows[latest]
-
-
 def decode_bytes(data: bytes, model_path: str | None = None, where: str = "stream",
                  wire: WireModel | None = None, limits: OutputLimits | None = None) -> DecodedClip:
     """Parse and decode a whole stream into per-frame parameters (no rendering yet), at most as
@@ -94,10 +87,9 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
     header = stream.header
     model = wire.model
     check_stream_model(wire, header, where)
-    playout = stream.playout(limits)
-    values = playout.values + neutral_vector(model, header.n_texture)  # the coded origin; lost rows stay NaN
-    return DecodedClip(values=conceal(values, playout.received, wire), received=playout.received, stream=stream,
-                       wire=wire, timeline=playout.timeline)
+    playout = stream.playout(limits, origin=neutral_vector(model, header.n_texture))  # the coded origin
+    return DecodedClip(values=playout.values, received=playout.received, stream=stream, wire=wire,
+                       timeline=playout.timeline)
 
 
 def render_clip(clip: DecodedClip) -> np.ndarray:
