@@ -10,10 +10,11 @@ The encoder cannot see frames ahead, so, like a live sender, it fits its entropy
 prediction to the model's training frames (`--tables training`: about 3.5 bits/frame more than a
 file encode of the same frames on carphone). Frames are grouped ``frames_per_packet`` to a packet
 (default 10: a packet's bytes come out when its last frame is encoded, 333 ms of grouping at 30 fps).
-The decoder holds the last parameters over frames whose packets were lost or damaged, as
-`sadm decode` does, so it returns one frame per coded frame, within the same bound
-(`bitstream.output_bound`): a jump longer than a loss can leave is a resynchronisation, nothing past
-the declared length is returned, and at most ``limits`` frames and bytes in all.
+The decoder holds the last parameters over frames whose packets were lost or damaged with the
+same concealing decoder as `sadm decode` (`bitstream.concealment`), so it returns one frame per
+coded frame, within the same bound (`bitstream.output_bound`): a jump longer than a loss can
+leave is a resynchronisation, nothing past the declared length is returned, and at most
+``limits`` frames and bytes in all.
 """
 
 from __future__ import annotations
@@ -24,9 +25,10 @@ from fractions import Fraction
 
 import numpy as np
 
+from bitstream.concealment import ConcealingDecoder, Shown
 from bitstream.errors import BitstreamError
 from bitstream.format import EndMarker, Packet, StreamHeader
-from bitstream.output_bound import FrameTimeline, OutputLimits
+from bitstream.output_bound import OutputLimits
 from bitstream.pipeline import PacketDecoder
 from bitstream.stream import Event, ModelData, PacketParser, StreamWriter
 from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, EncoderSettings, make_header
@@ -147,26 +149,24 @@ class FrameDecoder:
         self.events: list[Event] = []
         self._parser = PacketParser()
         self._decoder: PacketDecoder | None = None
-        self._timeline: FrameTimeline | None = None
-        self._origin: np.ndarray | None = None
-        self._last: np.ndarray | None = None
+        self._conceal: ConcealingDecoder | None = None  # made before the first frame (the model is known)
         self._total: int | None = None
         self._closed = False
 
     @property
     def frames(self) -> int:
         """Frames returned so far (concealed ones included)."""
-        return self._timeline.output if self._timeline is not None else 0
+        return self._conceal.timeline.output if self._conceal is not None else 0
 
     @property
     def concealed(self) -> int:
         """Frames returned that held the last parameters."""
-        return self._timeline.concealed if self._timeline is not None else 0
+        return self._conceal.timeline.concealed if self._conceal is not None else 0
 
     @property
     def stopped(self) -> bool:
         """The hard cap was reached: the rest of the stream is not decoded."""
-        return self._timeline is not None and self._timeline.stopped
+        return self._conceal is not None and self._conceal.timeline.stopped
 
     def decode(self, data: bytes | bytearray | memoryview) -> list[np.ndarray]:
         """Feed received bytes; returns the frames they complete, in order."""
@@ -180,9 +180,8 @@ class FrameDecoder:
             return []
         self._closed = True
         out = self._parse(self._parser.finish)
-        if self._total is not None and self._timeline is not None:
-            self._start()
-            out += self._held(self._timeline.finish(self._total))
+        if self._total is not None and self.header is not None:
+            out += self._show(self._start().end(self._total))
             self._flush_bound_events()
         return out
 
@@ -199,7 +198,7 @@ class FrameDecoder:
             if isinstance(item, StreamHeader):
                 self.header = item
                 self._decoder = PacketDecoder(item)
-                self._timeline = FrameTimeline(item, self.limits, declared=item.total_frames)
+                self._conceal = None
             elif isinstance(item, ModelData):
                 if item.fingerprint_ok:
                     self.wire = WireModel.from_bytes(item.data, "stream")
@@ -207,13 +206,7 @@ class FrameDecoder:
                 indices, values = self._decoder.decode(item)
                 if not indices.size:
                     continue
-                self._start()
-                placed = self._timeline.place(int(indices[0]), len(indices), item.offset)
-                out += self._held(placed.held)
-                skip = placed.start - int(indices[0])  # frames already returned (a repeated index)
-                for vector in values[skip : skip + placed.count]:
-                    self._last = vector + self._origin
-                    out.append(self._render(self._last))
+                out += self._show(self._start().packet(int(indices[0]), values, offset=item.offset))
             elif isinstance(item, Event):
                 self.events.append(item)
             elif isinstance(item, EndMarker):
@@ -225,30 +218,34 @@ class FrameDecoder:
         return out
 
     def _flush_bound_events(self) -> None:
-        if self._timeline is not None and self._timeline.events:
-            self.events += self._timeline.events
-            self._timeline.events = []
+        timeline = self._conceal.timeline if self._conceal is not None else None
+        if timeline is not None and timeline.events:
+            self.events += timeline.events
+            timeline.events = []
 
-    def _start(self) -> None:
-        """Check the model against the stream once, before the first frame is rendered."""
-        if self._origin is not None:
-            return
+    def _start(self) -> ConcealingDecoder:
+        """The concealing decoder; the model is checked against the stream once, before the first
+        frame is rendered."""
+        if self._conceal is not None:
+            return self._conceal
         header = self.header
         if self.wire is None:
             raise SadmError("stream: no model to decode with (the stream embeds none, or it was damaged); "
                             "pass FrameDecoder(wire)")
         check_stream_model(self.wire, header, "stream")
-        self._origin = neutral_vector(self.wire.model, header.n_texture)
-        self._last = self._origin
+        self._conceal = ConcealingDecoder(header, neutral_vector(self.wire.model, header.n_texture), self.limits,
+                                          declared=header.total_frames)
+        return self._conceal
 
-    def _held(self, count: int) -> list[np.ndarray]:
-        """``count`` concealed frames: the last parameters shown again, as one read-only array
-        repeated (a long gap costs one frame of memory, not ``count``)."""
-        if not count:
-            return []
-        frame = self._render(self._last)
-        frame.setflags(write=False)
-        return [frame] * count
+    def _show(self, shown: Shown) -> list[np.ndarray]:
+        """The frames of ``shown``: the concealed ones as one read-only array repeated (a long gap
+        costs one frame of memory, not one per frame), then the received ones."""
+        out: list[np.ndarray] = []
+        if shown.held:
+            frame = self._render(shown.hold)
+            frame.setflags(write=False)
+            out = [frame] * shown.held
+        return out + [self._render(vector) for vector in shown.values]
 
     def _render(self, values: np.ndarray) -> np.ndarray:
         poses, shape, texture = split_vectors(self.wire.model, values[None], bool(self.header.n_texture))
