@@ -25,6 +25,7 @@ from codec.live.keys import CallKey
 from codec.live.playout import Playout
 from codec.live.report import SessionReport
 from codec.live.sealing import UdpOpener
+from codec.parameters import neutral_vector
 from codec.wire import WireModel
 
 
@@ -102,7 +103,7 @@ class _Session:
 
     def start(self, wire: WireModel, max_frames: int) -> None:
         self.wire = wire
-        self.playout = Playout(self.header, wire.model.neutral_pose, max_frames=max_frames)
+        self.playout = Playout(self.header, neutral_vector(wire.model, self.header.n_texture), max_frames=max_frames)
         self.resyncs_told = 0
 
     def render(self, values: np.ndarray) -> np.ndarray:
