@@ -25,7 +25,7 @@ from bitstream.stream import EventKind
 from codec.errors import SadmError
 from codec.model import FaceModel
 from codec.parameters import iter_rendered, neutral_vector, render_parameters
-from codec.wire import WireModel, check_stream_model
+from codec.wire import WireModel, check_stream_model, wire_for_stream
 
 
 @dataclass
@@ -50,10 +50,9 @@ class DecodedClip:
 
 def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
                   wire: WireModel | None = None) -> WireModel:
-    """The model to decode with: the embedded one, else ``wire``, else ``-m MODEL`` if its fingerprint
-    matches the stream's (the model file itself, or its compact form for a stream that was sent
-    with, or live against, the compact model). `check_stream_model` then checks it against the stream."""
-    expected = stream.header.fingerprint
+    """The model to decode with: the embedded one, else ``wire``, else the form of ``-m MODEL``
+    that the stream names (`wire_for_stream`: the file itself, or its compact form).
+    `check_stream_model` then checks it against the stream."""
     if stream.model is not None and stream.model.fingerprint_ok:
         return WireModel.from_bytes(stream.model.data, where)
     if wire is not None:
@@ -62,16 +61,7 @@ def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
         if stream.header.model_embedded:
             raise SadmError(f"{where}: the embedded model is damaged or missing; pass -m MODEL.npz")
         raise SadmError(f"{where}: no model in the stream; pass -m MODEL.npz")
-    model = FaceModel.load(model_path)
-    exact = WireModel.exact_of(model)
-    if exact.fingerprint == expected:
-        return exact
-    compact = WireModel.of(model)
-    if compact.fingerprint != expected:
-        raise SadmError(f"{model_path}: model does not match the stream ({where} names model "
-                        f"{expected.hex()}; this file is {exact.fingerprint.hex()}, its compact form "
-                        f"{compact.fingerprint.hex()})")
-    return compact
+    return wire_for_stream(FaceModel.load(model_path), stream.header, model_path, where)
 
 
 def decode_bytes(data: bytes, model_path: str | None = None, where: str = "stream",

@@ -61,11 +61,20 @@ class WireModel:
         return cls(data=data, fingerprint=model_fingerprint(data), model=from_compact_bytes(data, where))
 
 
-def model_misfit(wire: WireModel, header: StreamHeader) -> str | None:
-    """Why this model cannot decode a stream with this header, fingerprint aside (None: it can).
+def names_model(header: StreamHeader, wire: WireModel) -> bool:
+    """The stream names this model: its header's fingerprint is the model's."""
+    return wire.fingerprint == header.fingerprint
 
-    The stream's shape and texture component counts and its frame size (pixels) must be the model's.
+
+def model_misfit(wire: WireModel, header: StreamHeader) -> str | None:
+    """Why this model cannot decode a stream with this header (None: it can): the one decision.
+
+    The stream must name this model (`names_model`), and its shape and texture component counts
+    and its frame size (pixels) must be the model's.
     """
+    if not names_model(header, wire):
+        return (f"the model does not match the stream (it names model {header.fingerprint.hex()}, this one is "
+                f"{wire.fingerprint.hex()})")
     model = wire.model
     if header.n_shape != model.shape.n_components or header.n_texture not in (0, model.texture.n_components):
         return f"stream component counts {header.counts} do not fit the model"
@@ -75,11 +84,23 @@ def model_misfit(wire: WireModel, header: StreamHeader) -> str | None:
 
 
 def check_stream_model(wire: WireModel, header: StreamHeader, where: str) -> None:
-    """The model-stream check every decoder makes before the first frame: the stream names this
-    model (fingerprint) and the model fits it (`model_misfit`); else a SadmError naming ``where``."""
-    if wire.fingerprint != header.fingerprint:
-        raise SadmError(f"{where}: the model does not match the stream (it names model "
-                        f"{header.fingerprint.hex()}, this one is {wire.fingerprint.hex()})")
+    """The model-stream check every decoder makes before the first frame: `model_misfit`, as a
+    SadmError naming ``where``."""
     problem = model_misfit(wire, header)
     if problem:
         raise SadmError(f"{where}: {problem}")
+
+
+def wire_for_stream(model: FaceModel, header: StreamHeader, path: str, where: str) -> WireModel:
+    """The form of the model file at ``path`` that a stream names: the file itself, else its
+    compact form (a stream that was sent with, or live against, the compact model; built only
+    then); else a SadmError naming both fingerprints. `check_stream_model` then checks the rest."""
+    exact = WireModel.exact_of(model)
+    if names_model(header, exact):
+        return exact
+    compact = WireModel.of(model)
+    if not names_model(header, compact):
+        raise SadmError(f"{path}: model does not match the stream ({where} names model "
+                        f"{header.fingerprint.hex()}; this file is {exact.fingerprint.hex()}, its compact form "
+                        f"{compact.fingerprint.hex()})")
+    return compact
