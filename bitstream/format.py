@@ -22,8 +22,9 @@ frame count, + 2 D with intra offsets)::
       [v5] total frames (flag bit4): written when the whole clip is coded at once, so that a reader
            of a stream cut short (no end marker) can say how many frames are missing; absent on
            live streams, whose length nobody knows in advance
-        8  model fingerprint (the first 8 bytes of the model's digest: 2**-64 chance that two
-           models collide, ample for telling a receiver's cached models apart)
+        8  model fingerprint (`checksum.model_fingerprint`, an 8-byte BLAKE2b digest of the model's
+           bytes: 2**-64 chance that two models collide, ample for telling a receiver's cached
+           models apart)
         D  quantiser steps, one byte each: code c (1..255) stands for 2 ** ((c - 110) / 12)
            (``STEP_CODE_VALUES``: 1/12 octave, 5.9 % per code, 0.0018 .. 4360 units); both ends use
            the ladder value, steps are snapped to it before anything is coded

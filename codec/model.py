@@ -12,7 +12,6 @@ version is refused with a message saying so.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -22,7 +21,7 @@ from fractions import Fraction
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from bitstream.checksum import FINGERPRINT_BYTES
+from bitstream.checksum import canonical_array_bytes, model_fingerprint
 from codec.compose import (
     BACKGROUNDS,
     SEAMS,
@@ -183,14 +182,12 @@ class FaceModel:
         return {k: v for k, v in self.to_arrays().items() if not k.startswith("train_")}
 
     def fingerprint(self) -> bytes:
-        """SHA-256 prefix (``FINGERPRINT_BYTES``, 8) over every array (name, dtype, shape, bytes): the
-        model's id in a stream header."""
-        digest = hashlib.sha256()
-        for name, value in sorted(self.decoder_arrays().items()):
-            value = np.ascontiguousarray(value)
-            digest.update(f"{name}|{value.dtype.str}|{value.shape}".encode())
-            digest.update(value.tobytes())
-        return digest.digest()[:FINGERPRINT_BYTES]
+        """The model's id in a stream header (``FINGERPRINT_BYTES``, 8): `model_fingerprint`
+        (BLAKE2b) over the `canonical_array_bytes` of its decoder arrays (name, dtype, shape,
+        bytes, sorted by name), the one scheme the compact form's bytes use too. It replaced a
+        SHA-256 over the same arrays (issue 14): a stream coded against a model file before that
+        names the file by its old fingerprint and is refused as not matching; re-encode it."""
+        return model_fingerprint(canonical_array_bytes(self.decoder_arrays()))
 
     def size_report(self) -> dict[str, int]:
         """Uncompressed bytes by part: shape, texture, sadm, images (neutral frame + plate), mesh,

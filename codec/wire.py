@@ -1,13 +1,15 @@
 """The model as both ends of a stream use it (`WireModel`), and the one check that a model fits a stream.
 
-Both ends render with the same WIRE model, named by the fingerprint in the stream header:
+Both ends render with the same WIRE model, named by the fingerprint in the stream header (one
+scheme for both forms: `bitstream.checksum.model_fingerprint`, BLAKE2b-8 over the model's bytes):
 
 * the model file itself (``WireModel.exact``) when the receiver holds the ``.npz`` (``sadm encode``
   without ``--embed-model``): no compaction loss, the decoded frames are the ones ``sadm synth``
-  would make from the same quantised parameters;
+  would make from the same quantised parameters; named by the digest of a canonical serialisation
+  of its decoder arrays (`FaceModel.fingerprint`);
 * its compact form (``WireModel.of``, `codec.compact`, 37 kB on carphone) when the model travels
   with the stream (``--embed-model``) or over a live connection; a receiver holding the ``.npz``
-  rebuilds the same compact form from it.
+  rebuilds the same compact form from it. Named by the digest of those bytes.
 
 The encoder and the decoder both import this module; neither imports the other.
 """
@@ -39,8 +41,8 @@ class WireModel:
 
     @classmethod
     def exact_of(cls, model: FaceModel) -> WireModel:
-        """The model file as it is (fingerprint `FaceModel.fingerprint`): for streams whose receiver
-        holds the ``.npz``; nothing to embed."""
+        """The model file as it is (fingerprint `FaceModel.fingerprint`, over its decoder arrays):
+        for streams whose receiver holds the ``.npz``; nothing to embed."""
         return cls(data=None, fingerprint=model.fingerprint(), model=model)
 
     @classmethod
@@ -94,13 +96,18 @@ def check_stream_model(wire: WireModel, header: StreamHeader, where: str) -> Non
 def wire_for_stream(model: FaceModel, header: StreamHeader, path: str, where: str) -> WireModel:
     """The form of the model file at ``path`` that a stream names: the file itself, else its
     compact form (a stream that was sent with, or live against, the compact model; built only
-    then); else a SadmError naming both fingerprints. `check_stream_model` then checks the rest."""
+    then); else a SadmError naming both fingerprints. `check_stream_model` then checks the rest.
+
+    Streams coded against the file before issue 14 name it by a SHA-256 fingerprint that is no
+    longer computed: they are refused here like any other model's, the message saying why."""
     exact = WireModel.exact_of(model)
     if names_model(header, exact):
         return exact
     compact = WireModel.of(model)
     if not names_model(header, compact):
+        old = "" if header.model_embedded else ("; streams coded against this file before issue 14 name it "
+                                                "by its old SHA-256 fingerprint: re-encode them")
         raise SadmError(f"{path}: model does not match the stream ({where} names model "
                         f"{header.fingerprint.hex()}; this file is {exact.fingerprint.hex()}, its compact form "
-                        f"{compact.fingerprint.hex()})")
+                        f"{compact.fingerprint.hex()}{old})")
     return compact
