@@ -35,7 +35,8 @@ DEFAULT_MAX_FRAMES = 108_000
 
 
 class ConcealBudget:
-    """The concealment allowance of one session (see the module docstring).
+    """The concealment allowance of one session (see the module docstring): the live playout's
+    gap rule (`bitstream.output_bound.GapBudget`), in place of a file's `concealable_gap`.
 
     ``fps``: frames/s; ``intra_period`` and ``frames_per_packet``: frames (the header's);
     ``started``: monotonic seconds when the session began.
