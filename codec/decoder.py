@@ -3,8 +3,9 @@
     stream bytes -> header (+ embedded model) -> packets -> (pose, b_s[, b_g]) per frame
                  -> FaceModel.render: shape -> SADM texture -> warp -> compose -> frame
 
-Lost or corrupt packets become concealed frames: the last received parameters are held, so there is
-one output frame per coded frame, as far as `bitstream.output_bound` allows: a jump longer than a
+Lost or corrupt packets become concealed frames: the last received parameters are held
+(`bitstream.concealment`, the decoder every receiver is built on), so there is one output frame
+per coded frame, as far as `bitstream.output_bound` allows: a jump longer than a
 loss can leave is a resynchronisation (a short hold, not every missing frame), nothing past the
 stream's declared length is output, and a hard cap (``OutputLimits``) bounds frames and bytes.
 Frames are rendered one at a time (`iter_frames`), so memory does not grow with the clip.
@@ -22,9 +23,9 @@ from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.errors import SadmError
-from codec.model import FaceModel
-from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
-from codec.wire import WireModel, check_stream_model
+from codec.model.face_model import FaceModel
+from codec.parameters import iter_rendered, neutral_vector, render_parameters
+from codec.wire import WireModel, check_stream_model, wire_for_stream
 
 
 @dataclass
@@ -49,10 +50,9 @@ class DecodedClip:
 
 def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
                   wire: WireModel | None = None) -> WireModel:
-    """The model to decode with: the embedded one, else ``wire``, else ``-m MODEL`` if its fingerprint
-    matches the stream's (the model file itself, or its compact form for a stream that was sent
-    with, or live against, the compact model). `check_stream_model` then checks it against the stream."""
-    expected = stream.header.fingerprint
+    """The model to decode with: the embedded one, else ``wire``, else the form of ``-m MODEL``
+    that the stream names (`wire_for_stream`: the file itself, or its compact form).
+    `check_stream_model` then checks it against the stream."""
     if stream.model is not None and stream.model.fingerprint_ok:
         return WireModel.from_bytes(stream.model.data, where)
     if wire is not None:
@@ -61,24 +61,7 @@ def resolve_model(stream: DecodedStream, model_path: str | None, where: str,
         if stream.header.model_embedded:
             raise SadmError(f"{where}: the embedded model is damaged or missing; pass -m MODEL.npz")
         raise SadmError(f"{where}: no model in the stream; pass -m MODEL.npz")
-    model = FaceModel.load(model_path)
-    exact = WireModel.exact_of(model)
-    if exact.fingerprint == expected:
-        return exact
-    compact = WireModel.of(model)
-    if compact.fingerprint != expected:
-        raise SadmError(f"{model_path}: model does not match the stream ({where} names model "
-                        f"{expected.hex()}; this file is {exact.fingerprint.hex()}, its compact form "
-                        f"{compact.fingerprint.hex()})")
-    return compact
-
-
-def conceal(values: np.ndarray, received: np.ndarray, wire: WireModel) -> np.ndarray:
-    """Fill lost rows by holding the last received parameters (the neutral frame's before any)."""
-    neutral = neutral_vector(wire.model, ParameterLayout.for_width(wire.model, values.shape[1]).n_texture)
-    rows = np.vstack([neutral[None], values])  # row 0: what is shown before the first received frame
-    latest = np.maximum.accumulate(np.where(received, np.arange(1, len(values) + 1), 0))
-    return rows[latest]
+    return wire_for_stream(FaceModel.load(model_path), stream.header, model_path, where)
 
 
 def decode_bytes(data: bytes, model_path: str | None = None, where: str = "stream",
@@ -94,10 +77,9 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
     header = stream.header
     model = wire.model
     check_stream_model(wire, header, where)
-    playout = stream.playout(limits)
-    values = playout.values + neutral_vector(model, header.n_texture)  # the coded origin; lost rows stay NaN
-    return DecodedClip(values=conceal(values, playout.received, wire), received=playout.received, stream=stream,
-                       wire=wire, timeline=playout.timeline)
+    playout = stream.playout(limits, origin=neutral_vector(model, header.n_texture))  # the coded origin
+    return DecodedClip(values=playout.values, received=playout.received, stream=stream, wire=wire,
+                       timeline=playout.timeline)
 
 
 def render_clip(clip: DecodedClip) -> np.ndarray:

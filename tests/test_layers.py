@@ -67,10 +67,44 @@ def test_bitstream_imports_nothing_from_codec():
     assert not offenders
 
 
+#: The core modules every layer of codec may use (the errors users see, progress bars, video and
+#: atomic file I/O); each imports no other codec module but these.
+SHARED = frozenset({"codec.errors", "codec.progress", "codec.video"})
+
+
+def _within(name: str, package: str) -> bool:
+    return name == package or name.startswith(package + ".")
+
+
+def test_the_shared_modules_import_no_other_codec_module():
+    graph = import_graph(("codec",))
+    offenders = {name: sorted(graph[name] - SHARED) for name in SHARED if graph[name] - SHARED}
+    assert not offenders
+
+
+def test_the_face_model_imports_nothing_above_it():
+    """codec.model (landmarks, shape, texture, SADM, FaceModel, its files) is the lowest layer: no
+    import of the codec core (encoder, decoder, wire, ...), codec.live, codec.bench or codec.cli."""
+    graph = import_graph(("codec",))
+    offenders = {name: sorted(t for t in targets if not _within(t, "codec.model") and t not in SHARED)
+                 for name, targets in graph.items() if _within(name, "codec.model")}
+    assert {name for name, bad in offenders.items() if bad} == set(), offenders
+    assert "codec.model.face_model" in graph  # the walk saw the package
+
+
+def test_only_the_command_line_imports_the_command_line():
+    """codec.cli sits on top: no module of codec outside it (core, model, live, bench) imports it."""
+    graph = import_graph(("codec",))
+    offenders = {name: sorted(t for t in targets if _within(t, "codec.cli"))
+                 for name, targets in graph.items() if not _within(name, "codec.cli")}
+    assert {name for name, bad in offenders.items() if bad} == set(), offenders
+    assert "codec.cli.main" in graph and graph["codec.cli.main"] & {"codec.cli.coding", "codec.cli.stream"}
+
+
 def test_the_checks_see_function_level_imports():
     """The walk must catch an import hidden in a function, as `sadm bench` once imported tools/."""
-    module = ROOT / "codec" / "cli.py"
-    assert "codec.codec_cli" in imported_modules(module)  # imported inside a function there
+    module = ROOT / "codec" / "cli" / "main.py"
+    assert "codec.cli.coding" in imported_modules(module)  # imported inside a function there
 
 
 def import_graph(packages: tuple[str, ...] = ("codec", "bitstream"),

@@ -14,7 +14,7 @@ Methods (curve names in the outputs):
   `codec.refine`, the search for the pose and b_s that the decoder renders closest to each frame);
   its encode time includes the search.
 * ``texture``: texture updating by parameters, `sadm encode --texture` (b_g sent every frame).
-* ``pixel-jpeg``, ``pixel-webp``: raw texture updating by pixels (`codec.pixel_texture`): the
+* ``pixel-jpeg``, ``pixel-webp``: raw texture updating by pixels (`codec.bench.pixel_texture`): the
   shape-normalised face texture sent every frame as a JPEG / WebP image, plus the pose + b_s stream
   (at ``--shape-quality``), at ``--image-qualities``.
 * ``x264``, ``x265``, ``av1`` (SVT-AV1), ``vp9`` on the full frame, and ``<codec>-crop`` on a
@@ -46,12 +46,13 @@ curve (face PSNR; `codec.bench.bdrate`, PCHIP) where the curves overlap, saying 
 
 Also runnable as ``python3 -m tools.rd_bench VIDEO --train A:B --test C:D --out DIR``.
 
-The package, one job a module: `methods` (the curves and their defaults), `command` (the ``sadm
-bench`` command line), `run` (the whole run and its output folder), `running` (coding the test
-frames with our methods and, in worker processes, the conventional codecs), `scoring` (rates,
-PSNR, BD and the bar), `plotting` and `report` (figures, tables, the printed summary);
-`conventional` runs the conventional codecs, `bdrate` computes BD-rate and BD-PSNR, `records`
-writes the JSON record every benchmark shares. Part of the product (``sadm bench``), so it imports
-nothing from ``tools/``; `tools.rd_bench` is the same command under ``python3 -m``.
+The package, one job a module: `methods` (the curves and their defaults), `run` (the whole run
+and its output folder), `running` (coding the test frames with our methods and, in worker
+processes, the conventional codecs), `scoring` (rates, PSNR, BD and the bar), `plotting` and
+`report` (figures, tables, the printed summary); `conventional` runs the conventional codecs,
+`pixel_texture` the pixel baseline, `bdrate` computes BD-rate and BD-PSNR, `records` writes the
+JSON record every benchmark shares. The ``sadm bench`` command line is `codec.cli.bench`. Part of
+the product, so it imports nothing from ``tools/``; `tools.rd_bench` is the same command under
+``python3 -m``.
 """
 
