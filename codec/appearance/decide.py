@@ -85,6 +85,29 @@ class Decider:
             codes[state.n_base + s] = int(np.rint(solution[state.n_base + k] / (1.0 / SLOT_ONE)))
         return codes
 
+    def _pruned(self, target: np.ndarray, prediction: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, float]:
+        """Rate-distortion thresholding of a correction: each nonzero delta, smallest first, is
+        dropped where that lowers distortion + lambda * bits. Returns the delta and its error."""
+        delta = delta.copy()
+
+        def cost(d: np.ndarray) -> tuple[float, float]:
+            codes = prediction.copy()
+            codes[: len(d)] += d
+            mse = self._error(target, codes)
+            bits = self.layer.corrections.bits(d) + ITEM_BITS if np.any(d) else 0.0
+            return mse * self.samples + self.lam * bits, mse
+
+        best, mse = cost(delta)
+        for k in np.argsort(np.abs(delta), kind="stable"):
+            if delta[k] == 0:
+                continue
+            trial = delta.copy()
+            trial[k] = 0
+            c, m = cost(trial)
+            if c < best:
+                delta, best, mse = trial, c, m
+        return delta, mse
+
     def choose(self, frame: int, pose: np.ndarray, shape_params: np.ndarray, target: np.ndarray) -> Choice:
         """Evaluate the options for a frame whose own texture is ``target`` (texture space, grey
         levels), apply the cheapest to the layer's state, and return it."""
@@ -94,12 +117,10 @@ class Decider:
         options = [Choice("none", None, b"", b"", 0.0, self._error(target, plain.codes))]
         codes = self._fit_codes(target, plain.codes, None)
         delta = (codes - plain.codes)[:width]
+        delta, mse = self._pruned(target, plain.codes, delta)
         if np.any(delta):
-            corrected = plain.codes.copy()
-            corrected[:width] += delta
             bits = layer.corrections.bits(delta) + ITEM_BITS
-            options.append(Choice("correction", FrameUpdate(delta=delta.astype(np.int32)), b"", b"", bits,
-                                  self._error(target, corrected)))
+            options.append(Choice("correction", FrameUpdate(delta=delta.astype(np.int32)), b"", b"", bits, mse))
         if self.allow_innovation:
             options.append(self._innovation(pose, shape_params, target))
         best = min(options, key=lambda c: c.mse * self.samples + self.lam * c.bits)

@@ -112,6 +112,7 @@ class AppearanceLayer:
         prediction, slot = self.start(pose, shape_params, innovation)
         if update is None:
             self.state.touch(prediction, frame)
+            self.state.shown(prediction.codes, frame)
             return prediction.codes
         codes = prediction.codes.copy()
         if update.delta is not None:
@@ -120,6 +121,7 @@ class AppearanceLayer:
             self.state.add_slot(update.residual, update.gain, frame)
             codes[self.state.n_base + slot] = SLOT_ONE
         self.state.remember(shape_params, codes, frame)
+        self.state.shown(codes, frame)
         return codes
 
     def texture(self, codes: np.ndarray) -> np.ndarray:

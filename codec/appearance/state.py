@@ -14,6 +14,8 @@ stores is integer codes:
 * a frame's texture coefficients are integer *codes*: b_g in units of ``step * sigma_g`` and the
   learned slots in units of ``slot_step`` (a slot's coefficient is 1 on the frame that sent it);
 * a slot holds the innovation's decoded integer residual (`codec.appearance.innovation`);
+* a frame that memory cannot predict takes SADM's b_g and the previous frame's slot coefficients
+  (so an innovation keeps showing until the face changes away from it);
 * SADM's own prediction enters the state only through ``round(SADM(b_s) / step)``. That is the one
   float-to-integer step: BLAS kernels can differ in the last bit, so a prediction lying within
   ~1e-16 of a rounding boundary could round apart on two machines (about once in 1e13 values).
@@ -89,6 +91,9 @@ class AppearanceState:
         self.codes = np.zeros((self.limits.max_entries, self.width), np.int32)
         self.entry_born = np.full(self.limits.max_entries, -1, np.int64)
         self.entry_used = np.full(self.limits.max_entries, -1, np.int64)
+        self.last_codes = np.zeros(self.width, np.int32)
+        """The previous frame's codes: its learned slots carry over to a frame memory cannot predict."""
+        self.last_frame = -1
         self.updates = 0
         """Updates applied so far (entries stored + slots filled): the state's version."""
         match = self.limits.match_sigmas / KEY_STEP
@@ -124,7 +129,16 @@ class AppearanceState:
                 codes = self.codes[index].copy()
                 codes[self.n_base:][~self._valid_slots(int(self.entry_born[index]))] = 0
                 return Prediction(codes, index)
-        return Prediction(self.base_codes(pose, shape_params), -1)
+        codes = self.base_codes(pose, shape_params)
+        carried = self.last_codes[self.n_base:].copy()
+        carried[~self._valid_slots(self.last_frame)] = 0
+        codes[self.n_base:] = carried
+        return Prediction(codes, -1)
+
+    def shown(self, codes: np.ndarray, frame: int) -> None:
+        """The codes a frame was shown with (the next frame carries its slots over)."""
+        self.last_codes = np.asarray(codes, np.int32).copy()
+        self.last_frame = frame
 
     # ------------------------------------------------------------------ updates
     def touch(self, prediction: Prediction, frame: int) -> None:
@@ -195,7 +209,7 @@ class AppearanceState:
         """SHA-256 of every integer the state holds: equal on both ends after every frame."""
         h = hashlib.sha256()
         for array in (self.slot_codes, self.slot_gain, self.slot_born, self.slot_used, self.keys, self.codes,
-                      self.entry_born, self.entry_used, np.array([self.updates])):
+                      self.entry_born, self.entry_used, self.last_codes, np.array([self.updates, self.last_frame])):
             h.update(np.ascontiguousarray(array).tobytes())
         return h.hexdigest()
 

@@ -18,7 +18,7 @@ N_SHAPE, N_BASE, SIZE = 5, 6, 40
 
 @pytest.fixture(scope="module")
 def tiny_model():
-    from tiny_model import train_tiny_model
+    from tests.tiny_model import train_tiny_model
 
     return train_tiny_model()
 
@@ -97,10 +97,10 @@ def test_two_ends_fed_the_same_updates_agree_after_every_one_of_thousands():
 @pytest.mark.parametrize("env", [{"OPENBLAS_CORETYPE": "Sandybridge", "OPENBLAS_NUM_THREADS": "1"},
                                  {"OPENBLAS_NUM_THREADS": "2", "OMP_NUM_THREADS": "2"}])
 def test_state_is_the_same_under_another_blas_kernel_and_thread_count(env):
-    code = ("import json, sys; sys.path.insert(0, 'tests');"
-            "from test_appearance_state import _run_updates, StateLimits;"
+    code = ("import json, sys; "
+            "from tests.appearance.test_state import _run_updates, StateLimits;"
             "print(json.dumps(_run_updates(5, 1500, StateLimits(max_slots=6, max_entries=64))[-1]))")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     out = subprocess.run([sys.executable, "-c", code], cwd=root, env={**os.environ, **env}, capture_output=True,
                          text=True, timeout=120, check=True)
     assert json.loads(out.stdout) == _run_updates(5, 1500, StateLimits(max_slots=6, max_entries=64))[-1]
