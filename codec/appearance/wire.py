@@ -5,7 +5,8 @@ packets. The bitstream frames, checks and counts them; this module says what the
 
 Setup (frame 0, first byte ``SETUP``)::
 
-    SETUP | step code (1) | max slots (1) | max entries (varint) | match code (1) | codec header
+    SETUP | step code (1) | max slots (1) | max entries (varint) | match code (1)
+    | codec header length (varint) | codec header | [the frame's update, if any]
 
 Update (one frame)::
 
@@ -56,20 +57,27 @@ class Setup:
             raise ValueError(f"appearance setup out of range: step {step}, match {match}, "
                              f"slots {self.limits.max_slots}")
         return (bytes([SETUP, step, self.limits.max_slots]) + encode_varint(self.limits.max_entries, 3)
-                + bytes([match]) + self.codec_header)
+                + bytes([match]) + encode_varint(len(self.codec_header), 3) + self.codec_header)
 
     @classmethod
     def decode(cls, data: bytes, where: str) -> Setup:
+        return cls.parse(data, where)[0]
+
+    @classmethod
+    def parse(cls, data: bytes, where: str) -> tuple[Setup, bytes]:
+        """The setup at the start of ``data`` and the bytes after it (the frame's update, if any)."""
         try:
             if len(data) < 5 or data[0] != SETUP:
                 raise BitstreamError("not a setup item")
             step, slots = data[1], data[2]
             entries, pos = decode_varint(data, 3, max_bytes=3)
             match = data[pos]
-            if not step or not slots or not match or not 1 <= entries <= 1 << 16:
+            length, pos = decode_varint(data, pos + 1, max_bytes=3)
+            if not step or not slots or not match or not 1 <= entries <= 1 << 16 or pos + length > len(data):
                 raise BitstreamError("field out of range")
-            return cls(step / STEP_UNITS, StateLimits(max_slots=slots, max_entries=entries,
-                                                     match_sigmas=match / MATCH_UNITS), bytes(data[pos + 1:]))
+            setup = cls(step / STEP_UNITS, StateLimits(max_slots=slots, max_entries=entries,
+                                                      match_sigmas=match / MATCH_UNITS), bytes(data[pos:pos + length]))
+            return setup, bytes(data[pos + length:])
         except (BitstreamError, IndexError) as exc:
             raise AppearanceWireError(f"{where}: appearance setup does not parse ({exc})") from None
 
