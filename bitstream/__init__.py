@@ -7,7 +7,8 @@ coefficients of the DPCM prediction: header codes and the encoder's fit), ``tabl
 the probability tables derived from them), ``entropy`` (range coder), ``escape`` (out-of-range
 values), ``format`` (wire format), ``stream`` (writer, reader, incremental parser),
 ``accounting`` (bits per frame), ``output_bound`` (how many frames a decoder may output for what
-it received), ``pipeline`` (values <-> stream end to end).
+it received), ``packetiser`` (frames -> packets, one at a time: the intra and grouping rule),
+``pipeline`` (values <-> stream end to end).
 """
 
 from .accounting import PacketStats, StreamAccount
@@ -31,17 +32,15 @@ from .format import (
     parse_header,
 )
 from .output_bound import FrameTimeline, OutputLimits, concealable_gap
+from .packetiser import PacketGrouping, Packetiser, PacketPlan, intra_mask_for, plan_packets
 from .pipeline import (
     DecodedStream,
     EncodedStream,
     PacketDecoder,
-    PacketPlan,
     PayloadTally,
     Playout,
     decode_stream,
     encode_stream,
-    intra_mask_for,
-    plan_packets,
 )
 from .prediction import fit_momentum
 from .quant import DpcmDecoder, DpcmEncoder, QuantizerSteps, steps_for_quality
@@ -69,11 +68,13 @@ __all__ = [
     "OutputLimits",
     "Packet",
     "PacketDecoder",
+    "PacketGrouping",
     "PacketParser",
     "PacketPlan",
     "PayloadTally",
     "Playout",
     "PacketStats",
+    "Packetiser",
     "QuantizerSteps",
     "ScaleTables",
     "StreamAccount",

@@ -1,12 +1,9 @@
-"""Parameter vectors <-> stream, end to end: DPCM, packet planning, range coding, framing.
+"""Parameter vectors <-> stream, end to end: packetising (DPCM, grouping, range coding, framing)
+and decoding.
 
-This is the convenience path the codec uses for a whole clip (and the bench and tests use); live
-senders can drive the same pieces frame by frame (DpcmEncoder, EntropyCoder.encode_group,
-StreamWriter.write_packet) and receivers PacketParser + ``PacketDecoder``.
-
-Packets never straddle an intra frame: each intra frame starts a packet, so an intra packet is a
-self-contained recovery point after losses. With the intra period a multiple of the frames per
-packet every packet has the default count and carries no count field.
+This is the convenience path the codec uses for a whole clip (and the bench and tests use). It
+runs the same frame-by-frame `bitstream.packetiser.Packetiser` as a live sender, so a clip's
+packets are the live ones; receivers use PacketParser + ``PacketDecoder``.
 """
 
 from __future__ import annotations
@@ -20,47 +17,10 @@ from . import quant
 from .accounting import StreamAccount
 from .entropy import EntropyCoder
 from .errors import BitstreamError
-from .format import MAX_FRAMES_PER_PACKET, EndMarker, Packet, StreamHeader
+from .format import EndMarker, Packet, StreamHeader
 from .output_bound import FrameTimeline, OutputLimits, frame_bytes
+from .packetiser import Packetiser, extra_intra_flags
 from .stream import Event, EventKind, ModelData, StreamReader, StreamWriter
-
-
-@dataclass(frozen=True)
-class PacketPlan:
-    """Frames [start, start + n_frames) in one packet; ``intra``: its first frame is intra."""
-
-    start: int
-    n_frames: int
-    intra: bool
-
-
-def intra_mask_for(n_frames: int, intra_period: int, extra_intra: object | None = None) -> np.ndarray:
-    """(T,) bool: frame 0 and every ``intra_period``-th frame are intra (period 0: only frame 0),
-    plus the frames flagged in ``extra_intra`` ((T,) bool, e.g. shot changes)."""
-    mask = np.zeros(int(n_frames), dtype=bool)
-    if n_frames:
-        mask[:: intra_period if intra_period > 0 else max(int(n_frames), 1)] = True
-    if extra_intra is not None:
-        extra = np.asarray(extra_intra, dtype=bool).reshape(-1)
-        if extra.size != mask.size:
-            raise BitstreamError(f"extra intra flags: {extra.size} for {mask.size} frames")
-        mask |= extra
-    return mask
-
-
-def plan_packets(n_frames: int, frames_per_packet: int, intra_period: int,
-                 extra_intra: object | None = None) -> list[PacketPlan]:
-    """Split T frames into packets of <= ``frames_per_packet`` that each start at an intra frame or
-    continue an intra run; an intra frame always starts a new packet (packets are restarted, with an
-    explicit frame count, at the ``extra_intra`` frames too)."""
-    if not 1 <= frames_per_packet <= MAX_FRAMES_PER_PACKET:
-        raise BitstreamError(f"frames per packet {frames_per_packet} outside 1..{MAX_FRAMES_PER_PACKET}")
-    starts = np.flatnonzero(intra_mask_for(n_frames, intra_period, extra_intra)).tolist() + [int(n_frames)]
-    plans = []
-    for seg_start, seg_end in zip(starts[:-1], starts[1:], strict=True):
-        for s in range(seg_start, seg_end, frames_per_packet):
-            plans.append(PacketPlan(s, min(frames_per_packet, seg_end - s), s == seg_start))
-    return plans
 
 
 @dataclass
@@ -88,27 +48,28 @@ def encode_stream(
     nearest); decoders need not know it.
     ``timestamps_us`` (T,) optional capture times; each packet carries its first frame's.
     ``extra_intra`` (T,) bool: more intra frames beyond the periodic ones (shot changes).
+    Frames are coded as they are written: a value the quantiser refuses (non-finite, or beyond
+    ``quant.MAX_SYMBOL`` steps) raises BitstreamError with the stream cut short in ``fileobj``.
     """
     x = np.asarray(values, dtype=np.float64)
-    if x.ndim != 2 or x.shape[1] != header.n_components:
-        raise BitstreamError(f"values: need shape (T, {header.n_components}), got {x.shape}")
+    d = header.n_components
+    if x.ndim != 2 or x.shape[1] != d:
+        raise BitstreamError(f"values: need shape (T, {d}), got {x.shape}")
     t = x.shape[0]
-    mask = intra_mask_for(t, header.intra_period, extra_intra)
-    symbols, recon = quant.encode(x, header.steps, mask, header.intra_offsets, rounding, header.momentum)
-    coder = EntropyCoder(header.scales)
+    shots = extra_intra_flags(t, extra_intra)
     stamps = None if timestamps_us is None else np.asarray(timestamps_us, dtype=np.int64).reshape(-1)
+    if stamps is not None and stamps.size != t:
+        raise BitstreamError(f"timestamps: {stamps.size} for {t} frames")
     writer = StreamWriter(fileobj)
     writer.write_header(header)
     if model is not None:
         writer.write_model(model)
-    for plan in plan_packets(t, header.frames_per_packet, header.intra_period, extra_intra):
-        block = symbols[plan.start : plan.start + plan.n_frames]
-        m = mask[plan.start : plan.start + plan.n_frames]
-        writer.write_packet(
-            coder.encode_group(block, m), n_frames=plan.n_frames, intra=plan.intra,
-            timestamp_us=None if stamps is None else int(stamps[plan.start]),
-            ideal_bits=coder.information_bits(block, m),
-        )
+    packetiser = Packetiser(header, writer, rounding=rounding, keep_symbols=True)
+    for i in range(t):
+        packetiser.push(x[i], None if stamps is None else int(stamps[i]), shot_change=bool(shots[i]))
+    packetiser.flush()
+    symbols = np.stack(packetiser.symbols) if t else np.zeros((0, d), dtype=np.int32)
+    recon = np.stack(packetiser.reconstruction) if t else np.zeros((0, d))
     return EncodedStream(writer.close(), symbols, recon)
 
 

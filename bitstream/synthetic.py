@@ -67,7 +67,7 @@ def example_header(
     from . import quant
     from .checksum import FINGERPRINT_BYTES, model_fingerprint
     from .format import StreamHeader, snap_steps
-    from .pipeline import intra_mask_for
+    from .packetiser import intra_mask_for
     from .tables import fit_scales_from
 
     steps = snap_steps(quant.steps_for_quality(quality, DEFAULT_SHAPE_SIGMAS).vector())  # as the header carries them

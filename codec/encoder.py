@@ -20,7 +20,8 @@ import numpy as np
 
 from bitstream import quant
 from bitstream.format import StreamHeader, snap_steps
-from bitstream.pipeline import EncodedStream, encode_stream, intra_mask_for
+from bitstream.packetiser import intra_mask_for
+from bitstream.pipeline import EncodedStream, encode_stream
 from bitstream.prediction import fit_momentum
 from bitstream.tables import fit_scales_from
 from codec.errors import SadmError

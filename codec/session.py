@@ -27,11 +27,12 @@ import numpy as np
 from bitstream.errors import BitstreamError
 from bitstream.format import EndMarker, Packet, StreamHeader
 from bitstream.output_bound import FrameTimeline, OutputLimits
+from bitstream.packetiser import Packetiser
 from bitstream.pipeline import PacketDecoder
 from bitstream.stream import Event, ModelData, PacketParser, StreamWriter
 from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, EncoderSettings, make_header
 from codec.errors import SadmError
-from codec.live import FrameAnalyser, LiveEncoder
+from codec.live import FrameAnalyser
 from codec.parameters import neutral_vector, split_vectors
 from codec.refine import MAX_ITERATIONS
 from codec.wire import WireModel, check_stream_model
@@ -82,8 +83,8 @@ class FrameEncoder:
         self._writer.write_header(self.header)
         if embed_model:
             self._writer.write_model(wire.data)
-        self._encoder = LiveEncoder(self.header, self._writer, origin=neutral_vector(wire.model),
-                                    rounding=settings.rounding)
+        self._encoder = Packetiser(self.header, self._writer, origin=neutral_vector(wire.model),
+                                   rounding=settings.rounding)
         self._analyse = FrameAnalyser(wire.model, float(fps), refine_iterations=refine_iterations)
         self._closed = False
 

@@ -20,10 +20,10 @@ import time
 import pytest
 
 from bitstream.format import encode_model_chunks
+from bitstream.packetiser import Packetiser
 from bitstream.stream import StreamWriter
 from bitstream.transport import ControlKind, ControlParser, recv_control
 from codec.encoder import EncoderSettings, make_header
-from codec.live import LiveEncoder
 from codec.live.clock import _wall_us
 from codec.parameters import neutral_vector
 from codec.video import read_video
@@ -39,7 +39,7 @@ def timed_stream(wire, values, fps, frames: int, frames_per_packet: int) -> tupl
     writer = StreamWriter(buf)
     writer.write_header(header)
     head = buf.getvalue()
-    encoder = LiveEncoder(header, writer, origin=neutral_vector(wire.model, header.n_texture))
+    encoder = Packetiser(header, writer, origin=neutral_vector(wire.model, header.n_texture))
     stamp = _wall_us()
     for i in range(frames):
         encoder.push(values[i % len(values)], stamp)

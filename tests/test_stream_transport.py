@@ -245,9 +245,9 @@ def test_live_encoder_writes_the_same_bytes_as_the_batch_encoder(frames_per_pack
 
     import numpy as np
 
+    from bitstream.packetiser import Packetiser
     from bitstream.pipeline import encode_stream
     from bitstream.synthetic import talking_head_track
-    from codec.live import LiveEncoder
 
     header = example_header(frames_per_packet=frames_per_packet, intra_period=intra_period)
     values = talking_head_track(64, seed=3)
@@ -258,7 +258,7 @@ def test_live_encoder_writes_the_same_bytes_as_the_batch_encoder(frames_per_pack
     live = io.BytesIO()
     writer = StreamWriter(live)
     writer.write_header(header)
-    encoder = LiveEncoder(header, writer)
+    encoder = Packetiser(header, writer)
     for i, row in enumerate(values):
         encoder.push(row, shot_change=bool(extra[i]))
     encoder.flush()
@@ -272,9 +272,9 @@ def test_live_encoder_with_a_dead_zone_matches_the_batch_encoder():
 
     import numpy as np
 
+    from bitstream.packetiser import Packetiser
     from bitstream.pipeline import encode_stream
     from bitstream.synthetic import talking_head_track
-    from codec.live import LiveEncoder
 
     header = example_header()
     values = talking_head_track(40, seed=5)
@@ -286,7 +286,7 @@ def test_live_encoder_with_a_dead_zone_matches_the_batch_encoder():
     live = io.BytesIO()
     writer = StreamWriter(live)
     writer.write_header(header)
-    encoder = LiveEncoder(header, writer, rounding=0.35)
+    encoder = Packetiser(header, writer, rounding=0.35)
     for row in values:
         encoder.push(row)
     encoder.flush()
@@ -300,16 +300,16 @@ def test_live_encoder_splits_packets_that_would_not_fit_a_datagram():
 
     import numpy as np
 
+    from bitstream.packetiser import Packetiser
     from bitstream.pipeline import decode_stream
     from bitstream.synthetic import talking_head_track
-    from codec.live import LiveEncoder
 
     header = example_header(frames_per_packet=30, intra_period=30)
     values = talking_head_track(60, seed=4)
     out = io.BytesIO()
     writer = StreamWriter(out, index_every_packet=True)
     writer.write_header(header)
-    encoder = LiveEncoder(header, writer, max_packet_bytes=40)
+    encoder = Packetiser(header, writer, max_packet_bytes=40)
     sizes = []
     for row in values:
         sizes += [s.packet_bytes for s in encoder.push(row, 1_000_000)]

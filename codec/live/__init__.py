@@ -4,8 +4,9 @@ and renders packets as they arrive (``sadm stream send`` / ``sadm stream receive
 Sender, per frame: capture (paced at the clip's frame rate with ``realtime``) -> landmarks
 (`LandmarkTracker`, one frame at a time) -> (pose, b_s) -> closed-loop DPCM -> group of up to
 ``frames_per_packet`` frames -> range coding -> one packet (its capture timestamp is the group's
-first frame's). The frames, symbols and packets are exactly those of ``sadm encode`` on the same
-frames; only the timestamps differ.
+first frame's), the last three by `bitstream.packetiser.Packetiser`, which ``sadm encode`` runs
+too: the frames, symbols and packets are exactly those of ``sadm encode`` on the same frames; only
+the timestamps differ.
 
 Over UDP the sender puts an intra frame at the start of every packet (`UDP_INTRA_FRAMES`) and the
 first-frame index in every packet, so a lost datagram costs only its own frames; over TCP nothing
@@ -41,13 +42,13 @@ waited for the group's last frame) plus the processing and transport time. Witho
 Both ends use the WIRE model (`codec.wire.WireModel`), so they render identical frames.
 """
 
+from bitstream.packetiser import TIMESTAMP_MODULUS_US
 from codec.live.analyser import FrameAnalyser, ReplayAnalyser
-from codec.live.clock import TIMESTAMP_MODULUS_US, unwrap_timestamp
+from codec.live.clock import unwrap_timestamp
 from codec.live.deadlines import MAX_PENDING
 from codec.live.figures import FigurePrinter, LiveFigures, format_figures
 from codec.live.model_store import ModelStore
 from codec.live.output import OutputSink
-from codec.live.packetiser import LiveEncoder
 from codec.live.playout import Playout
 from codec.live.receiver import Receiver
 from codec.live.report import ReceiveReport, SessionReport
@@ -65,7 +66,7 @@ from codec.live.source import CameraSource, ClipSource
 
 __all__ = [
     "MAX_PENDING", "TIMESTAMP_MODULUS_US", "UDP_INTRA_FRAMES", "CameraSource", "ClipSource",
-    "FigurePrinter", "FrameAnalyser", "LiveEncoder", "LiveFigures", "ModelStore", "OutputSink", "Playout",
+    "FigurePrinter", "FrameAnalyser", "LiveFigures", "ModelStore", "OutputSink", "Playout",
     "ReceiveOptions", "ReceiveReport", "Receiver", "ReplayAnalyser", "SendOptions", "SendReport", "SessionReport",
     "default_intra_period", "format_figures", "run_sender", "sender_record", "sender_text", "unwrap_timestamp",
 ]

@@ -1,21 +1,16 @@
 """Wall-clock time of the live path and the capture timestamps packets carry (microseconds
-modulo 2**35)."""
+modulo 2**35, `bitstream.packetiser.TIMESTAMP_MODULUS_US`)."""
 
 from __future__ import annotations
 
 import time
 
+from bitstream.packetiser import TIMESTAMP_MODULUS_US
+
 
 def _wall() -> float:
     """Wall-clock seconds (the timestamps' clock: both ends of a one-machine call agree on it)."""
     return time.time()
-
-
-TIMESTAMP_MODULUS_US = 1 << 35
-"""Capture timestamps are the wall clock in microseconds modulo 2**35 (9.5 hours): 5 varint bytes
-per packet instead of 8 for the full time since 1970 (24 bit/s less at 3 packets/s). The receiver
-unwraps them to the value nearest its own clock, which is right while the two clocks agree within
-+-4.7 hours (on one machine they are the same clock)."""
 
 
 def _wall_us() -> int:
@@ -24,7 +19,8 @@ def _wall_us() -> int:
 
 
 def unwrap_timestamp(stamp_us: int, now_us: int | None = None) -> float:
-    """Wall-clock seconds of a packet timestamp: the time nearest ``now_us`` with that residue."""
+    """Wall-clock seconds of a packet timestamp: the time nearest ``now_us`` with that residue (right
+    while the two ends' clocks agree within +-4.7 hours; on one machine they are the same clock)."""
     now_us = time.time_ns() // 1000 if now_us is None else now_us
     value = now_us - now_us % TIMESTAMP_MODULUS_US + int(stamp_us) % TIMESTAMP_MODULUS_US
     if value - now_us > TIMESTAMP_MODULUS_US // 2:

@@ -17,6 +17,7 @@ from bitstream.accounting import PacketStats
 from bitstream.format import (
     StreamHeader,
 )
+from bitstream.packetiser import Packetiser
 from bitstream.stream import StreamWriter
 from bitstream.transport import (
     DEFAULT_TIMEOUT_S,
@@ -43,7 +44,6 @@ from codec.live.clock import _wall_us
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter, LiveFigures
 from codec.live.keyed import sender_handshake
 from codec.live.keys import CallKey
-from codec.live.packetiser import LiveEncoder
 from codec.live.sealing import TAG_BYTES, SealedControlParser, TcpSealer, UdpSealer
 from codec.live.source import CameraSource, ClipSource
 from codec.parameters import neutral_vector
@@ -167,8 +167,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                        f"{model_bytes} bytes " + ("(the receiver lacked it)" if needed else
                                                   "(the receiver already holds it)"))
         datagram = MAX_DATAGRAM_BYTES - figures.seal_bytes
-        encoder = LiveEncoder(header, writer, max_packet_bytes=datagram if options.udp else None,
-                              origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
+        encoder = Packetiser(header, writer, max_packet_bytes=datagram if options.udp else None,
+                             origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
         interrupted = False
         try:
             _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps)
@@ -249,7 +249,7 @@ def _count_packets(stats: list[PacketStats], figures: LiveFigures) -> None:
         figures.packet(s.payload_bytes, s.packet_bytes)
 
 
-def _send_frames(source, analyser, encoder: LiveEncoder, figures: LiveFigures, sink, options: SendOptions,
+def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, sink, options: SendOptions,
                  printer: FigurePrinter, stop: threading.Event | None, fps: Fraction) -> None:
     period = 1.0 / float(fps)
     started = time.monotonic()
