@@ -14,6 +14,7 @@ from .errors import BitstreamError
 from .layout import (
     COMMON_FRAME_RATES,
     COMMON_FRAME_SIZES,
+    FLAG_LAYERS,
     FLAG_MODEL,
     FLAG_MOMENTUM,
     FLAG_OFFSETS,
@@ -67,6 +68,8 @@ class StreamHeader:
     model_embedded: bool = False
     momentum: np.ndarray | None = None
     total_frames: int | None = None
+    layers: bool = False
+    """The stream may carry layer items (FLAG_LAYERS); without it a reader skips any it meets."""
     version: int = FORMAT_VERSION
     offset: int = field(default=0, compare=False)
     size: int = field(default=0, compare=False)
@@ -161,6 +164,7 @@ def encode_header(h: StreamHeader) -> bytes:
     flags |= FLAG_OFFSETS if h.intra_offsets is not None else 0
     flags |= FLAG_MOMENTUM if h.momentum is not None else 0
     flags |= FLAG_TOTAL if h.total_frames is not None else 0
+    flags |= FLAG_LAYERS if h.layers else 0
     rate_code = frame_rate_code(h.frame_rate)
     size_code = frame_size_code(h.width, h.height)
     body = HEADER_BODY.build(
@@ -222,7 +226,8 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
     except cs.ConstructError as exc:
         raise BitstreamError(f"stream header at byte {offset}: {one_line(exc)}") from None
     if body.flags & ~KNOWN_FLAGS:
-        raise BitstreamError(f"stream header at byte {offset + 5}: unknown flag bits 0x{body.flags:02x}")
+        raise BitstreamError(f"stream header at byte {offset + 5}: unknown flag bits 0x{body.flags & ~KNOWN_FLAGS:02x} "
+                             "(written by a newer sadm?)")
     if body.codes.rate_code > len(COMMON_FRAME_RATES):
         raise BitstreamError(f"stream header at byte {offset + 6}: unknown frame-rate code {body.codes.rate_code}")
     if body.codes.size_code > len(COMMON_FRAME_SIZES):
@@ -273,7 +278,7 @@ def parse_header(buf: bytes | bytearray | memoryview, offset: int = 0) -> Stream
             scales=ScaleTables.from_array(scales), intra_period=body.intra_period,
             frames_per_packet=body.frames_per_packet, fingerprint=bytes(body.fingerprint),
             intra_offsets=offsets, model_embedded=bool(body.flags & FLAG_MODEL), momentum=momentum,
-            total_frames=body.total_frames, version=version,
+            total_frames=body.total_frames, layers=bool(body.flags & FLAG_LAYERS), version=version,
             offset=offset, size=size,
         )
     except BitstreamError as exc:

@@ -1,5 +1,6 @@
-"""The items after the header: packets, model chunks and the end marker, written and parsed (each
-length checked before it is used, CRCs checked before a payload is trusted; see `bitstream.format`)."""
+"""The items after the header: packets, model chunks, layer items and the end marker, written and
+parsed (each length checked before it is used, CRCs checked before a payload is trusted; see
+`bitstream.format`)."""
 
 from __future__ import annotations
 
@@ -13,8 +14,11 @@ from .errors import BitstreamError
 from .header import IncompleteError, StreamHeader
 from .layout import (
     END_PREFIX,
+    LAYER_PREFIX,
     MAX_FRAME_INDEX,
     MAX_FRAMES_PER_PACKET,
+    MAX_LAYER_ID,
+    MAX_LAYER_PAYLOAD,
     MAX_MODEL_BYTES,
     MAX_MODEL_CHUNKS,
     MAX_PAYLOAD,
@@ -78,6 +82,25 @@ class EndMarker:
     size: int = 0
 
 
+@dataclass(frozen=True)
+class LayerItem:
+    """One frame's bytes of one layer (``layer``: a layer id, e.g. `layout.APPEARANCE`), carried
+    beside the parameter packets; ``seq`` counts the layer's items (per layer, wrapping at 256) so
+    that a reader sees a lost one as a gap in that layer. The payload is opaque to the bitstream."""
+
+    layer: int
+    frame: int
+    seq: int
+    payload: bytes
+    offset: int = 0
+    size: int = 0
+
+    @property
+    def framing_bytes(self) -> int:
+        """Bytes of the item that are not payload (sync, fields, CRC)."""
+        return self.size - len(self.payload)
+
+
 def encode_packet(
     seq: int,
     payload: bytes,
@@ -136,6 +159,21 @@ def encode_model_chunks(model: bytes, chunk_bytes: int = MODEL_CHUNK_BYTES) -> l
     return out
 
 
+def encode_layer_item(layer: int, frame: int, seq: int, payload: bytes) -> bytes:
+    """Serialise one layer item: ``payload`` (<= MAX_LAYER_PAYLOAD bytes) of frame ``frame`` in
+    layer ``layer`` (1..MAX_LAYER_ID), ``seq`` the layer's item count modulo 256."""
+    if not 1 <= layer <= MAX_LAYER_ID:
+        raise BitstreamError(f"layer item: layer id {layer} outside 1..{MAX_LAYER_ID}")
+    if not 0 <= frame <= MAX_FRAME_INDEX:
+        raise BitstreamError(f"layer item: frame index {frame} outside 0..{MAX_FRAME_INDEX}")
+    if not 0 <= seq <= 255:
+        raise BitstreamError(f"layer item: sequence number {seq} outside 0..255")
+    if len(payload) > MAX_LAYER_PAYLOAD:
+        raise BitstreamError(f"layer item: payload of {len(payload)} bytes exceeds bound {MAX_LAYER_PAYLOAD}")
+    data = LAYER_PREFIX.build(dict(layer=layer, frame=frame, seq=seq, length=len(payload))) + bytes(payload)
+    return data + crc32(data).to_bytes(4, "big")
+
+
 def encode_end(total_frames: int, n_packets: int) -> bytes:
     """Serialise the end marker."""
     data = END_PREFIX.build(dict(total_frames=total_frames, n_packets=n_packets))
@@ -159,11 +197,13 @@ def _prefix(struct: cs.Struct, buf: memoryview, pos: int, name: str):
         raise InvalidItemError(f"bad {name} field: {one_line(exc)}") from None
 
 
-def parse_item(buf: memoryview, pos: int, header: StreamHeader, offset: int) -> Packet | ModelChunk | EndMarker:
+def parse_item(buf: memoryview, pos: int, header: StreamHeader,
+               offset: int) -> Packet | ModelChunk | LayerItem | EndMarker:
     """Parse the item starting at ``buf[pos]`` (``offset`` is its absolute byte position).
 
     Raises IncompleteError if the buffer ends inside the item, InvalidItemError if the bytes are not
-    a valid item.
+    a valid item. A layer item parses whatever the header's layer flag says: the stream parser
+    decides what to do with one in a stream that declares no layers.
     """
     if len(buf) - pos < 2:
         raise IncompleteError(2)
@@ -175,6 +215,8 @@ def parse_item(buf: memoryview, pos: int, header: StreamHeader, offset: int) -> 
         return _parse_model(buf, pos, offset)
     if kind == "end":
         return _parse_end(buf, pos, offset)
+    if kind == "layer":
+        return _parse_layer(buf, pos, offset)
     raise InvalidItemError(f"no sync marker (found {marker.hex()})")
 
 
@@ -231,3 +273,19 @@ def _parse_end(buf: memoryview, pos: int, offset: int) -> EndMarker:
         raise IncompleteError(end + 2 - pos)
     _check_crc(buf, pos, end, 2, "end marker")
     return EndMarker(p.total_frames, p.n_packets, offset, end + 2 - pos)
+
+
+def _parse_layer(buf: memoryview, pos: int, offset: int) -> LayerItem:
+    p = _prefix(LAYER_PREFIX, buf, pos, "layer item")
+    if not 1 <= p.layer <= MAX_LAYER_ID:
+        raise InvalidItemError(f"layer item layer id {p.layer} outside 1..{MAX_LAYER_ID}")
+    if p.frame > MAX_FRAME_INDEX:
+        raise InvalidItemError(f"layer item frame index {p.frame} above {MAX_FRAME_INDEX}")
+    if p.length > MAX_LAYER_PAYLOAD:
+        raise InvalidItemError(f"layer item payload length {p.length} exceeds bound {MAX_LAYER_PAYLOAD}")
+    head = p.end
+    end = pos + head + p.length
+    if len(buf) < end + 4:
+        raise IncompleteError(end + 4 - pos)
+    _check_crc(buf, pos, end, 4, "layer item")
+    return LayerItem(p.layer, p.frame, p.seq, bytes(buf[pos + head : end]), offset, end + 4 - pos)

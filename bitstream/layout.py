@@ -16,7 +16,13 @@ MAGIC = b"SADM"
 FORMAT_VERSION = 4
 """Current format version; readers refuse any other (version 1 had float32/uint16 header fields,
 version 2 float16 steps, a 16-byte fingerprint, intra Gaussians and a CRC-32: 112 bytes; version 3
-one-byte intra scales, explicit frame sizes, no momentum and a packet flag byte of its own)."""
+one-byte intra scales, explicit frame sizes, no momentum and a packet flag byte of its own).
+
+Layer items (FLAG_LAYERS) did not change it: a stream without the flag is byte for byte what it
+was, and a version-4 reader that predates layers refuses a stream with the flag (it refuses every
+flag bit it does not know, "unknown flag bits"), so no reader misreads a layered stream. The
+version is for changes that an older reader would misread without noticing; a new optional item
+announced by a header flag is not one."""
 
 COMMON_FRAME_RATES = (Fraction(30000, 1001), Fraction(30), Fraction(25), Fraction(24000, 1001), Fraction(24),
                       Fraction(60000, 1001), Fraction(60), Fraction(50), Fraction(15), Fraction(10))
@@ -56,18 +62,36 @@ PACKET_SYNC = bytes([SYNC, PACKET_KIND])
 """The first packet kind (an inter packet with no optional field); packets use A5 50 .. A5 5F."""
 MODEL_SYNC = b"\xa5\x4d"
 END_SYNC = b"\xa5\x45"
+LAYER_SYNC = b"\xa5\x4c"
+"""Starts a layer item ("L"): one frame's bytes of one layer, beside the parameter packets."""
 ITEM_KINDS = {**{bytes([SYNC, PACKET_KIND | flags]): "packet" for flags in range(16)},
-              MODEL_SYNC: "model", END_SYNC: "end"}
+              MODEL_SYNC: "model", END_SYNC: "end", LAYER_SYNC: "layer"}
 """Every two-byte marker that starts an item, and the item it starts."""
 ITEM_SYNCS = frozenset(ITEM_KINDS)
 """The markers a reader resynchronises on."""
 
-FLAG_TEXTURE, FLAG_MODEL, FLAG_OFFSETS, FLAG_MOMENTUM, FLAG_TOTAL = 1, 2, 4, 8, 16
-KNOWN_FLAGS = FLAG_TEXTURE | FLAG_MODEL | FLAG_OFFSETS | FLAG_MOMENTUM | FLAG_TOTAL
+FLAG_TEXTURE, FLAG_MODEL, FLAG_OFFSETS, FLAG_MOMENTUM, FLAG_TOTAL, FLAG_LAYERS = 1, 2, 4, 8, 16, 32
+"""Header flag bits; FLAG_LAYERS: the stream may carry layer items."""
+KNOWN_FLAGS = FLAG_TEXTURE | FLAG_MODEL | FLAG_OFFSETS | FLAG_MOMENTUM | FLAG_TOTAL | FLAG_LAYERS
+
+APPEARANCE, BACKGROUND, CONVENTIONAL = 1, 2, 3
+"""Reserved layer ids: the appearance layer (issue 15), the background layer and a conventional
+video layer. Ids 4..255 are free for later layers (0 is invalid): readers pass every id on, and a
+decoder ignores the layers it does not know, so a new layer needs no format change."""
+LAYER_NAMES = {APPEARANCE: "appearance", BACKGROUND: "background", CONVENTIONAL: "conventional"}
+MAX_LAYER_ID = 255
+MAX_LAYER_PAYLOAD = 256 * 1024
+"""Most payload bytes in one layer item (256 KiB: room for a frame of a conventional video layer);
+readers refuse a larger length field before they wait for or buffer the payload."""
+
+
+def layer_name(layer: int) -> str:
+    """"appearance", "background", "conventional", or "layer N" for an id without a name."""
+    return LAYER_NAMES.get(int(layer), f"layer {int(layer)}")
 
 
 def item_kind_of(marker: bytes) -> str | None:
-    """"packet", "model" or "end" for an item's first two bytes; None if they start no item."""
+    """"packet", "model", "end" or "layer" for an item's first two bytes; None if they start no item."""
     return ITEM_KINDS.get(bytes(marker[:2]))
 
 
@@ -122,8 +146,17 @@ END_PREFIX = cs.Struct(
     "end" / cs.Tell,
 )
 
+LAYER_PREFIX = cs.Struct(
+    "sync" / cs.Const(LAYER_SYNC),
+    "layer" / cs.Int8ub,
+    "frame" / BoundedVarInt(5),
+    "seq" / cs.Int8ub,
+    "length" / BoundedVarInt(3),
+    "end" / cs.Tell,
+)
+
 MAX_PREFIX_BYTES = 2 + 1 + 5 + 2 + 8 + 3
-"""Longest item prefix (the packet's) before its payload."""
+"""Longest item prefix (the packet's) before its payload (a layer item's is at most 12 bytes)."""
 
 
 def payload_bound(n_frames: int, n_components: int) -> int:
