@@ -1,8 +1,8 @@
 """Writing and reading whole streams; one incremental parser serves files and sockets.
 
 ``PacketParser.feed(chunk)`` accepts bytes as they arrive (from a socket or a file) and returns
-the items completed so far: the StreamHeader, ModelData, Packet, EndMarker, and Event objects for
-anything that went wrong. It never raises on damaged items: a CRC mismatch or garbage becomes an
+the items completed so far: the StreamHeader, ModelData, Packet, LayerItem, EndMarker, and Event
+objects for anything that went wrong. It never raises on damaged items: a CRC mismatch or garbage becomes an
 Event (with byte offset and reason), and parsing resumes at the next sync marker. Only an unusable
 stream header (wrong magic, newer version, CRC) raises BitstreamError, since nothing after it
 could be interpreted. ``StreamReader`` is the same parser driven from a file object or bytes.
@@ -20,12 +20,13 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import BinaryIO
 
-from .accounting import PacketStats, StreamAccount
+from .accounting import LayerStats, PacketStats, StreamAccount
 from .checksum import model_fingerprint
 from .errors import BitstreamError
 from .format import (
     ITEM_SYNCS,
     MAX_HEADER_BYTES,
+    MAX_LAYER_PAYLOAD,
     MAX_PAYLOAD,
     MAX_PREFIX_BYTES,
     MODEL_CHUNK_BYTES,
@@ -33,20 +34,25 @@ from .format import (
     EndMarker,
     IncompleteError,
     InvalidItemError,
+    LayerItem,
     ModelChunk,
     Packet,
     StreamHeader,
     encode_end,
     encode_header,
+    encode_layer_item,
     encode_model_chunks,
     encode_packet,
+    layer_name,
     parse_header,
     parse_item,
 )
 
 FEED_SLICE = 64 * 1024
 """Bytes the parser takes from its input at a time."""
-MAX_ITEM_BYTES = MAX_PREFIX_BYTES + max(MAX_PAYLOAD, MODEL_CHUNK_BYTES) + 4
+MAX_ITEM_BYTES = MAX_PREFIX_BYTES + max(MAX_PAYLOAD, MODEL_CHUNK_BYTES, MAX_LAYER_PAYLOAD) + 4
+"""Largest item (bytes): a layer item of MAX_LAYER_PAYLOAD bytes (packets and model chunks are
+under 64 KiB)."""
 MAX_BUFFER = max(MAX_ITEM_BYTES, MAX_HEADER_BYTES) + FEED_SLICE
 """Most bytes the parser ever buffers."""
 
@@ -54,8 +60,8 @@ MAX_BUFFER = max(MAX_ITEM_BYTES, MAX_HEADER_BYTES) + FEED_SLICE
 class EventKind(str, enum.Enum):
     """What an Event reports."""
 
-    RESYNC = "resync"  # bytes skipped (bad CRC, garbage, invalid field) before the next valid item
-    GAP = "gap"  # packet sequence numbers jumped: packets were lost
+    RESYNC = "resync"  # bytes skipped (bad CRC, garbage, invalid field, an item the header rules out)
+    GAP = "gap"  # packet (or one layer's item) sequence numbers jumped: items were lost
     TRUNCATED = "truncated"  # the stream ended early (inside an item, or without an end marker)
     MODEL = "model"  # embedded model incomplete, inconsistent or not matching the fingerprint
     TRAILING = "trailing"  # bytes after the end marker
@@ -84,7 +90,7 @@ class ModelData:
     fingerprint_ok: bool
 
 
-Item = StreamHeader | ModelData | Packet | EndMarker | Event
+Item = StreamHeader | ModelData | Packet | LayerItem | EndMarker | Event
 
 
 class PacketParser:
@@ -101,6 +107,7 @@ class PacketParser:
         self._base = 0  # absolute offset of self._buf[0]
         self._skip: tuple[int, str, bool] | None = None  # (start offset, reason, started truncated)
         self._expected_seq: int | None = None
+        self._expected_layer_seq: dict[int, int] = {}
         self._next_frame: int | None = None
         self._n_packets = 0
         self._ended = False
@@ -232,11 +239,13 @@ class PacketParser:
         nxt = self._buf.find(bytes([SYNC]), start)
         self._pos = len(self._buf) if nxt < 0 else nxt
 
-    def _accept(self, item: Packet | ModelChunk | EndMarker, out: list[Item]) -> None:
+    def _accept(self, item: Packet | ModelChunk | LayerItem | EndMarker, out: list[Item]) -> None:
         if isinstance(item, Packet):
             out += self._accept_packet(item)
         elif isinstance(item, ModelChunk):
             out += self._accept_chunk(item)
+        elif isinstance(item, LayerItem):
+            out += self._accept_layer(item)
         else:
             self._ended = True
             self.account.end_bytes += item.size
@@ -263,6 +272,24 @@ class PacketParser:
         self.account.add_packet(PacketStats(pkt.seq, -1 if first is None else first, pkt.n_frames,
                                             pkt.size, len(pkt.payload)))
         out.append(pkt)
+        return out
+
+    def _accept_layer(self, item: LayerItem) -> list[Item]:
+        """A layer item, checked against the header's layer flag and the layer's sequence."""
+        name = layer_name(item.layer)
+        if not self.header.layers:
+            return [Event(EventKind.RESYNC, item.offset, item.size,
+                          f"{name} item for frame {item.frame} in a stream whose header declares no layers: skipped")]
+        out: list[Item] = []
+        expected = self._expected_layer_seq.get(item.layer)
+        if expected is not None and item.seq != expected:
+            lost = (item.seq - expected) % 256
+            out.append(Event(EventKind.GAP, item.offset, 0,
+                             f"{name} item at byte {item.offset}: sequence {item.seq}, expected {expected} "
+                             f"({lost} lost)"))
+        self._expected_layer_seq[item.layer] = (item.seq + 1) % 256
+        self.account.add_layer(LayerStats(item.layer, item.frame, item.seq, item.size, len(item.payload)))
+        out.append(item)
         return out
 
     def _accept_chunk(self, chunk: ModelChunk) -> list[Item]:
@@ -299,7 +326,8 @@ class PacketParser:
 class StreamReader:
     """Iterate over the items of a stream held in ``bytes`` or readable from a binary file object.
 
-    Yields the StreamHeader first, then ModelData / Packet / EndMarker / Event in stream order.
+    Yields the StreamHeader first, then ModelData / Packet / LayerItem / EndMarker / Event in
+    stream order.
     ``header`` and ``account`` are filled in as reading proceeds.
     """
 
@@ -336,9 +364,10 @@ class StreamReader:
 class StreamWriter:
     """Write a stream to a binary file object (a file, ``socket.makefile("wb")``, BytesIO, ...).
 
-    Call ``write_header`` once, optionally ``write_model``, then ``write_packet`` per packet and
-    ``close`` to append the end marker (the file object itself is left open). ``account`` keeps the
-    byte totals. Every method returns what it wrote (bytes count or PacketStats). For live streams
+    Call ``write_header`` once, optionally ``write_model``, then ``write_packet`` per packet (and,
+    when the header has ``layers``, ``write_layer`` for each frame's layer bytes) and ``close`` to
+    append the end marker (the file object itself is left open). ``account`` keeps the byte
+    totals. Every method returns what it wrote (bytes count, PacketStats or LayerStats). For live streams
     pass ``flush=True`` so a buffered file object sends each packet as soon as it is written.
     """
 
@@ -349,6 +378,7 @@ class StreamWriter:
         self.header: StreamHeader | None = None
         self.account = StreamAccount()
         self._seq = 0
+        self._layer_seq: dict[int, int] = {}
         self._next_frame = 0
         self._closed = False
 
@@ -415,6 +445,22 @@ class StreamWriter:
         self.account.add_packet(stats, ideal_bits)
         self._seq = (self._seq + 1) % 256
         self._next_frame = first + n_frames
+        return stats
+
+    def write_layer(self, layer: int, frame: int, payload: bytes) -> LayerStats:
+        """Write one layer item: ``payload`` (<= MAX_LAYER_PAYLOAD bytes, opaque here) of frame
+        ``frame`` in layer ``layer`` (an id such as `layout.APPEARANCE`), numbered by the layer's
+        own sequence counter. The header must have ``layers`` set (FLAG_LAYERS); the writer does
+        not order layer items against packets (`bitstream.layers.LayerInterleaver` does)."""
+        header = self._need_header()
+        if not header.layers:
+            raise BitstreamError("stream writer: layer item in a stream whose header declares no layers")
+        seq = self._layer_seq.get(layer, 0)
+        data = encode_layer_item(int(layer), int(frame), seq, bytes(payload))
+        self._write(data)
+        stats = LayerStats(int(layer), int(frame), seq, len(data), len(payload))
+        self.account.add_layer(stats)
+        self._layer_seq[layer] = (seq + 1) % 256
         return stats
 
     def close(self) -> StreamAccount:
