@@ -6,31 +6,39 @@ Modules: ``quant`` (steps, quality mapping, closed-loop DPCM), ``prediction`` (m
 coefficients of the DPCM prediction: header codes and the encoder's fit), ``tables`` (integer scale tables and
 the probability tables derived from them), ``entropy`` (range coder), ``escape`` (out-of-range
 values), ``format`` (wire format), ``stream`` (writer, reader, incremental parser),
-``accounting`` (bits per frame), ``output_bound`` (how many frames a decoder may output for what
+``accounting`` (bits per frame, per layer too), ``layers`` (where layer items go: after the
+packet of their frame), ``output_bound`` (how many frames a decoder may output for what
 it received), ``packetiser`` (frames -> packets, one at a time: the intra and grouping rule),
 ``pipeline`` (values <-> stream end to end).
 """
 
-from .accounting import PacketStats, StreamAccount
+from .accounting import LayerStats, PacketStats, StreamAccount
 from .checksum import crc16, crc32, model_fingerprint
 from .entropy import EntropyCoder
 from .errors import BitstreamError
 from .format import (
+    APPEARANCE,
+    BACKGROUND,
+    CONVENTIONAL,
     FORMAT_VERSION,
     MAX_COMPONENTS,
     MAX_FRAMES_PER_PACKET,
+    MAX_LAYER_PAYLOAD,
     MAX_MODEL_BYTES,
     MAX_PAYLOAD,
     EndMarker,
+    LayerItem,
     ModelChunk,
     Packet,
     StreamHeader,
     encode_end,
     encode_header,
+    encode_layer_item,
     encode_model_chunks,
     encode_packet,
     parse_header,
 )
+from .layers import LayerInterleaver
 from .output_bound import FrameTimeline, OutputLimits, concealable_gap
 from .packetiser import PacketGrouping, Packetiser, PacketPlan, intra_mask_for, plan_packets
 from .pipeline import (
@@ -48,9 +56,13 @@ from .stream import Event, EventKind, ModelData, PacketParser, StreamReader, Str
 from .tables import ScaleTables, fit_scales, fit_scales_from
 
 __all__ = [
+    "APPEARANCE",
+    "BACKGROUND",
+    "CONVENTIONAL",
     "FORMAT_VERSION",
     "MAX_COMPONENTS",
     "MAX_FRAMES_PER_PACKET",
+    "MAX_LAYER_PAYLOAD",
     "MAX_MODEL_BYTES",
     "MAX_PAYLOAD",
     "BitstreamError",
@@ -63,6 +75,9 @@ __all__ = [
     "Event",
     "EventKind",
     "FrameTimeline",
+    "LayerInterleaver",
+    "LayerItem",
+    "LayerStats",
     "ModelChunk",
     "ModelData",
     "OutputLimits",
@@ -87,6 +102,7 @@ __all__ = [
     "decode_stream",
     "encode_end",
     "encode_header",
+    "encode_layer_item",
     "encode_model_chunks",
     "encode_packet",
     "encode_stream",

@@ -17,7 +17,8 @@ from . import quant
 from .accounting import StreamAccount
 from .entropy import EntropyCoder
 from .errors import BitstreamError
-from .format import EndMarker, Packet, StreamHeader
+from .format import EndMarker, LayerItem, Packet, StreamHeader
+from .layers import LayerFrames, LayerInterleaver, check_layers
 from .output_bound import FrameTimeline, OutputLimits, frame_bytes
 from .packetiser import Packetiser, extra_intra_flags
 from .stream import Event, EventKind, ModelData, StreamReader, StreamWriter
@@ -41,6 +42,7 @@ def encode_stream(
     timestamps_us: object | None = None,
     extra_intra: object | None = None,
     rounding: float = quant.DEFAULT_ROUNDING,
+    layers: LayerFrames | None = None,
 ) -> EncodedStream:
     """Quantise, code and write (T, D) ``values`` as a complete stream (header .. end marker).
 
@@ -48,6 +50,9 @@ def encode_stream(
     nearest); decoders need not know it.
     ``timestamps_us`` (T,) optional capture times; each packet carries its first frame's.
     ``extra_intra`` (T,) bool: more intra frames beyond the periodic ones (shot changes).
+    ``layers``: layer id -> frame index -> payload bytes, each written as a layer item right after
+    the packet that carries its frame (`bitstream.layers.LayerInterleaver`); the header must
+    have ``layers`` set. Without it (or with it empty) the stream is what it was before layers.
     Frames are coded as they are written: a value the quantiser refuses (non-finite, or beyond
     ``quant.MAX_SYMBOL`` steps) raises BitstreamError with the stream cut short in ``fileobj``.
     """
@@ -60,14 +65,23 @@ def encode_stream(
     stamps = None if timestamps_us is None else np.asarray(timestamps_us, dtype=np.int64).reshape(-1)
     if stamps is not None and stamps.size != t:
         raise BitstreamError(f"timestamps: {stamps.size} for {t} frames")
+    if layers:
+        if not header.layers:
+            raise BitstreamError("layers: the stream header does not declare layers (StreamHeader.layers)")
+        check_layers(layers, t)
     writer = StreamWriter(fileobj)
     writer.write_header(header)
     if model is not None:
         writer.write_model(model)
     packetiser = Packetiser(header, writer, rounding=rounding, keep_symbols=True)
+    interleaver = LayerInterleaver(writer)
+    for layer, frames in (layers or {}).items():
+        for frame, payload in frames.items():
+            interleaver.add(layer, frame, payload)
     for i in range(t):
-        packetiser.push(x[i], None if stamps is None else int(stamps[i]), shot_change=bool(shots[i]))
-    packetiser.flush()
+        interleaver.packets_written(
+            packetiser.push(x[i], None if stamps is None else int(stamps[i]), shot_change=bool(shots[i])))
+    interleaver.packets_written(packetiser.flush())
     symbols = np.stack(packetiser.symbols) if t else np.zeros((0, d), dtype=np.int32)
     recon = np.stack(packetiser.reconstruction) if t else np.zeros((0, d))
     return EncodedStream(writer.close(), symbols, recon)
@@ -148,7 +162,8 @@ class Playout:
 @dataclass
 class DecodedStream:
     """Everything ``decode_stream`` recovered: frames actually decoded (and the byte offset of the
-    packet each came in), events, model, account."""
+    packet each came in), events, model, account, and the layer items that arrived intact
+    (``layers``: layer id -> frame index -> payload; a damaged or lost one is simply missing)."""
 
     header: StreamHeader
     frames: np.ndarray
@@ -159,6 +174,11 @@ class DecodedStream:
     account: StreamAccount | None = None
     tally: PayloadTally | None = None
     offsets: np.ndarray | None = None
+    layers: dict[int, dict[int, bytes]] = field(default_factory=dict)
+
+    def layer_payload(self, layer: int, frame: int) -> bytes | None:
+        """Frame ``frame``'s payload in layer ``layer``, or None if it did not arrive."""
+        return self.layers.get(layer, {}).get(frame)
 
     @property
     def expected_frames(self) -> int | None:
@@ -220,11 +240,13 @@ def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: b
     unusable stream header, which raises BitstreamError). ``tally``: also sum where the payload
     bits went (`DecodedStream.tally`), in the same pass. Decoded frames are kept up to the cap of
     ``limits`` (default `OutputLimits()`; no output could use more), so memory stays bounded
-    however many frames the packets hold."""
+    however many frames the packets hold. Layer items are kept as they arrive (the first of a
+    repeated (layer, frame)), so they take at most the bytes read."""
     reader = StreamReader(source)
     decoder: PacketDecoder | None = None
     frames, values, offsets, events = [], [], [], []
     model = end = None
+    layers: dict[int, dict[int, bytes]] = {}
     limits = limits or OutputLimits()
     room = cap = None  # frames that may still be kept, and the cap
     for item in reader:
@@ -245,6 +267,8 @@ def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: b
                 frames.append(f)
                 values.append(v)
                 offsets.append(np.full(f.size, item.offset, dtype=np.int64))
+        elif isinstance(item, LayerItem):
+            layers.setdefault(item.layer, {}).setdefault(item.frame, item.payload)
         elif isinstance(item, Event):
             events.append(item)
         elif isinstance(item, ModelData):
@@ -262,4 +286,4 @@ def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: b
         fr, first = np.unique(fr, return_index=True)
         va, at = va[first], at[first]
     return DecodedStream(header, fr, va, events, model, end, reader.account,
-                         decoder.tally if decoder is not None else None, at)
+                         decoder.tally if decoder is not None else None, at, layers)
