@@ -58,6 +58,7 @@ from .format import (
     EndMarker,
     IncompleteError,
     InvalidItemError,
+    LayerItem,
     ModelChunk,
     Packet,
     StreamHeader,
@@ -300,7 +301,7 @@ def connect_udp(host: str, port: int) -> socket.socket:
 
 # ------------------------------------------------------------------------------------------- sinks
 def item_kind(data: bytes) -> str:
-    """Which stream item a StreamWriter write is: "header", "model", "packet", "end" or "?"."""
+    """Which stream item a StreamWriter write is: "header", "model", "packet", "layer", "end" or "?"."""
     head = bytes(data[:4])
     if head == MAGIC:
         return "header"
@@ -401,8 +402,10 @@ class Datagram:
 def parse_datagram(data: bytes, header: StreamHeader, offset: int = 0) -> Datagram:
     """Parse one datagram as exactly one packet or end marker (anything else is rejected).
 
-    Never raises on bad input: oversize, truncated, garbage, bad CRC, trailing bytes and model
-    chunks (which belong on the side channel) all come back as ``item=None`` with a reason.
+    Never raises on bad input: oversize, truncated, garbage, bad CRC, trailing bytes, model
+    chunks (which belong on the side channel) and layer items (not carried over UDP yet: a
+    layer's datagrams need their own loss and replay rules) all come back as ``item=None`` with
+    a reason.
     """
     n = len(data)
     if n > MAX_DATAGRAM_BYTES:
@@ -416,6 +419,8 @@ def parse_datagram(data: bytes, header: StreamHeader, offset: int = 0) -> Datagr
         return Datagram(None, n, bad.reason)
     if isinstance(item, ModelChunk):
         return Datagram(None, n, "model chunk in a datagram (models go over the side channel)")
+    if isinstance(item, LayerItem):
+        return Datagram(None, n, "layer item in a datagram (layers are not carried over UDP yet)")
     if item.size != n:
         return Datagram(None, n, f"{n - item.size} bytes after the item in the datagram")
     return Datagram(item, n)

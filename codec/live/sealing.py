@@ -1,9 +1,10 @@
-"""Sealed items: every packet, model chunk, header, end marker and control message of a keyed call
-encrypted and authenticated with ChaCha20-Poly1305 (`cryptography`), 16 bytes more per item.
+"""Sealed items: every packet, model chunk, layer item, header, end marker and control message of
+a keyed call encrypted and authenticated with ChaCha20-Poly1305 (`cryptography`), 16 bytes more
+per item.
 
-A sealed item is the plain item with its payload (packet payload, model chunk bytes, control body)
-encrypted, its CRC recomputed over the encrypted bytes (so the framing still parses), and the
-16-byte Poly1305 tag after it. The fields in front of the payload (sync, sequence number, frame
+A sealed item is the plain item with its payload (packet payload, model chunk bytes, layer
+payload, control body) encrypted, its CRC recomputed over the encrypted bytes (so the framing
+still parses), and the 16-byte Poly1305 tag after it. The fields in front of the payload (sync, sequence number, frame
 index, frame count, timestamp, length) stay in the clear as associated data: authenticated, not
 hidden, as RTP headers are in SRTP. The header (authenticated, in the clear: it holds no picture)
 and the end marker have no payload; only their tag is added.
@@ -34,6 +35,7 @@ from bitstream.format import (
     EndMarker,
     IncompleteError,
     InvalidItemError,
+    LayerItem,
     ModelChunk,
     Packet,
     StreamHeader,
@@ -82,6 +84,8 @@ def _span(data: bytes | bytearray | memoryview, header: StreamHeader | None) -> 
         return item.size - 2 - len(item.payload), item.size - 2, item.size
     if isinstance(item, ModelChunk):
         return item.size - 4 - len(item.data), item.size - 4, item.size
+    if isinstance(item, LayerItem):
+        return item.size - 4 - len(item.payload), item.size - 4, item.size
     return item.size - 2, item.size - 2, item.size
 
 
@@ -232,7 +236,7 @@ class UdpSealer:
 
     def seal(self, data: bytes) -> bytes:
         item = parse_item(memoryview(data), 0, self.header, 0)
-        if isinstance(item, ModelChunk) or (isinstance(item, Packet) and item.first_frame is None):
+        if isinstance(item, (ModelChunk, LayerItem)) or (isinstance(item, Packet) and item.first_frame is None):
             raise TransportError("a keyed datagram must be a packet with its frame index, or the end marker")
         return seal_item(self.aead, _udp_nonce(item), data, _span(data, self.header))
 
