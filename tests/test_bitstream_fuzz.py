@@ -5,6 +5,7 @@ import tracemalloc
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from stream_mutations import MUTATION, mutate, parse_in_chunks
 
 from bitstream import BitstreamError, PacketParser, decode_stream
 from bitstream.synthetic import example_stream
@@ -17,59 +18,23 @@ TIME_LIMIT_S = 1.0
 PEAK_LIMIT_BYTES = 2 * 1024 * 1024
 """Peak Python allocation per input (BASE is ~600 bytes)."""
 
-_op = st.one_of(
-    st.tuples(st.just("flip"), st.integers(0, 10**6), st.integers(0, 7)),
-    st.tuples(st.just("set"), st.integers(0, 10**6), st.integers(0, 255)),
-    st.tuples(st.just("insert"), st.integers(0, 10**6), st.binary(min_size=1, max_size=24)),
-    st.tuples(st.just("delete"), st.integers(0, 10**6), st.integers(1, 40)),
-    st.tuples(st.just("dup"), st.integers(0, 10**6), st.integers(1, 60)),
-    st.tuples(st.just("truncate"), st.integers(0, 10**6), st.just(0)),
-)
-
-
-def _mutate(data: bytes, ops, keep: int = 0) -> bytes:
-    buf = bytearray(data)
-    for kind, where, arg in ops:
-        pos = keep + where % (len(buf) - keep + 1) if len(buf) >= keep else where % (len(buf) + 1)
-        if kind == "flip" and pos < len(buf):
-            buf[pos] ^= 1 << arg
-        elif kind == "set" and pos < len(buf):
-            buf[pos] = arg
-        elif kind == "insert":
-            buf[pos:pos] = arg
-        elif kind == "delete":
-            del buf[pos : pos + arg]
-        elif kind == "dup":
-            buf[pos:pos] = buf[pos : pos + arg]
-        elif kind == "truncate":
-            del buf[pos:]
-    return bytes(buf)
-
 
 def test_header_size_constant_matches():
     assert PacketParser().feed(BASE)[0].size == HEADER_BYTES
 
 
-def _parse_in_chunks(data: bytes, chunk: int) -> list:
-    parser = PacketParser()
-    items = []
-    for i in range(0, len(data), chunk):
-        items += parser.feed(data[i : i + chunk])
-    return items + parser.finish()
-
-
 @settings(max_examples=1000, deadline=2000, database=None, suppress_health_check=[HealthCheck.too_slow])
-@given(ops=st.lists(_op, min_size=1, max_size=6), chunk=st.integers(1, 97), keep_header=st.booleans())
+@given(ops=st.lists(MUTATION, min_size=1, max_size=6), chunk=st.integers(1, 97), keep_header=st.booleans())
 def test_damaged_streams_only_yield_events_or_bitstream_error(ops, chunk, keep_header):
-    data = _mutate(BASE, ops, HEADER_BYTES if keep_header else 0)
+    data = mutate(BASE, ops, HEADER_BYTES if keep_header else 0)
     tracemalloc.start()
     start = time.perf_counter()
     try:
         decoded = decode_stream(data)
         assert decoded.values.shape == (decoded.frames.size, 9)
         assert all("\n" not in e.reason for e in decoded.events)
-        whole = repr(_parse_in_chunks(data, len(data) + 1))
-        assert repr(_parse_in_chunks(data, chunk)) == whole  # sockets see what files see
+        whole = repr(parse_in_chunks(data, len(data) + 1))
+        assert repr(parse_in_chunks(data, chunk)) == whole  # sockets see what files see
     except BitstreamError as exc:
         assert "\n" not in str(exc)
     finally:
