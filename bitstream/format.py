@@ -1,6 +1,6 @@
 """Wire format: stream header, model chunks, packets and the end marker (built with construct).
 
-Stream layout: ``header, [model chunk]*, packet*, end``. Multi-byte integers are big-endian unless
+Stream layout: ``header, [model chunk]*, (packet | layer item)*, end``. Multi-byte integers are big-endian unless
 stated; "varint" is LEB128 with a per-field byte limit (``varint.py``).
 
 Stream header (once; 21 + 3 D + ceil(D / 2) bytes for a common frame rate and size and an intra
@@ -10,8 +10,8 @@ frame count, + 2 D with intra offsets)::
     0   4  magic b"SADM"
     4   1  format version (uint8); a reader refuses any other version
     5   1  flags: bit0 texture layer present, bit1 model embedded, bit2 intra offsets present,
-           bit3 momentum coefficients present, bit4 total frame count present (other bits
-           reserved, must be 0)
+           bit3 momentum coefficients present, bit4 total frame count present, bit5 layer items
+           may follow (FLAG_LAYERS; other bits reserved, must be 0)
     6   1  frame-rate code (bits 0-3): 1..len(COMMON_FRAME_RATES) names one of ``COMMON_FRAME_RATES``,
            0 = explicit, followed by v5 numerator, v5 denominator (frames per second = num / den);
            frame-size code (bits 4-7): 1..len(COMMON_FRAME_SIZES) names one of ``COMMON_FRAME_SIZES``,
@@ -66,6 +66,24 @@ Model chunk (an opaque model, split into <= MODEL_CHUNK_BYTES pieces)::
        v4  total model length (<= MAX_MODEL_BYTES), v3 chunk length (<= MODEL_CHUNK_BYTES)
        ..  chunk bytes
         4  CRC-32 over sync .. chunk bytes
+
+Layer item (one frame's bytes of one layer, only with header flag bit5; 8 bytes of framing plus
+the two varints, 10-12 for most items)::
+
+    0   2  sync A5 4C ("L")
+    2   1  layer id (1..255: ``APPEARANCE`` 1, ``BACKGROUND`` 2, ``CONVENTIONAL`` 3 reserved; readers
+           pass unknown ids on, so a new layer needs no format change; 0 is invalid)
+       v5  frame index the bytes belong to (<= MAX_FRAME_INDEX)
+        1  sequence number of the layer's items (uint8, per layer, wraps at 256; a reader reports
+           a jump as a gap in that layer)
+       v3  payload length (bytes, <= MAX_LAYER_PAYLOAD = 256 KiB, refused before buffering)
+       ..  payload, opaque to the bitstream
+        4  CRC-32 over sync .. payload
+
+    Writers put a frame's layer items right after the packet carrying the frame
+    (``bitstream.layers``). A layer item in a stream whose header lacks bit5 is reported and
+    skipped whole. Format version 4 holds: without the flag a stream is unchanged, and a reader
+    that predates layers refuses the flag as an unknown bit.
 
 End marker::
 
