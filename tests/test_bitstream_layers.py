@@ -312,6 +312,13 @@ def test_a_layer_item_in_an_unflagged_stream_is_reported_and_skipped():
     assert decode_stream(data[:at] + stray + data[at:]).layers == {}
 
 
+def test_a_datagram_may_not_be_a_layer_item():
+    from bitstream.transport import parse_datagram
+
+    got = parse_datagram(encode_layer_item(APPEARANCE, 0, 0, b"xyz"), _header())
+    assert got.item is None and "layer item" in got.reason
+
+
 # ------------------------------------------------------------------------------------ fuzz
 FUZZ_BASE, _ = _encode(_header(model=bytes(range(60))), LAYERS, model=bytes(range(60)))
 FUZZ_HEADER_BYTES = PacketParser().feed(FUZZ_BASE)[0].size

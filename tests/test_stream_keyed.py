@@ -109,6 +109,38 @@ def test_udp_opener_refuses_replays_tampering_and_strangers(items):
     assert opener.open(b"") is None and opener.open(b"\xa5" * 40) is None
 
 
+def test_layer_items_are_sealed_on_tcp_and_refused_as_datagrams():
+    """Synthetic layered stream: every item (layer items with their CRC-32) seals and opens, a layer
+    payload is hidden and a tampered one fails; a keyed datagram may not be a layer item."""
+    import dataclasses
+    import io
+
+    from bitstream import APPEARANCE, LayerItem, encode_stream
+    from bitstream.synthetic import example_header, talking_head_track
+    from bitstream.transport import TransportError
+
+    header = dataclasses.replace(example_header(20, frames_per_packet=5), layers=True)
+    secret = b"appearance bytes of frame "
+    buf = io.BytesIO()
+    encode_stream(buf, header, talking_head_track(20), layers={APPEARANCE: {f: secret + bytes([f]) for f in range(20)}})
+    data = buf.getvalue()
+    parsed = list(StreamReader(data))
+    plain = [data[i.offset : i.offset + i.size] for i in parsed if hasattr(i, "size") and i.size]
+    assert sum(isinstance(i, LayerItem) for i in parsed) == 20 and b"".join(plain) == data
+    sealer = TcpSealer(os.urandom(32))
+    sealed = b"".join(sealer.seal(p) for p in plain)
+    assert secret not in sealed and len(sealed) == len(data) + TAG_BYTES * len(plain)
+    assert TcpOpener(sealer.key).feed(sealed) == data
+    layer = next(i for i in parsed if isinstance(i, LayerItem))
+    at = layer.offset + TAG_BYTES * parsed.index(layer) + 10  # inside the first layer item's payload
+    bad = bytearray(sealed)
+    bad[at] ^= 0x01
+    opener = TcpOpener(sealer.key)
+    assert opener.feed(bytes(bad)) == data[: layer.offset] and opener.failed
+    with pytest.raises(TransportError):
+        UdpSealer(os.urandom(32), header).seal(data[layer.offset : layer.offset + layer.size])
+
+
 # --------------------------------------------------------------------------------------- key files
 def test_keygen_writes_an_owner_only_key_and_never_overwrites(tmp_path):
     path = tmp_path / "call.key"
