@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import construct as cs
 import numpy as np
 
+from .accounting import PacketStats
 from .checksum import crc16, crc32
 from .errors import BitstreamError
 from .header import IncompleteError, StreamHeader
@@ -51,9 +52,15 @@ class Packet:
         return mask
 
     @property
+    def stats(self) -> PacketStats:
+        """Its sizes as a byte account counts them (first frame -1 when unknown)."""
+        return PacketStats(self.seq, -1 if self.first_frame is None else self.first_frame, self.n_frames,
+                           self.size, len(self.payload))
+
+    @property
     def framing_bytes(self) -> int:
         """Bytes of the packet that are not payload (sync, fields, CRC)."""
-        return self.size - len(self.payload)
+        return self.stats.framing_bytes
 
 
 @dataclass(frozen=True)

@@ -260,8 +260,7 @@ class PacketParser:
         self._next_frame = None if first is None else first + pkt.n_frames
         self._n_packets += 1
         pkt = dataclasses.replace(pkt, first_frame=first)
-        self.account.add_packet(PacketStats(pkt.seq, -1 if first is None else first, pkt.n_frames,
-                                            pkt.size, len(pkt.payload)))
+        self.account.add_packet(pkt.stats)
         out.append(pkt)
         return out
 

@@ -215,10 +215,11 @@ def test_figure_lines_on_a_terminal_and_as_json():
     import io
     import json
 
+    from bitstream.accounting import PacketStats
     from codec.live import FigurePrinter, LiveFigures
 
     figures = LiveFigures("recv", "udp", 30.0)
-    figures.packet(30, 42)
+    figures.packet(PacketStats(0, 0, 10, packet_bytes=42, payload_bytes=30))
     for _ in range(10):
         figures.frame(0.31, 0.3)
     d = figures.window(figures.started + 1.0)

@@ -7,10 +7,11 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from bitstream.accounting import PacketStats, StreamAccount
 from bitstream.transport import (
     overhead_bytes,
 )
@@ -25,6 +26,7 @@ class LiveFigures:
     Rates are kbit/s: ``payload`` is the range-coded symbols, ``packets`` adds the packet framing
     (sync, fields, timestamp, CRC), ``wire`` adds the IP and UDP/TCP headers of every packet
     (`bitstream.transport.overhead_bytes`). Latencies are seconds from capture to display.
+    Packet bytes are kept in ``account`` (the session) and in the window's own `StreamAccount`.
     """
 
     side: str
@@ -32,14 +34,14 @@ class LiveFigures:
     fps: float
     started: float = field(default_factory=time.monotonic)
     frames: int = 0
-    packets: int = 0
-    payload_bytes: int = 0
-    packet_bytes: int = 0
     lost_packets: int = 0
     dropped_datagrams: int = 0
     concealed_frames: int = 0
     seal_bytes: int = 0
     """Bytes each packet gains when the call is keyed (the Poly1305 tag), counted in the rates."""
+    account: StreamAccount = field(default_factory=StreamAccount)
+    """The packets of the session (sent, or placed by the receiver); ``packet_bytes`` includes the
+    seal bytes."""
     latencies: list[float] = field(default_factory=list)
     groupings: list[float] = field(default_factory=list)
     _window: dict = field(default_factory=dict)
@@ -48,17 +50,13 @@ class LiveFigures:
         self._reset_window(self.started)
 
     def _reset_window(self, now: float) -> None:
-        self._window = {"t": now, "frames": 0, "payload": 0, "packets_bytes": 0, "packets": 0, "lat": [], "grp": []}
+        self._window = {"t": now, "frames": 0, "account": StreamAccount(), "lat": [], "grp": []}
 
-    def packet(self, payload_bytes: int, packet_bytes: int) -> None:
-        packet_bytes += self.seal_bytes
-        self.packets += 1
-        self.payload_bytes += payload_bytes
-        self.packet_bytes += packet_bytes
-        w = self._window
-        w["packets"] += 1
-        w["payload"] += payload_bytes
-        w["packets_bytes"] += packet_bytes
+    def packet(self, stats: PacketStats) -> None:
+        """Count one packet: its sizes as the writer (or `Packet.stats`) gives them, plus the seal."""
+        sealed = replace(stats, packet_bytes=stats.packet_bytes + self.seal_bytes)
+        self.account.add_packet(sealed)
+        self._window["account"].add_packet(sealed)
 
     def frame(self, latency_s: float | None = None, grouping_s: float | None = None, concealed: bool = False) -> None:
         self.frames += 1
@@ -70,11 +68,14 @@ class LiveFigures:
             self._window["lat"].append(latency_s)
             self._window["grp"].append(grouping_s or 0.0)
 
-    def _rates(self, payload: int, packet_bytes: int, packets: int, seconds: float) -> dict[str, float]:
+    def _wire_bytes(self, account: StreamAccount) -> int:
+        return account.packet_bytes + account.n_packets * overhead_bytes(self.transport)
+
+    def _rates(self, account: StreamAccount, seconds: float) -> dict[str, float]:
         seconds = max(seconds, 1e-9)
-        wire = packet_bytes + packets * overhead_bytes(self.transport)
-        return {"kbps_payload": 8 * payload / seconds / 1000, "kbps_packets": 8 * packet_bytes / seconds / 1000,
-                "kbps_wire": 8 * wire / seconds / 1000}
+        return {"kbps_payload": 8 * account.payload_bytes / seconds / 1000,
+                "kbps_packets": 8 * account.packet_bytes / seconds / 1000,
+                "kbps_wire": 8 * self._wire_bytes(account) / seconds / 1000}
 
     def window(self, now: float | None = None) -> dict:
         """Figures over the last window (about a second), then start a new window."""
@@ -82,8 +83,7 @@ class LiveFigures:
         w = self._window
         seconds = now - w["t"]
         out = {"type": "figures", "side": self.side, "transport": self.transport, "t": round(now - self.started, 3),
-               "frames": self.frames, "fps": w["frames"] / max(seconds, 1e-9),
-               **self._rates(w["payload"], w["packets_bytes"], w["packets"], seconds),
+               "frames": self.frames, "fps": w["frames"] / max(seconds, 1e-9), **self._rates(w["account"], seconds),
                "lost_packets": self.lost_packets, "dropped_datagrams": self.dropped_datagrams,
                "concealed_frames": self.concealed_frames}
         out.update(_latency_fields(w["lat"], w["grp"]))
@@ -94,10 +94,10 @@ class LiveFigures:
         """Figures over the whole session; rates over the video's duration (frames / fps)."""
         now = time.monotonic() if now is None else now
         seconds = self.frames / self.fps if self.fps else now - self.started
-        out = {"frames": self.frames, "packets": self.packets, "payload_bytes": self.payload_bytes,
-               "packet_bytes": self.packet_bytes, "wire_bytes": self.packet_bytes + self.packets *
-               overhead_bytes(self.transport), "seconds": round(now - self.started, 3),
-               **self._rates(self.payload_bytes, self.packet_bytes, self.packets, seconds),
+        a = self.account
+        out = {"frames": self.frames, "packets": a.n_packets, "payload_bytes": a.payload_bytes,
+               "packet_bytes": a.packet_bytes, "wire_bytes": self._wire_bytes(a),
+               "seconds": round(now - self.started, 3), **self._rates(a, seconds),
                "lost_packets": self.lost_packets, "dropped_datagrams": self.dropped_datagrams,
                "concealed_frames": self.concealed_frames}
         out.update(_latency_fields(self.latencies, self.groupings))

@@ -464,7 +464,7 @@ class Receiver:
         s.figures.lost_packets = s.tracker.lost
         if placed is None:
             return
-        s.figures.packet(len(placed.payload), placed.size)
+        s.figures.packet(placed.stats)
         s.playout.packet(placed, now)
         self._bounds(s)
 
@@ -477,7 +477,7 @@ class Receiver:
         if s.finishing:
             return
         if n_packets is not None:
-            s.figures.lost_packets = max(int(n_packets) - s.figures.packets, 0)
+            s.figures.lost_packets = max(int(n_packets) - s.figures.account.n_packets, 0)
         if total_frames is not None:
             s.playout.end(total_frames, now)
             if self._bounds(s):

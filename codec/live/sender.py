@@ -246,7 +246,7 @@ def _handshake(writer: StreamWriter, header: StreamHeader, wire: WireModel, tcp:
 
 def _count_packets(stats: list[PacketStats], figures: LiveFigures) -> None:
     for s in stats:
-        figures.packet(s.payload_bytes, s.packet_bytes)
+        figures.packet(s)
 
 
 def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, sink, options: SendOptions,
