@@ -1,0 +1,248 @@
+"""`sadm encode`, `sadm decode`, `sadm info`: the codec commands on files.
+
+Registered into the main parser by `codec.cli.main`. Streams are written to a temporary name and renamed
+when complete; decoding writes one frame per coded frame (concealed frames included), within the
+bound of `bitstream.output_bound` (``--max-frames``, ``--max-bytes``: the hard cap).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from codec.cli.argtypes import byte_size, whole_number
+from codec.errors import SadmError
+
+CALL_SECONDS = 600.0  # the "10-minute call" the model's cost is amortised over
+
+_quality = whole_number(0, 100)
+_period = whole_number(1, 65535)
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    from bitstream.output_bound import DEFAULT_MAX_BYTES, DEFAULT_MAX_FRAMES
+    from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, TABLE_SOURCES
+    from codec.refine import DEFAULT_ITERATIONS, MAX_ITERATIONS
+
+    encode = sub.add_parser("encode", help="code a clip as a .sadm stream")
+    encode.add_argument("video")
+    encode.add_argument("-m", "--model", required=True)
+    encode.add_argument("-o", "--output", required=True, help="stream file to write (.sadm)")
+    encode.add_argument("--frames", help="half-open frame range A:B (default: all)")
+    encode.add_argument("--quality", type=_quality, default=DEFAULT_QUALITY,
+                        help=f"0 (fewest bits) .. 100 (finest steps), default {DEFAULT_QUALITY}")
+    encode.add_argument("--texture", action="store_true", help="also send b_g every frame (texture updating)")
+    encode.add_argument("--refine", action="store_true",
+                        help="search near the tracked pose and shape for the ones the decoder renders closest "
+                             "to each frame (about 1 dB face PSNR, ~10 frames/s; not with --texture)")
+    encode.add_argument("--refine-iterations", type=whole_number(1, MAX_ITERATIONS), default=DEFAULT_ITERATIONS,
+                        metavar="N", help=f"search iterations per frame with --refine (default {DEFAULT_ITERATIONS})")
+    encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
+    encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
+    encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,
+                        help=f"frames grouped per packet (default {DEFAULT_FRAMES_PER_PACKET})")
+    encode.add_argument("--tables", choices=TABLE_SOURCES, default=TABLE_SOURCES[0],
+                        help="fit the entropy tables to this clip (default; two passes) or to the training frames")
+    encode.set_defaults(handler=cmd_encode)
+
+    decode = sub.add_parser("decode", help="decode a .sadm stream to video")
+    decode.add_argument("stream")
+    decode.add_argument("-m", "--model", help="model file, unless the stream embeds one")
+    decode.add_argument("-o", "--output", required=True, help=".y4m (lossless), .mp4, or a folder for PNGs")
+    decode.add_argument("--strict", action="store_true", help="exit non-zero if anything was concealed")
+    decode.add_argument("--max-frames", type=whole_number(0), default=DEFAULT_MAX_FRAMES, metavar="N",
+                        help=f"write at most N frames (default {DEFAULT_MAX_FRAMES}, 2 hours at 30 fps; 0: no cap)")
+    decode.add_argument("--max-bytes", type=byte_size, default=DEFAULT_MAX_BYTES, metavar="SIZE",
+                        help=f"write at most SIZE bytes of decoded pixels, width x height x 3 a frame (e.g. 16G; "
+                             f"default {DEFAULT_MAX_BYTES >> 30}G; 0: no cap)")
+    decode.set_defaults(handler=cmd_decode)
+
+    info = sub.add_parser("info", help="print a stream's header and where its bits go")
+    info.add_argument("stream")
+    info.add_argument("--json", action="store_true", help="machine-readable output")
+    info.set_defaults(handler=cmd_info)
+
+
+def _read_stream(path: str) -> bytes:
+    if not os.path.isfile(path):
+        raise SadmError(f"{path}: no such stream file")
+    with open(path, "rb") as handle:
+        return handle.read()
+
+
+def cmd_encode(args: argparse.Namespace) -> int:
+    from codec.clip_checks import check_frame_size, warn_missing_faces
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
+    from codec.metrics import clip_scores
+    from codec.model.face_model import FaceModel
+    from codec.parameters import render_parameters
+    from codec.refine import refine_clip
+    from codec.synthesis import track_clip
+    from codec.video import AtomicPath, read_video
+    from codec.wire import WireModel
+
+    if args.refine and args.texture:
+        raise SadmError("--refine chooses the shape SADM renders from; it does not apply to --texture streams")
+    started = time.perf_counter()
+    model = FaceModel.load(args.model)
+    clip = read_video(args.video, args.frames)
+    check_frame_size(model, clip, args.video)
+    tracked = track_clip(clip.frames, float(clip.fps), model=model)
+    if not tracked.found.any():
+        raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
+    wire = WireModel.for_stream(model, args.embed_model)
+    settings = EncoderSettings(quality=args.quality, texture=args.texture, intra_period=args.intra_period,
+                               frames_per_packet=args.frames_per_packet, embed_model=args.embed_model,
+                               tables=args.tables)
+    values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, args.texture)
+    if args.refine:  # render with the model the decoder will hold
+        values = refine_clip(wire.model, clip.frames, tracked.landmarks, tracked.found, values,
+                             iterations=args.refine_iterations)
+    data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
+                                              shot_changes=tracked.shot_change)
+    warn_missing_faces(tracked.found, clip.first, "repeat the last parameters in the stream")
+    with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
+        handle.write(data)
+    coded_seconds = time.perf_counter() - started
+    local = render_parameters(wire.model, encoded.reconstruction, args.texture)
+    found = tracked.found
+    scores = clip_scores(clip.frames[found], local[found], tracked.landmarks[found])
+    account = encoded.account
+    bits = account.bits_per_frame()
+    seconds = len(clip.frames) / float(clip.fps)
+    no_face = int((~found).sum())
+    print(f"encoded {len(clip.frames)} frames to {args.output}: {len(data)} bytes "
+          f"({account.model_bytes} of them the embedded model)"
+          + (f"; {no_face} without a face repeat the last parameters" if no_face else ""))
+    print(f"  rate: {bits['total']:.1f} bits/frame = {bits['total'] * float(clip.fps) / 1000:.3f} kbit/s "
+          f"without the model (symbols {bits['symbols']:.1f}, framing {bits['framing']:.1f}, "
+          f"header+end {bits['stream']:.1f} bits/frame)")
+    print(f"  local reconstruction: face {scores['face_psnr'].mean():.2f} dB, head {scores['head_psnr'].mean():.2f}"
+          f" dB, full {scores['full_psnr'].mean():.2f} dB (luma PSNR)")
+    print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
+          " tracking included" + (", refining included" if args.refine else "") + ")")
+    return 0
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    from bitstream.output_bound import OutputLimits
+    from codec.decoder import damage_report, decode_bytes, iter_frames
+    from codec.progress import progress
+    from codec.video import output_kind, write_video
+
+    output_kind(args.output)
+    data = _read_stream(args.stream)
+    clip = decode_bytes(data, args.model, args.stream, limits=OutputLimits(args.max_frames, args.max_bytes))
+    if len(clip.values) == 0:
+        raise SadmError(f"{args.stream}: no decodable frame in the stream")
+    frames = progress(iter_frames(clip), len(clip.values), "decode")  # rendered one at a time
+    count = write_video(args.output, frames, clip.stream.header.frame_rate)
+    problems = damage_report(clip)
+    for line in problems:
+        sys.stderr.write(f"sadm: warning: {args.stream}: {line}\n")
+    concealed = f" ({clip.concealed} concealed)" if clip.concealed else ""
+    print(f"decoded {count} frames to {args.output}{concealed}")
+    if clip.capped:
+        sys.stderr.write(f"sadm: warning: {args.output} holds the first {count} frames only: the stream goes on "
+                         "past the cap (--max-frames / --max-bytes)\n")
+        return 1
+    return 1 if (args.strict and problems) else 0
+
+
+def stream_info(data: bytes, where: str) -> dict:
+    """Header fields and the bit accounting of a stream, as a JSON-ready dict."""
+    from bitstream.errors import BitstreamError
+    from bitstream.pipeline import decode_stream
+
+    try:
+        stream = decode_stream(data, tally=True)
+    except BitstreamError as exc:  # an unusable stream header: name the file
+        raise SadmError(f"{where}: {exc}") from None
+    header = stream.header
+    account = stream.account
+    n_frames = stream.n_frames
+    fps = float(header.frame_rate)
+    duration = n_frames / fps if fps else 0.0
+    n_s, n_g = header.n_shape, header.n_texture
+    # Split the payload by group in proportion to the coder's ideal code lengths per component.
+    split = _group_split(stream)
+    bits = account.bits_per_frame()
+    per_frame_total = bits["total"]
+    model_bytes = account.model_bytes
+    info = {
+        "file": where,
+        "format_version": header.version,
+        "frame_rate": f"{header.fps_num}/{header.fps_den}",
+        "fps": fps,
+        "frame_size": [header.width, header.height],
+        "components": {"pose": header.n_pose, "shape": n_s, "texture": n_g},
+        "intra_period": header.intra_period,
+        "frames_per_packet": header.frames_per_packet,
+        "model_fingerprint": header.fingerprint.hex(),
+        "model_embedded": header.model_embedded,
+        "frames": n_frames,
+        "frames_expected": stream.expected_frames,
+        "momentum": header.prediction.tolist(),
+        "duration_s": duration,
+        "bytes": {"total": len(data), "header": account.header_bytes, "model": model_bytes,
+                  "packets": account.packet_bytes, "end": account.end_bytes},
+        "packets": account.n_packets,
+        "bits_per_frame": {**split, "framing": bits["framing"], "header_and_end": bits["stream"],
+                           "total": per_frame_total},
+        "kbps": {
+            "without_model": per_frame_total * fps / 1000,
+            "with_model_over_clip": (per_frame_total * fps + (8 * model_bytes / duration if duration else 0)) / 1000,
+            "with_model_over_10_min_call": (per_frame_total * fps + 8 * model_bytes / CALL_SECONDS) / 1000,
+        },
+        "events": [str(e) for e in stream.events],
+    }
+    return info
+
+
+def _group_split(stream) -> dict[str, float]:
+    """Payload bits per frame attributed to pose / shape / texture by their ideal code lengths, over
+    the packets that decoded (damaged ones are reported as events)."""
+    header, tally = stream.header, stream.tally
+    if tally is None:  # no packet decoder was set up
+        return {"symbols": 0.0}
+    frames = max(tally.frames, 1)
+    ideal = tally.component_bits.sum()
+    n_pose, n_shape = header.n_pose, header.n_shape
+    groups = {"pose": tally.component_bits[:n_pose].sum(),
+              "shape": tally.component_bits[n_pose : n_pose + n_shape].sum(),
+              "texture": tally.component_bits[n_pose + n_shape :].sum()}
+    if ideal <= 0:
+        return {"symbols": tally.payload_bits / frames}
+    # Scale ideal lengths so the groups add up to the real payload (the difference is the flush).
+    return {k: float(v / ideal * tally.payload_bits / frames) for k, v in groups.items()}
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    data = _read_stream(args.stream)
+    info = stream_info(data, args.stream)
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    b, k = info["bits_per_frame"], info["kbps"]
+    print(f"{args.stream}: sadm stream version {info['format_version']}, {info['frame_size'][0]}x"
+          f"{info['frame_size'][1]} at {info['fps']:.3f} fps")
+    print(f"  {info['frames']} frames ({info['duration_s']:.2f} s) in {info['packets']} packets; components "
+          f"pose {info['components']['pose']}, shape {info['components']['shape']}, texture "
+          f"{info['components']['texture']}; intra every {info['intra_period']} frames")
+    if info["frames_expected"] is not None and info["frames_expected"] != info["frames"]:
+        print(f"  the stream says it has {info['frames_expected']} frames: it is cut short")
+    if any(info["momentum"]):
+        print("  prediction momentum per component: " + " ".join(f"{a:g}" for a in info["momentum"]))
+    print(f"  bytes: header {info['bytes']['header']}, model {info['bytes']['model']}, packets "
+          f"{info['bytes']['packets']}, end {info['bytes']['end']}, total {info['bytes']['total']}")
+    split = ", ".join(f"{name} {b[name]:.1f}" for name in ("pose", "shape", "texture", "symbols") if name in b)
+    print(f"  bits/frame: {split}, framing {b['framing']:.1f}, header+end {b['header_and_end']:.1f}, "
+          f"total {b['total']:.1f}")
+    print(f"  kbit/s: {k['without_model']:.3f} without the model, {k['with_model_over_clip']:.3f} with it "
+          f"amortised over this clip, {k['with_model_over_10_min_call']:.3f} over a 10-minute call")
+    for event in info["events"]:
+        print(f"  event: {event}")
+    return 0

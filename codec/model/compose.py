@@ -1,0 +1,210 @@
+"""Whole-frame composition: one head, in the right place.
+
+Pasting a rebuilt face onto a static neutral frame leaves the neutral frame's own head visible
+wherever the head has moved (a ghost head). So the neutral frame itself is warped first, with a mesh
+that spans the whole frame:
+
+* the ring of derived points just outside the face (it follows the face's shape),
+* a band further out (hair, ears, neck) that moves rigidly with the head pose, and
+* fixed points on the frame border, so the scenery far from the head stays put.
+
+The band is kept narrow (``BAND_EXPAND``) so window frames and furniture are not dragged along.
+Then the rebuilt face texture is warped onto the face mesh and pasted with an alpha that fades out
+between the face outline and the ring (a feathered seam, outside the scored face region). Poisson
+cloning (``cv2.seamlessClone``) is available as an option; it shifts intensities and costs dB.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from codec.model.mesh import (
+    N_RING,
+    affine_maps,
+    border_points,
+    extend_landmarks,
+    head_band,
+    rasterise,
+    sample_maps,
+    triangulate,
+)
+from codec.model.shape import apply_pose, invert_pose
+
+#: The head band sits this fraction outside the face outline (the ring is at 0.12) ...
+BAND_EXPAND = 0.20
+#: ... and is raised by this fraction of the chin-to-brow vector, to take in the hair.
+BAND_LIFT = 0.30
+#: Width (pixels, Gaussian sigma) of the fade between the moving head layer and the static plate.
+BAND_FEATHER_PX = 2.0
+SEAMS = ("feather", "poisson")
+BACKGROUNDS = ("layered", "warp", "static")
+
+
+@dataclass
+class FrameMesh:
+    """The whole-frame mesh of the neutral frame: ring + band (in head coordinates) + border."""
+
+    neutral_points: np.ndarray  # (V, 2) image pixels in the neutral frame: [ring, band, border]
+    band_reference: np.ndarray  # (27, 2) band points in the head's pose-free reference frame
+    border: np.ndarray  # (B, 2) fixed image pixels
+    triangles: np.ndarray  # (T, 3) indices into [ring, band, border]: spans the whole frame
+    head_triangles: np.ndarray  # (T', 3) indices into [ring, band]: spans the band polygon only
+
+    @classmethod
+    def build(cls, neutral_landmarks: np.ndarray, neutral_pose: np.ndarray, width: int, height: int) -> FrameMesh:
+        ring = extend_landmarks(neutral_landmarks)[-N_RING:]
+        band = head_band(neutral_landmarks, BAND_EXPAND, BAND_LIFT)
+        border = border_points(width, height)
+        points = np.concatenate([ring, band, border])
+        return cls(neutral_points=points, band_reference=invert_pose(band, neutral_pose), border=border,
+                   triangles=triangulate(points), head_triangles=triangulate(points[: 2 * N_RING]))
+
+    def target_points(self, face_points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """Whole-frame mesh for a frame whose extended face points (105, 2) and pose are given."""
+        ring = face_points[-N_RING:]
+        band = apply_pose(self.band_reference, pose)
+        return np.concatenate([ring, band, self.border])
+
+    @staticmethod
+    def band_points(target: np.ndarray) -> np.ndarray:
+        """The band's points (27, 2) within a whole-frame mesh from `target_points`."""
+        return target[N_RING : 2 * N_RING]
+
+
+def bounding_box(points: np.ndarray, width: int, height: int, margin: int = 0) -> tuple[int, int, int, int]:
+    """Integer (x0, y0, x1, y1) box around ``points``, clipped to the frame (x1, y1 exclusive)."""
+    x0, y0 = np.floor(points.min(axis=0)).astype(int) - margin
+    x1, y1 = np.ceil(points.max(axis=0)).astype(int) + 1 + margin
+    return max(int(x0), 0), max(int(y0), 0), min(int(x1), width), min(int(y1), height)
+
+
+def warp_region(source: np.ndarray, source_points: np.ndarray, target_points: np.ndarray,
+                triangles: np.ndarray, box: tuple[int, int, int, int], *, border_value: float | None = None,
+                keep_missing: bool = False, coverage: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Piecewise-affine warp of ``source`` onto the box (x0, y0, x1, y1) of a frame whose mesh lies at
+    ``target_points``: returns the box's pixels. Pixels outside every triangle sample ``border_value``
+    (replicated edge when None), or, with ``keep_missing``, stay where they are.
+    """
+    x0, y0, x1, y1 = box
+    ids = rasterise(target_points, triangles, (y1 - y0, x1 - x0), offset=(x0, y0))
+    maps = affine_maps(target_points, source_points, triangles)
+    map_x, map_y = sample_maps(ids, maps, offset=(x0, y0))
+    if keep_missing:
+        ys, xs = np.nonzero(ids < 0)
+        map_x[ys, xs], map_y[ys, xs] = xs + x0, ys + y0
+    if border_value is None:
+        warped = cv2.remap(source, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    else:
+        warped = cv2.remap(source, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                           borderValue=(border_value,) * 4)
+    return (warped, ids >= 0) if coverage else warped
+
+
+def head_layer_alpha(band: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Float32 (H, W) weight of the moving head layer: 1 inside the band polygon, feathered edge."""
+    mask = np.zeros(shape, np.float32)
+    cv2.fillPoly(mask, [np.round(band * 16).astype(np.int32)], 1.0, lineType=cv2.LINE_8, shift=4)
+    return cv2.GaussianBlur(mask, (0, 0), BAND_FEATHER_PX)
+
+
+#: Margin (pixels) added around the head band before a training frame counts as showing the scene
+#: behind it. Ears and hair reach a few pixels past the band: with 2 px the plate kept a pink smear
+#: of skin beside carphone's jaw, which showed wherever the head moved away; 4 px removes it (held
+#: out 72:120: head PSNR +0.11 dB, full +0.09 dB; on 0:48 -0.02 dB).
+PLATE_MARGIN_PX = 4
+
+
+def background_plate(frames: np.ndarray, bands: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """The scene without the person: per pixel, the median of the training frames in which the head
+    band (dilated by `PLATE_MARGIN_PX`) does not cover it. Pixels no frame shows are inpainted from
+    their neighbours.
+
+    Compositing the moving head over this plate (not over the neutral frame itself) is what keeps
+    the neutral frame's own head from showing as a ghost where the head has moved away.
+    """
+    h, w = frames.shape[1:3]
+    covered = np.zeros((len(frames), h, w), np.uint8)
+    for index, band in enumerate(bands):
+        cv2.fillPoly(covered[index], [np.round(band * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+        covered[index] = cv2.dilate(covered[index], np.ones((2 * PLATE_MARGIN_PX + 1,) * 2, np.uint8))
+    stack = frames.astype(np.float32)
+    stack[covered.astype(bool)] = np.nan
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        plate = np.nanmedian(stack, axis=0)
+    never = np.isnan(plate[..., 0])
+    plate[never] = fallback[never]
+    plate = np.clip(np.rint(plate), 0, 255).astype(np.uint8)
+    if never.any():
+        plate = cv2.inpaint(plate, never.astype(np.uint8), 5, cv2.INPAINT_TELEA)
+    return plate
+
+
+def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, target: np.ndarray,
+                       mode: str = "layered") -> np.ndarray:
+    """The frame behind the face (H, W, 3) uint8: the neutral frame's head moved onto ``target``.
+
+    ``layered``: the head (inside the band) is warped and laid over the person-free plate;
+    ``warp``: the whole neutral frame is warped (scenery near the head is dragged along);
+    ``static``: the neutral frame as it is (shows a ghost head where the head has moved).
+    """
+    h, w = neutral.shape[:2]
+    if mode == "static":
+        return neutral  # callers paste onto a copy (`paste_face` copies)
+    if mode == "warp":
+        return warp_region(neutral, mesh.neutral_points, target, mesh.triangles, (0, 0, w, h), keep_missing=True)
+    band = mesh.band_points(target)
+    box = bounding_box(band, w, h, margin=int(3 * BAND_FEATHER_PX) + 1)
+    x0, y0, x1, y1 = box
+    out = plate.copy()
+    if x1 <= x0 or y1 <= y0:
+        return out
+    head, covered = warp_region(neutral, mesh.neutral_points, target, mesh.head_triangles, box, coverage=True)
+    # The feathered edge reaches a little outside the band's triangles: there the head layer has no
+    # pixels, so it must not weigh in (it would blend in whatever the map's border value is).
+    beta = (head_layer_alpha(band - (x0, y0), (y1 - y0, x1 - x0)) * covered)[..., None]
+    region = out[y0:y1, x0:x1]
+    out[y0:y1, x0:x1] = (region * (1.0 - beta) + head * beta + 0.5).astype(np.uint8)
+    return out
+
+
+def paste_face(background: np.ndarray, texture_rgba: np.ndarray, reference_points: np.ndarray,
+               face_triangles: np.ndarray, face_points: np.ndarray, seam: str = "feather") -> np.ndarray:
+    """Warp the reference-grid texture (h, w, 4: YCrCb + alpha, float32) onto ``face_points`` and paste.
+
+    Only the face's bounding box is rasterised; the result is a new uint8 frame.
+    """
+    h, w = background.shape[:2]
+    box = bounding_box(face_points, w, h)
+    x0, y0, x1, y1 = box
+    out = background.copy()
+    if x1 <= x0 or y1 <= y0:
+        return out  # the face lies wholly outside the frame
+    warped = warp_region(texture_rgba, reference_points, face_points, face_triangles, box, border_value=0.0)
+    if seam == "poisson":
+        return _poisson_paste(out, warped, (x0, y0))
+    alpha = warped[..., 3:4]
+    blended = out[y0:y1, x0:x1] * (1.0 - alpha) + warped[..., :3] * alpha
+    out[y0:y1, x0:x1] = (blended + 0.5).astype(np.uint8)
+    return out
+
+
+def _poisson_paste(background: np.ndarray, warped: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
+    """Poisson cloning of the warped face (an option: it moves intensities, costing several dB)."""
+    mask = (warped[..., 3] > 0.5).astype(np.uint8) * 255
+    if mask.sum() == 0:
+        return background
+    source = np.zeros_like(background)
+    x0, y0 = offset
+    hh, ww = mask.shape
+    source[y0:y0 + hh, x0:x0 + ww] = np.clip(warped[..., :3] + 0.5, 0, 255).astype(np.uint8)
+    full_mask = np.zeros(background.shape[:2], np.uint8)
+    full_mask[y0:y0 + hh, x0:x0 + ww] = mask
+    ys, xs = np.nonzero(full_mask)
+    centre = (int((xs.min() + xs.max() + 1) // 2), int((ys.min() + ys.max() + 1) // 2))
+    # seamlessClone works on BGR-like 3-channel images; the channel meaning does not matter to it.
+    return cv2.seamlessClone(source, background, full_mask, centre, cv2.NORMAL_CLONE)
