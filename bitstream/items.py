@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import construct as cs
 import numpy as np
 
-from .accounting import PacketStats
+from .accounting import LayerStats, PacketStats
 from .checksum import crc16, crc32
 from .errors import BitstreamError
 from .header import IncompleteError, StreamHeader
@@ -103,9 +103,14 @@ class LayerItem:
     size: int = 0
 
     @property
+    def stats(self) -> LayerStats:
+        """Its sizes as a byte account counts them."""
+        return LayerStats(self.layer, self.frame, self.seq, self.size, len(self.payload))
+
+    @property
     def framing_bytes(self) -> int:
         """Bytes of the item that are not payload (sync, fields, CRC)."""
-        return self.size - len(self.payload)
+        return self.stats.framing_bytes
 
 
 def encode_packet(

@@ -287,7 +287,7 @@ class PacketParser:
                              f"{name} item at byte {item.offset}: sequence {item.seq}, expected {expected} "
                              f"({lost} lost)"))
         self._expected_layer_seq[item.layer] = (item.seq + 1) % 256
-        self.account.add_layer(LayerStats(item.layer, item.frame, item.seq, item.size, len(item.payload)))
+        self.account.add_layer(item.stats)
         out.append(item)
         return out
 

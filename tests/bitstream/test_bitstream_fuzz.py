@@ -5,10 +5,10 @@ import tracemalloc
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from stream_mutations import MUTATION, mutate, parse_in_chunks
 
 from bitstream import BitstreamError, PacketParser, decode_stream
 from bitstream.synthetic import example_stream
+from tests.stream_mutations import MUTATION, mutate, parse_in_chunks
 
 BASE, _, _ = example_stream(40, model=bytes(range(200)), timestamps=True)
 HEADER_BYTES = 71  # the synthetic example carries intra offsets (21 + 3 D + ceil(D / 2) + 2 D bytes)

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from stream_mutations import MUTATION, mutate, parse_in_chunks
 
 from bitstream import (
     APPEARANCE,
@@ -35,6 +34,7 @@ from bitstream.format import CONVENTIONAL, FLAG_LAYERS, LAYER_SYNC, MAX_LAYER_ID
 from bitstream.stream import MAX_BUFFER
 from bitstream.synthetic import example_header, talking_head_track
 from bitstream.varint import encode_varint
+from tests.stream_mutations import MUTATION, mutate, parse_in_chunks
 
 N_FRAMES = 30
 FRAMES_PER_PACKET = 5
