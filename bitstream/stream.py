@@ -2,10 +2,10 @@
 
 ``PacketParser.feed(chunk)`` accepts bytes as they arrive (from a socket or a file) and returns
 the items completed so far: the StreamHeader, ModelData, Packet, LayerItem, EndMarker, and Event
-objects for anything that went wrong. It never raises on damaged items: a CRC mismatch or garbage becomes an
-Event (with byte offset and reason), and parsing resumes at the next sync marker. Only an unusable
-stream header (wrong magic, newer version, CRC) raises BitstreamError, since nothing after it
-could be interpreted. ``StreamReader`` is the same parser driven from a file object or bytes.
+objects for anything that went wrong. It never raises on damaged items: a CRC mismatch or garbage
+becomes an Event (with byte offset and reason), and parsing resumes at the next sync marker. Only
+an unusable stream header (wrong magic, newer version, CRC) raises BitstreamError, since nothing
+after it could be interpreted. ``StreamReader`` is the same parser driven from a file object or bytes.
 
 Memory is bounded: input is consumed in slices of FEED_SLICE bytes, and after each slice the
 buffer holds at most one incomplete item, whose size was checked against the format's bounds
