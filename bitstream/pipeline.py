@@ -1,12 +1,9 @@
-"""Parameter vectors <-> stream, end to end: DPCM, packet planning, range coding, framing.
+"""Parameter vectors <-> stream, end to end: packetising (DPCM, grouping, range coding, framing)
+and decoding.
 
-This is the convenience path the codec uses for a whole clip (and the bench and tests use); live
-senders can drive the same pieces frame by frame (DpcmEncoder, EntropyCoder.encode_group,
-StreamWriter.write_packet) and receivers PacketParser + ``PacketDecoder``.
-
-Packets never straddle an intra frame: each intra frame starts a packet, so an intra packet is a
-self-contained recovery point after losses. With the intra period a multiple of the frames per
-packet every packet has the default count and carries no count field.
+This is the convenience path the codec uses for a whole clip (and the bench and tests use). It
+runs the same frame-by-frame `bitstream.packetiser.Packetiser` as a live sender, so a clip's
+packets are the live ones; receivers use PacketParser + ``PacketDecoder``.
 """
 
 from __future__ import annotations
@@ -21,47 +18,11 @@ from .accounting import StreamAccount
 from .concealment import ConcealingDecoder, stack_rows
 from .entropy import EntropyCoder
 from .errors import BitstreamError
-from .format import MAX_FRAMES_PER_PACKET, EndMarker, Packet, StreamHeader
+from .format import EndMarker, LayerItem, Packet, StreamHeader
+from .layers import LayerFrames, LayerInterleaver, check_layers
 from .output_bound import FrameTimeline, OutputLimits, frame_bytes
+from .packetiser import Packetiser, extra_intra_flags
 from .stream import Event, EventKind, ModelData, StreamReader, StreamWriter
-
-
-@dataclass(frozen=True)
-class PacketPlan:
-    """Frames [start, start + n_frames) in one packet; ``intra``: its first frame is intra."""
-
-    start: int
-    n_frames: int
-    intra: bool
-
-
-def intra_mask_for(n_frames: int, intra_period: int, extra_intra: object | None = None) -> np.ndarray:
-    """(T,) bool: frame 0 and every ``intra_period``-th frame are intra (period 0: only frame 0),
-    plus the frames flagged in ``extra_intra`` ((T,) bool, e.g. shot changes)."""
-    mask = np.zeros(int(n_frames), dtype=bool)
-    if n_frames:
-        mask[:: intra_period if intra_period > 0 else max(int(n_frames), 1)] = True
-    if extra_intra is not None:
-        extra = np.asarray(extra_intra, dtype=bool).reshape(-1)
-        if extra.size != mask.size:
-            raise BitstreamError(f"extra intra flags: {extra.size} for {mask.size} frames")
-        mask |= extra
-    return mask
-
-
-def plan_packets(n_frames: int, frames_per_packet: int, intra_period: int,
-                 extra_intra: object | None = None) -> list[PacketPlan]:
-    """Split T frames into packets of <= ``frames_per_packet`` that each start at an intra frame or
-    continue an intra run; an intra frame always starts a new packet (packets are restarted, with an
-    explicit frame count, at the ``extra_intra`` frames too)."""
-    if not 1 <= frames_per_packet <= MAX_FRAMES_PER_PACKET:
-        raise BitstreamError(f"frames per packet {frames_per_packet} outside 1..{MAX_FRAMES_PER_PACKET}")
-    starts = np.flatnonzero(intra_mask_for(n_frames, intra_period, extra_intra)).tolist() + [int(n_frames)]
-    plans = []
-    for seg_start, seg_end in zip(starts[:-1], starts[1:], strict=True):
-        for s in range(seg_start, seg_end, frames_per_packet):
-            plans.append(PacketPlan(s, min(frames_per_packet, seg_end - s), s == seg_start))
-    return plans
 
 
 @dataclass
@@ -82,6 +43,7 @@ def encode_stream(
     timestamps_us: object | None = None,
     extra_intra: object | None = None,
     rounding: float = quant.DEFAULT_ROUNDING,
+    layers: LayerFrames | None = None,
 ) -> EncodedStream:
     """Quantise, code and write (T, D) ``values`` as a complete stream (header .. end marker).
 
@@ -89,27 +51,40 @@ def encode_stream(
     nearest); decoders need not know it.
     ``timestamps_us`` (T,) optional capture times; each packet carries its first frame's.
     ``extra_intra`` (T,) bool: more intra frames beyond the periodic ones (shot changes).
+    ``layers``: layer id -> frame index -> payload bytes, each written as a layer item right after
+    the packet that carries its frame (`bitstream.layers.LayerInterleaver`); the header must
+    have ``layers`` set. Without it (or with it empty) the stream is what it was before layers.
+    Frames are coded as they are written: a value the quantiser refuses (non-finite, or beyond
+    ``quant.MAX_SYMBOL`` steps) raises BitstreamError with the stream cut short in ``fileobj``.
     """
     x = np.asarray(values, dtype=np.float64)
-    if x.ndim != 2 or x.shape[1] != header.n_components:
-        raise BitstreamError(f"values: need shape (T, {header.n_components}), got {x.shape}")
+    d = header.n_components
+    if x.ndim != 2 or x.shape[1] != d:
+        raise BitstreamError(f"values: need shape (T, {d}), got {x.shape}")
     t = x.shape[0]
-    mask = intra_mask_for(t, header.intra_period, extra_intra)
-    symbols, recon = quant.encode(x, header.steps, mask, header.intra_offsets, rounding, header.momentum)
-    coder = EntropyCoder(header.scales)
+    shots = extra_intra_flags(t, extra_intra)
     stamps = None if timestamps_us is None else np.asarray(timestamps_us, dtype=np.int64).reshape(-1)
+    if stamps is not None and stamps.size != t:
+        raise BitstreamError(f"timestamps: {stamps.size} for {t} frames")
+    if layers:
+        if not header.layers:
+            raise BitstreamError("layers: the stream header does not declare layers (StreamHeader.layers)")
+        check_layers(layers, t)
     writer = StreamWriter(fileobj)
     writer.write_header(header)
     if model is not None:
         writer.write_model(model)
-    for plan in plan_packets(t, header.frames_per_packet, header.intra_period, extra_intra):
-        block = symbols[plan.start : plan.start + plan.n_frames]
-        m = mask[plan.start : plan.start + plan.n_frames]
-        writer.write_packet(
-            coder.encode_group(block, m), n_frames=plan.n_frames, intra=plan.intra,
-            timestamp_us=None if stamps is None else int(stamps[plan.start]),
-            ideal_bits=coder.information_bits(block, m),
-        )
+    packetiser = Packetiser(header, writer, rounding=rounding, keep_symbols=True)
+    interleaver = LayerInterleaver(writer)
+    for layer, frames in (layers or {}).items():
+        for frame, payload in frames.items():
+            interleaver.add(layer, frame, payload)
+    for i in range(t):
+        interleaver.packets_written(
+            packetiser.push(x[i], None if stamps is None else int(stamps[i]), shot_change=bool(shots[i])))
+    interleaver.packets_written(packetiser.flush())
+    symbols = np.stack(packetiser.symbols) if t else np.zeros((0, d), dtype=np.int32)
+    recon = np.stack(packetiser.reconstruction) if t else np.zeros((0, d))
     return EncodedStream(writer.close(), symbols, recon)
 
 
@@ -189,7 +164,8 @@ class Playout:
 @dataclass
 class DecodedStream:
     """Everything ``decode_stream`` recovered: frames actually decoded (and the byte offset of the
-    packet each came in), events, model, account."""
+    packet each came in), events, model, account, and the layer items that arrived intact
+    (``layers``: layer id -> frame index -> payload; a damaged or lost one is simply missing)."""
 
     header: StreamHeader
     frames: np.ndarray
@@ -200,6 +176,11 @@ class DecodedStream:
     account: StreamAccount | None = None
     tally: PayloadTally | None = None
     offsets: np.ndarray | None = None
+    layers: dict[int, dict[int, bytes]] = field(default_factory=dict)
+
+    def layer_payload(self, layer: int, frame: int) -> bytes | None:
+        """Frame ``frame``'s payload in layer ``layer``, or None if it did not arrive."""
+        return self.layers.get(layer, {}).get(frame)
 
     @property
     def expected_frames(self) -> int | None:
@@ -256,11 +237,13 @@ def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: b
     unusable stream header, which raises BitstreamError). ``tally``: also sum where the payload
     bits went (`DecodedStream.tally`), in the same pass. Decoded frames are kept up to the cap of
     ``limits`` (default `OutputLimits()`; no output could use more), so memory stays bounded
-    however many frames the packets hold."""
+    however many frames the packets hold. Layer items are kept as they arrive (the first of a
+    repeated (layer, frame)), so they take at most the bytes read."""
     reader = StreamReader(source)
     decoder: PacketDecoder | None = None
     frames, values, offsets, events = [], [], [], []
     model = end = None
+    layers: dict[int, dict[int, bytes]] = {}
     limits = limits or OutputLimits()
     room = cap = None  # frames that may still be kept, and the cap
     for item in reader:
@@ -281,6 +264,8 @@ def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: b
                 frames.append(f)
                 values.append(v)
                 offsets.append(np.full(f.size, item.offset, dtype=np.int64))
+        elif isinstance(item, LayerItem):
+            layers.setdefault(item.layer, {}).setdefault(item.frame, item.payload)
         elif isinstance(item, Event):
             events.append(item)
         elif isinstance(item, ModelData):
@@ -298,4 +283,4 @@ def decode_stream(source: bytes | bytearray | memoryview | BinaryIO, *, tally: b
         fr, first = np.unique(fr, return_index=True)
         va, at = va[first], at[first]
     return DecodedStream(header, fr, va, events, model, end, reader.account,
-                         decoder.tally if decoder is not None else None, at)
+                         decoder.tally if decoder is not None else None, at, layers)

@@ -215,10 +215,11 @@ def test_figure_lines_on_a_terminal_and_as_json():
     import io
     import json
 
+    from bitstream.accounting import PacketStats
     from codec.live import FigurePrinter, LiveFigures
 
     figures = LiveFigures("recv", "udp", 30.0)
-    figures.packet(30, 42)
+    figures.packet(PacketStats(0, 0, 10, packet_bytes=42, payload_bytes=30))
     for _ in range(10):
         figures.frame(0.31, 0.3)
     d = figures.window(figures.started + 1.0)
@@ -245,9 +246,9 @@ def test_live_encoder_writes_the_same_bytes_as_the_batch_encoder(frames_per_pack
 
     import numpy as np
 
+    from bitstream.packetiser import Packetiser
     from bitstream.pipeline import encode_stream
     from bitstream.synthetic import talking_head_track
-    from codec.live import LiveEncoder
 
     header = example_header(frames_per_packet=frames_per_packet, intra_period=intra_period)
     values = talking_head_track(64, seed=3)
@@ -258,7 +259,7 @@ def test_live_encoder_writes_the_same_bytes_as_the_batch_encoder(frames_per_pack
     live = io.BytesIO()
     writer = StreamWriter(live)
     writer.write_header(header)
-    encoder = LiveEncoder(header, writer)
+    encoder = Packetiser(header, writer)
     for i, row in enumerate(values):
         encoder.push(row, shot_change=bool(extra[i]))
     encoder.flush()
@@ -272,9 +273,9 @@ def test_live_encoder_with_a_dead_zone_matches_the_batch_encoder():
 
     import numpy as np
 
+    from bitstream.packetiser import Packetiser
     from bitstream.pipeline import encode_stream
     from bitstream.synthetic import talking_head_track
-    from codec.live import LiveEncoder
 
     header = example_header()
     values = talking_head_track(40, seed=5)
@@ -286,7 +287,7 @@ def test_live_encoder_with_a_dead_zone_matches_the_batch_encoder():
     live = io.BytesIO()
     writer = StreamWriter(live)
     writer.write_header(header)
-    encoder = LiveEncoder(header, writer, rounding=0.35)
+    encoder = Packetiser(header, writer, rounding=0.35)
     for row in values:
         encoder.push(row)
     encoder.flush()
@@ -300,16 +301,16 @@ def test_live_encoder_splits_packets_that_would_not_fit_a_datagram():
 
     import numpy as np
 
+    from bitstream.packetiser import Packetiser
     from bitstream.pipeline import decode_stream
     from bitstream.synthetic import talking_head_track
-    from codec.live import LiveEncoder
 
     header = example_header(frames_per_packet=30, intra_period=30)
     values = talking_head_track(60, seed=4)
     out = io.BytesIO()
     writer = StreamWriter(out, index_every_packet=True)
     writer.write_header(header)
-    encoder = LiveEncoder(header, writer, max_packet_bytes=40)
+    encoder = Packetiser(header, writer, max_packet_bytes=40)
     sizes = []
     for row in values:
         sizes += [s.packet_bytes for s in encoder.push(row, 1_000_000)]
