@@ -43,16 +43,30 @@ CARPHONE = ("carphone", "0:72", "72:120")
 SINGLE_FACE = ("/work/shared/data/single_face.mp4", "0:43", "43:72")
 #: Quality ladders per codec, best first (each codec's own knob, see `codec.appearance.image_codecs`).
 LADDERS = {
-    "av1": (20, 28, 36, 44, 50, 56, 63),
-    "hevc": (14, 20, 26, 32, 38, 44, 51),
-    "webp": (95, 80, 60, 40, 20, 5, 0),
-    "jpeg": (95, 80, 60, 40, 20, 10, 2),
+    "av1": (20, 28, 36, 44, 48, 52, 56, 60, 63),
+    "hevc": (14, 20, 26, 30, 34, 38, 42, 46, 51),
+    "webp": (95, 80, 60, 40, 20, 10, 5, 0),
+    "jpeg": (95, 80, 60, 40, 20, 10, 5, 2),
+}
+#: Payload bytes up to which a ladder point counts as small (an innovation at 2-8 kbit/s).
+SMALL_BYTES = 600
+#: Settings of the default codec compared with its defaults (``--settings``): label -> `InnovationCodec` keywords.
+VARIANTS = {
+    "gain 0.5": {"gain": 0.5},
+    "gain 2": {"gain": 2.0},
+    "flat fill (128 outside the mesh)": {"fill": "flat"},
+    "SVT-AV1 preset 1": {"options": {"preset": "1"}},
+    "SVT-AV1 preset 4": {"options": {"preset": "4"}},
+    "SVT-AV1 preset 4, random access": {"options": {"preset": "4", "svtav1-params": "lp=1:rc=0"}},
+    "SVT-AV1 preset 6": {"options": {"preset": "6"}},
+    "SVT-AV1 CDEF off": {"options": {"svtav1-params": "lp=1:rc=0:pred-struct=1:enable-cdef=0"}},
+    "SVT-AV1 AQ off": {"options": {"svtav1-params": "lp=1:rc=0:pred-struct=1:aq-mode=0"}},
 }
 #: Innovation intervals (frames) and thresholds (dB above the PCA-only projection's mean) of the oracle.
 INTERVALS = (1, 2, 4, 8, 16)
 THRESHOLD_STEPS_DB = (1.0, 3.0, 6.0)
 #: Default-codec qualities the oracle runs at.
-ORACLE_QUALITIES = (36, 44, 50, 56)
+ORACLE_QUALITIES = (44, 50, 56, 60, 63)
 
 
 @dataclass
@@ -112,15 +126,17 @@ def texture_psnr(reference: np.ndarray, test: np.ndarray, n_luma: int | None = N
 
 
 # ------------------------------------------------------------------------------ 1. codecs
-def codec_rows(clip: StudyClip, codec: str, qualities: tuple[int, ...], frames: list[int]) -> list[dict]:
-    """One row per quality: mean payload bytes, header bytes, texture PSNR (all, luma), times."""
+def codec_rows(clip: StudyClip, codec: str, qualities: tuple[int, ...], frames: list[int],
+               **settings) -> list[dict]:
+    """One row per quality: mean payload bytes, header bytes, texture PSNR (all, luma), times;
+    ``settings``: `InnovationCodec` keywords (gain, fill, options)."""
     from codec.appearance.innovation import InnovationCodec
 
     space = clip.model.texture.space
     projection = clip.projection
     rows = []
     for quality in qualities:
-        coder = InnovationCodec(space, codec=codec, quality=quality)
+        coder = InnovationCodec(space, codec=codec, quality=quality, **settings)
         header = coder.header
         sizes, psnr_all, psnr_luma, encode_s, decode_s = [], [], [], 0.0, 0.0
         for i in frames:
@@ -140,28 +156,51 @@ def codec_rows(clip: StudyClip, codec: str, qualities: tuple[int, ...], frames: 
     return rows
 
 
-def codec_study(clip: StudyClip, codecs: list[str], frames: list[int], quick: bool) -> dict:
-    """`codec_rows` of every codec, the projection-only baseline and BD-rates against the default."""
-    from codec.appearance.innovation import DEFAULT_CODEC
+def bd_rates(reference: list[dict], rows: list[dict]) -> dict:
+    """BD-rate (%) of ``rows`` against ``reference`` over the whole ladders and over their rows of at
+    most `SMALL_BYTES` (the sizes an innovation has at 2-8 kbit/s); None where they do not overlap."""
     from codec.bench.bdrate import bd_rate
+
+    out = {}
+    for name, limit in (("all", float("inf")), ("small", SMALL_BYTES)):
+        a = [r for r in reference if r["bytes"] <= limit]
+        b = [r for r in rows if r["bytes"] <= limit]
+        result = bd_rate([r["bytes"] for r in a], [r["psnr"] for r in a], [r["bytes"] for r in b],
+                         [r["psnr"] for r in b]) if len(a) >= 2 and len(b) >= 2 else None
+        out[name] = None if result is None or result.value is None else {"percent": result.value,
+                                                                          "interval_db": result.interval}
+    return out
+
+
+def codec_study(clip: StudyClip, codecs: list[str], frames: list[int], quick: bool, settings: bool) -> dict:
+    """`codec_rows` of every codec, the projection-only baseline, BD-rates against the default codec,
+    and (``settings``) the default codec with other gains, fill and encoder options."""
+    from codec.appearance.innovation import DEFAULT_CODEC
 
     space = clip.model.texture.space
     projection = clip.projection
     baseline = {"psnr": float(np.mean([texture_psnr(clip.own[i], projection[i]) for i in frames])),
                 "luma_psnr": float(np.mean([texture_psnr(clip.own[i], projection[i], space.n_luma) for i in frames]))}
-    table = {}
-    for codec in codecs:
-        ladder = LADDERS[codec][::2] if quick else LADDERS[codec]
-        table[codec] = codec_rows(clip, codec, ladder, frames)
-    bd = {}
-    reference = table.get(DEFAULT_CODEC)
-    for codec, rows in table.items():
-        if reference is None or codec == DEFAULT_CODEC:
-            continue
-        result = bd_rate([r["bytes"] for r in reference], [r["psnr"] for r in reference],
-                         [r["bytes"] for r in rows], [r["psnr"] for r in rows])
-        bd[codec] = {"bd_rate_percent": result.value, "interval_db": result.interval}
-    return {"baseline": baseline, "codecs": table, "bd_rate_vs_default": bd}
+    ladder = {codec: LADDERS[codec][::2] if quick else LADDERS[codec] for codec in LADDERS}
+    table = {codec: codec_rows(clip, codec, ladder[codec], frames) for codec in codecs}
+    reference = table.get(DEFAULT_CODEC) or codec_rows(clip, DEFAULT_CODEC, ladder[DEFAULT_CODEC], frames)
+    bd = {codec: bd_rates(reference, rows) for codec, rows in table.items() if codec != DEFAULT_CODEC}
+    variants = {}
+    for label, keywords in (VARIANTS.items() if settings else ()):
+        rows = codec_rows(clip, DEFAULT_CODEC, ladder[DEFAULT_CODEC], frames, **keywords)
+        variants[label] = {"bd_rate": bd_rates(reference, rows),
+                           "encode_ms": float(np.mean([r["encode_ms"] for r in rows]))}
+    return {"baseline": baseline, "codecs": table, "bd_rate_vs_default": bd, "variants": variants,
+            "default_encode_ms": float(np.mean([r["encode_ms"] for r in reference]))}
+
+
+def _bd_text(bd: dict) -> str:
+    parts = []
+    for name, text in (("all", "whole ladder"), ("small", f"payloads <= {SMALL_BYTES} B")):
+        value = bd[name]
+        parts.append(f"{text}: " + ("no overlap" if value is None else f"{value['percent']:+.1f}% over "
+                                    f"{value['interval_db'][0]:.1f}-{value['interval_db'][1]:.1f} dB"))
+    return "; ".join(parts)
 
 
 def print_codec_study(clip: StudyClip, study: dict, frames: list[int]) -> None:
@@ -180,11 +219,14 @@ def print_codec_study(clip: StudyClip, study: dict, frames: list[int]) -> None:
         for r in rows:
             print(f"  {codec:5s}  {r['quality']:7d}  {r['header_bytes']:8d}  {r['bytes']:9.0f} ({r['max_bytes']:5d})"
                   f"  {r['psnr']:10.2f}  {r['luma_psnr']:7.2f}  {r['encode_ms']:9.1f}  {r['decode_ms']:9.2f}")
+    print(f"  BD-rate (payload bytes at equal texture PSNR) against {DEFAULT_CODEC}:")
     for codec, bd in study["bd_rate_vs_default"].items():
-        value = bd["bd_rate_percent"]
-        text = "no overlap" if value is None else (f"{value:+.1f}% payload bytes at equal texture PSNR over "
-                                                   f"{bd['interval_db'][0]:.1f}-{bd['interval_db'][1]:.1f} dB")
-        print(f"  BD-rate of {codec} ({CODECS[codec].description}) against {DEFAULT_CODEC}: {text}")
+        print(f"    {codec} ({CODECS[codec].description}): {_bd_text(bd)}")
+    if study["variants"]:
+        print(f"  {DEFAULT_CODEC} with other settings, BD-rate against the default "
+              f"(encoding {study['default_encode_ms']:.0f} ms an innovation):")
+    for label, variant in study["variants"].items():
+        print(f"    {label}: {_bd_text(variant['bd_rate'])}; encoding {variant['encode_ms']:.0f} ms")
 
 
 # ------------------------------------------------------------------------------ 2. oracle
@@ -275,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true",
                         help="codecs on every third held-out frame at half the qualities; the oracle at half the "
                              "qualities and intervals 1, 4, 16 (a smoke run)")
+    parser.add_argument("--settings", action="store_true",
+                        help="also compare the default codec's gain, fill and encoder options (slower)")
     records.add_record_option(parser)
     args = parser.parse_args(argv)
     from codec.errors import SadmError
@@ -286,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         for path, train_range, test_range in clips:
             clip = prepare_clip(path, train_range, test_range)
             frames = list(range(0, len(clip.own), 3 if args.quick else 1))
-            study = codec_study(clip, args.codecs, frames, args.quick)
+            study = codec_study(clip, args.codecs, frames, args.quick, args.settings)
             print_codec_study(clip, study, frames)
             every = list(range(len(clip.own)))  # the oracle walks every frame: its rates need them all
             oracle = oracle_study(clip, every, ORACLE_QUALITIES[::2] if args.quick else ORACLE_QUALITIES,

@@ -57,10 +57,13 @@ class PlaneCodec:
     description: str
     best: int  # the quality knob's value for the best pictures
     worst: int  # ... and for the smallest
-    encode: Callable[[Planes, int], bytes]  # (planes, quality) -> whole bitstream
+    encode: Callable[[Planes, int, dict[str, str]], bytes]  # (planes, quality, options) -> whole bitstream
     split: Callable[[bytes], tuple[bytes, bytes]]  # whole bitstream -> (header, payload)
     declared_size: Callable[[bytes, bytes], tuple[int, int]]  # (header, payload) -> (width, height)
     decode: Callable[[bytes, bytes, tuple[int, int]], Planes]  # (header, payload, (w, h)) -> planes
+    #: Encoder options (PyAV's, by name), which a caller may override one by one; the quality knob
+    #: is added to them by ``encode``.
+    options: dict[str, str]
 
     def check_quality(self, quality: int) -> None:
         low, high = sorted((self.best, self.worst))
@@ -73,6 +76,8 @@ def _pyav_encode(encoder: str, planes: Planes, options: dict[str, str]) -> bytes
     """One picture through a PyAV encoder (one thread, flushed): its packets' bytes joined."""
     import av
 
+    if encoder not in av.codecs_available:
+        raise CodecError(f"this PyAV build has no {encoder} encoder")
     height, width = planes[0].shape
     ctx = av.CodecContext.create(encoder, "w")
     ctx.width, ctx.height = width, height
@@ -81,13 +86,16 @@ def _pyav_encode(encoder: str, planes: Planes, options: dict[str, str]) -> bytes
     ctx.framerate = Fraction(30)
     ctx.thread_count = 1
     ctx.options = dict(options)
-    ctx.open()
     frame = av.VideoFrame(width, height, "yuv420p")
     for plane, values in zip(frame.planes, planes, strict=True):
         rows = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)
         rows[: values.shape[0], : values.shape[1]] = values
     frame.pts = 0
-    packets = [*ctx.encode(frame), *ctx.encode(None)]
+    try:
+        ctx.open()
+        packets = [*ctx.encode(frame), *ctx.encode(None)]
+    except av.error.FFmpegError as exc:
+        raise CodecError(f"{encoder} could not encode with {options} ({exc})") from None
     return b"".join(bytes(packet) for packet in packets)
 
 
@@ -95,6 +103,8 @@ def _pyav_decode(decoder: str, data: bytes, size: tuple[int, int]) -> Planes:
     """The one picture of ``data`` (width, height = ``size``) as yuv420p planes, or `CodecError`."""
     import av
 
+    if decoder not in av.codecs_available:
+        raise CodecError(f"this PyAV build has no {decoder} decoder")
     width, height = size
     ctx = av.CodecContext.create(decoder, "r")
     ctx.thread_count = 1
@@ -116,14 +126,13 @@ def _pyav_decode(decoder: str, data: bytes, size: tuple[int, int]) -> Planes:
 
 
 # ------------------------------------------------------------------------------ AV1
-#: SVT-AV1 settings, chosen by BD-rate (bytes against texture PSNR) on the held-out residuals of
+#: SVT-AV1 options, chosen by BD-rate (bytes against texture PSNR) on the held-out residuals of
 #: carphone and single_face (tools/innovation_study.py): against preset 4 in random-access mode,
 #: preset 2 with the low-delay structure (``pred-struct=1``) saves 3.5% and 7.3% of the bytes at
 #: 2.4 and 5.5 times the encoding time (35 and 82 ms an innovation); preset 1 would save 6.3% and
 #: 12.8% at 90 and 229 ms. AQ mode, quantisation matrices, tune, CDEF and loop restoration moved
 #: the bytes by under 2%. One thread (``lp=1``), constant rate factor (``rc=0``).
-AV1_PRESET = 2
-AV1_PARAMS = "lp=1:rc=0:pred-struct=1"
+AV1_OPTIONS = {"preset": "2", "svtav1-params": "lp=1:rc=0:pred-struct=1"}
 _OBU_SEQUENCE_HEADER, _OBU_TEMPORAL_DELIMITER, _OBU_FRAME_HEADER, _OBU_TILE_GROUP, _OBU_FRAME = 1, 2, 3, 4, 6
 _OBU_PADDING = 15
 #: What an innovation's payload may hold: frames (or a frame header and its tile groups), padding.
@@ -155,9 +164,9 @@ def _av1_obus(data: bytes) -> list[tuple[int, int, int]]:
     return obus
 
 
-def _av1_encode(planes: Planes, quality: int) -> bytes:
-    return _pyav_encode("libsvtav1", planes, {"preset": str(AV1_PRESET),
-                                              "svtav1-params": f"{AV1_PARAMS}:crf={quality}"})
+def _av1_encode(planes: Planes, quality: int, options: dict[str, str]) -> bytes:
+    params = options.get("svtav1-params", "")
+    return _pyav_encode("libsvtav1", planes, {**options, "svtav1-params": f"{params}:crf={quality}".lstrip(":")})
 
 
 def _av1_split(data: bytes) -> tuple[bytes, bytes]:
@@ -204,8 +213,9 @@ def _av1_decode(header: bytes, payload: bytes, size: tuple[int, int]) -> Planes:
 
 
 # ------------------------------------------------------------------------------ HEVC
-#: libx265 settings: slowest preset, PSNR tuning, one intra picture, no encoder-information SEI.
-HEVC_PARAMS = "info=0:log-level=error:keyint=1:pools=1:frame-threads=1"
+#: libx265 options: slowest preset, PSNR tuning, one intra picture, no encoder-information SEI.
+HEVC_OPTIONS = {"preset": "veryslow", "tune": "psnr",
+                "x265-params": "info=0:log-level=error:keyint=1:pools=1:frame-threads=1"}
 _HEVC_VPS, _HEVC_SPS, _HEVC_PPS = 32, 33, 34
 
 
@@ -227,9 +237,9 @@ def _annexb_units(data: bytes) -> list[tuple[int, int, int]]:
     return units
 
 
-def _hevc_encode(planes: Planes, quality: int) -> bytes:
-    return _pyav_encode("libx265", planes, {"preset": "veryslow", "tune": "psnr",
-                                            "x265-params": f"{HEVC_PARAMS}:qp={quality}"})
+def _hevc_encode(planes: Planes, quality: int, options: dict[str, str]) -> bytes:
+    params = options.get("x265-params", "")
+    return _pyav_encode("libx265", planes, {**options, "x265-params": f"{params}:qp={quality}".lstrip(":")})
 
 
 def _hevc_split(data: bytes) -> tuple[bytes, bytes]:
@@ -279,8 +289,12 @@ def _hevc_decode(header: bytes, payload: bytes, size: tuple[int, int]) -> Planes
 _RIFF_BYTES = 20
 
 
-def _webp_encode(planes: Planes, quality: int) -> bytes:
-    return _pyav_encode("libwebp", planes, {"quality": str(quality), "compression_level": "6"})
+#: libwebp options: its slowest, best method.
+WEBP_OPTIONS = {"compression_level": "6"}
+
+
+def _webp_encode(planes: Planes, quality: int, options: dict[str, str]) -> bytes:
+    return _pyav_encode("libwebp", planes, {**options, "quality": str(quality)})
 
 
 def _webp_split(data: bytes) -> tuple[bytes, bytes]:
@@ -313,7 +327,7 @@ def _mosaic(planes: Planes) -> np.ndarray:
     return np.vstack([planes[0], np.hstack([planes[1], planes[2]])])
 
 
-def _jpeg_encode(planes: Planes, quality: int) -> bytes:
+def _jpeg_encode(planes: Planes, quality: int, options: dict[str, str]) -> bytes:
     # The standard Huffman tables (not optimised per picture), so that the header is the same for all.
     ok, data = cv2.imencode(".jpg", _mosaic(planes), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
@@ -371,13 +385,13 @@ def _jpeg_decode(header: bytes, payload: bytes, size: tuple[int, int]) -> Planes
 
 CODECS: dict[str, PlaneCodec] = {
     "av1": PlaneCodec("av1", "AV1 intra (libsvtav1 -> libdav1d)", 1, 63, _av1_encode, _av1_split,
-                      _av1_declared_size, _av1_decode),
+                      _av1_declared_size, _av1_decode, AV1_OPTIONS),
     "hevc": PlaneCodec("hevc", "HEVC intra (libx265 -> FFmpeg hevc)", 0, 51, _hevc_encode, _hevc_split,
-                       _hevc_declared_size, _hevc_decode),
+                       _hevc_declared_size, _hevc_decode, HEVC_OPTIONS),
     "webp": PlaneCodec("webp", "lossy WebP (libwebp -> FFmpeg VP8)", 100, 0, _webp_encode, _webp_split,
-                       _webp_declared_size, _webp_decode),
+                       _webp_declared_size, _webp_decode, WEBP_OPTIONS),
     "jpeg": PlaneCodec("jpeg", "grey JPEG of the I420 mosaic (libjpeg-turbo via OpenCV)", 100, 1, _jpeg_encode,
-                       _jpeg_split, _jpeg_declared_size, _jpeg_decode),
+                       _jpeg_split, _jpeg_declared_size, _jpeg_decode, {}),
 }
 
 

@@ -41,6 +41,9 @@ DEFAULT_QUALITY = 40
 DEFAULT_GAIN = 1.0
 #: Gains allowed: powers of two, so that dividing the integer levels by them is exact in float32.
 GAINS = (0.25, 0.5, 1.0, 2.0, 4.0)
+#: Outside the mesh: "smooth" (`smooth_fill`) or "flat" (zero residual, grey level 128).
+FILLS = ("smooth", "flat")
+DEFAULT_FILL = "smooth"
 #: Bytes a payload may exceed the raw 8-bit planes by before the decoder refuses it.
 MAX_OVERHEAD_BYTES = 1024
 
@@ -113,14 +116,18 @@ class InnovationCodec:
     """
 
     def __init__(self, space: TextureSpace, *, codec: str = DEFAULT_CODEC, quality: int = DEFAULT_QUALITY,
-                 gain: float = DEFAULT_GAIN):
+                 gain: float = DEFAULT_GAIN, fill: str = DEFAULT_FILL, options: dict[str, str] | None = None):
         if gain not in GAINS:
             raise ValueError(f"innovation gain {gain}: choose one of {', '.join(map(str, GAINS))}")
+        if fill not in FILLS:
+            raise ValueError(f"innovation fill {fill!r}: choose one of {', '.join(FILLS)}")
         self.space = space
         self.codec: PlaneCodec = codec_named(codec)
         self.codec.check_quality(quality)
         self.quality = quality
         self.gain = float(gain)
+        self.fill = fill
+        self.options = {**self.codec.options, **(options or {})}
         self.layout = PlaneLayout.of(space)
         self.max_bytes = self.layout.raw_bytes + MAX_OVERHEAD_BYTES
         self._header: bytes | None = None
@@ -143,7 +150,8 @@ class InnovationCodec:
             inside = np.zeros(shape, bool)
             inside[: mask.shape[0], : mask.shape[1]] = mask
             grid[inside] = values * self.gain
-            planes.append(np.clip(np.rint(OFFSET + smooth_fill(grid, inside)), 0, 255).astype(np.uint8))
+            filled = smooth_fill(grid, inside) if self.fill == "smooth" else grid
+            planes.append(np.clip(np.rint(OFFSET + filled), 0, 255).astype(np.uint8))
         return planes[0], planes[1], planes[2]
 
     def levels_of(self, planes: Planes) -> np.ndarray:
@@ -164,7 +172,7 @@ class InnovationCodec:
     def header(self) -> bytes:
         """The shared header of this grid and setting (made once, from a flat picture)."""
         if self._header is None:
-            self._header, _ = self._split(self.codec.encode(self.to_planes(np.zeros(self.space.size)), self.quality))
+            self._header, _ = self._split(self._encode(np.zeros(self.space.size)))
         return self._header
 
     def _split(self, data: bytes) -> tuple[bytes, bytes]:
@@ -173,9 +181,15 @@ class InnovationCodec:
         except HeaderError as exc:
             raise InnovationError(f"{self.codec.name} encoder output could not be split: {exc}") from None
 
+    def _encode(self, residual: np.ndarray) -> bytes:
+        try:
+            return self.codec.encode(self.to_planes(residual), self.quality, self.options)
+        except CodecError as exc:
+            raise InnovationError(f"{self.codec.name} innovation: {exc}") from None
+
     def encode(self, residual: np.ndarray) -> bytes:
         """The payload of one innovation (the shared `header` not included)."""
-        header, payload = self._split(self.codec.encode(self.to_planes(residual), self.quality))
+        header, payload = self._split(self._encode(residual))
         if header != self.header:
             raise InnovationError(f"{self.codec.name} wrote a header unlike this setting's shared one")
         if len(payload) > self.max_bytes:
