@@ -11,8 +11,9 @@ power-of-two gain, exactly, to float32 grey levels.
 Mapping (encoder side, need not be bit-exact): each sample becomes ``128 + gain * residual``,
 rounded and clipped to 0..255, on the luma plane (the grid, padded to the codec's minimum) and the
 Cb and Cr planes (half size). Pixels outside the mesh and the padding are filled smoothly from the
-mesh's edge towards the residual's local mean (`smooth_fill`), so the codec spends no bits on a
-step at the mesh's edge; the decoder reads only the mesh's pixels.
+mesh's edge towards the residual's local mean (`smooth_fill`), so that the codec meets no step at
+the mesh's edge (on carphone and single_face a flat fill at 128 turned out to cost no more: the
+residual is near zero at the edge); the decoder reads only the mesh's pixels.
 
 Bounds: the decoder refuses, with `InnovationError` (a `SadmError`), a payload over `max_bytes`
 (the raw planes' size plus `MAX_OVERHEAD_BYTES`), a header or payload the codec's parser rejects,
@@ -33,15 +34,22 @@ from codec.texture import TextureSpace
 
 #: Grey level that codes a zero residual.
 OFFSET = 128
-#: The codec chosen by tools/innovation_study.py (bytes against texture PSNR on carphone and
-#: single_face) and its default quality knob (AV1 CRF).
+#: The codec chosen by ``python3 -m tools.innovation_study --settings`` (payload bytes against texture
+#: PSNR on the held-out residuals of carphone, 60 x 82 grid, and single_face, 184 x 248): at payloads of
+#: at most 600 bytes HEVC needs -1.4% and +17.6% the bytes of AV1 (and an 80-byte header against 15),
+#: WebP +40% and +146%, JPEG +93% (carphone; no overlap on single_face). AV1 decoding is exactly specified.
 DEFAULT_CODEC = "av1"
-DEFAULT_QUALITY = 40
-#: Residual grey levels per coded level: 1 (chosen by measurement, see tools/innovation_study.py).
+#: AV1 CRF. In the study's oracle, at 2-8 kbit/s of innovations the best face PSNR came from CRF 50-60
+#: with an innovation every 4 to 16 frames (carphone: 30.2 dB at 5.1 kbit/s with CRF 56 every 8 frames,
+#: against 27.8 dB with the true b_g; single_face: 37.4 dB at 6.1 kbit/s with CRF 56 every 4, against 36.4).
+DEFAULT_QUALITY = 56
+#: Residual grey levels per coded level. Gain 2 saved 12% of the bytes on single_face's small residuals
+#: but cost 28% on carphone's, which it clips (|residual| reaches 160 levels there); gain 0.5 cost 5-12%.
 DEFAULT_GAIN = 1.0
 #: Gains allowed: powers of two, so that dividing the integer levels by them is exact in float32.
 GAINS = (0.25, 0.5, 1.0, 2.0, 4.0)
-#: Outside the mesh: "smooth" (`smooth_fill`) or "flat" (zero residual, grey level 128).
+#: Outside the mesh: "smooth" (`smooth_fill`) or "flat" (zero residual, grey level 128). Measured
+#: (``--settings``), the two cost the same bytes to within 1.6% on both clips.
 FILLS = ("smooth", "flat")
 DEFAULT_FILL = "smooth"
 #: Bytes a payload may exceed the raw 8-bit planes by before the decoder refuses it.
