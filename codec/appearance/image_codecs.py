@@ -126,12 +126,13 @@ def _pyav_decode(decoder: str, data: bytes, size: tuple[int, int]) -> Planes:
 
 
 # ------------------------------------------------------------------------------ AV1
-#: SVT-AV1 options, chosen by BD-rate (bytes against texture PSNR) on the held-out residuals of
-#: carphone and single_face (tools/innovation_study.py): against preset 4 in random-access mode,
-#: preset 2 with the low-delay structure (``pred-struct=1``) saves 3.5% and 7.3% of the bytes at
-#: 2.4 and 5.5 times the encoding time (35 and 82 ms an innovation); preset 1 would save 6.3% and
-#: 12.8% at 90 and 229 ms. AQ mode, quantisation matrices, tune, CDEF and loop restoration moved
-#: the bytes by under 2%. One thread (``lp=1``), constant rate factor (``rc=0``).
+#: SVT-AV1 options, chosen by BD-rate (payload bytes at equal texture PSNR) on the held-out residuals
+#: of carphone and single_face (``python3 -m tools.innovation_study --settings``): preset 2 with the
+#: low-delay structure (``pred-struct=1``). Against it preset 4 in random-access mode needs 3.4% and
+#: 6.7% more bytes, preset 4 low-delay 3.3% and 3.6%, preset 6 8%, at a half to a quarter of the
+#: encoding time; preset 1 saves 2.7% and 4.5% at 2.7 and 3 times the time (126 and 260 ms an
+#: innovation on a loaded 2-core AMD EPYC). AQ mode and CDEF moved the bytes by under 1%. One thread
+#: (``lp=1``), constant rate factor (``rc=0``); ``encode`` appends ``crf=<quality>``.
 AV1_OPTIONS = {"preset": "2", "svtav1-params": "lp=1:rc=0:pred-struct=1"}
 _OBU_SEQUENCE_HEADER, _OBU_TEMPORAL_DELIMITER, _OBU_FRAME_HEADER, _OBU_TILE_GROUP, _OBU_FRAME = 1, 2, 3, 4, 6
 _OBU_PADDING = 15
