@@ -282,3 +282,23 @@ def test_the_bit_reader_reads_fields_and_exp_golomb_codes_and_stops_at_the_end()
         BitReader(b"\x00").exp_golomb(limit=4)
     with pytest.raises(HeaderError):
         BitReader(b"\xff").bits(9)
+
+
+# ------------------------------------------------------------------------------ carphone (end to end)
+def test_innovations_repair_carphone_held_out_textures(carphone):
+    """At the default setting an innovation of a held-out frame's residual (measured by
+    tools/innovation_study: 25.9 -> 34.4 dB texture PSNR for 221 bytes on average) adds several dB."""
+    model = carphone.model
+    pca, space = model.texture.pca, model.texture.space
+    coder = InnovationCodec(space)
+    gains, sizes = [], []
+    for index in range(80, 120, 8):
+        pose, shape_params = model.analyse(carphone.tracked.landmarks[index])
+        own = space.sample(carphone.frames[index], model.face_points(pose, shape_params)).astype(np.float64)
+        projection = pca.reconstruct(pca.project(own, clamp=False), clamp=False)
+        payload = coder.encode(own - projection)
+        repaired = np.clip(projection + coder.residual(coder.decode(payload)), 0, 255)
+        gains.append(20 * np.log10(_rms(np.clip(projection, 0, 255), own) / _rms(repaired, own)))
+        sizes.append(len(payload))
+    assert min(gains) > 4.0, gains
+    assert max(sizes) < 1000, sizes

@@ -129,7 +129,7 @@ def _pyav_decode(decoder: str, data: bytes, size: tuple[int, int]) -> Planes:
 #: SVT-AV1 options, chosen by BD-rate (payload bytes at equal texture PSNR) on the held-out residuals
 #: of carphone and single_face (``python3 -m tools.innovation_study --settings``): preset 2 with the
 #: low-delay structure (``pred-struct=1``). Against it preset 4 in random-access mode needs 3.4% and
-#: 6.7% more bytes, preset 4 low-delay 3.3% and 3.6%, preset 6 8%, at a half to a quarter of the
+#: 6.7% more bytes, preset 4 low-delay 3.3% and 3.6%, preset 6 7-8%, at a half to a quarter of the
 #: encoding time; preset 1 saves 2.7% and 4.5% at 2.7 and 3 times the time (126 and 260 ms an
 #: innovation on a loaded 2-core AMD EPYC). AQ mode and CDEF moved the bytes by under 1%. One thread
 #: (``lp=1``), constant rate factor (``rc=0``); ``encode`` appends ``crf=<quality>``.
