@@ -208,7 +208,8 @@ class InnovationCodec:
     def decode(self, payload: bytes, header: bytes | None = None) -> np.ndarray:
         """Integer levels (int16, ``space.size``) of a payload, identical on every machine.
 
-        Refuses with `InnovationError` (never another exception) anything but a payload of at most
+        A receiver passes the ``header`` it was sent once (without one, this setting's own is made by
+        running the encoder, which a receiver need not have). Refuses with `InnovationError` (never another exception) anything but a payload of at most
         `max_bytes` whose header (default: this setting's) declares the grid's coded size.
         """
         payload = bytes(payload)
