@@ -209,8 +209,9 @@ class InnovationCodec:
         """Integer levels (int16, ``space.size``) of a payload, identical on every machine.
 
         A receiver passes the ``header`` it was sent once (without one, this setting's own is made by
-        running the encoder, which a receiver need not have). Refuses with `InnovationError` (never another exception) anything but a payload of at most
-        `max_bytes` whose header (default: this setting's) declares the grid's coded size.
+        running the encoder, which a receiver need not have). Refuses with `InnovationError` (never
+        another exception) anything but a payload of at most `max_bytes` whose header declares the
+        grid's coded size.
         """
         payload = bytes(payload)
         header = self.header if header is None else bytes(header)
@@ -223,7 +224,7 @@ class InnovationCodec:
             raise InnovationError("empty innovation payload")
         try:
             size = self.codec.declared_size(header, payload)
-        except (HeaderError, IndexError) as exc:
+        except (ValueError, IndexError) as exc:  # HeaderError is a ValueError
             raise InnovationError(f"{name} innovation: bad header or payload ({exc})") from None
         if size != self.layout.size:
             raise InnovationError(f"{name} innovation declares a {size[0]}x{size[1]} picture; the texture grid "
