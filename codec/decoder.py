@@ -19,12 +19,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
+from bitstream.layout import APPEARANCE
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
+from codec.appearance.coding import AppearanceDecoder
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
-from codec.parameters import iter_rendered, neutral_vector, render_parameters
+from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
 from codec.wire import WireModel, check_stream_model, wire_for_stream
 
 
@@ -41,6 +43,15 @@ class DecodedClip:
     @property
     def concealed(self) -> int:
         return int((~self.received).sum())
+
+    @property
+    def has_appearance(self) -> bool:
+        """The stream carries the appearance layer (`codec.appearance`)."""
+        return bool(self.stream.header.layers and self.stream.layers.get(APPEARANCE))
+
+    def appearance_decoder(self, *, strict: bool = False, where: str = "stream") -> AppearanceDecoder:
+        """A fresh walk of the appearance layer over this clip's frames (call `texture` in order)."""
+        return AppearanceDecoder(self.wire.model, self.stream.layers.get(APPEARANCE, {}), where=where, strict=strict)
 
     @property
     def capped(self) -> bool:
@@ -82,14 +93,33 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
                        timeline=playout.timeline)
 
 
-def render_clip(clip: DecodedClip) -> np.ndarray:
+def render_clip(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None) -> np.ndarray:
     """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
+    if clip.has_appearance:
+        return np.stack(list(iter_frames(clip, strict=strict, notices=notices)))
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
 
-def iter_frames(clip: DecodedClip) -> Iterator[np.ndarray]:
-    """The decoded frames (H, W, 3) YCrCb one at a time, in order (memory: one frame)."""
-    return iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
+def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None,
+                where: str = "stream") -> Iterator[np.ndarray]:
+    """The decoded frames (H, W, 3) YCrCb one at a time, in order (memory: one frame).
+
+    With the appearance layer each frame's texture comes from its learned state (`--strict`: a
+    missing or damaged update is an error; else the layer stops and ``notices`` gets one line).
+    """
+    if not clip.has_appearance:
+        yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
+        return
+    model = clip.wire.model
+    layout = ParameterLayout.of(model)
+    walk = clip.appearance_decoder(strict=strict, where=where)
+    dropped = clip.timeline is not None and clip.timeline.dropped
+    for t, row in enumerate(clip.values):
+        pose, b_s = row[layout.pose], row[layout.shape]
+        texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
+        yield model.render(pose, b_s, texture_vector=texture)
+    if notices is not None:
+        notices.extend(walk.notices)
 
 
 def damage_report(clip: DecodedClip) -> list[str]:

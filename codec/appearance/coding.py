@@ -47,6 +47,15 @@ class AppearanceSettings:
     quality: int = DEFAULT_QUALITY
 
 
+LAMBDA_AT_DEFAULT_QUALITY = 400.0
+"""Lambda (squared grey levels per bit) at --quality 55; it halves every 5 quality points up."""
+
+
+def lambda_for_quality(quality: int) -> float:
+    """The appearance layer's lambda for a ``--quality`` (0..100): finer quality, smaller lambda."""
+    return LAMBDA_AT_DEFAULT_QUALITY * 2.0 ** ((55 - quality) / 5.0)
+
+
 class _LevelsCodec:
     """`InnovationCodec` as the decider uses it: residual in, (integer levels, levels per grey level) out."""
 
@@ -74,6 +83,8 @@ class AppearanceReport:
     kinds: list[str] = field(default_factory=list)
     bytes_by_part: Counter = field(default_factory=Counter)
     mse: list[float] = field(default_factory=list)
+    digests: list[str] = field(default_factory=list)
+    """The encoder's state digest after every frame (the decoder's must match, frame for frame)."""
 
     def counts(self) -> dict[str, int]:
         return dict(Counter(self.kinds))
@@ -99,6 +110,7 @@ def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.nda
         if not found[t]:
             layer.apply(t, pose, b_s, None)
             report.kinds.append("none")
+            report.digests.append(layer.state.digest())
             continue
         target = model.texture.space.sample(frames[t], model.face_points(pose, b_s))
         version = layer.state.updates
@@ -106,6 +118,7 @@ def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.nda
         choice = decider.choose(t, pose, b_s, target)
         report.kinds.append(choice.kind)
         report.mse.append(choice.mse)
+        report.digests.append(layer.state.digest())
         if choice.update is None:
             continue
         has_delta = choice.update.delta is not None

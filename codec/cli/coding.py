@@ -40,6 +40,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                              "to each frame (about 1 dB face PSNR, ~10 frames/s; not with --texture)")
     encode.add_argument("--refine-iterations", type=whole_number(1, MAX_ITERATIONS), default=DEFAULT_ITERATIONS,
                         metavar="N", help=f"search iterations per frame with --refine (default {DEFAULT_ITERATIONS})")
+    encode.add_argument("--appearance", action="store_true",
+                        help="add the appearance layer: per frame, rate-distortion optimised at --quality, a "
+                             "correction of SADM's texture or a coded innovation the model learns (issue 15)")
+    encode.add_argument("--rate", type=_rate, metavar="KBPS",
+                        help="meet this rate (kbit/s, all framing in, model excluded) with the appearance layer")
     encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
     encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
     encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,
@@ -52,7 +57,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     decode.add_argument("stream")
     decode.add_argument("-m", "--model", help="model file, unless the stream embeds one")
     decode.add_argument("-o", "--output", required=True, help=".y4m (lossless), .mp4, or a folder for PNGs")
-    decode.add_argument("--strict", action="store_true", help="exit non-zero if anything was concealed")
+    decode.add_argument("--strict", action="store_true",
+                        help="exit non-zero if anything was concealed; a missing or damaged appearance update "
+                             "is an error")
     decode.add_argument("--max-frames", type=whole_number(0), default=DEFAULT_MAX_FRAMES, metavar="N",
                         help=f"write at most N frames (default {DEFAULT_MAX_FRAMES}, 2 hours at 30 fps; 0: no cap)")
     decode.add_argument("--max-bytes", type=byte_size, default=DEFAULT_MAX_BYTES, metavar="SIZE",
@@ -101,13 +108,29 @@ def cmd_encode(args: argparse.Namespace) -> int:
     if args.refine:  # render with the model the decoder will hold
         values = refine_clip(wire.model, clip.frames, tracked.landmarks, tracked.found, values,
                              iterations=args.refine_iterations)
-    data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
-                                              shot_changes=tracked.shot_change)
+    layered = None
+    if args.appearance or args.rate is not None:
+        from codec.appearance.clip import encode_with_appearance
+        from codec.appearance.coding import AppearanceSettings, lambda_for_quality
+
+        layered = encode_with_appearance(wire, values, settings, clip.fps, clip.frames, tracked.found,
+                                         AppearanceSettings(lam=lambda_for_quality(args.quality)),
+                                         shot_changes=tracked.shot_change, rate_kbps=args.rate,
+                                         progress=lambda line: sys.stderr.write(f"sadm: {line}\n"))
+        data, encoded = layered.data, layered.encoded
+    else:
+        data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
+                                                  shot_changes=tracked.shot_change)
     warn_missing_faces(tracked.found, clip.first, "repeat the last parameters in the stream")
     with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
         handle.write(data)
     coded_seconds = time.perf_counter() - started
-    local = render_parameters(wire.model, encoded.reconstruction, args.texture)
+    if layered is not None:  # what the decoder will draw: decode the stream just written
+        from codec.decoder import decode_bytes, render_clip
+
+        local = render_clip(decode_bytes(data, wire=wire, where=args.output), strict=True)
+    else:
+        local = render_parameters(wire.model, encoded.reconstruction, args.texture)
     found = tracked.found
     scores = clip_scores(clip.frames[found], local[found], tracked.landmarks[found])
     account = encoded.account
@@ -120,11 +143,28 @@ def cmd_encode(args: argparse.Namespace) -> int:
     print(f"  rate: {bits['total']:.1f} bits/frame = {bits['total'] * float(clip.fps) / 1000:.3f} kbit/s "
           f"without the model (symbols {bits['symbols']:.1f}, framing {bits['framing']:.1f}, "
           f"header+end {bits['stream']:.1f} bits/frame)")
+    if layered is not None:
+        kinds = layered.report.counts()
+        parts = layered.report.bytes_by_part
+        print(f"  appearance layer (lambda {layered.lam:.3g}" + (f", {layered.passes} rate passes" if args.rate else "")
+              + f"): {kinds.get('correction', 0)} corrections, {kinds.get('innovation', 0)} innovations, "
+              f"{kinds.get('none', 0)} frames with SADM's prediction; {parts['corrections']} + "
+              f"{parts['innovations']} bytes")
     print(f"  local reconstruction: face {scores['face_psnr'].mean():.2f} dB, head {scores['head_psnr'].mean():.2f}"
           f" dB, full {scores['full_psnr'].mean():.2f} dB (luma PSNR)")
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
           " tracking included" + (", refining included" if args.refine else "") + ")")
     return 0
+
+
+def _rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.1 <= value <= 10000:
+        raise argparse.ArgumentTypeError(f"{text!r}: a rate in kbit/s from 0.1 to 10000")
+    return value
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
@@ -138,9 +178,11 @@ def cmd_decode(args: argparse.Namespace) -> int:
     clip = decode_bytes(data, args.model, args.stream, limits=OutputLimits(args.max_frames, args.max_bytes))
     if len(clip.values) == 0:
         raise SadmError(f"{args.stream}: no decodable frame in the stream")
-    frames = progress(iter_frames(clip), len(clip.values), "decode")  # rendered one at a time
+    notices: list[str] = []
+    frames = progress(iter_frames(clip, strict=args.strict, notices=notices, where=args.stream), len(clip.values),
+                      "decode")  # rendered one at a time
     count = write_video(args.output, frames, clip.stream.header.frame_rate)
-    problems = damage_report(clip)
+    problems = damage_report(clip) + notices
     for line in problems:
         sys.stderr.write(f"sadm: warning: {args.stream}: {line}\n")
     concealed = f" ({clip.concealed} concealed)" if clip.concealed else ""
