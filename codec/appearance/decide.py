@@ -4,7 +4,8 @@ cost = distortion + lambda * bits, with distortion the squared error (grey level
 shape-normalised texture the decoder will draw against the frame's own (luma, plus chroma at a
 quarter weight: the 6:1:1 weighting of video coding, per chroma sample at half resolution), and
 bits what the option costs in the stream (the correction's ideal code length, the innovation's
-bytes, and ``ITEM_BITS`` of framing for any update). The options are evaluated on the state as it
+bytes, and ``ITEM_BITS`` of framing for any update). An innovation keeps paying after its frame
+(``INNOVATION_HORIZON``), so its saving over the best other option counts that many times. The options are evaluated on the state as it
 is, exactly as the decoder will see it (closed loop), then the chosen one is applied to it.
 """
 
@@ -17,6 +18,9 @@ import numpy as np
 
 from codec.appearance.layer import SLOT_ONE, AppearanceLayer, FrameUpdate
 
+INNOVATION_HORIZON = 4
+"""Frames an innovation is expected to serve: its slot carries over to the next frames (and comes
+back through memory), so its distortion saving counts this many times against its bits."""
 ITEM_BITS = 8 * 9
 """Framing of one appearance item (sync, fields, CRC), bits: counted in every update's cost."""
 CHROMA_WEIGHT = 0.25
@@ -50,10 +54,11 @@ class Decider:
     """Chooses and applies each frame's update on an encoder-side `AppearanceLayer`."""
 
     def __init__(self, layer: AppearanceLayer, codec: ResidualCodec | None, lam: float,
-                 *, allow_innovation: bool = True):
+                 *, allow_innovation: bool = True, horizon: int = INNOVATION_HORIZON):
         self.layer = layer
         self.codec = codec
         self.lam = float(lam)
+        self.horizon = horizon
         self.allow_innovation = allow_innovation and codec is not None
         space = layer.model.texture.space
         n = len(layer.mean)
@@ -123,7 +128,13 @@ class Decider:
             options.append(Choice("correction", FrameUpdate(delta=delta.astype(np.int32)), b"", b"", bits, mse))
         if self.allow_innovation:
             options.append(self._innovation(pose, shape_params, target))
-        best = min(options, key=lambda c: c.mse * self.samples + self.lam * c.bits)
+        reference = min(c.mse for c in options if c.kind != "innovation")
+
+        def cost(c: Choice) -> float:
+            saving = (self.horizon - 1) * max(reference - c.mse, 0.0) if c.kind == "innovation" else 0.0
+            return (c.mse - saving) * self.samples + self.lam * c.bits
+
+        best = min(options, key=cost)
         if best.kind == "correction":
             best = Choice(best.kind, best.update, layer.corrections.encode(best.update.delta), b"", best.bits,
                           best.mse)
