@@ -94,8 +94,8 @@ def test_rate_control_meets_its_target_within_ten_percent(carphone, wire, values
 
 def _drop_layer_item(data: bytes, wire, frame: int) -> bytes:
     """The stream with the appearance item keyed at ``frame`` cut out."""
-    from bitstream.stream import StreamReader
     from bitstream.items import LayerItem
+    from bitstream.stream import StreamReader
 
     for item in StreamReader(data):
         if isinstance(item, LayerItem) and item.layer == APPEARANCE and item.frame == frame:
