@@ -5,8 +5,9 @@ shape-normalised texture the decoder will draw against the frame's own (luma, pl
 quarter weight: the 6:1:1 weighting of video coding, per chroma sample at half resolution), and
 bits what the option costs in the stream (the correction's ideal code length, the innovation's
 bytes, and ``ITEM_BITS`` of framing for any update). An innovation keeps paying after its frame
-(``INNOVATION_HORIZON``), so its saving over the best other option counts that many times. The options are evaluated on the state as it
-is, exactly as the decoder will see it (closed loop), then the chosen one is applied to it.
+(``INNOVATION_HORIZON``), so its saving over the best other option counts that many times. The
+options are evaluated on the state as it is, exactly as the decoder will see it (closed loop),
+then the chosen one is applied to it.
 """
 
 from __future__ import annotations
