@@ -131,7 +131,9 @@ class Packetiser:
         self.dpcm = quant.DpcmEncoder(header.steps, header.intra_offsets, rounding, header.momentum)
         self.reconstruction: list[np.ndarray] = []
         self.symbols: list[np.ndarray] | None = [] if keep_symbols else None
-        self._group: list[np.ndarray] = []
+        self._group = np.empty((header.frames_per_packet, header.n_components), dtype=np.int32)
+        """Symbols of the open packet's frames, the first ``_count`` rows (one buffer: no stacking)."""
+        self._count = 0
         self._first = 0
         self._intra = False
         self._stamp: int | None = None
@@ -151,7 +153,7 @@ class Packetiser:
         """
         index = self.grouping.frame
         intra, starts, ends = self.grouping.place(shot_change)
-        out = self._send() if starts else []
+        out = self._send() if starts and self._count else []
         x = np.asarray(values, dtype=np.float64)
         q, recon = self.dpcm.encode_frame(x if self.origin is None else x - self.origin, intra)
         self.reconstruction.append(recon if self.origin is None else recon + self.origin)
@@ -159,7 +161,8 @@ class Packetiser:
             self.symbols.append(q)
         if starts:
             self._first, self._intra, self._stamp = index, intra, timestamp_us
-        self._group.append(q)
+        self._group[self._count] = q
+        self._count += 1
         if ends:
             out += self._send()
         return out
@@ -170,12 +173,12 @@ class Packetiser:
         return self._send()
 
     def _send(self) -> list[PacketStats]:
-        if not self._group:
+        if not self._count:
             return []
-        block = np.stack(self._group)
-        mask = np.zeros(len(block), dtype=bool)
+        block = self._group[: self._count]
+        mask = np.zeros(self._count, dtype=bool)
         mask[0] = self._intra
-        self._group = []
+        self._count = 0
         return self._write(block, mask, self._first, self._stamp)
 
     def _write(self, block: np.ndarray, mask: np.ndarray, first: int, stamp: int | None) -> list[PacketStats]:

@@ -119,6 +119,13 @@ def speed(n_frames: int, frames_per_packet: int, repeats: int) -> dict:
     figures = {"frames_per_packet": frames_per_packet, "repeats": repeats, "encode_fps": n_frames / best_enc,
                "decode_fps": n_frames / best_dec, "zlib_fps": n_frames / best_z,
                "dpcm_encode_fps": n_frames / (t1 - t0), "dpcm_decode_fps": n_frames / (t2 - t1)}
+    best_stream = np.inf
+    for _ in range(repeats):  # the whole path, frame by frame: DPCM, grouping, range coding, framing
+        t0 = time.perf_counter()
+        encode_stream(io.BytesIO(), header, values)
+        best_stream = min(best_stream, time.perf_counter() - t0)
+    print(f"encode_stream (packetiser, all of it): {n_frames / best_stream:10.0f} frames/s, best of {repeats}")
+    figures["stream_encode_fps"] = n_frames / best_stream
     momentum = np.full(header.n_components, 0.5)  # second-order prediction: decoded frame by frame
     t0 = time.perf_counter()
     mom_symbols, _ = quant.encode(values, header.steps, mask, header.intra_offsets, momentum=momentum)
