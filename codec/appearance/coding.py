@@ -158,6 +158,25 @@ def split_setup(payload: bytes, where: str) -> tuple[Setup | None, bytes]:
     return Setup.parse(payload, where)
 
 
+def payload_parts(payloads: dict[int, bytes]) -> dict[str, int]:
+    """Bytes of the layer's payloads by part (setup, corrections, innovations, fields), read
+    without the model (for `sadm info`); an item that does not parse counts as ``damaged``."""
+    parts = Counter({"setup": 0, "corrections": 0, "innovations": 0, "fields": 0})
+    for key, payload in sorted(payloads.items()):
+        try:
+            _, rest = split_setup(payload, "info")
+            parts["setup"] += len(payload) - len(rest)
+            for body in split_group(rest, key, "info").values():
+                update = UpdateBytes.decode(body, "info")
+                parts["corrections"] += len(update.correction)
+                parts["innovations"] += len(update.innovation)
+            parts["fields"] += len(rest)
+        except AppearanceWireError:
+            parts["damaged"] += len(payload)
+    parts["fields"] -= parts["corrections"] + parts["innovations"]
+    return dict(parts)
+
+
 class AppearanceDecoder:
     """The decoder's walk: `texture(frame, pose, b_s, received)` for every output frame in order."""
 

@@ -241,7 +241,24 @@ def stream_info(data: bytes, where: str) -> dict:
         },
         "events": [str(e) for e in stream.events],
     }
+    info["layers"] = _layer_split(stream)
     return info
+
+
+def _layer_split(stream) -> dict[str, dict[str, float]]:
+    """Bits per frame of each layer by part: the appearance layer's setup, corrections,
+    innovations and fields (its payload, read without the model), and every layer's item framing."""
+    from bitstream.layout import APPEARANCE, layer_name
+    from codec.appearance.coding import payload_parts
+
+    n = max(stream.account.n_frames, 1)
+    out = {}
+    for layer, bits in stream.account.layer_bits_per_frame().items():
+        entry = {"framing": bits["framing"], "payload": bits["payload"]}
+        if layer == APPEARANCE:
+            entry.update({part: 8 * size / n for part, size in payload_parts(stream.layers.get(layer, {})).items()})
+        out[layer_name(layer)] = entry
+    return out
 
 
 def _group_split(stream) -> dict[str, float]:
@@ -283,6 +300,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     split = ", ".join(f"{name} {b[name]:.1f}" for name in ("pose", "shape", "texture", "symbols") if name in b)
     print(f"  bits/frame: {split}, framing {b['framing']:.1f}, header+end {b['header_and_end']:.1f}, "
           f"total {b['total']:.1f}")
+    for name, parts in info["layers"].items():
+        detail = ", ".join(f"{part} {value:.1f}" for part, value in parts.items() if part != "payload")
+        print(f"  {name} layer bits/frame: {detail} (payload {parts['payload']:.1f})")
     print(f"  kbit/s: {k['without_model']:.3f} without the model, {k['with_model_over_clip']:.3f} with it "
           f"amortised over this clip, {k['with_model_over_10_min_call']:.3f} over a 10-minute call")
     for event in info["events"]:

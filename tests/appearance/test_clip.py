@@ -117,3 +117,34 @@ def test_a_lost_update_stops_the_layer_without_drift_and_strict_makes_it_an_erro
         assert len(notices) == 1 and "appearance layer stopped" in notices[0]
     with pytest.raises(SadmError, match="appearance"):
         list(iter_frames(decode_bytes(damaged, wire=wire), strict=True))
+
+
+def _sadm(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "codec.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_command_line_codes_to_a_rate_and_info_splits_the_layer(carphone, tmp_path):
+    import json
+
+    stream = str(tmp_path / "r.sadm")
+    done = _sadm("encode", carphone.path, "-m", carphone.model_path, "--frames", "72:102", "--rate", "5",
+                 "-o", stream)
+    assert done.returncode == 0, done.stderr
+    assert "appearance layer" in done.stdout
+    info = json.loads(_sadm("info", stream, "--json").stdout)
+    parts = info["layers"]["appearance"]
+    assert abs(info["kbps"]["without_model"] - 5.0) <= 0.5
+    assert parts["setup"] > 0 and parts["framing"] > 0
+    assert abs(sum(parts[k] for k in ("setup", "corrections", "innovations", "fields")) - parts["payload"]) < 1e-6
+    decoded = _sadm("decode", stream, "-m", carphone.model_path, "-o", str(tmp_path / "r.y4m"), "--strict")
+    assert decoded.returncode == 0, decoded.stderr
+
+
+@pytest.mark.parametrize("flags, message", [(["--rate", "fast"], "a rate in kbit/s"),
+                                            (["--appearance", "--texture"], "does not combine with --texture")])
+def test_bad_appearance_flags_get_one_line(carphone, tmp_path, flags, message):
+    done = _sadm("encode", carphone.path, "-m", carphone.model_path, "--frames", "72:80", *flags,
+                 "-o", str(tmp_path / "x.sadm"))
+    assert done.returncode != 0 and message in done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "x.sadm").exists()
