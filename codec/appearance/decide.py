@@ -22,6 +22,9 @@ from codec.appearance.layer import SLOT_ONE, AppearanceLayer, FrameUpdate
 INNOVATION_HORIZON = 4
 """Frames an innovation is expected to serve: its slot carries over to the next frames (and comes
 back through memory), so its distortion saving counts this many times against its bits."""
+MIN_INNOVATION_BYTES = 16
+"""Fewer bytes than any innovation payload takes (an AV1 frame of the smallest grid is larger): with
+it, an innovation that cannot win at this lambda is never encoded."""
 ITEM_BITS = 8 * 9
 """Framing of one appearance item (sync, fields, CRC), bits: counted in every update's cost."""
 CHROMA_WEIGHT = 0.25
@@ -127,9 +130,12 @@ class Decider:
         if np.any(delta):
             bits = layer.corrections.bits(delta) + ITEM_BITS
             options.append(Choice("correction", FrameUpdate(delta=delta.astype(np.int32)), b"", b"", bits, mse))
-        if self.allow_innovation:
+        reference = min(c.mse for c in options)
+        best_other = min(c.mse * self.samples + self.lam * c.bits for c in options)
+        # An innovation costs at least its smallest payload and saves at most `horizon` x the error left.
+        bound = self.lam * (8 * MIN_INNOVATION_BYTES + ITEM_BITS) - (self.horizon - 1) * reference * self.samples
+        if self.allow_innovation and bound < best_other:
             options.append(self._innovation(pose, shape_params, target))
-        reference = min(c.mse for c in options if c.kind != "innovation")
 
         def cost(c: Choice) -> float:
             saving = (self.horizon - 1) * max(reference - c.mse, 0.0) if c.kind == "innovation" else 0.0
