@@ -97,7 +97,8 @@ def measure_clip(spec: ClipSpec, rates: list[float], side_rate: float,
     layered_side = None
     for target in rates:
         stream = encode_with_appearance(wire, values, EncoderSettings(), clip.fps, frames, found,
-                                        AppearanceSettings(lam=1.0), rate_kbps=target)
+                                        AppearanceSettings(lam=1.0), rate_kbps=target,
+                                        progress=(lambda text: progress(f"{spec.label}: {text}")) if progress else None)
         rebuilt = decoded(stream.data)
         counts = stream.report.counts()
         rows.append({"row": "layer", "target_kbps": target, "kbps": stream_kbps(stream, fps, n),
