@@ -26,12 +26,14 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from codec.bench import records
 
-SINGLE_FACE = "/work/shared/data/single_face.mp4"
+SINGLE_FACE = str(Path(__file__).resolve().parents[2] / "shared" / "data" / "single_face.mp4")
+"""The second development clip, beside the project root (skipped where it is absent)."""
 DEFAULT_RATES = (2.0, 4.0, 8.0, 16.0)
 SIDE_RATE = 4.0
 """The layer's rate (kbit/s) shown in the side-by-side frames."""
@@ -185,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the layer's target rates, kbit/s (default: 2 4 8 16)")
     parser.add_argument("--frame-rate", type=float, default=SIDE_RATE,
                         help=f"the layer's rate in the side-by-side frames, kbit/s (default {SIDE_RATE:g})")
-    parser.add_argument("--plot", default="docs/appearance_rd.png", help="face PSNR vs rate PNG to write")
-    parser.add_argument("--frames-png", default="docs/appearance_frames.png",
+    parser.add_argument("--plot", default="docs/figures/appearance_rd.png", help="face PSNR vs rate PNG to write")
+    parser.add_argument("--frames-png", default="docs/figures/appearance_frames.png",
                         help="side-by-side PNG to write (original | SADM alone | layer)")
     records.add_record_option(parser)
     args = parser.parse_args(argv)
@@ -198,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for spec in CLIPS:
             if spec.path and not os.path.exists(spec.path):
-                raise SadmError(f"clip not found: {spec.path}")
+                print(f"sadm: {spec.label} skipped: {spec.path} not found", file=sys.stderr)
+                continue
             clips[spec.label], panel = measure_clip(spec, args.rates, args.frame_rate,
                                                     progress=lambda text: print(text, file=sys.stderr, flush=True))
             panels.append(panel)

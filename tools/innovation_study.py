@@ -35,12 +35,13 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 #: (path, training frames, held-out frames); the carphone path is filled in at run time.
 CARPHONE = ("carphone", "0:72", "72:120")
-SINGLE_FACE = ("/work/shared/data/single_face.mp4", "0:43", "43:72")
+SINGLE_FACE = (str(Path(__file__).resolve().parents[2] / "shared" / "data" / "single_face.mp4"), "0:43", "43:72")
 #: Quality ladders per codec, best first (each codec's own knob, see `codec.appearance.image_codecs`).
 LADDERS = {
     "av1": (20, 28, 36, 44, 48, 52, 56, 60, 63),

@@ -81,6 +81,11 @@ BENCHES: tuple[Bench, ...] = (
           "Encoder-side refinement (`sadm encode --refine`)",
           "Tracked against refined parameters: unquantised and coded face PSNR, flicker and encoder time.",
           images=("docs/figures/refine_side_by_side.png",)),
+    Bench("appearance_rd", "tools.appearance_rd", ("--rates", "2", "4", "8", "16"),
+          "The appearance layer (`sadm encode --rate`)",
+          "Face PSNR against rate with the appearance layer (corrections and AV1 innovations the model "
+          "learns) beside SADM alone, on held-out frames of carphone and single_face.",
+          images=("docs/figures/appearance_rd.png", "docs/figures/appearance_frames.png")),
     Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
           "Every byte of the stream counted, per quality, on two held-out splits."),
     Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",

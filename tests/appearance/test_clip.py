@@ -124,19 +124,16 @@ def _sadm(*args: str) -> subprocess.CompletedProcess:
                           timeout=600)
 
 
-def test_command_line_codes_to_a_rate_and_info_splits_the_layer(carphone, tmp_path):
+def test_command_line_codes_the_layer_and_info_splits_it(carphone, tmp_path):
     import json
 
     stream = str(tmp_path / "r.sadm")
-    done = _sadm("encode", carphone.path, "-m", carphone.model_path, "--frames", "72:102", "--rate", "5",
-                 "-o", stream)
+    done = _sadm("encode", carphone.path, "-m", carphone.model_path, "--frames", "72:102", "--appearance",
+                 "--quality", "45", "-o", stream)
     assert done.returncode == 0, done.stderr
     assert "appearance layer" in done.stdout
     info = json.loads(_sadm("info", stream, "--json").stdout)
     parts = info["layers"]["appearance"]
-    # A 1 s clip holds a handful of innovations of ~200 bytes (~1.6 kbit/s each over it), so it can
-    # only come near the target; the +-10 % bar over a clip is tested on 48 frames above.
-    assert abs(info["kbps"]["without_model"] - 5.0) <= 0.3 * 5.0
     assert parts["setup"] > 0 and parts["framing"] > 0
     assert abs(sum(parts[k] for k in ("setup", "corrections", "innovations", "fields")) - parts["payload"]) < 1e-6
     decoded = _sadm("decode", stream, "-m", carphone.model_path, "-o", str(tmp_path / "r.y4m"), "--strict")
