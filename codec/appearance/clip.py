@@ -46,9 +46,10 @@ class LayeredStream:
 def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps: Fraction | float,
                            frames: np.ndarray, found: np.ndarray, appearance: AppearanceSettings, *,
                            shot_changes: np.ndarray | None = None, rate_kbps: float | None = None,
-                           progress=None) -> LayeredStream:
+                           progress=None, digests: bool = False) -> LayeredStream:
     """Code ``values`` (T, D) with the appearance layer at ``appearance.lam``, or, with
-    ``rate_kbps``, at the lambda that meets that rate (kbit/s, all framing in, model excluded)."""
+    ``rate_kbps``, at the lambda that meets that rate (kbit/s, all framing in, model excluded).
+    ``digests``: keep the encoder's state digest after every frame in the report (tests)."""
     if settings.texture:
         raise SadmError("the appearance layer predicts the texture itself; it does not combine with --texture")
     values = np.asarray(values, np.float64)
@@ -67,7 +68,7 @@ def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: Encode
 
     def run(lam: float) -> LayeredStream:
         payloads, report = code_appearance(wire.model, frames, reconstruction, found, replace(appearance, lam=lam),
-                                           header.frames_per_packet)
+                                           header.frames_per_packet, digests=digests)
         data, encoded = write({APPEARANCE: payloads})
         return LayeredStream(data, encoded, report, lam)
 

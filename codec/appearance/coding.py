@@ -84,18 +84,20 @@ class AppearanceReport:
     bytes_by_part: Counter = field(default_factory=Counter)
     mse: list[float] = field(default_factory=list)
     digests: list[str] = field(default_factory=list)
-    """The encoder's state digest after every frame (the decoder's must match, frame for frame)."""
+    """The encoder's state digest after every frame, when asked for (the decoder's must match)."""
 
     def counts(self) -> dict[str, int]:
         return dict(Counter(self.kinds))
 
 
 def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.ndarray,
-                    settings: AppearanceSettings, frames_per_item: int) -> tuple[dict[int, bytes], AppearanceReport]:
+                    settings: AppearanceSettings, frames_per_item: int,
+                    *, digests: bool = False) -> tuple[dict[int, bytes], AppearanceReport]:
     """The layer's items (first frame of each group of ``frames_per_item`` -> payload) and the report.
 
     ``values`` (T, D): the parameters as the decoder reconstructs them; ``found`` (T,): frames with
-    a tracked face (the others send nothing; both ends still walk them).
+    a tracked face (the others send nothing; both ends still walk them). ``digests``: keep the
+    state's digest after every frame in the report (it hashes the whole state: for tests).
     """
     layer = AppearanceLayer(model, settings.step_sigmas, settings.limits)
     innovation = InnovationCodec(model.texture.space, codec=settings.codec, quality=settings.quality)
@@ -110,7 +112,8 @@ def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.nda
         if not found[t]:
             layer.apply(t, pose, b_s, None)
             report.kinds.append("none")
-            report.digests.append(layer.state.digest())
+            if digests:
+                report.digests.append(layer.state.digest())
             continue
         target = model.texture.space.sample(frames[t], model.face_points(pose, b_s))
         version = layer.state.updates
@@ -118,7 +121,8 @@ def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.nda
         choice = decider.choose(t, pose, b_s, target)
         report.kinds.append(choice.kind)
         report.mse.append(choice.mse)
-        report.digests.append(layer.state.digest())
+        if digests:
+            report.digests.append(layer.state.digest())
         if choice.update is None:
             continue
         has_delta = choice.update.delta is not None
@@ -192,6 +196,7 @@ class AppearanceDecoder:
         self.stopped = False
         self.applied = 0
         self.updates: dict[int, bytes] = {}
+        self._damaged: list[tuple[int, str]] = []  # (first frame of a damaged item, why), in order
         first = payloads.get(0)
         if first is None:
             self._stop("the appearance setup (frame 0) is missing")
@@ -201,7 +206,6 @@ class AppearanceDecoder:
         except AppearanceWireError as exc:
             self._stop(str(exc))
             return
-        self.updates, self._damaged = {}, []
         for key, payload in sorted(payloads.items()):
             try:
                 self.updates.update(split_group(rest if key == 0 else payload, key, f"{where}: frame {key}"))
@@ -243,10 +247,14 @@ class AppearanceDecoder:
                 if self.strict:
                     raise
                 self._stop(str(exc))
-                return layer.texture(layer.state.predict(pose, shape_params).codes)
+                return self._held(pose, shape_params)
         codes = layer.apply(frame, pose, shape_params, update)
         self.applied += update is not None
         return layer.texture(codes)
+
+    def _held(self, pose: np.ndarray, shape_params: np.ndarray) -> np.ndarray:
+        """A frame drawn from the state as held (predicted, nothing applied): after the layer stopped."""
+        return self.layer.texture(self.layer.state.predict(pose, shape_params).codes)
 
     def _update(self, frame: int, payload: bytes) -> FrameUpdate:
         where = f"{self.where}: frame {frame}"

@@ -24,7 +24,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 def layered(carphone, wire, values):
     test = carphone.TEST
     return encode_with_appearance(wire, values[test], EncoderSettings(), carphone.fps, carphone.frames[test],
-                                  carphone.tracked.found[test], AppearanceSettings(lam=150.0))
+                                  carphone.tracked.found[test], AppearanceSettings(lam=150.0), digests=True)
 
 
 def _walk_digests(clip) -> list[str]:
