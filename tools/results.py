@@ -86,6 +86,10 @@ BENCHES: tuple[Bench, ...] = (
           "Face PSNR against rate with the appearance layer (corrections and AV1 innovations the model "
           "learns) beside SADM alone, on held-out frames of carphone and single_face.",
           images=("docs/figures/appearance_rd.png", "docs/figures/appearance_frames.png")),
+    Bench("temporal_study", "tools.temporal_study", (),
+          "A temporal appearance layer, measured before building it",
+          "SADM's texture residual coded as a low-delay AV1 video in the shape-normalised texture space "
+          "(every frame, every 2nd, every 4th), beside SADM alone, on held-out frames of carphone and single_face."),
     Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
           "Every byte of the stream counted, per quality, on two held-out splits."),
     Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",
