@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 from fractions import Fraction
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from bitstream.layout import APPEARANCE
 from bitstream.pipeline import EncodedStream, encode_stream
@@ -72,9 +73,12 @@ def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: Encode
         data, encoded = write({APPEARANCE: payloads})
         return LayeredStream(data, encoded, report, lam)
 
-    if rate_kbps is None:
-        return run(appearance.lam)
-    return _meet_rate(run, rate_kbps, float(fps), len(values), progress)
+    # One BLAS thread: the decisions' least squares are small, and OpenBLAS's spinning workers made
+    # them 8x slower on a loaded 2-core machine (see `codec.cli.main`).
+    with threadpool_limits(limits=1, user_api="blas"):
+        if rate_kbps is None:
+            return run(appearance.lam)
+        return _meet_rate(run, rate_kbps, float(fps), len(values), progress)
 
 
 def stream_kbps(stream: LayeredStream, fps: float, n_frames: int) -> float:

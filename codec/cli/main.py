@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from bitstream.errors import BitstreamError
 from codec.cli.argtypes import real_number, whole_number
@@ -249,6 +250,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args.out)
 
 
+# Every command runs with one BLAS thread: the codec's products are small (a 5,205 x 44 least
+# squares per appearance decision on carphone), and OpenBLAS's worker threads spin against each
+# other and against the video codecs' threads. Measured on the 2-core AMD EPYC VM under load: that
+# least squares took 92 ms with 2 threads and 12 ms with one, and an appearance encode of 48
+# frames took 37.6 s instead of 6.9 s (same bytes). Training already ran single-threaded.
 COMMANDS = {"train": cmd_train, "synth": cmd_synth, "demo": cmd_demo}
 
 
@@ -258,7 +264,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     handler = COMMANDS.get(args.command) or getattr(args, "handler", None)
     try:
-        return int(handler(args) or 0)
+        with threadpool_limits(limits=1, user_api="blas"):  # one thread: see above
+            return int(handler(args) or 0)
     except (SadmError, BitstreamError) as exc:  # bad input, from the face model or the bitstream layer
         report_error(str(exc), bool(getattr(args, "json", False)))
         return EXIT_ERROR
