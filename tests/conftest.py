@@ -45,6 +45,15 @@ def make_face68() -> np.ndarray:
 CARPHONE_FIXTURES = frozenset({"carphone", "wire", "values"})
 
 
+def pytest_configure(config) -> None:
+    # One BLAS thread, as every sadm command runs (see `codec.cli.main`): the products are small and
+    # spinning OpenBLAS workers make them several times slower on a loaded machine. Tests that check
+    # results across thread counts set them in a subprocess's environment, which this does not touch.
+    from threadpoolctl import threadpool_limits
+
+    config.sadm_blas_limit = threadpool_limits(limits=1, user_api="blas")
+
+
 def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
         if CARPHONE_FIXTURES & set(getattr(item, "fixturenames", ())):
