@@ -14,7 +14,11 @@ DEFAULT_RATE_STEPS = (1.5, 2.5, 4.0, 6.5, 10.0)
 CONVENTIONAL = {"x264": "libx264", "x265": "libx265", "av1": "libsvtav1", "vp9": "libvpx-vp9"}
 #: SADM coded from the encoder-refined parameters (`sadm encode --refine`).
 REFINED = "sadm-refined"
-OURS = ("sadm", REFINED, "texture", "pixel-jpeg", "pixel-webp")
+#: SADM with the appearance layer (`sadm encode --rate`), one point per target rate.
+APPEARANCE = "appearance"
+#: Its target rates, kbit/s all in (model excluded): from where the layer starts to 32 kbit/s.
+DEFAULT_APPEARANCE_RATES = (2.0, 4.0, 8.0, 16.0, 32.0)
+OURS = ("sadm", REFINED, APPEARANCE, "texture", "pixel-jpeg", "pixel-webp")
 METHODS = OURS + tuple(f"{name}{suffix}" for name in CONVENTIONAL for suffix in ("", "-crop"))
 ALIASES = {
     "all": METHODS,
@@ -32,7 +36,7 @@ REFERENCE_QUALITY = DEFAULT_QUALITY
 
 
 def display_name(method: str) -> str:
-    names = {"sadm": "SADM", REFINED: "SADM, encoder-refined",
+    names = {"sadm": "SADM", REFINED: "SADM, encoder-refined", APPEARANCE: "SADM + appearance layer",
              "texture": "texture updating (b_g)", "pixel-jpeg": "pixel texture (JPEG)",
              "pixel-webp": "pixel texture (WebP)", "x264": "x264", "x265": "x265", "av1": "SVT-AV1", "vp9": "VP9"}
     if method.startswith("sadm-") and method != REFINED:

@@ -116,8 +116,8 @@ def plot_per_frame(by_method: dict[str, list[Point]], first_frame: int, path: st
 
 def side_by_side_still(original: np.ndarray, panels: list[tuple[str, np.ndarray | None]], path: str,
                        caption: str = "original") -> None:
-    """PNG of original | SADM | texture updating | x265 (YCrCb frames), each upscaled ``STILL_SCALE``x
-    nearest-neighbour, with a caption strip above each panel."""
+    """PNG of original | SADM | texture updating | [appearance layer |] x265 (YCrCb frames), each
+    upscaled ``STILL_SCALE``x nearest-neighbour, with a caption strip above each panel."""
     import cv2
 
     from codec.video import ycc_to_bgr

@@ -33,13 +33,14 @@ def table_markdown(result: dict, by_method: dict[str, list[Point]]) -> str:
     if meta["train_eq_test"]:
         lines += [f"**{OVERLAP_LABEL}**: the test frames overlap the training frames, so the model has seen them.", ""]
     lines += ["| method | setting | kbit/s | bits/frame | +model clip | +model 10 min | steady kbit/s | face dB | "
-              "full dB | colour dB | enc ms/f | dec ms/f |", "|" + "---|" * 12]
+              "face dB, 5th pct | full dB | colour dB | enc ms/f | dec ms/f |", "|" + "---|" * 13]
     for method, pts in by_method.items():
         for p in pts:
             r = p.rates
             lines.append(f"| {display_name(method)} | {p.label} | {_fmt(r['kbps'])} | {_fmt(r['bits_per_frame'], 0)} | "
                          f"{_fmt(r['kbps_with_model_clip'], 1)} | {_fmt(r['kbps_with_model_10min'])} | "
-                         f"{_fmt(r.get('kbps_steady'))} | {_fmt(p.psnr['face_psnr'])} | {_fmt(p.psnr['full_psnr'])} | "
+                         f"{_fmt(r.get('kbps_steady'))} | {_fmt(p.psnr['face_psnr'])} | "
+                         f"{_fmt(p.psnr.get('face_psnr_p5'))} | {_fmt(p.psnr['full_psnr'])} | "
                          f"{_fmt(p.psnr['colour_psnr'])} | {_fmt(p.encode_ms, 1)} | {_fmt(p.decode_ms, 1)} |")
     return "\n".join(lines + _analysis_lines(result, tag, "##")) + "\n"
 
@@ -54,23 +55,36 @@ def _analysis_lines(result: dict, tag: str, level: str) -> list[str]:
                      f"{f['key_frame_bytes']} | {f['label']} | {_fmt(f['face_psnr'])} |")
     for method, reason in result["skipped"].items():
         lines.append(f"| {display_name(method)} | skipped: {reason} | | | | |")
-    lines += ["", f"{level} BD-rate / BD-PSNR of SADM against each method (face PSNR, PCHIP){tag}", "",
-              "BD-rate < 0: SADM needs that much fewer bits at equal face PSNR; BD-PSNR > 0: SADM's face PSNR is "
-              "that much higher at equal rate. Only where the curves overlap.", "",
-              "| vs | BD-rate | over face PSNR | BD-PSNR | over rate |", "|---|---|---|---|---|"]
-    for row in result["bd"]:
+    lines += _bd_lines(result["bd"], "SADM", level, tag)
+    if result.get("bd_appearance"):
+        lines += _bd_lines(result["bd_appearance"], "SADM + appearance layer", level, tag)
+    return lines + _bar_and_payoff_lines(result, tag, level)
+
+
+def _bd_lines(rows: list[dict], ours: str, level: str, tag: str) -> list[str]:
+    """One BD table: ``ours`` (the rows' reference curve) against each other curve."""
+    lines = ["", f"{level} BD-rate / BD-PSNR of {ours} against each method (face PSNR, PCHIP){tag}", "",
+             f"BD-rate < 0: {ours} needs that much fewer bits at equal face PSNR; BD-PSNR > 0: its face PSNR is "
+             "that much higher at equal rate. Only where the curves overlap.", "",
+             "| vs | BD-rate | over face PSNR | BD-PSNR | over rate |", "|---|---|---|---|---|"]
+    for row in rows:
         if row.get("bd_rate_overlap") is None:
             lines.append(f"| {display_name(row['method'])} | — | {row.get('note', '')} | — | |")
             continue
         rate = f"{row['bd_rate']:+.1f} %" if row["bd_rate_overlap"] else "no overlap"
         over_r = ("{:.2f}–{:.2f} dB".format(*row["bd_rate_interval_db"]) if row["bd_rate_overlap"] else
-                  "SADM {:.2f}–{:.2f} dB vs {:.2f}–{:.2f} dB".format(*row["psnr_range_sadm"], *row["psnr_range_other"]))
+                  "ours {:.2f}–{:.2f} dB vs {:.2f}–{:.2f} dB".format(*row["psnr_range_sadm"], *row["psnr_range_other"]))
         psnr = f"{row['bd_psnr']:+.2f} dB" if row["bd_psnr_overlap"] else "no overlap"
         over_p = ("{:.2f}–{:.2f} kbit/s".format(*row["bd_psnr_interval_kbps"]) if row["bd_psnr_overlap"] else
-                  "SADM {:.2f}–{:.2f} vs {:.2f}–{:.2f} kbit/s".format(*row["rate_range_sadm"],
+                  "ours {:.2f}–{:.2f} vs {:.2f}–{:.2f} kbit/s".format(*row["rate_range_sadm"],
                                                                       *row["rate_range_other"]))
         lines.append(f"| {display_name(row['method'])} | {rate} | {over_r} | {psnr} | {over_p} |")
-    lines += ["", f"{level} The bar{tag}", "", f"Rule: {result['bar']['rule']}.", ""]
+    return lines
+
+
+def _bar_and_payoff_lines(result: dict, tag: str, level: str) -> list[str]:
+    """The x265 bar and where texture updating starts paying off, as markdown lines."""
+    lines = ["", f"{level} The bar{tag}", "", f"Rule: {result['bar']['rule']}.", ""]
     for v in result["bar"]["variants"]:
         best = v["sadm_best_under_limit"]
         low = v["sadm_lowest"]
@@ -161,15 +175,15 @@ def markdown(record: dict) -> str:
 def write_csv(path: str, records: list[dict]) -> None:
     columns = ["method", "family", "label", "floor", "train_eq_test", "bytes", "kbps", "bits_per_frame",
                "kbps_with_model_clip", "kbps_with_model_10min", "kbps_steady", "model_bytes", "face_psnr",
-               "head_psnr", "full_psnr", "colour_psnr", "encode_ms_per_frame", "decode_ms_per_frame", "files",
-               "settings"]
+               "face_psnr_p5", "head_psnr", "full_psnr", "colour_psnr", "encode_ms_per_frame", "decode_ms_per_frame",
+               "files", "settings"]
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(columns)
         for r in records:
             m = r["measures"]
             row = [r["method"], r["family"], r["label"], r["floor"], r["train_eq_test"]]
-            row += [m.get(c) for c in columns[5:18]]
+            row += [m.get(c) for c in columns[5:19]]
             row += [";".join(r["files"]), json.dumps(r["settings"], sort_keys=True)]
             writer.writerow(["" if v is None else v for v in row])
 

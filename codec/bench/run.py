@@ -12,8 +12,10 @@ import time
 import numpy as np
 
 from codec.bench.methods import (
+    APPEARANCE,
     CALL_SECONDS,
     CONVENTIONAL,
+    DEFAULT_APPEARANCE_RATES,
     DEFAULT_IMAGE_QUALITIES,
     DEFAULT_QUALITIES,
     DEFAULT_RATE_STEPS,
@@ -53,6 +55,10 @@ def _video_path(video: str) -> str:
 
         return carphone_path()
     return video
+
+
+#: Rate (kbit/s) of the appearance layer's point shown in the side-by-side still.
+APPEARANCE_STILL_KBPS = 4.0
 
 
 def default_jobs() -> int:
@@ -116,7 +122,8 @@ def run_bench(args: argparse.Namespace) -> dict:
     ours = [m for m in args.methods if m in OURS]
     n_ours = (len(args.qualities) * (("sadm" in ours) * (1 + len(args.regressors)) + (REFINED in ours)
                                      + ("texture" in ours))
-              + len(args.image_qualities) * sum(m.startswith("pixel-") for m in ours))
+              + len(args.image_qualities) * sum(m.startswith("pixel-") for m in ours)
+              + len(args.appearance_rates) * (APPEARANCE in ours))
     progress = Progress(n_ours)
     context = {"frames": test_clip.frames, "bgr": ycc_to_bgr(test_clip.frames), "landmarks": test_tracked.landmarks,
                "found": found, "fps": clip.fps, "box": box, "still_index": still_index}
@@ -183,12 +190,16 @@ def assemble(args, points, skipped, notes, overlap, video, train_range, test_ran
         "test_seconds": n / float(test_clip.fps), "width": test_clip.width, "height": test_clip.height,
         "face_crop_box": list(box), "still_frame": test_range[0] + still_index, "jobs": jobs,
         "methods": args.methods, "qualities": args.qualities, "image_qualities": args.image_qualities,
-        "rate_steps": args.rate_steps, "shape_quality": args.shape_quality, "train_seconds": train_seconds,
+        "rate_steps": args.rate_steps, "appearance_rates": args.appearance_rates,
+        "shape_quality": args.shape_quality, "train_seconds": train_seconds,
         "train_regressor": report.regressor, **info, "call_seconds": CALL_SECONDS,
         "conventional_rate_control": "floor = lowest_reachable_rate; targets = floor x rate steps by crf-search",
         "seconds": time.perf_counter() - started,
     }
+    # The scalable curve against every other curve too: what the appearance layer buys over them.
+    bd_appearance = bd_table(by_method, reference=APPEARANCE) if by_method.get(APPEARANCE) else []
     result = {"meta": meta, "floors": floors, "skipped": skipped, "bd": bd_table(by_method),
+              "bd_appearance": bd_appearance,
               "bar": bar_check(by_method), "payoff": texture_payoff(by_method), "notes": notes}
     result["by_method"] = by_method
     return result
@@ -212,6 +223,11 @@ def write_outputs(out: str, result: dict, test_clip, still_index: int, first_fra
         caption = (f"{display_name(method)} {p.label}{tag}\n{p.kbps:.2f} kbit/s, face "
                    f"{p.per_frame_face[still_index]:.1f} dB") if p else f"{display_name(method)}: not run"
         panels.append((caption, p.still if p else None))
+    layered = by_method.get(APPEARANCE)
+    if layered:  # the scalable curve's point nearest the 4 kbit/s
+        p = min(layered, key=lambda q: abs(math.log(q.kbps / APPEARANCE_STILL_KBPS)))
+        panels.append((f"{display_name(APPEARANCE)} {p.label}{tag}\n{p.kbps:.2f} kbit/s, face "
+                       f"{p.per_frame_face[still_index]:.1f} dB", p.still))
     # x265 on the full frame at the rate nearest SADM's; another full-frame codec if x265 did not run.
     codec = next((m for m in ("x265", "x264", "av1", "vp9") if by_method.get(m)), None)
     if codec is not None:
@@ -244,7 +260,8 @@ def command_line(args: argparse.Namespace) -> str:
     parts = ["sadm", "bench", args.video, "--train", args.train, "--test", args.test, "--out", args.out]
     lists = (("--methods", args.methods, list(METHODS)), ("--qualities", args.qualities, list(DEFAULT_QUALITIES)),
              ("--image-qualities", args.image_qualities, list(DEFAULT_IMAGE_QUALITIES)),
-             ("--rate-steps", args.rate_steps, list(DEFAULT_RATE_STEPS)), ("--regressors", args.regressors, []))
+             ("--rate-steps", args.rate_steps, list(DEFAULT_RATE_STEPS)), ("--regressors", args.regressors, []),
+             ("--appearance-rates", args.appearance_rates, list(DEFAULT_APPEARANCE_RATES)))
     for flag, value, default in lists:
         if list(value) != default:
             parts += [flag, ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)]

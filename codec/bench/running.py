@@ -7,7 +7,7 @@ import sys
 import threading
 import time
 
-from codec.bench.methods import CONVENTIONAL, REFINED
+from codec.bench.methods import APPEARANCE, CONVENTIONAL, REFINED
 from codec.bench.scoring import Point, rate_measures, score_frames
 from codec.errors import SadmError
 
@@ -199,6 +199,8 @@ def _write(path: str, data: bytes) -> None:
 def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: float, progress: Progress,
              still_index: int) -> tuple[list[Point], dict]:
     """SADM, texture updating and the pixel methods on the test frames; streams written to ``out``."""
+    from codec.appearance.clip import encode_with_appearance
+    from codec.appearance.coding import AppearanceSettings
     from codec.bench import pixel_texture
     from codec.decoder import decode_bytes, render_clip
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
@@ -269,6 +271,31 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
             parametric(f"sadm-{kind}", WireModel.exact_of(loaded.refit_sadm(kind, model_path)), texture=False)
     if REFINED in args.methods:
         parametric(REFINED, wire, texture=False, refine=True)
+    if APPEARANCE in args.methods:
+        if sadm_values is None:
+            t0 = time.perf_counter()
+            sadm_values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
+            analyse_ms = 1000.0 * (time.perf_counter() - t0) / n
+        for target in args.appearance_rates:
+            t0 = time.perf_counter()
+            layered = encode_with_appearance(wire, sadm_values, EncoderSettings(), fps, frames, found,
+                                             AppearanceSettings(lam=1.0), rate_kbps=target)  # lam: rate control sets it
+            name = f"{APPEARANCE}_{target:g}kbps.sadm"
+            _write(os.path.join(streams, name), layered.data)
+            encode_ms = track_ms + analyse_ms + 1000.0 * (time.perf_counter() - t0) / n  # all rate passes
+            t0 = time.perf_counter()
+            with open(os.path.join(streams, name), "rb") as handle:
+                decoded = render_clip(decode_bytes(handle.read(), wire=wire, where=name))
+            decode_ms = 1000.0 * (time.perf_counter() - t0) / n
+            report = layered.report  # what the layer sent, per frame kind
+            settings = {"target_kbps": target, "lambda": layered.lam, "rate_passes": layered.passes,
+                        **{f"{kind}_frames": count for kind, count in report.counts().items()},
+                        "innovation_bytes": int(report.bytes_by_part.get("innovations", 0)),
+                        "stream_bytes": len(layered.data), "model_wire_bytes": len(compact.data)}
+            account = layered.encoded.account
+            steady = len(layered.data) - account.header_bytes - account.end_bytes
+            measure(APPEARANCE, "appearance", f"<= {target:g} kbit/s", settings, [f"streams/{name}"],
+                    os.path.getsize(os.path.join(streams, name)), steady, decoded, encode_ms, decode_ms)
     if "texture" in args.methods:
         parametric("texture", wire, texture=True)
     for fmt in ("jpeg", "webp"):

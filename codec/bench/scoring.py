@@ -11,6 +11,9 @@ import numpy as np
 from codec.bench.methods import CALL_SECONDS
 from codec.errors import SadmError
 
+#: Percentile of the per-frame face PSNR reported beside the mean (`score_frames`).
+LOW_PERCENTILE = 5.0
+
 
 def rate_measures(n_bytes: int, n_frames: int, fps: float | Fraction, model_bytes: int = 0) -> dict[str, float]:
     """Rates from a byte count: kbit/s over ``n_frames / fps`` seconds and bits per frame, plus the
@@ -56,7 +59,11 @@ def score_frames(references: np.ndarray, decoded: np.ndarray, landmarks: np.ndar
         for k in ("head_psnr", "full_psnr", "colour_psnr"):
             per_frame[k][:] = np.nan
     means = {k: (float(np.nanmean(v)) if np.isfinite(v).any() else None) for k, v in per_frame.items()}
-    return {"means": means, "per_frame_face": per_frame["face_psnr"]}
+    # The worst frames matter as much as the mean: a codec wrong on one frame in twenty is wrong in
+    # every call. The 5th percentile of the per-frame face PSNR says how bad those are.
+    face = per_frame["face_psnr"]
+    means["face_psnr_p5"] = (float(np.nanpercentile(face, LOW_PERCENTILE)) if np.isfinite(face).any() else None)
+    return {"means": means, "per_frame_face": face}
 
 
 @dataclass

@@ -7,6 +7,7 @@ import math
 
 from codec.bench.methods import (
     ALIASES,
+    DEFAULT_APPEARANCE_RATES,
     DEFAULT_IMAGE_QUALITIES,
     DEFAULT_QUALITIES,
     DEFAULT_RATE_STEPS,
@@ -38,6 +39,16 @@ def _steps(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"{text!r}: expected numbers separated by commas") from None
     if any(not (v > 1.0 and math.isfinite(v)) for v in values):
         raise argparse.ArgumentTypeError(f"{text!r}: each multiple of the floor must be > 1")
+    return sorted(set(values))
+
+
+def _rates(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected rates in kbit/s separated by commas") from None
+    if not values or any(not (0.1 <= v <= 10000.0) for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: each rate must be in 0.1..10000 kbit/s")
     return sorted(set(values))
 
 
@@ -87,6 +98,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate-steps", type=_steps, default=list(DEFAULT_RATE_STEPS),
                         help="conventional targets as multiples of each codec's floor (default "
                              + ",".join(f"{v:g}" for v in DEFAULT_RATE_STEPS) + ")")
+    parser.add_argument("--appearance-rates", type=_rates, default=list(DEFAULT_APPEARANCE_RATES),
+                        help="target rates (kbit/s, all in, model excluded) of the appearance layer's curve "
+                             "(default " + ",".join(f"{v:g}" for v in DEFAULT_APPEARANCE_RATES) + ")")
     parser.add_argument("--regressor", choices=CHOICES, default=DEFAULT_REGRESSOR,
                         help=f"SADM regressor to train (default {DEFAULT_REGRESSOR})")
     parser.add_argument("--texture-components", type=_jobs, default=None,

@@ -66,10 +66,12 @@ def test_bar_check():
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
-    """One small end-to-end run: three methods (sadm, sadm-refined, x264), two qualities."""
+    """One small end-to-end run: four methods (sadm, sadm-refined, the appearance layer, x264), two
+    qualities, two appearance rates."""
     out = str(tmp_path_factory.mktemp("bench") / "rd")
     code = main(["bench", "carphone", "--train", "0:40", "--test", "40:52", "--out", out, "--methods",
-                 "sadm,sadm-refined,x264", "--qualities", "0,50", "--rate-steps", "2", *SMALL,
+                 "sadm,sadm-refined,appearance,x264", "--qualities", "0,50", "--rate-steps", "2",
+                 "--appearance-rates", "3,24", *SMALL,
                  "--record", os.path.join(os.path.dirname(out), "rd.json")])
     assert code == 0
     with open(os.path.join(out, "results.json")) as handle:
@@ -102,6 +104,25 @@ def test_end_to_end_outputs(bench):
     assert "| SADM | q50 |" in table and "## The bar" in table and "floor" in table
 
 
+def test_the_scalable_curve_buys_fidelity_with_bits_and_reports_its_worst_frames(bench):
+    """The appearance layer's points: one per target rate, more bytes buy a better face (a margin:
+    at 24 against 3 kbit/s it measured several dB on these 12 frames), the 5th percentile is
+    reported for every point and is no higher than the mean, and the layer gets its own BD table."""
+    out, result = bench
+    layered = sorted((p for p in result["points"] if p["method"] == "appearance"),
+                     key=lambda p: p["settings"]["target_kbps"])
+    assert [p["settings"]["target_kbps"] for p in layered] == [3.0, 24.0]
+    low, high = (p["measures"] for p in layered)
+    assert high["bytes"] > low["bytes"] and high["face_psnr"] > low["face_psnr"] + 0.5
+    for p in result["points"]:
+        assert p["measures"]["face_psnr_p5"] <= p["measures"]["face_psnr"] + 1e-9
+    assert {row["method"] for row in result["bd_appearance"]} >= {"sadm", "x264"}
+    with open(os.path.join(out, "table.md")) as handle:
+        table = handle.read()
+    assert "BD-rate / BD-PSNR of SADM + appearance layer against each method" in table
+    assert "| SADM + appearance layer | <= 24 kbit/s |" in table
+
+
 def test_the_record_holds_every_point_and_the_command_without_the_record_option(bench):
     from codec.bench import records
     from codec.bench.report import headline, markdown
@@ -113,7 +134,7 @@ def test_the_record_holds_every_point_and_the_command_without_the_record_option(
     assert [p["label"] for p in record["figures"]["points"]] == [p["label"] for p in result["points"]]
     assert "per_frame" not in record["figures"]["points"][0]
     table = headline(record)
-    assert table.count("\n| ") == 3 and "| SADM q0 … q50 |" in table  # one row per curve: sadm, refined, x264
+    assert table.count("\n| ") == 4 and "| SADM q0 … q50 |" in table  # a row per curve: sadm, refined, layer, x264
     assert "BD-rate / BD-PSNR" in markdown(record)
 
 
