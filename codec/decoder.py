@@ -19,14 +19,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from bitstream.layout import APPEARANCE
+from bitstream.layout import APPEARANCE, BACKGROUND
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.appearance.coding import AppearanceDecoder
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
-from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
+from codec.motion.coding import MotionDecoder
+from codec.parameters import iter_rendered, neutral_vector, render_parameters, split_vectors
 from codec.wire import WireModel, check_stream_model, wire_for_stream
 
 
@@ -52,6 +53,17 @@ class DecodedClip:
     def appearance_decoder(self, *, strict: bool = False, where: str = "stream") -> AppearanceDecoder:
         """A fresh walk of the appearance layer over this clip's frames (call `texture` in order)."""
         return AppearanceDecoder(self.wire.model, self.stream.layers.get(APPEARANCE, {}), where=where, strict=strict)
+
+    @property
+    def has_motion(self) -> bool:
+        """The stream carries the camera-motion (background) layer (`codec.motion`)."""
+        return bool(self.stream.header.layers and self.stream.layers.get(BACKGROUND))
+
+    def motion_decoder(self, where: str = "stream") -> MotionDecoder:
+        """The camera motion of this clip's frames (`affine(frame)`), decoded from its layer items."""
+        header, model = self.stream.header, self.wire.model
+        return MotionDecoder(self.stream.layers.get(BACKGROUND, {}), len(self.values), header.frames_per_packet,
+                             header.intra_period, model.width, model.height, where=where)
 
     @property
     def capped(self) -> bool:
@@ -95,7 +107,7 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
 
 def render_clip(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None) -> np.ndarray:
     """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
-    if clip.has_appearance:
+    if clip.has_appearance or clip.has_motion:
         return np.stack(list(iter_frames(clip, strict=strict, notices=notices)))
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
@@ -106,20 +118,33 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
 
     With the appearance layer each frame's texture comes from its learned state (`--strict`: a
     missing or damaged update is an error; else the layer stops and ``notices`` gets one line).
+    With the background layer the plate moves with the camera (`codec.motion`); its items are
+    numbered by coded frame, so when frames were left out (a resynchronisation) it is not applied.
     """
-    if not clip.has_appearance:
+    if not clip.has_appearance and not clip.has_motion:
         yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
         return
     model = clip.wire.model
-    layout = ParameterLayout.of(model)
-    walk = clip.appearance_decoder(strict=strict, where=where)
+    walk = clip.appearance_decoder(strict=strict, where=where) if clip.has_appearance else None
     dropped = clip.timeline is not None and clip.timeline.dropped
-    for t, row in enumerate(clip.values):
-        pose, b_s = row[layout.pose], row[layout.shape]
-        texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
-        yield model.render(pose, b_s, texture_vector=texture)
+    motion = clip.motion_decoder(where) if clip.has_motion and not dropped else None
+    poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
+    for t in range(len(clip.values)):
+        pose, b_s = poses[t], shapes[t]
+        affine = motion.affine(t) if motion is not None else None
+        if walk is not None:
+            texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
+            yield model.render(pose, b_s, texture_vector=texture, plate_motion=affine)
+        else:
+            yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=affine)
     if notices is not None:
-        notices.extend(walk.notices)
+        if walk is not None:
+            notices.extend(walk.notices)
+        if motion is not None:
+            notices.extend(motion.notices)
+        elif clip.has_motion:
+            notices.append(f"{where}: background layer not applied: frames were left out (resynchronised), "
+                           "so its frame numbers no longer match the output")
 
 
 def damage_report(clip: DecodedClip) -> list[str]:

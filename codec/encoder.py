@@ -67,6 +67,11 @@ class EncoderSettings:
             raise SadmError(f"entropy tables from {self.tables!r}: choose one of {', '.join(TABLE_SOURCES)}")
 
 
+def intra_period_for(settings: EncoderSettings, fps: Fraction | float) -> int:
+    """Frames between intra frames: ``settings.intra_period``, or one second at ``fps``."""
+    return settings.intra_period if settings.intra_period is not None else max(1, round(float(fps)))
+
+
 def make_header(wire: WireModel, settings: EncoderSettings, fps: Fraction | float, clip: np.ndarray | None = None,
                 extra_intra: np.ndarray | None = None) -> StreamHeader:
     """The stream header: steps from the quality, and the entropy coder's scale tables (so encoder
@@ -92,7 +97,7 @@ def make_header(wire: WireModel, settings: EncoderSettings, fps: Fraction | floa
                                     shape_min_step=SHAPE_MIN_STEP_PX * np.sqrt(model.shape.mean.shape[0])).vector()
     steps = snap_steps(steps)  # fit the tables to the steps the header will carry
     n_texture = model.texture.n_components if settings.texture else 0
-    intra_period = settings.intra_period if settings.intra_period is not None else max(1, round(float(fps)))
+    intra_period = intra_period_for(settings, fps)
     whole_clip = settings.tables == "clip" and clip is not None and len(clip) >= MIN_CLIP_FRAMES_FOR_TABLES
     if whole_clip:
         fit_values, fit_extra = np.asarray(clip, dtype=np.float64), extra_intra
@@ -156,21 +161,27 @@ def analyse_frames(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, 
 
 def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps: Fraction | float,
                       timestamps_us: np.ndarray | None = None,
-                      shot_changes: np.ndarray | None = None) -> tuple[bytes, EncodedStream, StreamHeader]:
+                      shot_changes: np.ndarray | None = None,
+                      layers: dict[int, dict[int, bytes]] | None = None) -> tuple[bytes, EncodedStream, StreamHeader]:
     """Code (T, D) parameter vectors as a complete stream; returns its bytes, the writer's
     account and reconstruction (what the decoder will see, in parameter units: the coded vectors
     are relative to `neutral_vector`), and the header.
 
     ``shot_changes`` (T,) bool: frames that start a new shot get an intra frame (and a new packet),
-    so prediction never crosses a cut and a receiver can join there.
+    so prediction never crosses a cut and a receiver can join there. ``layers``: layer items
+    (layer id -> frame -> payload, e.g. the camera motion of `codec.motion.clip.code_motion`);
+    without them (None or empty) the stream is byte for byte what it was before layers.
     """
     if settings.embed_model and wire.exact:
         raise SadmError("cannot embed the exact model file; embed its compact form (WireModel.of)")
     values = np.asarray(values, dtype=np.float64)
     header = make_header(wire, settings, fps, clip=values, extra_intra=shot_changes)
+    if layers:
+        header = replace(header, layers=True)
     buffer = io.BytesIO()
     origin = neutral_vector(wire.model, header.n_texture)
     encoded = encode_stream(buffer, header, values - origin,
                             model=wire.data if settings.embed_model else None,
-                            timestamps_us=timestamps_us, extra_intra=shot_changes, rounding=settings.rounding)
+                            timestamps_us=timestamps_us, extra_intra=shot_changes, rounding=settings.rounding,
+                            layers=layers or None)
     return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin), header

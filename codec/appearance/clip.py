@@ -46,10 +46,12 @@ class LayeredStream:
 def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps: Fraction | float,
                            frames: np.ndarray, found: np.ndarray, appearance: AppearanceSettings, *,
                            shot_changes: np.ndarray | None = None, rate_kbps: float | None = None,
-                           progress=None, digests: bool = False) -> LayeredStream:
+                           progress=None, digests: bool = False,
+                           extra_layers: dict[int, dict[int, bytes]] | None = None) -> LayeredStream:
     """Code ``values`` (T, D) with the appearance layer at ``appearance.lam``, or, with
     ``rate_kbps``, at the lambda that meets that rate (kbit/s, all framing in, model excluded).
-    ``digests``: keep the encoder's state digest after every frame in the report (tests)."""
+    ``digests``: keep the encoder's state digest after every frame in the report (tests).
+    ``extra_layers``: other layers' items to carry too (the camera motion, `codec.motion`)."""
     if settings.texture:
         raise SadmError("the appearance layer predicts the texture itself; it does not combine with --texture")
     values = np.asarray(values, np.float64)
@@ -69,7 +71,7 @@ def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: Encode
     def run(lam: float) -> LayeredStream:
         payloads, report = code_appearance(wire.model, frames, reconstruction, found, replace(appearance, lam=lam),
                                            header.frames_per_packet, digests=digests)
-        data, encoded = write({APPEARANCE: payloads})
+        data, encoded = write({**(extra_layers or {}), APPEARANCE: payloads})
         return LayeredStream(data, encoded, report, lam)
 
     if rate_kbps is None:

@@ -45,6 +45,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                              "correction of SADM's texture or a coded innovation the model learns (issue 15)")
     encode.add_argument("--rate", type=_rate, metavar="KBPS",
                         help="meet this rate (kbit/s, all framing in, model excluded) with the appearance layer")
+    encode.add_argument("--camera-motion", action="store_true",
+                        help="add the background layer: the camera's motion, estimated against the model's plate "
+                             "and coded in ~0.5 kbit/s, moves the scenery behind the head (issue 17)")
     encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
     encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
     encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,
@@ -108,6 +111,13 @@ def cmd_encode(args: argparse.Namespace) -> int:
     if args.refine:  # render with the model the decoder will hold
         values = refine_clip(wire.model, clip.frames, tracked.landmarks, tracked.found, values,
                              iterations=args.refine_iterations)
+    motion_layer, motion = {}, None
+    if args.camera_motion:
+        from codec.motion.clip import motion_layers
+
+        motion_layer, motion = motion_layers(wire.model, clip.frames, values, settings, clip.fps)
+        for line in motion.notices:
+            sys.stderr.write(f"sadm: warning: {args.video}: {line}\n")
     layered = None
     if args.appearance or args.rate is not None:
         from codec.appearance.clip import encode_with_appearance
@@ -116,16 +126,17 @@ def cmd_encode(args: argparse.Namespace) -> int:
         layered = encode_with_appearance(wire, values, settings, clip.fps, clip.frames, tracked.found,
                                          AppearanceSettings(lam=lambda_for_quality(args.quality)),
                                          shot_changes=tracked.shot_change, rate_kbps=args.rate,
-                                         progress=lambda line: sys.stderr.write(f"sadm: {line}\n"))
+                                         progress=lambda line: sys.stderr.write(f"sadm: {line}\n"),
+                                         extra_layers=motion_layer)
         data, encoded = layered.data, layered.encoded
     else:
         data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
-                                                  shot_changes=tracked.shot_change)
+                                                  shot_changes=tracked.shot_change, layers=motion_layer)
     warn_missing_faces(tracked.found, clip.first, "repeat the last parameters in the stream")
     with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
         handle.write(data)
     coded_seconds = time.perf_counter() - started
-    if layered is not None:  # what the decoder will draw: decode the stream just written
+    if layered is not None or motion_layer:  # what the decoder will draw: decode the stream just written
         from codec.decoder import decode_bytes, render_clip
 
         local = render_clip(decode_bytes(data, wire=wire, where=args.output), strict=True)
@@ -150,6 +161,9 @@ def cmd_encode(args: argparse.Namespace) -> int:
               + f"): {kinds.get('correction', 0)} corrections, {kinds.get('innovation', 0)} innovations, "
               f"{kinds.get('none', 0)} frames with SADM's prediction; {parts['corrections']} + "
               f"{parts['innovations']} bytes")
+    if motion is not None:
+        print(f"  background layer: camera motion estimated on {motion.estimated} of {motion.frames} frames; "
+              f"{motion.bytes} bytes of payload" + ("" if motion_layer else " (not sent: nothing estimated)"))
     print(f"  local reconstruction: face {scores['face_psnr'].mean():.2f} dB, head {scores['head_psnr'].mean():.2f}"
           f" dB, full {scores['full_psnr'].mean():.2f} dB (luma PSNR)")
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"

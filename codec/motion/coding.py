@@ -1,0 +1,208 @@
+"""The camera-motion layer over a whole clip: quantise, range-code, and walk it back at the decoder.
+
+A frame's motion (a plate-to-frame affine) is carried as the displacement of three frame corners,
+top-left (0, 0), top-right (W, 0) and bottom-left (0, H), in steps of `STEP_PX`: six integers,
+which fix the affine and whose error is a displacement the eye can judge. Camera drift is smooth
+over a packet's third of a second, so only every `CONTROL_SPACING`-th frame of an item (and its
+last) is a control frame that carries corners; the frames between are interpolated linearly from
+the controls on either side (the whole item arrives with its packet, so this adds no delay).
+Closed loop: each control's corners are predicted by the previous control's decoded corners (zero
+at the first control of an intra item, one every intra period, so a lost item costs at most one
+intra period), and the residual is range-coded (`bitstream.entropy.EntropyCoder`) under this
+layer's own fixed tables (`MOTION_TABLES`). A control whose motion could not be estimated sends a
+zero residual: the previous motion is held.
+
+Measured on held-out single_face (43:72) and carphone (72:120), background PSNR against the
+unquantised estimate (31.63 / 18.31 dB) and ideal payload: every frame at 1/4 px 31.60 / 18.31 dB
+for ~470 bit/s; every 5th frame at 1/2 px 31.26 / 18.29 dB for ~130 bit/s (the choice: the items'
+framing, ~260 bit/s at 3 items a second, already costs more).
+
+The controls of the frames one parameter packet carries go in one BACKGROUND layer item (10-12
+bytes of framing each, too much to pay per frame), keyed by the group's first frame::
+
+    frames in the group (varint) | range-coded (controls, 6) residuals
+
+Decoder (`MotionDecoder`): the same walk. An item that is missing or damaged, or that follows one
+in the same intra period, gives no controls; its frames are interpolated between the controls that
+did decode (held at the ends), and the decoder says so once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bitstream.entropy import EntropyCoder
+from bitstream.errors import BitstreamError
+from bitstream.tables import ScaleTables
+from bitstream.varint import decode_varint, encode_varint
+
+STEP_PX = 0.5
+"""Quantisation step of a corner displacement (pixels)."""
+CONTROL_SPACING = 5
+"""Every 5th frame of an item (offsets 4, 9, ...) and its last carries corners."""
+N_PARAMS = 6
+"""Coded values per control frame: (dx, dy) of three corners."""
+MOTION_TABLES = ScaleTables.constant(N_PARAMS, intra=(16 * 16, 0), inter=(16, 0))
+"""Laplace scales in 1/16 step: 16 steps (8 px) for a corner at an intra control, 1 step (half a
+pixel) for its change from the previous control (handheld drift over a sixth of a second)."""
+MAX_GROUP_FRAMES = 255
+"""Most frames one item carries (a packet holds at most 255)."""
+
+
+def corners(width: int, height: int) -> np.ndarray:
+    """The three control points (3, 2) in pixels: top-left, top-right, bottom-left."""
+    return np.array([[0.0, 0.0], [float(width), 0.0], [0.0, float(height)]])
+
+
+def affine_to_displacements(affine: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(6,) corner displacements (pixels) of a (2, 3) plate-to-frame affine."""
+    points = corners(width, height)
+    affine = np.asarray(affine, np.float64)
+    return (points @ affine[:, :2].T + affine[:, 2] - points).ravel()
+
+
+def displacements_to_affine(displacements: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The (2, 3) affine that moves the three corners by ``displacements`` (6,) pixels."""
+    d = np.asarray(displacements, np.float64).reshape(3, 2)
+    # x' = x + d0 + (d1 - d0) x / W + (d2 - d0) y / H: exact at the corners, affine in between.
+    linear = np.stack([(d[1] - d[0]) / width, (d[2] - d[0]) / height], axis=1) + np.eye(2)
+    return np.concatenate([linear, d[0][:, None]], axis=1)
+
+
+def control_offsets(n_frames: int) -> np.ndarray:
+    """Offsets within an item of ``n_frames`` frames that carry corners."""
+    offsets = np.arange(CONTROL_SPACING - 1, n_frames, CONTROL_SPACING)
+    return offsets if offsets.size and offsets[-1] == n_frames - 1 else np.r_[offsets, n_frames - 1].astype(int)
+
+
+def intra_items(frames_per_item: int, intra_period: int) -> int:
+    """Items from one intra item to the next: about the parameters' intra period (0: only the first)."""
+    return max(1, round(intra_period / frames_per_item)) if intra_period > 0 else 0
+
+
+def is_intra_item(key: int, frames_per_item: int, intra_period: int) -> bool:
+    """Whether the item starting at frame ``key`` predicts its first control from zero."""
+    every = intra_items(frames_per_item, intra_period)
+    index = key // frames_per_item
+    return index == 0 if every == 0 else index % every == 0
+
+
+def interpolate(frames: np.ndarray, controls: np.ndarray, n_frames: int) -> np.ndarray:
+    """Per-frame displacements (T, 6) from the controls at ``frames`` (K,) ascending with values
+    (K, 6): linear between controls, held before the first and after the last (zeros when K = 0)."""
+    out = np.zeros((n_frames, N_PARAMS))
+    if len(frames):
+        t = np.arange(n_frames)
+        for d in range(N_PARAMS):
+            out[:, d] = np.interp(t, frames, controls[:, d])
+    return out
+
+
+_CODER: list[EntropyCoder] = []
+
+
+def _coder() -> EntropyCoder:
+    if not _CODER:
+        _CODER.append(EntropyCoder(MOTION_TABLES))
+    return _CODER[0]
+
+
+def encode_layer(displacements: np.ndarray, valid: np.ndarray, frames_per_item: int,
+                 intra_period: int) -> tuple[dict[int, bytes], np.ndarray]:
+    """The items (first frame of each group -> payload) of a clip's (T, 6) corner displacements
+    (pixels; ``valid`` (T,): frames with an estimate, the others hold), and the per-frame
+    displacements (T, 6) the decoder will draw."""
+    n_total = len(displacements)
+    items: dict[int, bytes] = {}
+    previous = np.zeros(N_PARAMS, np.int64)  # the last control's decoded corners, in steps
+    at, values = [], []
+    for key in range(0, n_total, frames_per_item):
+        n = min(frames_per_item, n_total - key)
+        intra = is_intra_item(key, frames_per_item, intra_period)
+        symbols = np.zeros((len(control_offsets(n)), N_PARAMS), np.int64)
+        for k, offset in enumerate(control_offsets(n)):
+            prediction = np.zeros(N_PARAMS, np.int64) if (intra and k == 0) else previous
+            t = key + offset
+            target = np.rint(displacements[t] / STEP_PX).astype(np.int64) if valid[t] else previous
+            symbols[k] = target - prediction
+            previous = prediction + symbols[k]
+            at.append(t)
+            values.append(previous * STEP_PX)
+        mask = np.zeros(len(symbols), bool)
+        mask[0] = intra
+        items[key] = encode_varint(n, 2) + _coder().encode_group(symbols, mask)
+    return items, interpolate(np.array(at), np.array(values).reshape(-1, N_PARAMS), n_total)
+
+
+def decode_item(payload: bytes, intra: bool) -> tuple[int, np.ndarray]:
+    """The frame count and the residual symbols (controls, 6) of one item (BitstreamError when it
+    does not parse)."""
+    n, pos = decode_varint(payload, 0, max_bytes=2)
+    if not 1 <= n <= MAX_GROUP_FRAMES:
+        raise BitstreamError(f"a motion item of {n} frames")
+    count = len(control_offsets(n))
+    mask = np.zeros(count, bool)
+    mask[0] = intra
+    return n, _coder().decode_group(payload[pos:], count, N_PARAMS, mask).astype(np.int64)
+
+
+@dataclass
+class MotionReport:
+    """What the encoder's pass found and sent: frames with an estimate, bytes, the decoded motion."""
+
+    estimated: int = 0
+    frames: int = 0
+    bytes: int = 0
+    decoded: np.ndarray = field(default_factory=lambda: np.zeros((0, N_PARAMS)))
+    """(T, 6) decoded corner displacements (pixels)."""
+    notices: list[str] = field(default_factory=list)
+
+
+class MotionDecoder:
+    """The decoder's walk: `affine(frame)` is the plate-to-frame affine (2, 3) of an output frame,
+    or None when no control decoded (the plate as it is). Decodes every item up front (six
+    integers per control: cheap), so frames may be asked for in any order."""
+
+    def __init__(self, payloads: dict[int, bytes], n_frames: int, frames_per_item: int, intra_period: int,
+                 width: int, height: int, *, where: str = "stream"):
+        self.width, self.height = width, height
+        self.notices: list[str] = []
+        previous: np.ndarray | None = None  # the last control's corners (steps), None: chain broken
+        expected_key = 0
+        at, values, problems = [], [], []
+        for key, payload in sorted(payloads.items()):
+            if not 0 <= key < n_frames or key % frames_per_item:
+                problems.append(f"an item at frame {key}, which starts no packet group")
+                continue
+            intra = is_intra_item(key, frames_per_item, intra_period)
+            if key != expected_key:
+                previous = None  # an item before this one is missing
+                problems.append(f"the item for frames {expected_key}..{key - 1} is missing")
+            expected_key = key + frames_per_item
+            try:
+                n, symbols = decode_item(payload, intra)
+            except BitstreamError as exc:
+                previous = None
+                problems.append(f"frame {key}: {exc}")
+                continue
+            if not intra and previous is None:
+                continue  # predicted from a control this decoder does not hold
+            for k, offset in enumerate(control_offsets(min(n, n_frames - key))):
+                previous = (np.zeros(N_PARAMS, np.int64) if (intra and k == 0) else previous) + symbols[k]
+                at.append(key + offset)
+                values.append(previous * STEP_PX)
+        if payloads and expected_key < n_frames:
+            problems.append(f"the items after frame {expected_key - 1} are missing")
+        self.displacements = interpolate(np.array(at, int), np.array(values).reshape(-1, N_PARAMS), n_frames)
+        self.active = bool(at)
+        if problems:
+            self.notices.append(f"{where}: background layer: {problems[0]}; those frames' camera motion is "
+                                "interpolated from the controls that decoded")
+
+    def affine(self, frame: int) -> np.ndarray | None:
+        """The frame's plate-to-frame affine (2, 3), or None (no control decoded, or past the clip)."""
+        if not self.active or not 0 <= frame < len(self.displacements):
+            return None
+        return displacements_to_affine(self.displacements[frame], self.width, self.height)

@@ -1,0 +1,92 @@
+"""Global background motion of one frame relative to the plate: a masked ECC affine fit.
+
+Why the plate is the reference: it is what the decoder draws behind the head, so the motion that
+maps the plate onto the frame is exactly the warp that puts the decoder's scenery where the camera
+saw it. The fit is OpenCV's enhanced correlation coefficient (`cv2.findTransformECC`,
+``MOTION_AFFINE``) on luma, over the frame's pixels away from the person (its head band dilated by
+`HEAD_MARGIN_PX`), started from the previous frame's motion. ECC uses every background pixel and
+is insensitive to exposure changes; on single_face (test 43:72) it left the background at 31.6 dB
+where corners tracked by Lucas-Kanade and a RANSAC affine left 25.8 dB (21.0 dB unwarped). A
+homography fitted 33.1 dB there but followed the moving scenery in carphone's car window (17.4 dB,
+below the 17.6 dB of no motion), so the model is affine.
+
+A fit is refused (None) when too little background shows (`MIN_BACKGROUND_SHARE`: the head fills
+the frame), when the background is featureless (`MIN_GRADIENT`), when ECC does not converge, or
+when its warp does not bring the plate closer to the frame than no motion at all (a scene with
+nothing static). The caller then holds the previous motion.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+#: Pixels added around the head band before a pixel counts as background (hair and ears reach
+#: past the band; the shoulders below are outvoted by the scene).
+HEAD_MARGIN_PX = 12
+#: Least share of the frame that must be background for a fit.
+MIN_BACKGROUND_SHARE = 0.10
+#: Least mean absolute luma gradient (grey levels per pixel, Sobel/8) of the plate's background:
+#: below it the correlation has nothing to lock onto.
+MIN_GRADIENT = 1.0
+#: ECC iterations, convergence (change of the warp), and the Gaussian pre-filter (pixels).
+ECC_ITERATIONS = 50
+ECC_EPSILON = 1e-5
+ECC_FILTER_PX = 5
+
+
+def background_mask(shape: tuple[int, int], band: np.ndarray | None, margin_px: int = HEAD_MARGIN_PX) -> np.ndarray:
+    """uint8 (H, W) mask: 255 where a pixel counts as background, 0 on the head band (27, 2 image
+    pixels; None: no head) dilated by ``margin_px``."""
+    mask = np.full(shape, 255, np.uint8)
+    if band is not None:
+        cv2.fillPoly(mask, [np.round(band * 16).astype(np.int32)], 0, lineType=cv2.LINE_8, shift=4)
+        mask = cv2.erode(mask, np.ones((2 * margin_px + 1,) * 2, np.uint8))
+    return mask
+
+
+def warp_plate(plate: np.ndarray, affine: np.ndarray | None) -> np.ndarray:
+    """The plate (H, W[, C]) moved by the plate-to-frame ``affine`` (2, 3); edges replicated where
+    the camera has moved past what the plate shows. None: the plate itself."""
+    if affine is None:
+        return plate
+    h, w = plate.shape[:2]
+    return cv2.warpAffine(plate, np.asarray(affine, np.float64), (w, h), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+def _masked_mse(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.ndarray, affine: np.ndarray) -> float:
+    diff = warp_plate(plate_luma, affine).astype(np.float32) - frame_luma
+    return float(np.mean(diff[mask > 0] ** 2))
+
+
+def has_texture(plate_luma: np.ndarray, mask: np.ndarray) -> bool:
+    """Whether the plate's background (``mask``) has enough detail for a fit (see the module docstring)."""
+    if np.count_nonzero(mask) < MIN_BACKGROUND_SHARE * mask.size:
+        return False
+    gx = cv2.Sobel(plate_luma, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(plate_luma, cv2.CV_32F, 0, 1, ksize=3)
+    return float(np.mean((np.abs(gx) + np.abs(gy))[mask > 0])) / 8.0 >= MIN_GRADIENT
+
+
+def estimate_motion(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.ndarray,
+                    guess: np.ndarray | None = None) -> np.ndarray | None:
+    """The (2, 3) affine mapping plate pixels to frame pixels (luma uint8 (H, W) both), or None when
+    it cannot be trusted. ``mask``: the frame's background (`background_mask`); ``guess``: where to
+    start (the previous frame's motion; identity when None)."""
+    if not has_texture(plate_luma, mask):
+        return None
+    identity = np.eye(2, 3, dtype=np.float32)
+    start = identity if guess is None else np.asarray(guess, np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ECC_ITERATIONS, ECC_EPSILON)
+    template, image = plate_luma.astype(np.float32), frame_luma.astype(np.float32)
+    for init in ((start, identity) if guess is not None else (identity,)):
+        try:
+            _, affine = cv2.findTransformECC(template, image, init.copy(), cv2.MOTION_AFFINE, criteria, mask,
+                                             ECC_FILTER_PX)
+        except cv2.error:  # did not converge, or the correlation is degenerate
+            continue
+        if np.all(np.isfinite(affine)) and \
+                _masked_mse(plate_luma, frame_luma, mask, affine) < _masked_mse(plate_luma, frame_luma, mask, identity):
+            return affine.astype(np.float64)
+    return None
