@@ -1,0 +1,147 @@
+"""Camera motion (codec.motion): the estimate recovers a known affine on a synthetic scene, the
+layer's coding round-trips exactly, damage and featureless input fall back without a crash."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from bitstream.layout import BACKGROUND
+from codec.motion.coding import (
+    STEP_PX,
+    MotionDecoder,
+    affine_to_displacements,
+    control_offsets,
+    displacements_to_affine,
+    encode_layer,
+)
+from codec.motion.estimate import background_mask, estimate_motion, warp_plate
+
+W, H = 176, 144
+
+
+def scene(seed: int = 0) -> np.ndarray:
+    """A textured luma image (H, W) uint8: smoothed noise plus a few shapes, like a room."""
+    rng = np.random.default_rng(seed)
+    image = cv2.GaussianBlur(rng.uniform(0, 255, (H, W)).astype(np.float32), (0, 0), 2.0)
+    image = cv2.normalize(image, None, 20, 235, cv2.NORM_MINMAX)
+    cv2.rectangle(image, (20, 20), (60, 70), 250, -1)
+    cv2.circle(image, (130, 100), 18, 10, -1)
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def head() -> np.ndarray:
+    """A band polygon (27, 2) in the middle of the frame, standing in for the head."""
+    angles = np.linspace(0, 2 * np.pi, 27, endpoint=False)
+    return np.stack([88 + 25 * np.cos(angles), 72 + 32 * np.sin(angles)], 1)
+
+
+def known_affine(angle_deg: float = 0.8, shift=(2.3, -1.6), scale: float = 1.01) -> np.ndarray:
+    return cv2.getRotationMatrix2D((W / 2, H / 2), angle_deg, scale) + np.array([[0, 0, shift[0]], [0, 0, shift[1]]])
+
+
+def test_estimate_recovers_a_known_affine_outside_the_head():
+    plate = scene()
+    truth = known_affine()
+    frame = warp_plate(plate, truth).copy()
+    cv2.fillPoly(frame, [np.round(head()).astype(np.int32)], 128)  # a head the fit must ignore
+    mask = background_mask((H, W), head())
+    estimate = estimate_motion(plate, frame, mask)
+    assert estimate is not None
+    error = affine_to_displacements(estimate, W, H) - affine_to_displacements(truth, W, H)
+    assert np.abs(error).max() < 0.25, error  # corners within a quarter pixel (the shift is 2.3 px)
+
+
+def test_estimate_refuses_a_featureless_scene_and_a_head_filling_the_frame():
+    flat = np.full((H, W), 120, np.uint8)
+    assert estimate_motion(flat, flat, background_mask((H, W), head())) is None
+    plate = scene()
+    whole = np.array([[-10, -10], [W + 10, -10], [W + 10, H + 10], [-10, H + 10]], float)
+    assert estimate_motion(plate, plate, background_mask((H, W), whole)) is None
+
+
+def test_estimate_refuses_a_scene_with_nothing_static():
+    plate, other = scene(0), scene(1)  # the frame shows another scene altogether
+    estimate = estimate_motion(plate, other, background_mask((H, W), head()))
+    if estimate is not None:  # ECC may converge on noise; it must not then be worse than no motion
+        diff = lambda a: np.mean((warp_plate(plate, a).astype(float) - other) ** 2)  # noqa: E731
+        assert diff(estimate) < diff(np.eye(2, 3))
+
+
+def test_corner_displacements_fix_the_affine():
+    truth = known_affine(1.5, (-3.0, 4.0), 0.98)
+    back = displacements_to_affine(affine_to_displacements(truth, W, H), W, H)
+    assert np.allclose(back, truth, atol=1e-9)
+
+
+def drift(n: int, seed: int = 2) -> np.ndarray:
+    """A smooth handheld drift (n, 6) of corner displacements, pixels."""
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(0, 0.4, (n, 6)), axis=0) + np.array([3, -2, 4, -1, 2, -3])
+
+
+def test_layer_round_trip_matches_the_encoders_reconstruction():
+    n, per_item, period = 47, 10, 30
+    target = drift(n)
+    valid = np.ones(n, bool)
+    valid[17] = False  # an estimate that failed: held
+    items, decoded = encode_layer(target, valid, per_item, period)
+    assert sorted(items) == list(range(0, n, per_item))
+    walk = MotionDecoder(items, n, per_item, period, W, H)
+    assert walk.notices == []
+    assert np.array_equal(walk.displacements, decoded)
+    controls = np.concatenate([key + control_offsets(min(per_item, n - key)) for key in range(0, n, per_item)])
+    good = controls[valid[controls]]
+    assert np.abs(decoded[good] - target[good]).max() <= STEP_PX / 2 + 1e-9
+    assert np.allclose(walk.affine(5), displacements_to_affine(decoded[5], W, H))
+    bits = 8 * sum(len(v) for v in items.values()) / n
+    assert bits < 24, bits  # a few bits a frame (framing apart)
+
+
+def test_damaged_and_missing_items_fall_back_without_a_crash():
+    n, per_item, period = 60, 10, 30
+    items, decoded = encode_layer(drift(n), np.ones(n, bool), per_item, period)
+    damaged = dict(items)
+    damaged[10] = b"\xff\xff\xff"  # does not parse
+    del damaged[40]  # lost
+    walk = MotionDecoder(damaged, n, per_item, period, W, H, where="clip.sadm")
+    assert len(walk.notices) == 1 and "background layer" in walk.notices[0]
+    # Controls up to frame 9 and those of the intra item at 30 decode as sent (the damage at 10
+    # breaks the chain until 30; the loss of 40 breaks it from 40 on); the frames between are
+    # interpolated from what decoded.
+    assert np.array_equal(walk.displacements[4:10], decoded[4:10])
+    assert np.array_equal(walk.displacements[34:40], decoded[34:40])
+    assert not np.array_equal(walk.displacements[40:], decoded[40:])
+    assert all(walk.affine(t) is not None for t in range(n))
+    garbage = MotionDecoder({0: b"\x00", 7: b"x"}, n, per_item, period, W, H)
+    assert garbage.affine(3) is None and garbage.notices
+    assert MotionDecoder({}, n, per_item, period, W, H).affine(0) is None
+
+
+def test_code_motion_on_a_featureless_clip_sends_nothing_and_says_so(wire_free_model):
+    from codec.motion.clip import code_motion
+
+    model, frames, values = wire_free_model
+    layers, report = code_motion(model, frames, values, 30, 10)
+    assert layers == {} and report.estimated == 0 and len(report.notices) == 1
+
+
+@pytest.fixture
+def wire_free_model():
+    """A stand-in model (plate, frame mesh) over flat frames: nothing to estimate."""
+    from types import SimpleNamespace
+
+    from codec.model.shape import invert_pose
+
+    pose = np.array([0.0, 0.0, 88.0, 72.0])
+    mesh = SimpleNamespace(band_reference=invert_pose(head(), pose))
+    model = SimpleNamespace(plate=np.full((H, W, 3), 120, np.uint8), frame_mesh=mesh,
+                            shape=SimpleNamespace(n_components=2))
+    frames = np.full((4, H, W, 3), 120, np.uint8)
+    values = np.tile(np.r_[pose, 0.0, 0.0], (4, 1))
+    return model, frames, values
+
+
+def test_layer_id_is_the_reserved_background_id():
+    assert BACKGROUND == 2

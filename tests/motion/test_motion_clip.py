@@ -1,0 +1,98 @@
+"""The camera-motion layer end to end on carphone: a simulated camera pan is followed (full-frame
+PSNR rises, the face does not suffer), it rides beside the appearance layer, and the command line
+codes it, reports it and decodes it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from bitstream.layout import BACKGROUND
+from codec.decoder import decode_bytes, render_clip
+from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
+from codec.metrics import clip_scores
+from codec.motion.clip import motion_layers
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+FRAMES = slice(72, 102)
+
+
+def panned(carphone):
+    """Carphone's frames 72:102 as a camera panning 0.3 px a frame right and 0.2 px up, rotating
+    0.02 degrees a frame (9 px and 0.6 degrees by the end; the landmarks moved alike): a drift the
+    trained plate does not have."""
+    frames, points = [], []
+    for i, (frame, marks) in enumerate(zip(carphone.frames[FRAMES], carphone.tracked.landmarks[FRAMES], strict=True)):
+        h, w = frame.shape[:2]
+        affine = cv2.getRotationMatrix2D((w / 2, h / 2), 0.02 * i, 1.0) + np.array([[0, 0, 0.3 * i], [0, 0, -0.2 * i]])
+        frames.append(cv2.warpAffine(frame, affine, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+        points.append(marks @ affine[:, :2].T + affine[:, 2])
+    return np.stack(frames), np.stack(points)
+
+
+def scores(data, wire, frames, points, found):
+    decoded = render_clip(decode_bytes(data, wire=wire), strict=True)
+    s = clip_scores(frames[found], decoded[found], points[found])
+    return s["full_psnr"].mean(), s["face_psnr"].mean()
+
+
+@pytest.mark.e2e
+def test_a_panning_camera_is_followed(carphone, wire):
+    frames, points = panned(carphone)
+    found = carphone.tracked.found[FRAMES]
+    values = analyse_frames(wire.model, frames, points, found, texture=False)
+    settings = EncoderSettings()
+    layers, report = motion_layers(wire.model, frames, values, settings, carphone.fps)
+    assert report.estimated >= 0.9 * len(frames) and set(layers) == {BACKGROUND}
+    plain, _, _ = encode_parameters(wire, values, settings, carphone.fps)
+    moving, _, _ = encode_parameters(wire, values, settings, carphone.fps, layers=layers)
+    assert encode_parameters(wire, values, settings, carphone.fps, layers={})[0] == plain  # no layer: same bytes
+    full_plain, face_plain = scores(plain, wire, frames, points, found)
+    full_moving, face_moving = scores(moving, wire, frames, points, found)
+    assert full_moving > full_plain + 1.0, (full_plain, full_moving)  # measured: 15.9 -> 18.4 dB
+    assert face_moving > face_plain - 0.2, (face_plain, face_moving)
+    extra_bits = 8 * (len(moving) - len(plain)) / len(frames)
+    assert extra_bits < 40, extra_bits  # framing included; a few hundred bit/s
+
+
+@pytest.mark.e2e
+def test_motion_rides_beside_the_appearance_layer(carphone, wire, values):
+    from codec.appearance.clip import encode_with_appearance
+    from codec.appearance.coding import AppearanceSettings
+
+    test = slice(72, 84)
+    frames, found = carphone.frames[test], carphone.tracked.found[test]
+    layers, _ = motion_layers(wire.model, frames, values[test], EncoderSettings(), carphone.fps)
+    both = encode_with_appearance(wire, values[test], EncoderSettings(), carphone.fps, frames, found,
+                                  AppearanceSettings(lam=5000.0), extra_layers=layers)
+    clip = decode_bytes(both.data, wire=wire)
+    assert clip.has_appearance and clip.has_motion
+    notices: list[str] = []
+    assert len(render_clip(clip, strict=True, notices=notices)) == len(frames) and notices == []
+
+
+def _sadm(*argv):
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-m", "codec.cli", *argv], capture_output=True, text=True, timeout=300,
+                          env=env)
+
+
+@pytest.mark.e2e
+def test_command_line_codes_reports_and_decodes_the_layer(carphone, tmp_path):
+    stream = str(tmp_path / "m.sadm")
+    done = _sadm("encode", carphone.path, "-m", carphone.model_path, "--frames", "72:96", "--camera-motion",
+                 "-o", stream)
+    assert done.returncode == 0, done.stderr
+    assert "background layer: camera motion estimated on" in done.stdout
+    info = json.loads(_sadm("info", stream, "--json").stdout)
+    assert info["layers"]["background"]["framing"] > 0 and info["layers"]["background"]["payload"] > 0
+    text = _sadm("info", stream).stdout
+    assert "background layer bits/frame" in text
+    decoded = _sadm("decode", stream, "-m", carphone.model_path, "-o", str(tmp_path / "m.y4m"), "--strict")
+    assert decoded.returncode == 0, decoded.stderr
