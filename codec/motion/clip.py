@@ -41,8 +41,9 @@ def code_motion(model, frames: np.ndarray, values: np.ndarray, intra_period: int
     displacements, valid = estimate_clip(model, frames, values)
     report = MotionReport(estimated=int(valid.sum()), frames=len(frames))
     if not valid.any():
-        report.notices.append("camera motion could not be estimated on any frame (too little static background "
-                              "shows, or it has no detail); coded without the background layer")
+        report.notices.append("camera motion: no frame's background could be matched to the plate better than "
+                              "with no motion (too little of it shows, it has no detail, or the camera did not "
+                              "move); coded without the background layer")
         report.decoded = np.zeros((len(frames), 6))
         return {}, report
     items, report.decoded = encode_layer(displacements, valid, frames_per_item, intra_period)

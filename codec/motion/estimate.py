@@ -12,8 +12,14 @@ below the 17.6 dB of no motion), so the model is affine.
 
 A fit is refused (None) when too little background shows (`MIN_BACKGROUND_SHARE`: the head fills
 the frame), when the background is featureless (`MIN_GRADIENT`), when ECC does not converge, or
-when its warp does not bring the plate closer to the frame than no motion at all (a scene with
-nothing static). The caller then holds the previous motion.
+when its warp does not bring the plate closer to the frame than no motion at all, judged on the
+`GUARD_PERCENTILE`-th percentile of the absolute luma error over the background (a scene with
+nothing static, or a fit pulled by what moves on its own). The caller then holds the previous
+motion. Why a percentile and not the mean: in carphone the camera is fixed to the car, and ECC,
+pulled by the man's shoulders and the scenery in the window, found a zoom of a few pixels that
+lowered the mean squared error (full frame +0.3 dB) while it moved the car's pillars and the
+plate beside the head off their place (head -0.45 dB); the 75th percentile refuses it on every
+frame there and accepts it on every frame of single_face's handheld drift.
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ MIN_BACKGROUND_SHARE = 0.10
 #: Least mean absolute luma gradient (grey levels per pixel, Sobel/8) of the plate's background:
 #: below it the correlation has nothing to lock onto.
 MIN_GRADIENT = 1.0
+#: The fit must lower this percentile of the background's absolute luma error (see the docstring).
+GUARD_PERCENTILE = 75.0
 #: ECC iterations, convergence (change of the warp), and the Gaussian pre-filter (pixels).
 ECC_ITERATIONS = 50
 ECC_EPSILON = 1e-5
@@ -55,9 +63,10 @@ def warp_plate(plate: np.ndarray, affine: np.ndarray | None) -> np.ndarray:
                           borderMode=cv2.BORDER_REPLICATE)
 
 
-def _masked_mse(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.ndarray, affine: np.ndarray) -> float:
-    diff = warp_plate(plate_luma, affine).astype(np.float32) - frame_luma
-    return float(np.mean(diff[mask > 0] ** 2))
+def background_error(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.ndarray, affine: np.ndarray) -> float:
+    """The `GUARD_PERCENTILE`-th percentile of |plate moved by ``affine`` - frame| over ``mask`` (grey levels)."""
+    diff = np.abs(warp_plate(plate_luma, affine).astype(np.float32) - frame_luma)
+    return float(np.percentile(diff[mask > 0], GUARD_PERCENTILE))
 
 
 def has_texture(plate_luma: np.ndarray, mask: np.ndarray) -> bool:
@@ -87,6 +96,7 @@ def estimate_motion(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.nda
         except cv2.error:  # did not converge, or the correlation is degenerate
             continue
         if np.all(np.isfinite(affine)) and \
-                _masked_mse(plate_luma, frame_luma, mask, affine) < _masked_mse(plate_luma, frame_luma, mask, identity):
+                background_error(plate_luma, frame_luma, mask, affine) < background_error(plate_luma, frame_luma,
+                                                                                          mask, identity):
             return affine.astype(np.float64)
     return None

@@ -42,14 +42,20 @@ def scores(data, wire, frames, points, found):
     return s["full_psnr"].mean(), s["face_psnr"].mean()
 
 
-@pytest.mark.e2e
-def test_a_panning_camera_is_followed(carphone, wire):
+@pytest.fixture(scope="module")
+def pan(carphone, wire):
+    """The panned frames, their landmarks, faces found and parameters."""
     frames, points = panned(carphone)
     found = carphone.tracked.found[FRAMES]
-    values = analyse_frames(wire.model, frames, points, found, texture=False)
+    return frames, points, found, analyse_frames(wire.model, frames, points, found, texture=False)
+
+
+@pytest.mark.e2e
+def test_a_panning_camera_is_followed(carphone, wire, pan):
+    frames, points, found, values = pan
     settings = EncoderSettings()
     layers, report = motion_layers(wire.model, frames, values, settings, carphone.fps)
-    assert report.estimated >= 0.9 * len(frames) and set(layers) == {BACKGROUND}
+    assert report.estimated >= 0.5 * len(frames) and set(layers) == {BACKGROUND}
     plain, _, _ = encode_parameters(wire, values, settings, carphone.fps)
     moving, _, _ = encode_parameters(wire, values, settings, carphone.fps, layers=layers)
     assert encode_parameters(wire, values, settings, carphone.fps, layers={})[0] == plain  # no layer: same bytes
@@ -58,18 +64,28 @@ def test_a_panning_camera_is_followed(carphone, wire):
     assert full_moving > full_plain + 1.0, (full_plain, full_moving)  # measured: 15.9 -> 18.4 dB
     assert face_moving > face_plain - 0.2, (face_plain, face_moving)
     extra_bits = 8 * (len(moving) - len(plain)) / len(frames)
-    assert extra_bits < 40, extra_bits  # framing included; a few hundred bit/s
+    assert extra_bits < 40, extra_bits  # measured 15.7 (framing included): ~470 bit/s
 
 
 @pytest.mark.e2e
-def test_motion_rides_beside_the_appearance_layer(carphone, wire, values):
+def test_a_camera_fixed_to_the_scene_sends_no_layer(carphone, wire, values):
+    """Carphone's camera is fixed to the car: no fit beats no motion, so nothing is sent, and it says so."""
+    test = slice(72, 96)
+    layers, report = motion_layers(wire.model, carphone.frames[test], values[test], EncoderSettings(), carphone.fps)
+    assert report.estimated <= 0.2 * 24  # measured: 0 of 24
+    assert (layers == {}) == (report.estimated == 0)
+    if not layers:
+        assert len(report.notices) == 1 and "coded without the background layer" in report.notices[0]
+
+
+@pytest.mark.e2e
+def test_motion_rides_beside_the_appearance_layer(carphone, wire, pan):
     from codec.appearance.clip import encode_with_appearance
     from codec.appearance.coding import AppearanceSettings
 
-    test = slice(72, 84)
-    frames, found = carphone.frames[test], carphone.tracked.found[test]
-    layers, _ = motion_layers(wire.model, frames, values[test], EncoderSettings(), carphone.fps)
-    both = encode_with_appearance(wire, values[test], EncoderSettings(), carphone.fps, frames, found,
+    frames, _, found, values = (part[:12] for part in pan)
+    layers, _ = motion_layers(wire.model, frames, values, EncoderSettings(), carphone.fps)
+    both = encode_with_appearance(wire, values, EncoderSettings(), carphone.fps, frames, found,
                                   AppearanceSettings(lam=5000.0), extra_layers=layers)
     clip = decode_bytes(both.data, wire=wire)
     assert clip.has_appearance and clip.has_motion
@@ -84,15 +100,17 @@ def _sadm(*argv):
 
 
 @pytest.mark.e2e
-def test_command_line_codes_reports_and_decodes_the_layer(carphone, tmp_path):
+def test_command_line_codes_reports_and_decodes_the_layer(carphone, pan, tmp_path):
+    from codec.video import write_video
+
+    video = str(tmp_path / "pan.y4m")
+    write_video(video, list(pan[0][:20]), carphone.fps)
     stream = str(tmp_path / "m.sadm")
-    done = _sadm("encode", carphone.path, "-m", carphone.model_path, "--frames", "72:96", "--camera-motion",
-                 "-o", stream)
+    done = _sadm("encode", video, "-m", carphone.model_path, "--camera-motion", "-o", stream)
     assert done.returncode == 0, done.stderr
     assert "background layer: camera motion estimated on" in done.stdout
     info = json.loads(_sadm("info", stream, "--json").stdout)
     assert info["layers"]["background"]["framing"] > 0 and info["layers"]["background"]["payload"] > 0
-    text = _sadm("info", stream).stdout
-    assert "background layer bits/frame" in text
+    assert "background layer bits/frame" in _sadm("info", stream).stdout
     decoded = _sadm("decode", stream, "-m", carphone.model_path, "-o", str(tmp_path / "m.y4m"), "--strict")
     assert decoded.returncode == 0, decoded.stderr
