@@ -86,6 +86,11 @@ BENCHES: tuple[Bench, ...] = (
           "Face PSNR against rate with the appearance layer (corrections and AV1 innovations the model "
           "learns) beside SADM alone, on held-out frames of carphone and single_face.",
           images=("docs/figures/appearance_rd.png", "docs/figures/appearance_frames.png")),
+    Bench("camera_motion_bench", "tools.camera_motion_bench", (),
+          "Camera motion (`sadm encode --camera-motion`)",
+          "Full-frame, head and face PSNR and kbit/s without and with the background layer (the plate moved "
+          "with the camera), on held-out frames of carphone and single_face.",
+          images=("docs/figures/camera_motion.png",)),
     Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
           "Every byte of the stream counted, per quality, on two held-out splits."),
     Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",
