@@ -26,6 +26,7 @@ from bitstream.stream import EventKind
 from codec.appearance.coding import AppearanceDecoder
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
+from codec.motion.body import PlateMotion, body_weight
 from codec.motion.coding import MotionDecoder
 from codec.parameters import iter_rendered, neutral_vector, render_parameters, split_vectors
 from codec.wire import WireModel, check_stream_model, wire_for_stream
@@ -128,15 +129,16 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     walk = clip.appearance_decoder(strict=strict, where=where) if clip.has_appearance else None
     dropped = clip.timeline is not None and clip.timeline.dropped
     motion = clip.motion_decoder(where) if clip.has_motion and not dropped else None
+    weight = body_weight(model) if motion is not None else None
     poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
     for t in range(len(clip.values)):
         pose, b_s = poses[t], shapes[t]
-        affine = motion.affine(t) if motion is not None else None
+        moved = None if motion is None else PlateMotion(motion.affine(t), motion.body_shift(t), weight)
         if walk is not None:
             texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
-            yield model.render(pose, b_s, texture_vector=texture, plate_motion=affine)
+            yield model.render(pose, b_s, texture_vector=texture, plate_motion=moved)
         else:
-            yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=affine)
+            yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved)
     if notices is not None:
         if walk is not None:
             notices.extend(walk.notices)

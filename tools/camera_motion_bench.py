@@ -4,7 +4,8 @@ Why: the decoder draws the scenery from the model's plate; when the camera drift
 webcam) the plate stays where the training frames had it and the whole background is off by a few
 pixels, which costs full-frame PSNR though the face is right. The camera-motion layer
 (`codec.motion`, `sadm encode --camera-motion`) estimates the plate-to-frame affine per frame and
-codes it in the stream's BACKGROUND layer; the decoder warps the plate with it. This codes each
+codes it in the stream's BACKGROUND layer with a translation of the body region (the shoulders,
+`codec.motion.body`); the decoder moves the plate with both. This codes each
 clip's held-out frames without and with the layer (`codec.encoder.encode_parameters`), decodes both
 as a receiver does (`codec.decoder.decode_bytes`) and scores them against the original frames:
 face-hull luma PSNR (mean and 5th percentile over the frames with a face), head (1.6x hull) and
@@ -88,6 +89,7 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray]]
     result = {"clip": os.path.basename(path), "train": f"{spec.train.start}:{spec.train.stop}",
               "test": f"{spec.test.start}:{spec.test.stop}", "fps": fps, "frames": n,
               "frames_with_face": int(np.count_nonzero(found)), "estimated": report.estimated,
+              "body_estimated": report.body_estimated,
               "estimate_ms_per_frame": estimate_ms, "side_frame": spec.test.start + shown, "rows": rows,
               "notices": report.notices}
     return result, panels
@@ -142,8 +144,8 @@ def markdown(record: dict) -> str:
     out = []
     for label, result in f["clips"].items():
         out.append(f"### {label} ({result['clip']}): train {result['train']}, test {result['test']} "
-                   f"({result['frames']} frames; motion estimated on {result['estimated']}, "
-                   f"{result['estimate_ms_per_frame']:.0f} ms a frame)")
+                   f"({result['frames']} frames; camera motion estimated on {result['estimated']}, the body's "
+                   f"shift on {result.get('body_estimated', 0)}, {result['estimate_ms_per_frame']:.0f} ms a frame)")
         out.append("")
         out.extend(HEADER)
         for r in result["rows"]:

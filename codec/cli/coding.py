@@ -162,8 +162,9 @@ def cmd_encode(args: argparse.Namespace) -> int:
               f"{kinds.get('none', 0)} frames with SADM's prediction; {parts['corrections']} + "
               f"{parts['innovations']} bytes")
     if motion is not None:
-        print(f"  background layer: camera motion estimated on {motion.estimated} of {motion.frames} frames; "
-              f"{motion.bytes} bytes of payload" + ("" if motion_layer else " (not sent: nothing estimated)"))
+        print(f"  background layer: camera motion estimated on {motion.estimated} of {motion.frames} frames, the "
+              f"body's shift on {motion.body_estimated}; {motion.bytes} bytes of payload"
+              + ("" if motion_layer else " (not sent: nothing estimated)"))
     print(f"  local reconstruction: face {scores['face_psnr'].mean():.2f} dB, head {scores['head_psnr'].mean():.2f}"
           f" dB, full {scores['full_psnr'].mean():.2f} dB (luma PSNR)")
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"

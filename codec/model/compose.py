@@ -33,7 +33,6 @@ from codec.model.mesh import (
     triangulate,
 )
 from codec.model.shape import apply_pose, invert_pose
-from codec.motion.estimate import warp_plate
 
 #: The head band sits this fraction outside the face outline (the ring is at 0.12) ...
 BAND_EXPAND = 0.20
@@ -146,12 +145,12 @@ def background_plate(frames: np.ndarray, bands: np.ndarray, fallback: np.ndarray
 
 
 def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, target: np.ndarray,
-                       mode: str = "layered", plate_motion: np.ndarray | None = None) -> np.ndarray:
+                       mode: str = "layered", plate_motion=None) -> np.ndarray:
     """The frame behind the face (H, W, 3) uint8: the neutral frame's head moved onto ``target``.
 
     ``layered``: the head (inside the band) is warped and laid over the person-free plate, moved
-    first by ``plate_motion`` (a (2, 3) plate-to-frame affine in pixels: the camera's motion,
-    `codec.motion`; None: the plate as trained). The head needs no such move: ``target`` is
+    first by ``plate_motion`` (a `codec.motion.body.PlateMotion`: the camera's motion and the
+    body's, from the background layer; None: the plate as trained). The head needs no such move: ``target`` is
     already where the frame shows it;
     ``warp``: the whole neutral frame is warped (scenery near the head is dragged along);
     ``static``: the neutral frame as it is (shows a ghost head where the head has moved).
@@ -164,7 +163,7 @@ def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, 
     band = mesh.band_points(target)
     box = bounding_box(band, w, h, margin=int(3 * BAND_FEATHER_PX) + 1)
     x0, y0, x1, y1 = box
-    out = plate.copy() if plate_motion is None else warp_plate(plate, plate_motion)
+    out = plate.copy() if plate_motion is None else plate_motion.apply(plate)
     if x1 <= x0 or y1 <= y0:
         return out
     head, covered = warp_region(neutral, mesh.neutral_points, target, mesh.head_triangles, box, coverage=True)

@@ -114,7 +114,7 @@ class FaceModel:
 
     def render(self, pose: np.ndarray, shape_params: np.ndarray, texture_params: np.ndarray | None = None,
                *, seam: str = "feather", background: str = "layered",
-               texture_vector: np.ndarray | None = None, plate_motion: np.ndarray | None = None) -> np.ndarray:
+               texture_vector: np.ndarray | None = None, plate_motion=None) -> np.ndarray:
         """The decoded frame (H, W, 3) uint8 YCrCb.
 
         ``texture_params`` (b_g) replaces the SADM prediction when given (texture updating); pass
@@ -123,8 +123,8 @@ class FaceModel:
         ceiling of warping and pasting. ``background``: ``layered`` (default) moves the neutral
         frame's head with the pose over the person-free plate; ``warp`` warps the whole neutral
         frame (drags scenery near the head along); ``static`` pastes on the unmoved neutral frame
-        (the ghost-head baseline). ``plate_motion``: the camera's motion as a (2, 3) plate-to-frame
-        affine (pixels; the background layer, `codec.motion`), applied to the ``layered`` plate.
+        (the ghost-head baseline). ``plate_motion``: how the background layer moves the ``layered``
+        plate (`codec.motion.body.PlateMotion`: the camera's affine, the body's shift).
         """
         if seam not in SEAMS:
             raise SadmError(f"--seam {seam!r}: choose one of {', '.join(SEAMS)}")

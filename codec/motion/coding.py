@@ -2,7 +2,8 @@
 
 A frame's motion (a plate-to-frame affine) is carried as the displacement of three frame corners,
 top-left (0, 0), top-right (W, 0) and bottom-left (0, H), in steps of `STEP_PX`: six integers,
-which fix the affine and whose error is a displacement the eye can judge. Camera drift is smooth
+which fix the affine and whose error is a displacement the eye can judge; then the body region's
+translation (dx, dy, `codec.motion.body`) in the same steps: eight integers in all. Camera drift is smooth
 over a packet's third of a second, so only every `CONTROL_SPACING`-th frame of an item (and its
 last) is a control frame that carries corners; the frames between are interpolated linearly from
 the controls on either side (the whole item arrives with its packet, so this adds no delay).
@@ -20,7 +21,7 @@ framing, ~260 bit/s at 3 items a second, already costs more).
 The controls of the frames one parameter packet carries go in one BACKGROUND layer item (10-12
 bytes of framing each, too much to pay per frame), keyed by the group's first frame::
 
-    frames in the group (varint) | range-coded (controls, 6) residuals
+    frames in the group (varint) | range-coded (controls, 8) residuals
 
 Decoder (`MotionDecoder`): the same walk. An item that is missing or damaged, or that follows one
 in the same intra period, gives no controls; its frames are interpolated between the controls that
@@ -42,11 +43,15 @@ STEP_PX = 0.5
 """Quantisation step of a corner displacement (pixels)."""
 CONTROL_SPACING = 5
 """Every 5th frame of an item (offsets 4, 9, ...) and its last carries corners."""
-N_PARAMS = 6
-"""Coded values per control frame: (dx, dy) of three corners."""
-MOTION_TABLES = ScaleTables.constant(N_PARAMS, intra=(16 * 16, 0), inter=(16, 0))
-"""Laplace scales in 1/16 step: 16 steps (8 px) for a corner at an intra control, 1 step (half a
-pixel) for its change from the previous control (handheld drift over a sixth of a second)."""
+N_CAMERA = 6
+"""Coded camera values per control frame: (dx, dy) of three corners."""
+N_PARAMS = N_CAMERA + 2
+"""... and the body's (dx, dy)."""
+MOTION_TABLES = ScaleTables(np.full((2, N_PARAMS), [[16 * 16], [0]], np.uint16),
+                            np.array([[16] * N_CAMERA + [32, 32], [0] * N_PARAMS], np.uint16))
+"""Laplace scales in 1/16 step: 16 steps (8 px) for any value at an intra control; for the change
+from the previous control 1 step (half a pixel) for a corner (handheld drift over a sixth of a
+second), 2 steps for the body (carphone's shoulders move up to a pixel a frame)."""
 MAX_GROUP_FRAMES = 255
 """Most frames one item carries (a packet holds at most 255)."""
 
@@ -65,7 +70,7 @@ def affine_to_displacements(affine: np.ndarray, width: int, height: int) -> np.n
 
 def displacements_to_affine(displacements: np.ndarray, width: int, height: int) -> np.ndarray:
     """The (2, 3) affine that moves the three corners by ``displacements`` (6,) pixels."""
-    d = np.asarray(displacements, np.float64).reshape(3, 2)
+    d = np.asarray(displacements, np.float64)[:N_CAMERA].reshape(3, 2)
     # x' = x + d0 + (d1 - d0) x / W + (d2 - d0) y / H: exact at the corners, affine in between.
     linear = np.stack([(d[1] - d[0]) / width, (d[2] - d[0]) / height], axis=1) + np.eye(2)
     return np.concatenate([linear, d[0][:, None]], axis=1)
@@ -90,8 +95,8 @@ def is_intra_item(key: int, frames_per_item: int, intra_period: int) -> bool:
 
 
 def interpolate(frames: np.ndarray, controls: np.ndarray, n_frames: int) -> np.ndarray:
-    """Per-frame displacements (T, 6) from the controls at ``frames`` (K,) ascending with values
-    (K, 6): linear between controls, held before the first and after the last (zeros when K = 0)."""
+    """Per-frame values (T, 8) from the controls at ``frames`` (K,) ascending with values
+    (K, 8): linear between controls, held before the first and after the last (zeros when K = 0)."""
     out = np.zeros((n_frames, N_PARAMS))
     if len(frames):
         t = np.arange(n_frames)
@@ -111,12 +116,13 @@ def _coder() -> EntropyCoder:
 
 def encode_layer(displacements: np.ndarray, valid: np.ndarray, frames_per_item: int,
                  intra_period: int) -> tuple[dict[int, bytes], np.ndarray]:
-    """The items (first frame of each group -> payload) of a clip's (T, 6) corner displacements
-    (pixels; ``valid`` (T,): frames with an estimate, the others hold), and the per-frame
-    displacements (T, 6) the decoder will draw."""
+    """The items (first frame of each group -> payload) of a clip's (T, 8) values (corner
+    displacements and body shift, pixels; ``valid`` (T, 8): values estimated, the others hold), and
+    the per-frame values (T, 8) the decoder will draw. Each value's chain is its own, so the
+    corners decoded do not depend on the body columns."""
     n_total = len(displacements)
     items: dict[int, bytes] = {}
-    previous = np.zeros(N_PARAMS, np.int64)  # the last control's decoded corners, in steps
+    previous = np.zeros(N_PARAMS, np.int64)  # the last control's decoded values, in steps
     at, values = [], []
     for key in range(0, n_total, frames_per_item):
         n = min(frames_per_item, n_total - key)
@@ -125,7 +131,7 @@ def encode_layer(displacements: np.ndarray, valid: np.ndarray, frames_per_item: 
         for k, offset in enumerate(control_offsets(n)):
             prediction = np.zeros(N_PARAMS, np.int64) if (intra and k == 0) else previous
             t = key + offset
-            target = np.rint(displacements[t] / STEP_PX).astype(np.int64) if valid[t] else previous
+            target = np.where(valid[t], np.rint(displacements[t] / STEP_PX).astype(np.int64), previous)
             symbols[k] = target - prediction
             previous = prediction + symbols[k]
             at.append(t)
@@ -137,7 +143,7 @@ def encode_layer(displacements: np.ndarray, valid: np.ndarray, frames_per_item: 
 
 
 def decode_item(payload: bytes, intra: bool) -> tuple[int, np.ndarray]:
-    """The frame count and the residual symbols (controls, 6) of one item (BitstreamError when it
+    """The frame count and the residual symbols (controls, 8) of one item (BitstreamError when it
     does not parse)."""
     n, pos = decode_varint(payload, 0, max_bytes=2)
     if not 1 <= n <= MAX_GROUP_FRAMES:
@@ -153,10 +159,13 @@ class MotionReport:
     """What the encoder's pass found and sent: frames with an estimate, bytes, the decoded motion."""
 
     estimated: int = 0
+    """Frames with a camera fit."""
+    body_estimated: int = 0
+    """Frames with a body fit."""
     frames: int = 0
     bytes: int = 0
     decoded: np.ndarray = field(default_factory=lambda: np.zeros((0, N_PARAMS)))
-    """(T, 6) decoded corner displacements (pixels)."""
+    """(T, 8) decoded corner displacements and body shifts (pixels)."""
     notices: list[str] = field(default_factory=list)
 
 
@@ -206,3 +215,9 @@ class MotionDecoder:
         if not self.active or not 0 <= frame < len(self.displacements):
             return None
         return displacements_to_affine(self.displacements[frame], self.width, self.height)
+
+    def body_shift(self, frame: int) -> np.ndarray | None:
+        """The frame's body translation (dx, dy) pixels, or None (as `affine`)."""
+        if not self.active or not 0 <= frame < len(self.displacements):
+            return None
+        return self.displacements[frame, N_CAMERA:].copy()

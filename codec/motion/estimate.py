@@ -69,9 +69,10 @@ def background_error(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.nd
     return float(np.percentile(diff[mask > 0], GUARD_PERCENTILE))
 
 
-def has_texture(plate_luma: np.ndarray, mask: np.ndarray) -> bool:
-    """Whether the plate's background (``mask``) has enough detail for a fit (see the module docstring)."""
-    if np.count_nonzero(mask) < MIN_BACKGROUND_SHARE * mask.size:
+def has_texture(plate_luma: np.ndarray, mask: np.ndarray, min_share: float = MIN_BACKGROUND_SHARE) -> bool:
+    """Whether the plate's background (``mask``, at least ``min_share`` of the frame) has enough
+    detail for a fit (see the module docstring)."""
+    if np.count_nonzero(mask) < min_share * mask.size:
         return False
     gx = cv2.Sobel(plate_luma, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(plate_luma, cv2.CV_32F, 0, 1, ksize=3)

@@ -76,32 +76,34 @@ def test_corner_displacements_fix_the_affine():
 
 
 def drift(n: int, seed: int = 2) -> np.ndarray:
-    """A smooth handheld drift (n, 6) of corner displacements, pixels."""
+    """A smooth handheld drift (n, 8) of corner displacements and body shift, pixels."""
     rng = np.random.default_rng(seed)
-    return np.cumsum(rng.normal(0, 0.4, (n, 6)), axis=0) + np.array([3, -2, 4, -1, 2, -3])
+    return np.cumsum(rng.normal(0, 0.4, (n, 8)), axis=0) + np.array([3, -2, 4, -1, 2, -3, 1, 0])
 
 
 def test_layer_round_trip_matches_the_encoders_reconstruction():
     n, per_item, period = 47, 10, 30
     target = drift(n)
-    valid = np.ones(n, bool)
+    valid = np.ones((n, 8), bool)
     valid[17] = False  # an estimate that failed: held
+    valid[24, 6:] = False  # a body fit that failed: its shift held, the camera's sent
     items, decoded = encode_layer(target, valid, per_item, period)
     assert sorted(items) == list(range(0, n, per_item))
     walk = MotionDecoder(items, n, per_item, period, W, H)
     assert walk.notices == []
     assert np.array_equal(walk.displacements, decoded)
     controls = np.concatenate([key + control_offsets(min(per_item, n - key)) for key in range(0, n, per_item)])
-    good = controls[valid[controls]]
-    assert np.abs(decoded[good] - target[good]).max() <= STEP_PX / 2 + 1e-9
+    error = np.abs(decoded[controls] - target[controls])[valid[controls]]
+    assert error.max() <= STEP_PX / 2 + 1e-9
+    assert np.array_equal(decoded[24, 6:], decoded[19, 6:]) and not np.array_equal(decoded[24, :6], decoded[19, :6])
     assert np.allclose(walk.affine(5), displacements_to_affine(decoded[5], W, H))
     bits = 8 * sum(len(v) for v in items.values()) / n
-    assert bits < 24, bits  # a few bits a frame (framing apart)
+    assert bits < 32, bits  # a few bits a frame (framing apart)
 
 
 def test_damaged_and_missing_items_fall_back_without_a_crash():
     n, per_item, period = 60, 10, 30
-    items, decoded = encode_layer(drift(n), np.ones(n, bool), per_item, period)
+    items, decoded = encode_layer(drift(n), np.ones((n, 8), bool), per_item, period)
     damaged = dict(items)
     damaged[10] = b"\xff\xff\xff"  # does not parse
     del damaged[40]  # lost
@@ -136,7 +138,7 @@ def wire_free_model():
 
     pose = np.array([0.0, 0.0, 88.0, 72.0])
     mesh = SimpleNamespace(band_reference=invert_pose(head(), pose))
-    model = SimpleNamespace(plate=np.full((H, W, 3), 120, np.uint8), frame_mesh=mesh,
+    model = SimpleNamespace(plate=np.full((H, W, 3), 120, np.uint8), frame_mesh=mesh, neutral_pose=pose,
                             shape=SimpleNamespace(n_components=2))
     frames = np.full((4, H, W, 3), 120, np.uint8)
     values = np.tile(np.r_[pose, 0.0, 0.0], (4, 1))
@@ -145,3 +147,23 @@ def wire_free_model():
 
 def test_layer_id_is_the_reserved_background_id():
     assert BACKGROUND == 2
+
+
+def test_body_shift_is_recovered_and_moves_only_the_body_region():
+    from codec.motion.body import PlateMotion, estimate_body_shift, shift_image
+
+    plate = scene(3)
+    weight = np.zeros((H, W), np.float32)
+    weight[90:, 40:140] = 1.0  # the "body": bottom middle of the frame
+    truth = np.array([2.5, -1.5])
+    frame = plate.copy()
+    frame[90:, 40:140] = shift_image(plate, truth)[90:, 40:140]
+    region = np.zeros((H, W), np.uint8)
+    region[100:, 50:130] = 255  # well inside the moved part
+    shift = estimate_body_shift(plate, frame, region)
+    assert shift is not None and np.abs(shift - truth).max() < 0.2, shift
+    moved = PlateMotion(None, truth, weight).apply(np.dstack([plate] * 3))[..., 0]
+    assert np.abs(moved[100:, 50:130].astype(int) - frame[100:, 50:130]).mean() < 2.0
+    assert np.array_equal(moved[:80], plate[:80])  # away from the body: the plate as it was
+    flat = np.full((H, W), 90, np.uint8)
+    assert estimate_body_shift(flat, flat, region) is None

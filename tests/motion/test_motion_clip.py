@@ -68,14 +68,21 @@ def test_a_panning_camera_is_followed(carphone, wire, pan):
 
 
 @pytest.mark.e2e
-def test_a_camera_fixed_to_the_scene_sends_no_layer(carphone, wire, values):
-    """Carphone's camera is fixed to the car: no fit beats no motion, so nothing is sent, and it says so."""
-    test = slice(72, 96)
-    layers, report = motion_layers(wire.model, carphone.frames[test], values[test], EncoderSettings(), carphone.fps)
-    assert report.estimated <= 0.2 * 24  # measured: 0 of 24
-    assert (layers == {}) == (report.estimated == 0)
-    if not layers:
-        assert len(report.notices) == 1 and "coded without the background layer" in report.notices[0]
+def test_a_camera_fixed_to_the_scene_moves_only_the_body(carphone, wire, values):
+    """Carphone's camera is fixed to the car: no camera fit beats no motion, but the man's shoulders
+    move, and the coded body shift follows them (full-frame PSNR up, the head and face not down)."""
+    test = carphone.TEST
+    frames, points, found = carphone.frames[test], carphone.tracked.landmarks[test], carphone.tracked.found[test]
+    settings = EncoderSettings()
+    layers, report = motion_layers(wire.model, frames, values[test], settings, carphone.fps)
+    assert report.estimated <= 0.2 * len(frames)  # measured: 0 of 48
+    assert report.body_estimated >= 0.5 * len(frames)
+    plain, _, _ = encode_parameters(wire, values[test], settings, carphone.fps)
+    moving, _, _ = encode_parameters(wire, values[test], settings, carphone.fps, layers=layers)
+    full_plain, face_plain = scores(plain, wire, frames, points, found)
+    full_moving, face_moving = scores(moving, wire, frames, points, found)
+    assert full_moving > full_plain + 0.6, (full_plain, full_moving)  # measured: 18.35 -> 19.95 dB
+    assert face_moving > face_plain - 0.2, (face_plain, face_moving)
 
 
 @pytest.mark.e2e
