@@ -60,11 +60,11 @@ class DecodedClip:
         """The stream carries the camera-motion (background) layer (`codec.motion`)."""
         return bool(self.stream.header.layers and self.stream.layers.get(BACKGROUND))
 
-    def motion_decoder(self, where: str = "stream") -> MotionDecoder:
+    def motion_decoder(self) -> MotionDecoder:
         """The camera motion of this clip's frames (`affine(frame)`), decoded from its layer items."""
         header, model = self.stream.header, self.wire.model
         return MotionDecoder(self.stream.layers.get(BACKGROUND, {}), len(self.values), header.frames_per_packet,
-                             header.intra_period, model.width, model.height, where=where)
+                             header.intra_period, model.width, model.height)
 
     @property
     def capped(self) -> bool:
@@ -128,7 +128,7 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     model = clip.wire.model
     walk = clip.appearance_decoder(strict=strict, where=where) if clip.has_appearance else None
     dropped = clip.timeline is not None and clip.timeline.dropped
-    motion = clip.motion_decoder(where) if clip.has_motion and not dropped else None
+    motion = clip.motion_decoder() if clip.has_motion and not dropped else None
     weight = body_weight(model) if motion is not None else None
     poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
     for t in range(len(clip.values)):
@@ -145,7 +145,7 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
         if motion is not None:
             notices.extend(motion.notices)
         elif clip.has_motion:
-            notices.append(f"{where}: background layer not applied: frames were left out (resynchronised), "
+            notices.append("background layer not applied: frames were left out (resynchronised), "
                            "so its frame numbers no longer match the output")
 
 

@@ -175,7 +175,7 @@ class MotionDecoder:
     integers per control: cheap), so frames may be asked for in any order."""
 
     def __init__(self, payloads: dict[int, bytes], n_frames: int, frames_per_item: int, intra_period: int,
-                 width: int, height: int, *, where: str = "stream"):
+                 width: int, height: int):
         self.width, self.height = width, height
         self.notices: list[str] = []
         previous: np.ndarray | None = None  # the last control's corners (steps), None: chain broken
@@ -207,7 +207,7 @@ class MotionDecoder:
         self.displacements = interpolate(np.array(at, int), np.array(values).reshape(-1, N_PARAMS), n_frames)
         self.active = bool(at)
         if problems:
-            self.notices.append(f"{where}: background layer: {problems[0]}; those frames' camera motion is "
+            self.notices.append(f"background layer: {problems[0]}; those frames' camera motion is "
                                 "interpolated from the controls that decoded")
 
     def affine(self, frame: int) -> np.ndarray | None:

@@ -107,7 +107,7 @@ def test_damaged_and_missing_items_fall_back_without_a_crash():
     damaged = dict(items)
     damaged[10] = b"\xff\xff\xff"  # does not parse
     del damaged[40]  # lost
-    walk = MotionDecoder(damaged, n, per_item, period, W, H, where="clip.sadm")
+    walk = MotionDecoder(damaged, n, per_item, period, W, H)
     assert len(walk.notices) == 1 and "background layer" in walk.notices[0]
     # Controls up to frame 9 and those of the intra item at 30 decode as sent (the damage at 10
     # breaks the chain until 30; the loss of 40 breaks it from 40 on); the frames between are
