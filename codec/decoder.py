@@ -19,14 +19,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from bitstream.layout import APPEARANCE
+from bitstream.layout import APPEARANCE, CONVENTIONAL
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.appearance.coding import AppearanceDecoder
+from codec.conventional.layer import ConventionalPictures
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
-from codec.parameters import ParameterLayout, iter_rendered, neutral_vector, render_parameters
+from codec.parameters import iter_rendered, neutral_vector, render_parameters, split_vectors
 from codec.wire import WireModel, check_stream_model, wire_for_stream
 
 
@@ -48,6 +49,16 @@ class DecodedClip:
     def has_appearance(self) -> bool:
         """The stream carries the appearance layer (`codec.appearance`)."""
         return bool(self.stream.header.layers and self.stream.layers.get(APPEARANCE))
+
+    @property
+    def has_conventional(self) -> bool:
+        """The stream carries the conventional layer (`codec.conventional`)."""
+        return bool(self.stream.header.layers and self.stream.layers.get(CONVENTIONAL))
+
+    def conventional_pictures(self, where: str = "stream") -> ConventionalPictures:
+        """A fresh walk of the conventional layer over this clip's frames (call `picture` in order)."""
+        header = self.stream.header
+        return ConventionalPictures(self.stream.layers.get(CONVENTIONAL, {}), header.width, header.height, where)
 
     def appearance_decoder(self, *, strict: bool = False, where: str = "stream") -> AppearanceDecoder:
         """A fresh walk of the appearance layer over this clip's frames (call `texture` in order)."""
@@ -95,7 +106,7 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
 
 def render_clip(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None) -> np.ndarray:
     """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
-    if clip.has_appearance:
+    if clip.has_appearance or clip.has_conventional:
         return np.stack(list(iter_frames(clip, strict=strict, notices=notices)))
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
@@ -106,20 +117,30 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
 
     With the appearance layer each frame's texture comes from its learned state (`--strict`: a
     missing or damaged update is an error; else the layer stops and ``notices`` gets one line).
+    With the conventional layer its frames show its pictures (`codec.conventional.layer`; a lost or
+    damaged one holds the last picture, and ``notices`` says so).
     """
-    if not clip.has_appearance:
+    if not clip.has_appearance and not clip.has_conventional:
         yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
         return
     model = clip.wire.model
-    layout = ParameterLayout.of(model)
-    walk = clip.appearance_decoder(strict=strict, where=where)
+    poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
+    walk = clip.appearance_decoder(strict=strict, where=where) if clip.has_appearance else None
+    pictures = clip.conventional_pictures(where) if clip.has_conventional else None
     dropped = clip.timeline is not None and clip.timeline.dropped
-    for t, row in enumerate(clip.values):
-        pose, b_s = row[layout.pose], row[layout.shape]
-        texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
-        yield model.render(pose, b_s, texture_vector=texture)
+    for t in range(len(clip.values)):
+        pose, b_s = poses[t], shapes[t]
+        if walk is not None:
+            texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
+        picture = pictures.picture(t) if pictures is not None and not dropped else None
+        if picture is not None:  # the conventional layer's frame: the model draws nothing here
+            yield picture
+        elif walk is not None:
+            yield model.render(pose, b_s, texture_vector=texture)
+        else:
+            yield model.render(pose, b_s, None if textures is None else textures[t])
     if notices is not None:
-        notices.extend(walk.notices)
+        notices.extend(([] if walk is None else walk.notices) + ([] if pictures is None else pictures.notices))
 
 
 def damage_report(clip: DecodedClip) -> list[str]:

@@ -138,8 +138,9 @@ def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.nda
     return {key: bytes(data) for key, data in groups.items()}, report
 
 
-def split_group(payload: bytes, key: int, where: str) -> dict[int, bytes]:
-    """A group item's updates by frame index (the setup, if any, already split off)."""
+def split_group(payload: bytes, key: int, where: str, what: str = "appearance") -> dict[int, bytes]:
+    """A group item's updates by frame index (the setup, if any, already split off); ``what`` names
+    the layer in the error (the conventional layer packs its frames the same way)."""
     out: dict[int, bytes] = {}
     pos = 0
     try:
@@ -151,7 +152,7 @@ def split_group(payload: bytes, key: int, where: str) -> dict[int, bytes]:
             out[key + offset] = bytes(payload[pos:pos + length])
             pos += length
     except BitstreamError as exc:
-        raise AppearanceWireError(f"{where}: appearance item does not parse ({exc})") from None
+        raise AppearanceWireError(f"{where}: {what} item does not parse ({exc})") from None
     return out
 
 

@@ -1,0 +1,164 @@
+"""A whole clip coded with the conventional layer where the model cannot draw it.
+
+`choose_frames` decides per frame (`codec.conventional.decide`) from the decoder's own render of
+the coded parameters; `encode_with_conventional` writes the parameter packets as they are (the
+model's frames keep their packets; the conventional ones' parameters are coded too, so the model
+resumes with no gap when the face is back), the conventional layer's segments and, if asked, the
+appearance layer for the model's frames. Rate control (``rate_kbps``) sets the conventional
+codec's quality knob by bisection, keeping the finest setting whose whole stream (header, packets,
+every layer item, end marker; the model excluded) is at or under the target; at full size, or at
+half or a quarter of it where even the coarsest setting at full size is over the rate (reduced
+resolution where the rate demands it).
+"""
+
+from __future__ import annotations
+
+import io
+from collections import Counter
+from dataclasses import dataclass, field, replace
+from fractions import Fraction
+
+import numpy as np
+
+from bitstream.layout import APPEARANCE, CONVENTIONAL
+from bitstream.pipeline import EncodedStream, encode_stream
+from codec.conventional.decide import REASONS, frame_fit, reason_for, texture_residual
+from codec.conventional.layer import ConventionalReport, code_conventional
+from codec.conventional.video import CODEC_NAMES, DEFAULT_CODEC, QUALITY_RANGE, SegmentFormat
+from codec.encoder import EncoderSettings, make_header
+from codec.parameters import ParameterLayout, neutral_vector
+from codec.wire import WireModel
+
+#: Down-scale factors the rate control may use, finest first.
+SCALES = (1, 2, 4)
+
+
+def codec_quality_for(quality: int, codec: str = DEFAULT_CODEC) -> int:
+    """The conventional codec's constant-quality knob for a ``--quality`` (0..100; 55 by default):
+    VP9/AV1 crf 63 at 0 down to 23 at 100 (HEVC scaled to its 0..51), so 55 gives crf 41 (about
+    50 kbit/s at 176x144 on bikes; ``--rate`` sets it from the target instead)."""
+    low, high = QUALITY_RANGE[CODEC_NAMES[codec]]
+    crf = 63.0 - 0.4 * float(quality)
+    return int(np.clip(round(crf * high / 63.0), low, high))
+
+
+@dataclass
+class FrameChoice:
+    """Per frame: coded conventionally or by the model, and why (`REASONS`)."""
+
+    conventional: np.ndarray
+    reasons: list[str]
+
+    def counts(self) -> dict[str, int]:
+        return dict(Counter(self.reasons))
+
+
+def choose_frames(model, frames: np.ndarray, rendered: np.ndarray, values: np.ndarray, landmarks: np.ndarray,
+                  found: np.ndarray) -> FrameChoice:
+    """Which frames go to the conventional layer: ``rendered`` (T, H, W, 3) is what the decoder
+    draws from the coded parameters ``values`` (T, D); ``landmarks`` (T, 68, 2) the tracked points."""
+    layout = ParameterLayout.of(model)
+    reasons = []
+    for t in range(len(frames)):
+        if not found[t]:
+            reasons.append(reason_for(False, None))
+            continue
+        fit = frame_fit(frames[t], rendered[t], landmarks[t])
+        residual = texture_residual(model, frames[t], values[t, layout.pose], values[t, layout.shape])
+        reasons.append(reason_for(True, fit, residual))
+    return FrameChoice(np.array([r != "model" for r in reasons], bool), reasons)
+
+
+@dataclass
+class ConventionalStream:
+    """A coded clip with its conventional layer: bytes, the parameter account, the choice, the
+    layer's report, the format its segments used and the rate control's passes."""
+
+    data: bytes
+    encoded: EncodedStream
+    choice: FrameChoice
+    report: ConventionalReport
+    fmt: SegmentFormat
+    appearance: object | None = None  # the appearance layer's report, when it ran
+    passes: int = 1
+    tried: list[tuple[int, int, float]] = field(default_factory=list)  # (scale, quality, kbit/s) per pass
+
+
+def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps: Fraction,
+                             frames: np.ndarray, choice: FrameChoice, *, codec: str = DEFAULT_CODEC,
+                             codec_quality: int | None = None, scale: int = 1,
+                             shot_changes: np.ndarray | None = None, appearance=None, found: np.ndarray | None = None,
+                             rate_kbps: float | None = None, progress=None) -> ConventionalStream:
+    """Code ``values`` (T, D) with the conventional layer on the frames ``choice`` marks (at
+    ``codec_quality``, default `codec_quality_for(settings.quality)`, and 1/``scale`` size, or at
+    the ladder step that meets ``rate_kbps``), plus the appearance layer on the model's frames
+    when ``appearance`` (`AppearanceSettings`) is given (``found``: frames with a tracked face)."""
+    values = np.asarray(values, np.float64)
+    header = replace(make_header(wire, settings, fps, clip=values, extra_intra=shot_changes), layers=True)
+    origin = neutral_vector(wire.model, header.n_texture)
+    model_bytes = wire.data if settings.embed_model else None
+    codec_id = CODEC_NAMES[codec]
+    height, width = frames.shape[1:3]
+
+    def write(layers) -> tuple[bytes, EncodedStream]:
+        buffer = io.BytesIO()
+        encoded = encode_stream(buffer, header, values - origin, model=model_bytes, extra_intra=shot_changes,
+                                rounding=settings.rounding, layers=layers)
+        return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin)
+
+    layers: dict[int, dict[int, bytes]] = {}
+    appearance_report = None
+    if appearance is not None:
+        from codec.appearance.coding import code_appearance
+
+        _, base = write(None)
+        model_found = (np.ones(len(values), bool) if found is None else np.asarray(found)) & ~choice.conventional
+        layers[APPEARANCE], appearance_report = code_appearance(
+            wire.model, frames, base.reconstruction, model_found, appearance, header.frames_per_packet)
+
+    def run(step_scale: int, quality: int) -> ConventionalStream:
+        fmt = SegmentFormat.for_frame(codec_id, quality, step_scale, width, height)
+        payloads, report = code_conventional(frames, choice.conventional, fmt, fps, header.frames_per_packet)
+        data, encoded = write({**layers, CONVENTIONAL: payloads})
+        return ConventionalStream(data, encoded, choice, report, fmt, appearance_report)
+
+    if rate_kbps is None:
+        return run(scale, codec_quality if codec_quality is not None else codec_quality_for(settings.quality, codec))
+    low_q, high_q = QUALITY_RANGE[codec_id]
+    tried: list[tuple[int, int, float]] = []
+
+    def attempt(step_scale: int, quality: int) -> tuple[ConventionalStream, bool]:
+        trial = run(step_scale, quality)
+        kbps = stream_kbps(trial, float(fps), len(values))
+        tried.append((step_scale, quality, kbps))
+        if progress is not None:
+            progress(f"rate control pass {len(tried)}: conventional at 1/{step_scale} size, quality {quality} -> "
+                     f"{kbps:.2f} kbit/s (target {rate_kbps:.2f})")
+        return trial, kbps <= rate_kbps
+
+    chosen = None
+    for step_scale in SCALES:  # the first size whose coarsest setting meets the rate
+        coarsest, fits = attempt(step_scale, high_q)
+        chosen = coarsest
+        if not fits:
+            continue
+        low, high = low_q, high_q - 1  # the finest quality meeting the rate is in [low, high + 1]
+        while low <= high:
+            mid = (low + high) // 2
+            trial, fits = attempt(step_scale, mid)
+            if fits:
+                chosen, high = trial, mid - 1
+            else:
+                low = mid + 1
+        break
+    chosen.passes, chosen.tried = len(tried), tried
+    return chosen
+
+
+def stream_kbps(stream: ConventionalStream, fps: float, n_frames: int) -> float:
+    """The stream's rate without the embedded model (kbit/s)."""
+    return 8.0 * (len(stream.data) - stream.encoded.account.model_bytes) * fps / max(n_frames, 1) / 1000.0
+
+
+__all__ = ["REASONS", "ConventionalStream", "FrameChoice", "choose_frames", "codec_quality_for",
+           "encode_with_conventional", "stream_kbps"]

@@ -1,0 +1,78 @@
+"""Which frames the model draws and which go to the conventional layer, from what the encoder sees.
+
+The encoder already renders what the decoder will show for every model frame, so it can score its
+own output against the source. A frame goes to the conventional layer when
+
+* ``no face``: the tracker found none (the model has nothing to draw; it must never draw its face);
+* ``scene``: the model's picture misses the whole frame (full-frame luma PSNR under
+  `FULL_PSNR_FLOOR_DB`): a cut to another scene, where the model would show the old background;
+* ``other person``: the face's texture is far from the model's appearance space (its residual
+  after projection on the texture PCA over `OTHER_PERSON_RESIDUAL` grey levels RMS);
+* ``poor fit``: the model's face misses the face (face-hull luma PSNR under `FACE_PSNR_FLOOR_DB`):
+  a hand, a cup, the face turned beyond what it learned.
+
+Thresholds, measured with the carphone model trained on carphone frames 0:72 (the figures
+`frame_fit` and `texture_residual` give; ``python3 -m tools.scene_cut_bench`` prints the choice):
+carphone's own frames score 22.5..36 dB on the face (22.5 the worst held-out frame), 17.5..27 dB
+on the full frame, 0.7..21.5 grey levels of residual; the same frames with a flat patch over the
+mouth 18.4..20.2 dB on the face; a false face detection on bikes 10.6 dB face, 8.4 dB full; another
+person (../shared/data/single_face.mp4 cut to 176x144) 19.4..20.5 dB face, 7.8..8.0 dB full,
+30.5..32.3 grey levels. The face floor (21 dB) has 1.3 dB of margin on either side: a measured
+compromise for this model, not a law (the worst square patch of the face, tried too, did not
+separate the occluder from the held-out frames' misfits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from codec.metrics import hull_mask, psnr
+
+FACE_PSNR_FLOOR_DB = 21.0
+FULL_PSNR_FLOOR_DB = 13.0
+OTHER_PERSON_RESIDUAL = 27.0
+
+REASONS = ("model", "no face", "scene", "poor fit", "other person")
+
+
+@dataclass
+class FrameFit:
+    """How well the model's picture of one frame matches it (dB; nan where there is no face)."""
+
+    face_db: float
+    full_db: float
+
+
+def frame_fit(source: np.ndarray, rendered: np.ndarray, points: np.ndarray | None) -> FrameFit:
+    """Luma PSNR (dB) of the model's picture over the face hull and the full frame, one YCrCb frame."""
+    full = psnr(source[..., 0], rendered[..., 0])
+    if points is None or not np.all(np.isfinite(points)):
+        return FrameFit(float("nan"), full)
+    face = hull_mask(points, source.shape[:2])
+    if not face.any():
+        return FrameFit(float("nan"), full)
+    return FrameFit(psnr(source[..., 0], rendered[..., 0], face), full)
+
+
+def reason_for(found: bool, fit: FrameFit | None, residual: float = 0.0) -> str:
+    """The layer a frame goes to and why: one of `REASONS` (``residual``: `texture_residual`)."""
+    if not found:
+        return "no face"
+    if residual > OTHER_PERSON_RESIDUAL:
+        return "other person"
+    if fit is not None and fit.full_db < FULL_PSNR_FLOOR_DB:
+        return "scene"
+    if fit is not None and fit.face_db < FACE_PSNR_FLOOR_DB:
+        return "poor fit"
+    return "model"
+
+
+def texture_residual(model, frame: np.ndarray, pose: np.ndarray, shape_params: np.ndarray) -> float:
+    """RMS (grey levels) of a frame's shape-normalised texture after projection on the model's
+    texture PCA: how far the face's appearance is from anything the model learned."""
+    space, pca = model.texture.space, model.texture.pca
+    sample = space.sample(frame, model.face_points(pose, shape_params))
+    back = pca.reconstruct(pca.project(sample))
+    return float(np.sqrt(np.mean((np.asarray(sample, np.float64) - back) ** 2)))

@@ -1,0 +1,196 @@
+"""The conventional layer's items: segments of conventionally coded frames, packed per packet group.
+
+Encoder (`code_conventional`): every run of frames marked conventional is one segment
+(`codec.conventional.video`), key frame first. Each frame's entry is::
+
+    flags (1 byte: bit 0 = this frame starts a segment)
+    [segment start only] codec id | quality | scale (1 byte each) | coded width | coded height |
+                         frames in the segment (varints)
+    the codec's packet for the frame
+
+and, as in the appearance layer, the entries of the frames one parameter packet carries go in one
+layer item keyed by the group's first frame (offset and length varints before each entry: an item
+costs 10-12 bytes of framing, too much per frame at tens of bits a frame).
+
+Decoder (`ConventionalPictures`): ``picture(t)`` in frame order gives the conventional picture of
+frame ``t``, or None where the model draws. A segment's length is in its first entry, so frames
+whose entries were lost or damaged are still known to be conventional: they hold the last picture
+(never the model's face), until the next segment's key frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import numpy as np
+
+from bitstream.errors import BitstreamError
+from bitstream.varint import decode_varint, encode_varint
+from codec.appearance.coding import split_group
+from codec.appearance.wire import AppearanceWireError
+from codec.conventional.video import CODECS, SegmentDecoder, SegmentFormat, VideoCodecError, encode_segment
+
+SEGMENT_START = 0x01
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of each run of True in a (T,) bool mask, half-open, in order."""
+    padded = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(padded[1:] != padded[:-1])
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+@dataclass
+class ConventionalReport:
+    """What the encoder's pass sent: segments, bytes of codec packets and of entry fields, and the
+    pictures the decoder will show (frame index -> YCrCb frame)."""
+
+    segments: list[tuple[int, int]] = field(default_factory=list)
+    packet_bytes: int = 0
+    field_bytes: int = 0
+    pictures: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+def _segment_header(fmt: SegmentFormat, length: int) -> bytes:
+    return (bytes([SEGMENT_START, fmt.codec, fmt.quality, fmt.scale]) + encode_varint(fmt.width, 3)
+            + encode_varint(fmt.height, 3) + encode_varint(length, 4))
+
+
+def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, fps: Fraction,
+                      frames_per_item: int) -> tuple[dict[int, bytes], ConventionalReport]:
+    """The layer's items (first frame of each group of ``frames_per_item`` -> payload) for the
+    frames ``mask`` (T,) marks, and the report (with the decoded pictures, decoded as the decoder will)."""
+    height, width = frames.shape[1:3]
+    groups: dict[int, bytearray] = {}
+    report = ConventionalReport()
+    for start, stop in runs(mask):
+        packets = encode_segment(frames[start:stop], fmt, fps)
+        for offset, picture in enumerate(SegmentDecoder(fmt, width, height).decode(packets)):
+            report.pictures[start + offset] = picture
+        report.segments.append((start, stop))
+        for offset, packet in enumerate(packets):
+            t = start + offset
+            entry = _segment_header(fmt, stop - start) if offset == 0 else bytes([0])
+            key = t - t % frames_per_item
+            body = entry + packet
+            framed = encode_varint(t - key, 2) + encode_varint(len(body), 3) + body
+            groups.setdefault(key, bytearray()).extend(framed)
+            report.packet_bytes += len(packet)
+            report.field_bytes += len(framed) - len(packet)
+    return {key: bytes(data) for key, data in groups.items()}, report
+
+
+@dataclass(frozen=True)
+class _Entry:
+    starts: SegmentFormat | None  # the segment's format when this frame starts one
+    length: int  # frames in the segment (when it starts one)
+    packet: bytes
+
+
+def _parse_entry(body: bytes, where: str) -> _Entry:
+    if not body:
+        raise BitstreamError(f"{where}: empty conventional entry")
+    if not body[0] & SEGMENT_START:
+        return _Entry(None, 0, body[1:])
+    if len(body) < 4:
+        raise BitstreamError(f"{where}: conventional segment header cut short")
+    codec, quality, scale = body[1], body[2], body[3]
+    width, pos = decode_varint(body, 4, 3)
+    height, pos = decode_varint(body, pos, 3)
+    length, pos = decode_varint(body, pos, 4)
+    if codec not in CODECS or scale < 1 or not width or not height or not length:
+        raise BitstreamError(f"{where}: conventional segment header names codec {codec}, scale {scale}, "
+                             f"{width}x{height}, {length} frames")
+    return _Entry(SegmentFormat(codec, quality, scale, width, height), length, body[pos:])
+
+
+def split_payloads(payloads: dict[int, bytes], where: str) -> tuple[dict[int, bytes], list[str]]:
+    """Every frame's entry by frame index, and one line per item that does not parse (skipped)."""
+    entries: dict[int, bytes] = {}
+    damaged: list[str] = []
+    for key, payload in sorted(payloads.items()):
+        try:
+            entries.update(split_group(payload, key, f"{where}: frame {key}", what="conventional"))
+        except AppearanceWireError as exc:
+            damaged.append(str(exc))
+    return entries, damaged
+
+
+def payload_bytes(payloads: dict[int, bytes]) -> dict[str, int]:
+    """Bytes of the layer by part (codec packets, entry fields), read without decoding (`sadm info`),
+    and the frames and segments it codes."""
+    entries, damaged = split_payloads(payloads, "info")
+    parts = {"frames": len(entries), "segments": 0, "packets": 0, "fields": 0,
+             "damaged": sum(len(p) for p in payloads.values()) if damaged else 0}
+    for t, body in entries.items():
+        try:
+            entry = _parse_entry(body, f"frame {t}")
+        except BitstreamError:
+            continue
+        parts["segments"] += entry.starts is not None
+        parts["packets"] += len(entry.packet)
+    parts["fields"] = sum(len(p) for p in payloads.values()) - parts["packets"]
+    return parts
+
+
+class ConventionalPictures:
+    """The decoder's walk over the layer: `picture(t)` for t = 0, 1, ... in order."""
+
+    def __init__(self, payloads: dict[int, bytes], width: int, height: int, where: str = "stream"):
+        self.width, self.height, self.where = width, height, where
+        self.entries, self.notices = split_payloads(payloads, where)
+        self.shown = 0  # conventional pictures returned (held ones included)
+        self.held = 0  # of them, the last picture repeated (an entry lost or damaged)
+        self._segment_end = -1  # frames below this belong to the current segment
+        self._pictures: dict[int, np.ndarray] = {}
+        self._last: np.ndarray | None = None
+
+    @property
+    def frames(self) -> list[int]:
+        """Frame indices that carry a conventional entry."""
+        return sorted(self.entries)
+
+    def picture(self, t: int) -> np.ndarray | None:
+        """Frame ``t``'s conventional picture, or None where the model draws it."""
+        body = self.entries.get(t)
+        if body is not None:
+            try:
+                entry = _parse_entry(body, f"{self.where}: frame {t}")
+            except BitstreamError as exc:
+                self.notices.append(str(exc))
+                entry = None
+            if entry is not None and entry.starts is not None:
+                self._start(t, entry)
+        if t >= self._segment_end:
+            return None
+        picture = self._pictures.pop(t, None)
+        self.shown += 1
+        if picture is None:  # lost, damaged or undecodable: hold the last picture
+            self.held += 1
+            picture = self._last if self._last is not None else np.zeros((self.height, self.width, 3), np.uint8)
+        self._last = picture
+        return picture
+
+    def _start(self, t: int, first: _Entry) -> None:
+        """Decode the segment starting at ``t`` up to its first missing entry."""
+        self._segment_end = t + first.length
+        self._pictures = {}
+        packets = [first.packet]
+        for u in range(t + 1, t + first.length):
+            body = self.entries.get(u)
+            try:
+                entry = None if body is None else _parse_entry(body, f"{self.where}: frame {u}")
+            except BitstreamError:
+                entry = None
+            if entry is None or entry.starts is not None:
+                self.notices.append(f"{self.where}: conventional frame {u} is missing or damaged; "
+                                    "the last picture is held until the next key frame")
+                break
+            packets.append(entry.packet)
+        try:
+            pictures = SegmentDecoder(first.starts, self.width, self.height).decode(packets)
+        except VideoCodecError as exc:
+            self.notices.append(f"{self.where}: conventional segment at frame {t}: {exc}; the last picture is held")
+            return
+        self._pictures = {t + i: p for i, p in enumerate(pictures)}
