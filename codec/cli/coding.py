@@ -13,6 +13,8 @@ import os
 import sys
 import time
 
+import numpy as np
+
 from codec.cli.argtypes import byte_size, whole_number
 from codec.errors import SadmError
 
@@ -45,6 +47,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                              "correction of SADM's texture or a coded innovation the model learns (issue 15)")
     encode.add_argument("--rate", type=_rate, metavar="KBPS",
                         help="meet this rate (kbit/s, all framing in, model excluded) with the appearance layer")
+    encode.add_argument("--no-conventional", action="store_true",
+                        help="never switch to the conventional layer (frames without a face repeat the last "
+                             "parameters, as before issue 18)")
+    encode.add_argument("--conventional-codec", choices=("vp9", "av1", "hevc"), default="vp9",
+                        help="codec of the conventional layer (frames the model cannot draw; default vp9)")
     encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
     encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
     encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,
@@ -83,7 +90,6 @@ def _read_stream(path: str) -> bytes:
 def cmd_encode(args: argparse.Namespace) -> int:
     from codec.clip_checks import check_frame_size, warn_missing_faces
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
-    from codec.metrics import clip_scores
     from codec.model.face_model import FaceModel
     from codec.parameters import render_parameters
     from codec.refine import refine_clip
@@ -98,51 +104,76 @@ def cmd_encode(args: argparse.Namespace) -> int:
     clip = read_video(args.video, args.frames)
     check_frame_size(model, clip, args.video)
     tracked = track_clip(clip.frames, float(clip.fps), model=model)
-    if not tracked.found.any():
+    faceless = not tracked.found.any()
+    if faceless and args.no_conventional:
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
+    if faceless:
+        sys.stderr.write(f"sadm: {args.video}: no face found in frames {args.frames or 'all'}: every frame is "
+                         "coded by the conventional layer\n")
     wire = WireModel.for_stream(model, args.embed_model)
     settings = EncoderSettings(quality=args.quality, texture=args.texture, intra_period=args.intra_period,
                                frames_per_packet=args.frames_per_packet, embed_model=args.embed_model,
                                tables=args.tables)
     values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, args.texture)
-    if args.refine:  # render with the model the decoder will hold
+    if args.refine and not faceless:  # render with the model the decoder will hold
         values = refine_clip(wire.model, clip.frames, tracked.landmarks, tracked.found, values,
                              iterations=args.refine_iterations)
-    layered = None
-    if args.appearance or args.rate is not None:
-        from codec.appearance.clip import encode_with_appearance
+    data, encoded, header = encode_parameters(wire, values, settings, clip.fps, shot_changes=tracked.shot_change)
+    local = render_parameters(wire.model, encoded.reconstruction, args.texture)
+    choice = None
+    if not args.no_conventional:
+        from codec.conventional.clip import choose_frames
+
+        choice = choose_frames(wire.model, clip.frames, local, encoded.reconstruction, tracked.landmarks,
+                               tracked.found)
+        if not choice.conventional.any():
+            choice = None
+    with_appearance = args.appearance or args.rate is not None
+    appearance = None
+    if with_appearance:
         from codec.appearance.coding import AppearanceSettings, lambda_for_quality
 
-        layered = encode_with_appearance(wire, values, settings, clip.fps, clip.frames, tracked.found,
-                                         AppearanceSettings(lam=lambda_for_quality(args.quality)),
+        appearance = AppearanceSettings(lam=lambda_for_quality(args.quality))
+    report_progress = lambda line: sys.stderr.write(f"sadm: {line}\n")  # noqa: E731
+    layered = conventional = None
+    if choice is not None:
+        from codec.conventional.clip import encode_with_conventional
+
+        conventional = encode_with_conventional(wire, values, settings, clip.fps, clip.frames, choice,
+                                                codec=args.conventional_codec, shot_changes=tracked.shot_change,
+                                                appearance=appearance, found=tracked.found, rate_kbps=args.rate,
+                                                progress=report_progress)
+        data, encoded = conventional.data, conventional.encoded
+    elif with_appearance:
+        from codec.appearance.clip import encode_with_appearance
+
+        layered = encode_with_appearance(wire, values, settings, clip.fps, clip.frames, tracked.found, appearance,
                                          shot_changes=tracked.shot_change, rate_kbps=args.rate,
-                                         progress=lambda line: sys.stderr.write(f"sadm: {line}\n"))
+                                         progress=report_progress)
         data, encoded = layered.data, layered.encoded
-    else:
-        data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
-                                                  shot_changes=tracked.shot_change)
-    warn_missing_faces(tracked.found, clip.first, "repeat the last parameters in the stream")
+    if not faceless:
+        warn_missing_faces(tracked.found, clip.first, "repeat the last parameters in the stream"
+                           if choice is None else "are coded by the conventional layer")
     with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
         handle.write(data)
     coded_seconds = time.perf_counter() - started
-    if layered is not None:  # what the decoder will draw: decode the stream just written
+    if layered is not None or conventional is not None:  # what the decoder will draw: decode the stream written
         from codec.decoder import decode_bytes, render_clip
 
         local = render_clip(decode_bytes(data, wire=wire, where=args.output), strict=True)
-    else:
-        local = render_parameters(wire.model, encoded.reconstruction, args.texture)
-    found = tracked.found
-    scores = clip_scores(clip.frames[found], local[found], tracked.landmarks[found])
+    on_model = tracked.found if choice is None else tracked.found & ~choice.conventional
     account = encoded.account
     bits = account.bits_per_frame()
     seconds = len(clip.frames) / float(clip.fps)
-    no_face = int((~found).sum())
+    no_face = int((~tracked.found).sum())
     print(f"encoded {len(clip.frames)} frames to {args.output}: {len(data)} bytes "
           f"({account.model_bytes} of them the embedded model)"
-          + (f"; {no_face} without a face repeat the last parameters" if no_face else ""))
+          + (f"; {no_face} without a face repeat the last parameters" if no_face and choice is None else ""))
     print(f"  rate: {bits['total']:.1f} bits/frame = {bits['total'] * float(clip.fps) / 1000:.3f} kbit/s "
           f"without the model (symbols {bits['symbols']:.1f}, framing {bits['framing']:.1f}, "
           f"header+end {bits['stream']:.1f} bits/frame)")
+    if choice is not None:
+        _print_layers(choice, conventional, account, len(clip.frames), args.rate)
     if layered is not None:
         kinds = layered.report.counts()
         parts = layered.report.bytes_by_part
@@ -150,11 +181,50 @@ def cmd_encode(args: argparse.Namespace) -> int:
               + f"): {kinds.get('correction', 0)} corrections, {kinds.get('innovation', 0)} innovations, "
               f"{kinds.get('none', 0)} frames with SADM's prediction; {parts['corrections']} + "
               f"{parts['innovations']} bytes")
-    print(f"  local reconstruction: face {scores['face_psnr'].mean():.2f} dB, head {scores['head_psnr'].mean():.2f}"
-          f" dB, full {scores['full_psnr'].mean():.2f} dB (luma PSNR)")
+    _print_scores(clip.frames, local, tracked.landmarks, on_model)
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
           " tracking included" + (", refining included" if args.refine else "") + ")")
     return 0
+
+
+def _print_layers(choice, conventional, account, n_frames: int, rate) -> None:
+    """Frames and bits per layer of a stream with the conventional layer (`sadm encode`'s report)."""
+    from bitstream.layout import layer_name
+
+    counts = choice.counts()
+    why = ", ".join(f"{reason} {count}" for reason, count in counts.items() if reason != "model")
+    from codec.conventional.video import CODEC_NAMES
+
+    fmt = conventional.fmt
+    codec = {v: k for k, v in CODEC_NAMES.items()}[fmt.codec]
+    print(f"  frames: {counts.get('model', 0)} by the model, {int(choice.conventional.sum())} by the conventional "
+          f"layer ({why}; {len(conventional.report.segments)} segments, {codec} quality {fmt.quality} at "
+          f"{fmt.width}x{fmt.height}" + (f", {conventional.passes} rate passes" if rate else "") + ")")
+    layers = account.layer_bits_per_frame()
+    parts = [f"parameters {8 * (account.packet_bytes + account.header_bytes + account.end_bytes) / n_frames:.1f}"]
+    parts += [f"{layer_name(layer)} {b['payload'] + b['framing']:.1f}" for layer, b in sorted(layers.items())]
+    print("  bits/frame by layer: " + ", ".join(parts))
+    if "other person" in counts:
+        sys.stderr.write(f"sadm: warning: {counts['other person']} frames show a face far from the model's "
+                         "appearance (another person?); they are coded by the conventional layer\n")
+
+
+def _print_scores(frames, local, landmarks, on_model) -> None:
+    """Luma PSNR of the local reconstruction: face and head over the model's frames, full frame
+    over every frame (the conventional layer's and the faceless ones scored on the full frame)."""
+    from codec.metrics import clip_scores, psnr
+
+    full = np.array([psnr(a[..., 0], b[..., 0]) for a, b in zip(frames, local, strict=True)])
+    line = "  local reconstruction: "
+    if on_model.any():
+        scores = clip_scores(frames[on_model], local[on_model], landmarks[on_model])
+        line += (f"face {scores['face_psnr'].mean():.2f} dB, head {scores['head_psnr'].mean():.2f} dB, full "
+                 f"{scores['full_psnr'].mean():.2f} dB")
+        if on_model.all():
+            print(line + " (luma PSNR)")
+            return
+        line += f" over the model's {int(on_model.sum())} frames; "
+    print(line + f"full {full.mean():.2f} dB over all {len(frames)} frames (luma PSNR)")
 
 
 def _rate(text: str) -> float:
@@ -247,9 +317,11 @@ def stream_info(data: bytes, where: str) -> dict:
 
 def _layer_split(stream) -> dict[str, dict[str, float]]:
     """Bits per frame of each layer by part: the appearance layer's setup, corrections,
-    innovations and fields (its payload, read without the model), and every layer's item framing."""
-    from bitstream.layout import APPEARANCE, layer_name
+    innovations and fields (its payload, read without the model), the conventional layer's codec
+    packets and entry fields (and the frames and segments it codes), and every layer's item framing."""
+    from bitstream.layout import APPEARANCE, CONVENTIONAL, layer_name
     from codec.appearance.coding import payload_parts
+    from codec.conventional.layer import payload_bytes
 
     n = max(stream.account.n_frames, 1)
     out = {}
@@ -257,6 +329,10 @@ def _layer_split(stream) -> dict[str, dict[str, float]]:
         entry = {"framing": bits["framing"], "payload": bits["payload"]}
         if layer == APPEARANCE:
             entry.update({part: 8 * size / n for part, size in payload_parts(stream.layers.get(layer, {})).items()})
+        if layer == CONVENTIONAL:
+            parts = payload_bytes(stream.layers.get(layer, {}))
+            entry.update({"frames": parts["frames"], "segments": parts["segments"],
+                          "packets": 8 * parts["packets"] / n, "fields": 8 * parts["fields"] / n})
         out[layer_name(layer)] = entry
     return out
 
@@ -301,8 +377,11 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"  bits/frame: {split}, framing {b['framing']:.1f}, header+end {b['header_and_end']:.1f}, "
           f"total {b['total']:.1f}")
     for name, parts in info["layers"].items():
-        detail = ", ".join(f"{part} {value:.1f}" for part, value in parts.items() if part != "payload")
-        print(f"  {name} layer bits/frame: {detail} (payload {parts['payload']:.1f})")
+        counted = ("payload", "frames", "segments")
+        detail = ", ".join(f"{part} {value:.1f}" for part, value in parts.items() if part not in counted)
+        frames = (f" over {parts['frames']} of {info['frames']} frames in {parts['segments']} segments"
+                  if "frames" in parts else "")
+        print(f"  {name} layer bits/frame: {detail} (payload {parts['payload']:.1f}){frames}")
     print(f"  kbit/s: {k['without_model']:.3f} without the model, {k['with_model_over_clip']:.3f} with it "
           f"amortised over this clip, {k['with_model_over_10_min_call']:.3f} over a 10-minute call")
     for event in info["events"]:
