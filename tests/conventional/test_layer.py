@@ -1,0 +1,134 @@
+"""The conventional layer on synthetic frames: segments round-trip, the decoder shows exactly the
+encoder's pictures, a lost entry holds the last picture (never the model), the stream carries it."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from codec.conventional.decide import FrameFit, reason_for
+from codec.conventional.layer import ConventionalPictures, code_conventional, payload_bytes, runs
+from codec.conventional.video import CODEC_NAMES, SegmentDecoder, SegmentFormat, encode_segment
+from codec.metrics import psnr
+
+FPS = Fraction(30)
+
+
+def moving_frames(n: int = 8, width: int = 64, height: int = 48, seed: int = 0) -> np.ndarray:
+    """(n, h, w, 3) uint8 YCrCb: a smooth pattern drifting two pixels a frame, with a little noise."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:height, 0:width].astype(np.float64)
+    frames = []
+    for t in range(n):
+        luma = 128 + 60 * np.sin((x + 2 * t) / 7.0) * np.cos(y / 9.0)
+        frame = np.stack([luma, 128 + 20 * np.sin(y / 11.0), 128 + 20 * np.cos(x / 13.0)], axis=-1)
+        frames.append(np.clip(frame + rng.normal(0, 1.0, frame.shape), 0, 255).astype(np.uint8))
+    return np.stack(frames)
+
+
+def test_runs_are_the_true_stretches():
+    assert runs(np.array([0, 1, 1, 0, 0, 1, 0, 1], bool)) == [(1, 3), (5, 6), (7, 8)]
+    assert runs(np.zeros(4, bool)) == []
+    assert runs(np.ones(3, bool)) == [(0, 3)]
+
+
+@pytest.mark.parametrize("codec", ["vp9", "av1", "hevc"])
+def test_segment_round_trip_one_packet_a_frame(codec):
+    frames = moving_frames()
+    fmt = SegmentFormat.for_frame(CODEC_NAMES[codec], 20, 1, 64, 48)
+    packets = encode_segment(frames, fmt, FPS)
+    assert len(packets) == len(frames)
+    assert len(packets[0]) > max(len(p) for p in packets[1:])  # the key frame first, then predicted frames
+    pictures = SegmentDecoder(fmt, 64, 48).decode(packets)
+    assert len(pictures) == len(frames)
+    assert all(p.shape == (48, 64, 3) for p in pictures)
+    assert min(psnr(f[..., 0], p[..., 0]) for f, p in zip(frames, pictures, strict=True)) > 30.0
+
+
+def test_reduced_size_segment_comes_back_at_full_size_and_smaller():
+    frames = moving_frames(width=90, height=50)  # odd halves: padded to even sizes
+    full = SegmentFormat.for_frame(1, 30, 1, 90, 50)
+    half = SegmentFormat.for_frame(1, 30, 2, 90, 50)
+    assert (half.width, half.height) == (46, 26)
+    big, small = encode_segment(frames, full, FPS), encode_segment(frames, half, FPS)
+    assert sum(map(len, small)) < sum(map(len, big))
+    pictures = SegmentDecoder(half, 90, 50).decode(small)
+    assert pictures[0].shape == (50, 90, 3)
+    assert psnr(frames[3][..., 0], pictures[3][..., 0]) > 20.0
+
+
+def test_decoder_walk_shows_the_encoders_pictures_and_nothing_else():
+    frames = moving_frames(12)
+    mask = np.array([0, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 0], bool)
+    fmt = SegmentFormat.for_frame(1, 30, 1, 64, 48)
+    payloads, report = code_conventional(frames, mask, fmt, FPS, frames_per_item=5)
+    assert report.segments == [(1, 4), (6, 11)]
+    assert sorted(payloads) == [0, 5, 10]  # one item per packet group holding a conventional frame
+    walk = ConventionalPictures(payloads, 64, 48)
+    for t in range(len(frames)):
+        picture = walk.picture(t)
+        if mask[t]:
+            np.testing.assert_array_equal(picture, report.pictures[t])
+        else:
+            assert picture is None
+    assert walk.held == 0 and not walk.notices
+    parts = payload_bytes(payloads)
+    assert (parts["frames"], parts["segments"]) == (8, 2)
+    assert parts["packets"] == report.packet_bytes
+
+
+def test_a_lost_item_holds_the_last_picture_until_the_next_segment():
+    frames = moving_frames(12)
+    mask = np.array([0, 1, 1, 1, 1, 1, 1, 1, 0, 1, 1, 0], bool)
+    fmt = SegmentFormat.for_frame(1, 30, 1, 64, 48)
+    payloads, report = code_conventional(frames, mask, fmt, FPS, frames_per_item=4)
+    del payloads[4]  # frames 4..7 of the first segment are lost
+    walk = ConventionalPictures(payloads, 64, 48)
+    shown = [walk.picture(t) for t in range(len(frames))]
+    for t in (4, 5, 6, 7):  # still the conventional layer's frames: the last picture, never the model
+        np.testing.assert_array_equal(shown[t], report.pictures[3])
+    np.testing.assert_array_equal(shown[9], report.pictures[9])  # the next key frame decodes again
+    assert shown[8] is None and shown[11] is None
+    assert walk.held == 4 and walk.notices
+
+
+def test_reasons():
+    good = FrameFit(face_db=30.0, full_db=22.0)
+    assert reason_for(False, None) == "no face"
+    assert reason_for(True, good) == "model"
+    assert reason_for(True, FrameFit(30.0, 8.0)) == "scene"
+    assert reason_for(True, FrameFit(15.0, 22.0)) == "poor fit"
+    assert reason_for(True, good, residual=40.0) == "other person"
+
+
+def test_stream_carries_the_layer_and_model_frames_keep_their_packets():
+    from codec.conventional.clip import FrameChoice, encode_with_conventional
+    from codec.decoder import decode_bytes, render_clip
+    from codec.encoder import EncoderSettings, encode_parameters
+    from codec.parameters import neutral_vector, render_parameters
+    from codec.wire import WireModel
+    from tests.tiny_model import train_tiny_model
+
+    model = train_tiny_model()
+    wire = WireModel.exact_of(model)
+    frames = np.stack([np.pad(f, ((48, 48), (56, 56), (0, 0)), mode="edge") for f in moving_frames(20)])
+    values = np.tile(neutral_vector(model), (20, 1))
+    values[:, 0] += np.linspace(0, 1, 20)  # some motion in the parameters
+    mask = np.zeros(20, bool)
+    mask[8:14] = True
+    choice = FrameChoice(mask, ["poor fit" if m else "model" for m in mask])
+    coded = encode_with_conventional(wire, values, EncoderSettings(), FPS, frames, choice, codec_quality=30)
+    plain, encoded, _ = encode_parameters(wire, values, EncoderSettings(), FPS)
+    np.testing.assert_array_equal(coded.encoded.reconstruction, encoded.reconstruction)
+    decoded = render_clip(decode_bytes(coded.data, wire=wire))
+    model_frames = render_parameters(model, encoded.reconstruction, False)
+    for t in range(20):
+        if mask[t]:
+            np.testing.assert_array_equal(decoded[t], coded.report.pictures[t])
+            assert psnr(frames[t][..., 0], decoded[t][..., 0]) > 30.0
+        else:
+            np.testing.assert_array_equal(decoded[t], model_frames[t])
+    assert coded.encoded.account.layer_bits_per_frame()  # the layer is counted
+    assert len(coded.data) > len(plain)
