@@ -340,9 +340,14 @@ def test_encode_names_the_frames_with_no_face(tiny_files, tmp_path, capsys):
     grey = np.full_like(clip.frames[0], 128)
     frames = [clip.frames[0], grey, grey, clip.frames[1], clip.frames[2], grey, *clip.frames[3:]]
     write_video(tmp_path / "mixed.y4m", frames, 30)
-    code, stdout, stderr = _run_main(["encode", str(tmp_path / "mixed.y4m"), "-m", str(tiny_files / "tiny.npz"),
-                                      "-o", str(tmp_path / "mixed.sadm"), "--frames", "1:"], capsys)
+    argv = ["encode", str(tmp_path / "mixed.y4m"), "-m", str(tiny_files / "tiny.npz"),
+            "-o", str(tmp_path / "mixed.sadm"), "--frames", "1:"]
+    code, stdout, stderr = _run_main([*argv, "--no-conventional"], capsys)
     assert code == 0, stderr
     # numbered in the source clip (--frames 1: starts at frame 1)
     assert "sadm: warning: no face found on 3 of 8 frames (1-2, 5); they repeat the last parameters" in stderr
     assert "3 without a face" in stdout
+    code, stdout, stderr = _run_main(argv, capsys)  # by default they go to the conventional layer (issue 18)
+    assert code == 0, stderr
+    assert "sadm: warning: no face found on 3 of 8 frames (1-2, 5); they are coded by the conventional layer" in stderr
+    assert "no face 3" in stdout
