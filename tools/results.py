@@ -86,6 +86,10 @@ BENCHES: tuple[Bench, ...] = (
           "Face PSNR against rate with the appearance layer (corrections and AV1 innovations the model "
           "learns) beside SADM alone, on held-out frames of carphone and single_face.",
           images=("docs/figures/appearance_rd.png", "docs/figures/appearance_frames.png")),
+    Bench("scene_cut_bench", "tools.scene_cut_bench", (), "The conventional layer (`sadm encode`, issue 18)",
+          "Carphone cut to bikes and bigbuckbunny, and carphone with a patch over the mouth: frames per layer, "
+          "the conventional frames against the same codec alone at the same rate, the model's frames with and "
+          "without the layer, frames after a cut that still show the old scene."),
     Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
           "Every byte of the stream counted, per quality, on two held-out splits."),
     Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",
