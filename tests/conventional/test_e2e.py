@@ -77,3 +77,27 @@ def test_a_clip_without_a_face_is_coded_conventionally(carphone, tmp_path, capsy
     assert code == 0, err
     code, _, err = _run(["train", str(tmp_path / "bikes.y4m"), "-o", str(tmp_path / "bikes.npz")], capsys)
     assert code != 0 and "no face" in err  # training on it still fails with its message
+
+
+def test_another_person_is_coded_conventionally_and_reported(carphone, tmp_path, capsys):
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[3] / "shared" / "data" / "single_face.mp4"
+    if not path.is_file():
+        pytest.skip(f"{path} (another person's webcam clip) is not here")
+    clip = read_video(path, "0:10").frames
+    height, width = clip.shape[1:3]
+    cut = int(round(height * 176 / 144))
+    x0 = (width - cut) // 2
+    frames = np.stack([cv2.resize(f[:, x0:x0 + cut], (176, 144), interpolation=cv2.INTER_AREA) for f in clip])
+    write_video(tmp_path / "other.y4m", list(frames), 30)
+    code, out, err = _run(["encode", str(tmp_path / "other.y4m"), "-m", carphone.model_path, "-o",
+                           str(tmp_path / "other.sadm")], capsys)
+    assert code == 0, err
+    assert "0 by the model, 10 by the conventional layer" in out
+    assert "other person" in out and "another person?" in err
+    code, _, err = _run(["decode", str(tmp_path / "other.sadm"), "-m", carphone.model_path, "-o",
+                         str(tmp_path / "other_out.y4m")], capsys)
+    assert code == 0, err
+    decoded = read_video(tmp_path / "other_out.y4m").frames
+    assert min(psnr(a[..., 0], b[..., 0]) for a, b in zip(frames, decoded, strict=True)) > 25.0
