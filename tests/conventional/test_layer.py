@@ -132,3 +132,35 @@ def test_stream_carries_the_layer_and_model_frames_keep_their_packets():
             np.testing.assert_array_equal(decoded[t], model_frames[t])
     assert coded.encoded.account.layer_bits_per_frame()  # the layer is counted
     assert len(coded.data) > len(plain)
+
+
+def _tiny_stream_inputs(n: int = 20):
+    from codec.conventional.clip import FrameChoice
+    from codec.parameters import neutral_vector
+    from codec.wire import WireModel
+    from tests.tiny_model import train_tiny_model
+
+    model = train_tiny_model()
+    rng = np.random.default_rng(1)
+    frames = np.stack([np.pad(f, ((48, 48), (56, 56), (0, 0)), mode="edge") for f in moving_frames(n)])
+    frames = np.clip(frames + rng.normal(0, 6, frames.shape), 0, 255).astype(np.uint8)  # costly to code
+    values = np.tile(neutral_vector(model), (n, 1))
+    mask = np.zeros(n, bool)
+    mask[4:] = True
+    return WireModel.exact_of(model), frames, values, FrameChoice(mask, ["no face" if m else "model" for m in mask])
+
+
+def test_rate_control_meets_the_rate_and_shrinks_the_picture_only_when_it_must():
+    from codec.conventional.clip import encode_with_conventional, stream_kbps
+    from codec.encoder import EncoderSettings
+
+    wire, frames, values, choice = _tiny_stream_inputs()
+    free = encode_with_conventional(wire, values, EncoderSettings(), FPS, frames, choice, codec_quality=10)
+    free_kbps = stream_kbps(free, float(FPS), len(values))
+    target = free_kbps / 3
+    met = encode_with_conventional(wire, values, EncoderSettings(), FPS, frames, choice, rate_kbps=target)
+    assert stream_kbps(met, float(FPS), len(values)) <= target
+    assert met.fmt.scale == 1 and met.fmt.quality > 10  # a coarser quality at full size was enough
+    floor = min(kbps for scale, _, kbps in met.tried if scale == 1)
+    low = encode_with_conventional(wire, values, EncoderSettings(), FPS, frames, choice, rate_kbps=floor * 0.6)
+    assert low.fmt.scale > 1  # under the full-size floor: reduced resolution
