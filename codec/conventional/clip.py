@@ -23,7 +23,7 @@ import numpy as np
 from bitstream.layout import APPEARANCE, CONVENTIONAL
 from bitstream.pipeline import EncodedStream, encode_stream
 from codec.conventional.decide import REASONS, frame_fit, reason_for, texture_residual
-from codec.conventional.layer import ConventionalReport, code_conventional
+from codec.conventional.layer import ConventionalReport, code_conventional, runs
 from codec.conventional.video import CODEC_NAMES, DEFAULT_CODEC, QUALITY_RANGE, SegmentFormat
 from codec.encoder import EncoderSettings, make_header
 from codec.parameters import ParameterLayout, neutral_vector
@@ -31,6 +31,11 @@ from codec.wire import WireModel
 
 #: Down-scale factors the rate control may use, finest first.
 SCALES = (1, 2, 4)
+#: Model frames between two conventional runs, up to this many, go to the layer too ("bridge"):
+#: a new segment's key frame costs more than coding them (measured with ``tools.scene_cut_bench``
+#: on the occluded carphone clip: one model frame left inside the occluded span split the segment,
+#: and its second key frame cost 0.77 dB against the codec alone at the same rate).
+BRIDGE_FRAMES = 3
 
 
 def codec_quality_for(quality: int, codec: str = DEFAULT_CODEC) -> int:
@@ -66,7 +71,19 @@ def choose_frames(model, frames: np.ndarray, rendered: np.ndarray, values: np.nd
         fit = frame_fit(frames[t], rendered[t], landmarks[t])
         residual = texture_residual(model, frames[t], values[t, layout.pose], values[t, layout.shape])
         reasons.append(reason_for(True, fit, residual))
-    return FrameChoice(np.array([r != "model" for r in reasons], bool), reasons)
+    return bridge_gaps(reasons)
+
+
+def bridge_gaps(reasons: list[str]) -> FrameChoice:
+    """The choice from per-frame reasons, with runs of at most `BRIDGE_FRAMES` model frames between
+    two conventional runs given to the layer too (reason "bridge")."""
+    reasons = list(reasons)
+    conventional = np.array([r != "model" for r in reasons], bool)
+    for start, stop in runs(~conventional):
+        if start > 0 and stop < len(reasons) and stop - start <= BRIDGE_FRAMES:
+            conventional[start:stop] = True
+            reasons[start:stop] = ["bridge"] * (stop - start)
+    return FrameChoice(conventional, reasons)
 
 
 @dataclass

@@ -34,7 +34,9 @@ FACE_PSNR_FLOOR_DB = 21.0
 FULL_PSNR_FLOOR_DB = 13.0
 OTHER_PERSON_RESIDUAL = 27.0
 
-REASONS = ("model", "no face", "scene", "poor fit", "other person")
+REASONS = ("model", "no face", "scene", "poor fit", "other person", "bridge")
+"""Why a frame is coded as it is; "bridge": a few model frames between two conventional runs, coded
+with them (`codec.conventional.clip.BRIDGE_FRAMES`)."""
 
 
 @dataclass

@@ -164,3 +164,14 @@ def test_rate_control_meets_the_rate_and_shrinks_the_picture_only_when_it_must()
     floor = min(kbps for scale, _, kbps in met.tried if scale == 1)
     low = encode_with_conventional(wire, values, EncoderSettings(), FPS, frames, choice, rate_kbps=floor * 0.6)
     assert low.fmt.scale > 1  # under the full-size floor: reduced resolution
+
+
+def test_short_model_gaps_between_conventional_runs_are_bridged():
+    from codec.conventional.clip import BRIDGE_FRAMES, bridge_gaps
+
+    m, c = "model", "no face"
+    reasons = [m, c, m, c, *[m] * (BRIDGE_FRAMES + 1), c, m]
+    choice = bridge_gaps(reasons)
+    assert choice.reasons[2] == "bridge" and choice.conventional[1:4].all()
+    assert not choice.conventional[4:4 + BRIDGE_FRAMES + 1].any()  # a longer gap stays with the model
+    assert not choice.conventional[0] and not choice.conventional[-1]  # the clip's ends are not gaps
