@@ -17,7 +17,9 @@ carphone's own frames score 22.5..36 dB on the face (22.5 the worst held-out fra
 on the full frame, 0.7..21.5 grey levels of residual; the same frames with a flat patch over the
 mouth 18.4..20.2 dB on the face; a false face detection on bikes 10.6 dB face, 8.4 dB full; another
 person (../shared/data/single_face.mp4 cut to 176x144) 19.4..20.5 dB face, 7.8..8.0 dB full,
-30.5..32.3 grey levels. The face floor (21 dB) has 1.3 dB of margin on either side: a measured
+30.5..32.3 grey levels. On another clip with its own model (single_face, trained on 0:43, frames
+0:72) every frame stays with the model: 27.9..39 dB face, 19.3..31 dB full, at most 6.3 grey
+levels. The face floor (21 dB) has 1.3 dB of margin on either side: a measured
 compromise for this model, not a law (the worst square patch of the face, tried too, did not
 separate the occluder from the held-out frames' misfits).
 """
