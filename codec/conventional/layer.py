@@ -32,6 +32,8 @@ from codec.appearance.wire import AppearanceWireError
 from codec.conventional.video import CODECS, SegmentDecoder, SegmentFormat, VideoCodecError, encode_segment
 
 SEGMENT_START = 0x01
+MAX_SCALE = 16
+"""Largest down-scale factor a segment may declare."""
 
 
 def runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -173,9 +175,18 @@ class ConventionalPictures:
         return picture
 
     def _start(self, t: int, first: _Entry) -> None:
-        """Decode the segment starting at ``t`` up to its first missing entry."""
+        """Decode the segment starting at ``t`` up to its first missing entry. Its coded size must be
+        the one its scale gives at the stream's frame size (so a damaged or hostile header cannot
+        make the codec allocate more), else its frames hold the last picture."""
         self._segment_end = t + first.length
         self._pictures = {}
+        fmt = first.starts
+        if fmt.scale > MAX_SCALE or fmt != SegmentFormat.for_frame(fmt.codec, fmt.quality, fmt.scale, self.width,
+                                                                   self.height):
+            self.notices.append(f"{self.where}: conventional segment at frame {t} declares {fmt.width}x{fmt.height} "
+                                f"at 1/{fmt.scale} size, not what a {self.width}x{self.height} stream has; "
+                                "the last picture is held")
+            return
         packets = [first.packet]
         for u in range(t + 1, t + first.length):
             body = self.entries.get(u)

@@ -175,3 +175,16 @@ def test_short_model_gaps_between_conventional_runs_are_bridged():
     assert choice.reasons[2] == "bridge" and choice.conventional[1:4].all()
     assert not choice.conventional[4:4 + BRIDGE_FRAMES + 1].any()  # a longer gap stays with the model
     assert not choice.conventional[0] and not choice.conventional[-1]  # the clip's ends are not gaps
+
+
+def test_a_segment_declaring_another_size_is_held_not_decoded():
+    frames = moving_frames(4)
+    fmt = SegmentFormat.for_frame(1, 30, 1, 64, 48)
+    payloads, _ = code_conventional(frames, np.ones(4, bool), fmt, FPS, frames_per_item=10)
+    walk = ConventionalPictures(payloads, 128, 96)  # the stream says 128x96: the segment's 64x48 is refused
+    shown = [walk.picture(t) for t in range(4)]
+    assert all(p is not None and p.shape == (96, 128, 3) for p in shown)
+    assert walk.held == 4 and "declares 64x48" in walk.notices[0]
+    damaged = {0: payloads[0][:12]}  # cut inside the first entry
+    walk = ConventionalPictures(damaged, 64, 48)
+    assert walk.picture(0) is None and walk.notices  # an unparsable item is reported, nothing is drawn from it
