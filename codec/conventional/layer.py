@@ -3,9 +3,9 @@
 Encoder (`code_conventional`): every run of frames marked conventional is one segment
 (`codec.conventional.video`), key frame first. Each frame's entry is::
 
-    flags (1 byte: bit 0 = this frame starts a segment)
-    [segment start only] codec id | quality | scale (1 byte each) | coded width | coded height |
-                         frames in the segment (varints)
+    flags (1 byte: bit 0 = this frame starts a segment) | frames left in the segment, this one
+    included (varint)
+    [segment start only] codec id | quality | scale (1 byte each) | coded width | coded height (varints)
     the codec's packet for the frame
 
 and, as in the appearance layer, the entries of the frames one parameter packet carries go in one
@@ -15,7 +15,9 @@ costs 10-12 bytes of framing, too much per frame at tens of bits a frame).
 Decoder (`ConventionalPictures`): ``picture(t)`` in frame order gives the conventional picture of
 frame ``t``, or None where the model draws. A segment's length is in its first entry, so frames
 whose entries were lost or damaged are still known to be conventional: they hold the last picture
-(never the model's face), until the next segment's key frame.
+(never the model's face), until the next segment's key frame. Every entry says how many frames its
+segment has left, so when a segment's first entry is lost the frames of any later entry still
+show a held picture (mid-grey if there is none yet), not the model.
 """
 
 from __future__ import annotations
@@ -54,9 +56,12 @@ class ConventionalReport:
     pictures: dict[int, np.ndarray] = field(default_factory=dict)
 
 
-def _segment_header(fmt: SegmentFormat, length: int) -> bytes:
-    return (bytes([SEGMENT_START, fmt.codec, fmt.quality, fmt.scale]) + encode_varint(fmt.width, 3)
-            + encode_varint(fmt.height, 3) + encode_varint(length, 4))
+def _entry_fields(fmt: SegmentFormat | None, left: int) -> bytes:
+    """An entry's bytes before the codec packet: flags, frames left, and at a segment start its format."""
+    if fmt is None:
+        return bytes([0]) + encode_varint(left, 4)
+    return (bytes([SEGMENT_START]) + encode_varint(left, 4) + bytes([fmt.codec, fmt.quality, fmt.scale])
+            + encode_varint(fmt.width, 3) + encode_varint(fmt.height, 3))
 
 
 def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, fps: Fraction,
@@ -73,7 +78,7 @@ def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, 
         report.segments.append((start, stop))
         for offset, packet in enumerate(packets):
             t = start + offset
-            entry = _segment_header(fmt, stop - start) if offset == 0 else bytes([0])
+            entry = _entry_fields(fmt if offset == 0 else None, stop - t)
             key = t - t % frames_per_item
             body = entry + packet
             framed = encode_varint(t - key, 2) + encode_varint(len(body), 3) + body
@@ -86,25 +91,27 @@ def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, 
 @dataclass(frozen=True)
 class _Entry:
     starts: SegmentFormat | None  # the segment's format when this frame starts one
-    length: int  # frames in the segment (when it starts one)
+    length: int  # frames left in the segment, this one included
     packet: bytes
 
 
 def _parse_entry(body: bytes, where: str) -> _Entry:
     if not body:
         raise BitstreamError(f"{where}: empty conventional entry")
+    left, pos = decode_varint(body, 1, 4)
+    if not left:
+        raise BitstreamError(f"{where}: conventional entry with no frames left in its segment")
     if not body[0] & SEGMENT_START:
-        return _Entry(None, 0, body[1:])
-    if len(body) < 4:
+        return _Entry(None, left, body[pos:])
+    if len(body) < pos + 3:
         raise BitstreamError(f"{where}: conventional segment header cut short")
-    codec, quality, scale = body[1], body[2], body[3]
-    width, pos = decode_varint(body, 4, 3)
+    codec, quality, scale = body[pos], body[pos + 1], body[pos + 2]
+    width, pos = decode_varint(body, pos + 3, 3)
     height, pos = decode_varint(body, pos, 3)
-    length, pos = decode_varint(body, pos, 4)
-    if codec not in CODECS or scale < 1 or not width or not height or not length:
+    if codec not in CODECS or scale < 1 or not width or not height:
         raise BitstreamError(f"{where}: conventional segment header names codec {codec}, scale {scale}, "
-                             f"{width}x{height}, {length} frames")
-    return _Entry(SegmentFormat(codec, quality, scale, width, height), length, body[pos:])
+                             f"{width}x{height}")
+    return _Entry(SegmentFormat(codec, quality, scale, width, height), left, body[pos:])
 
 
 def split_payloads(payloads: dict[int, bytes], where: str) -> tuple[dict[int, bytes], list[str]]:
@@ -164,13 +171,17 @@ class ConventionalPictures:
                 entry = None
             if entry is not None and entry.starts is not None:
                 self._start(t, entry)
+            elif entry is not None and t >= self._segment_end:  # its segment's start was lost
+                self.notices.append(f"{self.where}: conventional frame {t}: the start of its segment is missing; "
+                                    "a held picture is shown until the next key frame")
+                self._segment_end, self._pictures = t + entry.length, {}
         if t >= self._segment_end:
             return None
         picture = self._pictures.pop(t, None)
         self.shown += 1
         if picture is None:  # lost, damaged or undecodable: hold the last picture
             self.held += 1
-            picture = self._last if self._last is not None else np.zeros((self.height, self.width, 3), np.uint8)
+            picture = self._last if self._last is not None else np.full((self.height, self.width, 3), 128, np.uint8)
         self._last = picture
         return picture
 

@@ -188,3 +188,16 @@ def test_a_segment_declaring_another_size_is_held_not_decoded():
     damaged = {0: payloads[0][:12]}  # cut inside the first entry
     walk = ConventionalPictures(damaged, 64, 48)
     assert walk.picture(0) is None and walk.notices  # an unparsable item is reported, nothing is drawn from it
+
+
+def test_a_lost_segment_start_still_keeps_the_model_off_its_frames():
+    frames = moving_frames(12)
+    mask = np.array([0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0, 0], bool)
+    fmt = SegmentFormat.for_frame(1, 30, 1, 64, 48)
+    payloads, _ = code_conventional(frames, mask, fmt, FPS, frames_per_item=4)
+    del payloads[4]  # frames 4..7, the segment's start among them
+    walk = ConventionalPictures(payloads, 64, 48)
+    shown = [walk.picture(t) for t in range(12)]
+    assert all(shown[t] is not None for t in (8, 9))  # held (mid-grey: nothing decoded yet), never the model
+    assert shown[8].mean() == 128 and shown[10] is None
+    assert walk.notices
