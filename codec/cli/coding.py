@@ -204,6 +204,9 @@ def _print_layers(choice, conventional, account, n_frames: int, rate) -> None:
     parts = [f"parameters {8 * (account.packet_bytes + account.header_bytes + account.end_bytes) / n_frames:.1f}"]
     parts += [f"{layer_name(layer)} {b['payload'] + b['framing']:.1f}" for layer, b in sorted(layers.items())]
     print("  bits/frame by layer: " + ", ".join(parts))
+    if rate is not None and conventional.tried and min(kbps for _, _, kbps in conventional.tried) > rate:
+        sys.stderr.write(f"sadm: warning: {rate:g} kbit/s is under what the conventional layer can reach on "
+                         f"these frames (its coarsest setting at 1/{fmt.scale} size); the stream is over it\n")
     if "other person" in counts:
         sys.stderr.write(f"sadm: warning: {counts['other person']} frames show a face far from the model's "
                          "appearance (another person?); they are coded by the conventional layer\n")

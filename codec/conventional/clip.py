@@ -108,8 +108,9 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
                              rate_kbps: float | None = None, progress=None) -> ConventionalStream:
     """Code ``values`` (T, D) with the conventional layer on the frames ``choice`` marks (at
     ``codec_quality``, default `codec_quality_for(settings.quality)`, and 1/``scale`` size, or at
-    the ladder step that meets ``rate_kbps``), plus the appearance layer on the model's frames
-    when ``appearance`` (`AppearanceSettings`) is given (``found``: frames with a tracked face)."""
+    the size and quality that meet ``rate_kbps``: see the module docstring), plus the appearance
+    layer on the model's frames when ``appearance`` (`AppearanceSettings`) is given and the model
+    has frames (``found``: frames with a tracked face)."""
     values = np.asarray(values, np.float64)
     header = replace(make_header(wire, settings, fps, clip=values, extra_intra=shot_changes), layers=True)
     origin = neutral_vector(wire.model, header.n_texture)
@@ -125,11 +126,11 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
 
     layers: dict[int, dict[int, bytes]] = {}
     appearance_report = None
-    if appearance is not None:
+    model_found = (np.ones(len(values), bool) if found is None else np.asarray(found)) & ~choice.conventional
+    if appearance is not None and model_found.any():
         from codec.appearance.coding import code_appearance
 
         _, base = write(None)
-        model_found = (np.ones(len(values), bool) if found is None else np.asarray(found)) & ~choice.conventional
         layers[APPEARANCE], appearance_report = code_appearance(
             wire.model, frames, base.reconstruction, model_found, appearance, header.frames_per_packet)
 
