@@ -19,11 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from bitstream.layout import APPEARANCE, BACKGROUND
+from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.appearance.coding import AppearanceDecoder
+from codec.conventional.layer import ConventionalPictures
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
 from codec.motion.body import PlateMotion, body_weight
@@ -50,6 +51,16 @@ class DecodedClip:
     def has_appearance(self) -> bool:
         """The stream carries the appearance layer (`codec.appearance`)."""
         return bool(self.stream.header.layers and self.stream.layers.get(APPEARANCE))
+
+    @property
+    def has_conventional(self) -> bool:
+        """The stream carries the conventional layer (`codec.conventional`)."""
+        return bool(self.stream.header.layers and self.stream.layers.get(CONVENTIONAL))
+
+    def conventional_pictures(self, where: str = "stream") -> ConventionalPictures:
+        """A fresh walk of the conventional layer over this clip's frames (call `picture` in order)."""
+        header = self.stream.header
+        return ConventionalPictures(self.stream.layers.get(CONVENTIONAL, {}), header.width, header.height, where)
 
     def appearance_decoder(self, *, strict: bool = False, where: str = "stream") -> AppearanceDecoder:
         """A fresh walk of the appearance layer over this clip's frames (call `texture` in order)."""
@@ -108,7 +119,7 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
 
 def render_clip(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None) -> np.ndarray:
     """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
-    if clip.has_appearance or clip.has_motion:
+    if clip.has_appearance or clip.has_motion or clip.has_conventional:
         return np.stack(list(iter_frames(clip, strict=strict, notices=notices)))
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
@@ -121,27 +132,37 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     missing or damaged update is an error; else the layer stops and ``notices`` gets one line).
     With the background layer the plate moves with the camera (`codec.motion`); its items are
     numbered by coded frame, so when frames were left out (a resynchronisation) it is not applied.
+    With the conventional layer its frames show its pictures (`codec.conventional.layer`; a lost or
+    damaged one holds the last picture, and ``notices`` says so).
     """
-    if not clip.has_appearance and not clip.has_motion:
+    if not clip.has_appearance and not clip.has_motion and not clip.has_conventional:
         yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
         return
     model = clip.wire.model
     walk = clip.appearance_decoder(strict=strict, where=where) if clip.has_appearance else None
+    pictures = clip.conventional_pictures(where) if clip.has_conventional else None
     dropped = clip.timeline is not None and clip.timeline.dropped
     motion = clip.motion_decoder() if clip.has_motion and not dropped else None
     weight = body_weight(model) if motion is not None else None
     poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
     for t in range(len(clip.values)):
         pose, b_s = poses[t], shapes[t]
+        if walk is not None:  # the layer's state walks every frame, shown or not
+            texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
+        picture = pictures.picture(t) if pictures is not None and not dropped else None
+        if picture is not None:  # the conventional layer's frame: the model draws nothing here
+            yield picture
+            continue
         moved = None if motion is None else PlateMotion(motion.affine(t), motion.body_shift(t), weight)
         if walk is not None:
-            texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
             yield model.render(pose, b_s, texture_vector=texture, plate_motion=moved)
         else:
             yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved)
     if notices is not None:
         if walk is not None:
             notices.extend(walk.notices)
+        if pictures is not None:
+            notices.extend(pictures.notices)
         if motion is not None:
             notices.extend(motion.notices)
         elif clip.has_motion:
