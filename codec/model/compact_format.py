@@ -13,7 +13,8 @@ import numpy as np
 from codec.errors import SadmError
 
 MAGIC = b"SADMcm"
-VERSION = 2
+#: 3: canonical texture frame (issue 16): the basis at half the grid's resolution, images at a bounded one.
+VERSION = 3
 #: Largest compact model accepted (as the bitstream's largest embedded model).
 MAX_BYTES = 16 * 1024 * 1024
 MAX_HEAD_BYTES = 1 << 16
@@ -28,6 +29,10 @@ MAX_ELEMENTS = 1 << 23
 #: is decompressed; carphone's: about 0.3 MB).
 MAX_ARRAY_BYTES = 64 << 20
 MAX_SADM_MEMBERS = 8
+#: Most halvings of the basis's resolution, and of the images'.
+MAX_LEVELS = 3
+#: The budget halves the images no further than this longest side, pixels.
+MIN_IMAGE_SIDE = 160
 #: Pixels kept around the head band's bounding box when the neutral frame is cropped.
 NEUTRAL_MARGIN_PX = 8
 #: Fraction bits of pixel coordinates (1/256 px).
@@ -50,7 +55,7 @@ SECTION_ARRAYS = {
     "mesh": {"texture_points", "texture_triangles", "neutral_landmarks", "neutral_pose", "mesh_neutral_points",
              "mesh_band_reference", "mesh_border", "mesh_triangles", "mesh_head_triangles"},
     "tmean": {"texture_mean_residual"},
-    "tbasis": {"texture_basis_step", "texture_basis_q"},
+    "tbasis": {"texture_basis_step", "texture_basis_q"},  # q: the kept samples (`codec.model.compact_basis`)
 }
 #: SADM section arrays: the pose normalisation, the shared support-vector table, and member i's own
 #: (``sadm<i>_<name>``, i < MAX_SADM_MEMBERS; which names each kind needs is checked when it is built).
@@ -68,11 +73,15 @@ class CompactConfig:
     """How coarsely to code the model (the decoder needs none of this: it reads what was used)."""
 
     #: Quantisation step of sigma_i * (basis vector i), in grey levels (all components alike).
-    #: `tools.compact_bench` on carphone (5/30, ensemble): 2 costs 39.6 kB and 0.06 dB of held-out
-    #: face PSNR, 3 costs 35.5 kB and 0.19 dB (SADM's sharper faces show the basis's coarseness).
-    texture_step: float = 2.0
-    #: Rounding step of the mean texture, grey levels (a power of two).
-    mean_step: float = 1.0
+    #: `tools.compact_bench` on carphone at the camera's scale (5/30, ensemble): 2 cost 39.6 kB and
+    #: 0.06 dB of held-out face PSNR, 3 cost 35.5 kB and 0.19 dB. In the canonical frame (64 px
+    #: between the eyes) on single_face 640x360, 3 instead of 2.5 saves 6.5 kB for 0.04 dB, which
+    #: keeps the model within 64 kB (`tools.canonical_size`).
+    texture_step: float = 3.0
+    #: Rounding step of the mean texture, grey levels (a power of two): its rounding error (variance
+    #: step^2 / 12) is far below SADM's (about 30 grey levels^2); 2 instead of 1 saves 4.4 kB on
+    #: single_face for 0.02 dB.
+    mean_step: float = 2.0
     #: JPEG quality of the luma and of the chroma planes of the neutral frame and the plate.
     jpeg_luma: int = 90
     jpeg_chroma: int = 80
@@ -83,6 +92,20 @@ class CompactConfig:
     crop_neutral: bool = True
     #: Mantissa bits kept of the SADM arrays' float16 values (10: all of them).
     sadm_mantissa_bits: int = 6
+    #: Halvings of the texture basis's resolution (`codec.model.compact_basis`; 0: every pixel).
+    #: None: as many as the canonical grid is finer than the training faces (a power of two at
+    #: least: texture pixels per camera pixel), so a small face's upsampled basis costs what its
+    #: camera's pixels hold. A face at or above the grid's resolution keeps every pixel: halving its
+    #: basis cost 0.4 dB of held-out face PSNR on single_face (`tools.canonical_size`).
+    basis_levels: int | None = None
+    #: Longest side, in pixels, the neutral frame and the plate are stored at: a larger frame's are
+    #: halved until they fit, and doubled back by the receiver (`codec.model.compact_scale`).
+    image_side: int = 400
+    #: The compact model's budget, bytes (issue 16: 64 kB whatever the camera): while the model is
+    #: larger, the images are halved again (down to `MIN_IMAGE_SIDE`), then the basis (when
+    #: ``basis_levels`` is None). None: no budget. The budget is a target, not a guarantee: a model
+    #: still larger at the coarsest resolutions is written as it is.
+    max_bytes: int | None = 64 * 1024
 
     def check(self) -> None:
         if not (np.isfinite(self.texture_step) and 0.0 < self.texture_step <= 1024.0):
@@ -98,3 +121,10 @@ class CompactConfig:
             raise SadmError(f"compact model: jpeg_iterations {self.jpeg_iterations!r} must be in 1..100")
         if not (isinstance(self.sadm_mantissa_bits, int) and 1 <= self.sadm_mantissa_bits <= 10):
             raise SadmError(f"compact model: sadm_mantissa_bits {self.sadm_mantissa_bits!r} must be in 1..10")
+        if self.basis_levels is not None and not (
+                isinstance(self.basis_levels, int) and 0 <= self.basis_levels <= MAX_LEVELS):
+            raise SadmError(f"compact model: basis_levels {self.basis_levels!r} must be in 0..{MAX_LEVELS}")
+        if self.max_bytes is not None and not (isinstance(self.max_bytes, int) and self.max_bytes > 0):
+            raise SadmError(f"compact model: max_bytes {self.max_bytes!r} must be a positive integer or None")
+        if not (isinstance(self.image_side, int) and 16 <= self.image_side <= MAX_FRAME_SIDE):
+            raise SadmError(f"compact model: image_side {self.image_side!r} must be in 16..{MAX_FRAME_SIDE}")

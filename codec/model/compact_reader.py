@@ -12,6 +12,7 @@ import zlib
 import numpy as np
 
 from codec.errors import SadmError
+from codec.model.compact_basis import kept_count, restore
 from codec.model.compact_format import (
     ARRAY_NAME,
     ARRAY_SECTIONS,
@@ -27,6 +28,7 @@ from codec.model.compact_format import (
     MAX_FRAME_SIDE,
     MAX_GRID_SIDE,
     MAX_HEAD_BYTES,
+    MAX_LEVELS,
     MAX_SADM_MEMBERS,
     MAX_SECTIONS,
     SADM_ARRAY_NAME,
@@ -36,6 +38,7 @@ from codec.model.compact_format import (
     VERSION,
 )
 from codec.model.compact_pixels import decode_image, med_decode, texture_masks
+from codec.model.compact_scale import grow_image
 from codec.model.face_model import MODEL_FORMAT, MODEL_VERSION, FaceModel
 from codec.model.mesh import N_RING
 from codec.model.sadm import REGRESSORS, valid_pose_terms
@@ -224,6 +227,8 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
     n_shape = _int(head["n_shape"], 1, MAX_COMPONENTS, "shape components")
     n_texture = _int(head["n_texture"], 1, MAX_COMPONENTS, "texture components")
     mean_step = _real(head["mean_step"], "mean step")
+    basis_levels = _int(head.get("basis_levels"), 0, MAX_LEVELS, "basis levels")
+    image_levels = _int(head.get("image_levels"), 0, MAX_LEVELS, "image levels")
     if not 0 < mean_step <= 16:
         raise SadmError(f"mean step {mean_step} out of range")
     sadm_head = head["sadm"]
@@ -296,11 +301,16 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
     steps = _need(arrays, "texture_basis_step", (n_texture,))
     if (steps <= 0).any():
         raise SadmError("texture basis steps must be positive")
-    q = _need(arrays, "texture_basis_q", (n_texture, size), "i")
-    basis = (q.astype(np.float32) * steps.astype(np.float32)[:, None]).T
+    q = _need(arrays, "texture_basis_q", (n_texture, kept_count(space, basis_levels)), "i")
+    basis = restore(q.astype(np.float32) * steps.astype(np.float32)[:, None], space, basis_levels).T
 
-    # -- images
-    plate = decode_image(sections["plate"], height, width, "background plate")
+    # -- images, stored at (height, width) halved ``image_levels`` times
+    small = (height, width)
+    for _ in range(image_levels):
+        small = ((small[0] + 1) // 2, (small[1] + 1) // 2)
+    small_plate = decode_image(sections["plate"], *small, "background plate")
+    plate = grow_image(small_plate, height, width, image_levels)
+    neutral = grow_image(_neutral_frame(head, sections["neutral"], small_plate), height, width, image_levels)
 
     # -- SADM
     sadm = _sadm_arrays(arrays, sadm_head["kinds"], pose_terms if sadm_head["pose"] else None, n_shape, n_texture)
@@ -317,7 +327,7 @@ def _build(sections: dict[str, bytes], where: str) -> FaceModel:
         "texture_basis": np.ascontiguousarray(basis),
         "texture_eigenvalues": arrays["texture_eigenvalues"],
         "texture_total_variance": arrays["texture_total_variance"],
-        "neutral_frame": _neutral_frame(head, sections["neutral"], plate),
+        "neutral_frame": neutral,
         "neutral_landmarks": arrays["neutral_landmarks"], "neutral_pose": arrays["neutral_pose"],
         "plate": plate,
         "mesh_neutral_points": mesh_points, "mesh_band_reference": band, "mesh_border": border,

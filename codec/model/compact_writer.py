@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from codec.errors import SadmError
+from codec.model.compact_basis import doubled_basis_levels, keep
 from codec.model.compact_format import (
     DTYPES,
     FLOAT16_LIMIT,
@@ -21,7 +22,9 @@ from codec.model.compact_format import (
     MAX_FRAME_SIDE,
     MAX_GRID_SIDE,
     MAX_HEAD_BYTES,
+    MAX_LEVELS,
     MAX_SADM_MEMBERS,
+    MIN_IMAGE_SIDE,
     NEUTRAL_MARGIN_PX,
     PIXEL_BITS,
     SECTIONS,
@@ -29,8 +32,9 @@ from codec.model.compact_format import (
     CompactConfig,
 )
 from codec.model.compact_pixels import encode_image, med_encode, texture_masks
+from codec.model.compact_scale import doubled_levels, image_levels, shrink_image
 from codec.model.face_model import FaceModel
-from codec.model.mesh import N_RING
+from codec.model.mesh import N_LANDMARKS, N_RING
 from codec.model.texture import TextureLayout, TextureSpace
 
 
@@ -68,12 +72,37 @@ class CompactWriter:
         self._arrays("mesh", self._mesh_arrays())
         self._arrays("sadm", self._sadm_arrays())
         self._arrays("tmean", self._mean_arrays())
+        # Resolutions: the rules', or those a model rebuilt from compact bytes already has (so that
+        # coding it again gives the same bytes); then halved further while over the budget, the
+        # images first (face PSNR does not see them), down to MIN_IMAGE_SIDE, then the basis.
+        basis_free = cfg.basis_levels is None
+        self.head["basis_levels"] = max(self._basis_levels(), doubled_basis_levels(m.texture) if basis_free else 0)
         self._arrays("tbasis", self._basis_arrays())
-        luma, chroma = cfg.jpeg_luma, cfg.jpeg_chroma
-        x0, y0, x1, y1 = box = self._neutral_box() if cfg.crop_neutral else [0, 0, m.width, m.height]
+        self.head["image_levels"] = max(image_levels(m.height, m.width, cfg.image_side),
+                                        min(doubled_levels(m.neutral_frame), doubled_levels(m.plate)))
+        self._images()
+        while cfg.max_bytes is not None and len(self._pack()) > cfg.max_bytes:
+            if self.head["image_levels"] < min(MAX_LEVELS, image_levels(m.height, m.width, MIN_IMAGE_SIDE)):
+                self.head["image_levels"] += 1
+                self._images()
+            elif basis_free and self.head["basis_levels"] < MAX_LEVELS:
+                self.head["basis_levels"] += 1
+                self._arrays("tbasis", self._basis_arrays())
+            else:
+                break  # as small as it goes: over the budget
+        return self._pack()
+
+    def _images(self) -> None:
+        m, cfg = self.model, self.config
+        levels = self.head["image_levels"]
+        neutral, plate = shrink_image(m.neutral_frame, levels), shrink_image(m.plate, levels)
+        x0, y0, x1, y1 = box = self._neutral_box(levels) if cfg.crop_neutral else [0, 0, *plate.shape[1::-1]]
         self.head["neutral_box"] = box
-        self.payloads["neutral"] = encode_image(m.neutral_frame[y0:y1, x0:x1], luma, chroma, cfg.jpeg_iterations)
-        self.payloads["plate"] = encode_image(m.plate, luma, chroma, cfg.jpeg_iterations)
+        luma, chroma = cfg.jpeg_luma, cfg.jpeg_chroma
+        self.payloads["neutral"] = encode_image(neutral[y0:y1, x0:x1], luma, chroma, cfg.jpeg_iterations)
+        self.payloads["plate"] = encode_image(plate, luma, chroma, cfg.jpeg_iterations)
+
+    def _pack(self) -> bytes:
         try:
             head = json.dumps(self.head, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
         except (TypeError, ValueError) as exc:
@@ -88,17 +117,34 @@ class CompactWriter:
         out += struct.pack("<I", zlib.crc32(out) & 0xFFFFFFFF)
         return bytes(out)
 
-    def _neutral_box(self) -> list[int]:
-        """[x0, y0, x1, y1]: the head band's bounding box in the neutral frame plus a margin, on the
-        8-pixel JPEG block grid. Computed from the STORED (fixed-point) band points, so that coding the
-        compacted model again gives the same box."""
+    def _basis_levels(self) -> int:
+        """`CompactConfig.basis_levels`, or when None the halvings that bring the texture grid down
+        to the training faces' resolution: floor(log2(texture pixels per image pixel)), measured on
+        the STORED (fixed-point) landmarks of the layout and the mean shape, so that coding the
+        compacted model again decides alike."""
+        if self.config.basis_levels is not None:
+            return self.config.basis_levels
         m = self.model
-        points = _fixed(m.frame_mesh.neutral_points, PIXEL_BITS).values()[N_RING : 2 * N_RING]
+        grid = _fixed(m.texture.space.layout.points, PIXEL_BITS).values()[: N_LANDMARKS]
+        mean = _fixed(m.shape.pca.mean, PIXEL_BITS).values().reshape(-1, 2)
+        if len(mean) != N_LANDMARKS:
+            return 0
+        spread = [np.sqrt(((p - p.mean(axis=0)) ** 2).sum()) for p in (grid, mean)]
+        scale = spread[0] / max(spread[1], 1e-12)
+        return int(np.clip(np.floor(np.log2(max(scale, 1e-12))), 0, MAX_LEVELS))
+
+    def _neutral_box(self, levels: int) -> list[int]:
+        """[x0, y0, x1, y1]: the head band's bounding box in the stored (``levels`` times halved)
+        neutral frame plus a margin, on the 8-pixel JPEG block grid. Computed from the STORED
+        (fixed-point) band points, so that coding the compacted model again gives the same box."""
+        m = self.model
+        width, height = -(-m.width >> levels), -(-m.height >> levels)
+        points = _fixed(m.frame_mesh.neutral_points, PIXEL_BITS).values()[N_RING : 2 * N_RING] / (1 << levels)
         low = np.floor((points.min(axis=0) - NEUTRAL_MARGIN_PX) / 8).astype(int) * 8
         high = np.ceil((points.max(axis=0) + NEUTRAL_MARGIN_PX) / 8).astype(int) * 8
         x0, y0 = max(int(low[0]), 0), max(int(low[1]), 0)
-        x1, y1 = min(int(high[0]), m.width), min(int(high[1]), m.height)
-        return [x0, y0, x1, y1] if x1 > x0 and y1 > y0 else [0, 0, m.width, m.height]
+        x1, y1 = min(int(high[0]), width), min(int(high[1]), height)
+        return [x0, y0, x1, y1] if x1 > x0 and y1 > y0 else [0, 0, width, height]
 
     def _arrays(self, section: str, arrays: list[tuple[str, np.ndarray | _Fixed]]) -> None:
         spec, blob = [], bytearray()
@@ -196,7 +242,8 @@ class CompactWriter:
     def _basis_arrays(self) -> list[tuple[str, np.ndarray]]:
         texture = self.model.texture
         steps = _basis_steps(_f4(texture.pca.eigenvalues), self.config.texture_step)
-        q = np.rint(np.asarray(texture.pca.basis, np.float64).T / steps.astype(np.float64)[:, None])
+        kept = keep(np.asarray(texture.pca.basis, np.float64).T, texture.space, self.head["basis_levels"])
+        q = np.rint(kept / steps.astype(np.float64)[:, None])
         if not np.isfinite(q).all() or np.abs(q).max(initial=0.0) > 2**30:
             raise SadmError("compact model: texture basis out of range")
         return [("texture_basis_step", steps), ("texture_basis_q", _smallest_int(q.astype(np.int64)))]

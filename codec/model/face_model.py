@@ -36,12 +36,21 @@ from codec.model.model_file import read_model_arrays
 from codec.model.pca import Pca
 from codec.model.sadm import DEFAULT_REGRESSOR, Sadm, SelectionReport, fit_sadm
 from codec.model.shape import ShapeModel, apply_pose, fit_shape_model
-from codec.model.texture import TextureLayout, TextureModel, TextureSpace, fit_texture_model
+from codec.model.texture import (
+    CANONICAL_IOD_PX,
+    TextureLayout,
+    TextureModel,
+    TextureSpace,
+    canonical_scale,
+    fit_texture_model,
+)
 from codec.progress import progress
 from codec.video import AtomicPath
 
 MODEL_FORMAT = "sadm-model"
-MODEL_VERSION = 2
+#: 3: the texture is sampled in the canonical frame (issue 16; `codec.model.texture`), so a version-2
+#: model's texture grid is at its camera's scale and is refused: retrain.
+MODEL_VERSION = 3
 DEFAULT_SHAPE_COMPONENTS = 5
 DEFAULT_TEXTURE_COMPONENTS = 30
 
@@ -57,6 +66,9 @@ class TrainConfig:
     regressor: str = DEFAULT_REGRESSOR
     #: Feed the pose to SADM as well as b_s.
     pose_input: bool = True
+    #: Inter-ocular distance of the mean shape in the texture grid, texture pixels (the canonical
+    #: frame); None samples at the camera's scale (one texture pixel per pixel of the mean face).
+    canonical_iod: float | None = CANONICAL_IOD_PX
 
 
 @dataclass
@@ -325,7 +337,8 @@ def _train(frames: np.ndarray, landmarks: np.ndarray, fps: Fraction, config: Tra
     shape, poses, shape_params = fit_shape_model(landmarks, components=config.shape_components,
                                                  variance=config.shape_variance)
     layout_points = extend_landmarks(shape.mean)
-    layout = TextureLayout.from_mean_shape(layout_points, triangulate(layout_points))
+    layout = TextureLayout.from_mean_shape(layout_points, triangulate(layout_points),
+                                           canonical_scale(shape.mean, config.canonical_iod))
     space = TextureSpace(layout)
     # Sample each frame with the mesh the DECODER will see (the model's shape), so the texture
     # model also absorbs what the few shape components leave out.

@@ -23,6 +23,7 @@ from codec.model.compact import (
     section_sizes,
     to_compact_bytes,
 )
+from codec.model.compact_basis import keep
 from codec.model.compact_format import VERSION
 from codec.model.face_model import FaceModel, TrainConfig, TrainingData, train
 from codec.model.landmarks import track_frames
@@ -101,10 +102,18 @@ def test_round_trip_keeps_the_decoder_arrays(model, compact):
     assert compact.sadm.kind == model.sadm.kind and compact.sadm.uses_pose == model.sadm.uses_pose
     for name in ("texture_triangles", "mesh_triangles", "mesh_head_triangles", "texture_grid", "fps"):
         np.testing.assert_array_equal(small[name], full[name])
-    # Each basis vector is within half its step; the mean within half a grey level.
+    # Each basis vector's kept samples (one pixel in four) are within half its step, the others
+    # interpolated close to it; the mean within half a grey level.
     sigmas = np.sqrt(model.texture.pca.eigenvalues)
     steps = CompactConfig().texture_step / sigmas
-    assert (np.abs(small["texture_basis"] - full["texture_basis"]) <= steps * 0.5 + 1e-6).all()
+    levels = CompactConfig().basis_levels
+    space = model.texture.space
+    kept = [keep(m["texture_basis"].T.astype(np.float64), space, levels) for m in (full, small)]
+    assert (np.abs(kept[1] - kept[0]) <= steps[:, None] * 0.5 + 1e-6).all()
+    # Weighted by variance, the basis (unit vectors) keeps what matters: it is 0.10 on this model.
+    error = ((small["texture_basis"] - full["texture_basis"]) ** 2).sum(axis=0)
+    weighted = float((error * sigmas**2).sum() / (sigmas**2).sum())
+    assert weighted < 0.15, weighted
     assert np.abs(small["texture_mean"] - full["texture_mean"]).max() <= 0.5 + 1e-6
     np.testing.assert_allclose(small["shape_basis"], full["shape_basis"], atol=1e-4)
     np.testing.assert_allclose(small["mesh_neutral_points"], full["mesh_neutral_points"], atol=1 / 256)
@@ -129,10 +138,29 @@ def test_compaction_is_idempotent(clip, blob, compact):
 @pytest.mark.parametrize("config", [
     CompactConfig(crop_neutral=False, sadm_mantissa_bits=10, mean_step=0.25),
     CompactConfig(jpeg_iterations=1),  # no JPEG fixed point in one round: planes fall back to PNG
-], ids=["uncropped-fine", "png-fallback"])
+    CompactConfig(basis_levels=0),  # the basis at every pixel
+    CompactConfig(basis_levels=2, image_side=64),  # images halved twice (176 -> 44 pixels wide)
+], ids=["uncropped-fine", "png-fallback", "full-basis", "small-images"])
 def test_other_settings_are_idempotent_too(model, config):
     blob = to_compact_bytes(model, config)
     assert to_compact_bytes(from_compact_bytes(blob), config) == blob
+
+
+def test_full_resolution_basis_keeps_every_pixel_within_half_a_step(model):
+    full = model.texture.pca.basis
+    small = from_compact_bytes(to_compact_bytes(model, CompactConfig(basis_levels=0))).texture.pca.basis
+    steps = CompactConfig().texture_step / np.sqrt(model.texture.pca.eigenvalues)
+    assert (np.abs(small - full) <= steps * 0.5 + 1e-6).all()
+
+
+def test_halved_images_come_back_at_frame_size(model):
+    config = CompactConfig(image_side=64)
+    small = to_compact_bytes(model, config)
+    rebuilt = from_compact_bytes(small)
+    assert rebuilt.plate.shape == model.plate.shape and rebuilt.neutral_frame.shape == model.neutral_frame.shape
+    assert len(small) < len(to_compact_bytes(model))
+    # Blurrier, but the same scene.
+    assert _psnr(rebuilt.plate[..., 0], model.plate[..., 0]) > 20.0
 
 
 def test_linear_sadm_round_trips_too(linear_model):

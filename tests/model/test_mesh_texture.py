@@ -24,7 +24,7 @@ from codec.model.mesh import (
     triangulate,
 )
 from codec.model.shape import apply_pose
-from codec.model.texture import TextureLayout, TextureSpace
+from codec.model.texture import TextureLayout, TextureSpace, canonical_scale, inter_ocular_distance
 
 SIZE = 160  # synthetic frames are SIZE x SIZE
 CENTRE = np.array([80.0, 75.0])
@@ -301,3 +301,42 @@ def test_texture_identity_sampling_of_a_constant_frame(space):
     np.testing.assert_array_equal(g[: space.n_luma], 200)
     np.testing.assert_array_equal(g[space.n_luma : space.n_luma + space.n_chroma], 90)
     np.testing.assert_array_equal(g[space.n_luma + space.n_chroma :], 160)
+
+
+# ------------------------------------------------------------------------------ canonical frame
+
+
+def test_canonical_scale_puts_the_eyes_the_canonical_distance_apart(face68):
+    for iod in (16.0, 64.0):
+        scale = canonical_scale(face68, iod)
+        assert inter_ocular_distance(face68 * scale) == pytest.approx(iod)
+    assert canonical_scale(face68, None) == 1.0
+    with pytest.raises(ValueError, match="positive"):
+        canonical_scale(face68, 0.0)
+
+
+def test_canonical_layout_size_follows_the_distance_not_the_face(face68):
+    points = extend_landmarks(face68)
+    layouts = [TextureLayout.from_mean_shape(p, triangulate(p), canonical_scale(p[:N_LANDMARKS], 40.0))
+               for p in (points, 3.0 * points)]
+    assert (layouts[0].height, layouts[0].width) == (layouts[1].height, layouts[1].width)
+    np.testing.assert_allclose(layouts[0].points, layouts[1].points, atol=1e-9)
+
+
+def test_a_minified_face_is_low_passed_before_it_is_sampled(space):
+    """Stripes one pixel wide, sampled at one texture pixel per four image pixels: bilinear sampling
+    alone would alias them into the texture at full contrast (+-100 grey levels); filtered, the
+    texture holds their mean."""
+    layout = space.layout
+    h, w = 4 * layout.height + 40, 4 * layout.width + 40
+    frame = np.empty((h, w, 3), np.uint8)
+    frame[...] = 128
+    frame[..., 0] = np.where(np.arange(w) % 2 == 0, 28, 228)[None, :]
+    mesh_points = apply_pose(layout.points, np.array([np.log(4.0), 0.0, 20.0, 20.0]))
+    assert space.minification(mesh_points) == pytest.approx(4.0)
+    luma = space.sample(frame, mesh_points)[: space.n_luma]
+    assert abs(float(luma.mean()) - 128.0) < 5.0
+    assert float(luma.std()) < 10.0
+    # At the grid's own scale nothing is filtered: the stripes come through at full contrast.
+    same = space.sample(frame, apply_pose(layout.points, np.array([0.0, 0.0, 20.0, 20.0])))[: space.n_luma]
+    assert float(same.std()) > 60.0

@@ -5,12 +5,15 @@ from __future__ import annotations
 import struct
 import zipfile
 
+import cv2
 import numpy as np
 import pytest
 
 from codec.errors import SadmError
 from codec.metrics import hull_mask, psnr
-from codec.model.face_model import MODEL_VERSION, FaceModel
+from codec.model.compact import from_compact_bytes, to_compact_bytes
+from codec.model.face_model import MODEL_VERSION, FaceModel, train
+from codec.model.texture import CANONICAL_IOD_PX, inter_ocular_distance
 from codec.synthesis import synthesise
 
 pytestmark = pytest.mark.e2e
@@ -106,6 +109,48 @@ def test_other_version_is_refused(carphone, tmp_path):
     with pytest.raises(SadmError, match="version") as info:
         FaceModel.load(path)
     assert "999" in str(info.value) and str(path) in str(info.value)
+
+
+def test_a_model_from_before_the_canonical_frame_is_refused(carphone, tmp_path):
+    """Version 2 sampled the texture at the camera's scale; it is refused in one line, not misread."""
+    arrays = _arrays(carphone.model_path)
+    arrays["version"] = np.array(2)
+    path = tmp_path / "v2.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(SadmError) as info:
+        FaceModel.load(path)
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message and "version 2" in message and "retrain" in message
+
+
+# ------------------------------------------------------------------------ the canonical frame
+
+
+@pytest.fixture(scope="module")
+def upscaled(carphone):
+    """The default model trained on carphone 0:40 at its own size and at 4x (704x576, bicubic,
+    landmarks scaled)."""
+    frames, landmarks = carphone.frames[:40], carphone.tracked.landmarks[:40]
+    big = np.stack([cv2.resize(f, (4 * f.shape[1], 4 * f.shape[0]), interpolation=cv2.INTER_CUBIC) for f in frames])
+    small_model, _, _ = train(frames, landmarks, carphone.fps)
+    big_model, _, _ = train(big, 4.0 * landmarks + 1.5, carphone.fps)
+    return small_model, big_model
+
+
+def test_texture_grid_does_not_depend_on_the_resolution(upscaled):
+    small, big = (m.texture.space for m in upscaled)
+    assert abs(small.layout.height - big.layout.height) <= 2 and abs(small.layout.width - big.layout.width) <= 2
+    assert abs(small.size - big.size) < 0.05 * small.size
+    eyes = inter_ocular_distance(small.layout.points[:68])
+    assert eyes == pytest.approx(CANONICAL_IOD_PX, rel=1e-6)
+
+
+def test_compact_model_stays_within_budget_at_four_times_the_resolution(upscaled):
+    sizes = [len(to_compact_bytes(m)) for m in upscaled]
+    assert max(sizes) <= 64 * 1024, sizes
+    # The 4x model renders at 4x from the same canonical texture.
+    big = from_compact_bytes(to_compact_bytes(upscaled[1]))
+    assert big.render(big.neutral_pose, np.zeros(big.shape.n_components)).shape == (576, 704, 3)
 
 
 def test_missing_header_is_refused(carphone, tmp_path):
