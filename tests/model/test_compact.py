@@ -23,7 +23,7 @@ from codec.model.compact import (
     section_sizes,
     to_compact_bytes,
 )
-from codec.model.compact_basis import keep
+from codec.model.compact_basis import doubled_basis_levels, keep
 from codec.model.compact_format import VERSION
 from codec.model.face_model import FaceModel, TrainConfig, TrainingData, train
 from codec.model.landmarks import track_frames
@@ -103,18 +103,21 @@ def test_round_trip_keeps_the_decoder_arrays(model, compact):
     for name in ("texture_triangles", "mesh_triangles", "mesh_head_triangles", "texture_grid", "fps"):
         np.testing.assert_array_equal(small[name], full[name])
     # Each basis vector's kept samples (one pixel in four) are within half its step, the others
-    # interpolated close to it; the mean within half a grey level.
+    # interpolated close to it; the mean within half its step.
     sigmas = np.sqrt(model.texture.pca.eigenvalues)
     steps = CompactConfig().texture_step / sigmas
-    levels = CompactConfig().basis_levels
+    # Carphone's face is 22 px between the eyes, the canonical grid's 64: the basis is kept at half
+    # the grid's resolution (the faces' own), and a rebuilt model says so.
+    levels = doubled_basis_levels(compact.texture)
+    assert levels == 1 and doubled_basis_levels(model.texture) == 0
     space = model.texture.space
     kept = [keep(m["texture_basis"].T.astype(np.float64), space, levels) for m in (full, small)]
     assert (np.abs(kept[1] - kept[0]) <= steps[:, None] * 0.5 + 1e-6).all()
-    # Weighted by variance, the basis (unit vectors) keeps what matters: it is 0.10 on this model.
+    # Weighted by variance, the basis (unit vectors) keeps what matters: it is 0.05 on this model.
     error = ((small["texture_basis"] - full["texture_basis"]) ** 2).sum(axis=0)
     weighted = float((error * sigmas**2).sum() / (sigmas**2).sum())
     assert weighted < 0.15, weighted
-    assert np.abs(small["texture_mean"] - full["texture_mean"]).max() <= 0.5 + 1e-6
+    assert np.abs(small["texture_mean"] - full["texture_mean"]).max() <= CompactConfig().mean_step / 2 + 1e-6
     np.testing.assert_allclose(small["shape_basis"], full["shape_basis"], atol=1e-4)
     np.testing.assert_allclose(small["mesh_neutral_points"], full["mesh_neutral_points"], atol=1 / 256)
     # SADM predictions (in units of each component's sigma) barely move.
