@@ -92,6 +92,9 @@ BENCHES: tuple[Bench, ...] = (
           "Bits/frame split and entropy-coder speed on a synthetic pose + shape track."),
     Bench("compact_bench", "tools.compact_bench", (), "The compact model",
           "Size and fidelity of the compact wire form of the model against the float `.npz`."),
+    Bench("canonical_size", "tools.canonical_size", (), "The canonical texture frame's size",
+          "Held-out face PSNR and compact model bytes per canonical inter-ocular distance, at 176x144, 640x360 "
+          "and 1280x720 (upscaled), against the camera-scale model of before issue 16."),
     Bench("paper_tables", "tools.paper_tables", (), "The paper's experiments (Tables 1 and 2)",
           "From dlib's landmarks as tracked, 5 shape / 15 texture components; protocol A trains and tests on "
           "the same frames, as the paper; B is an honest split.",

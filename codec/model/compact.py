@@ -1,18 +1,23 @@
 """The compact on-the-wire form of a trained `FaceModel` (what ``--embed-model`` puts in a stream).
 
-The float model file is ~0.4-0.75 MB, nearly all of it the texture basis (n x ~5000 float32) and
-two raw frames. A decoder needs far less precision than that; the compact form (carphone, 5/30
-components, ensemble SADM: ~40 kB; see ``python3 -m tools.compact_bench``) keeps:
+The float model file is a few MB, nearly all of it the texture basis (n x ~45 000 float32 in the
+canonical frame) and two raw frames. A decoder needs far less precision than that; the compact form
+(carphone, 5/30 components, ensemble SADM: ~45 kB, and within 64 kB at any camera resolution; see
+``python3 -m tools.compact_bench`` and ``python3 -m tools.canonical_size``) keeps:
 
 * texture basis -- component i scaled by sigma_i = sqrt(lambda_i) (its typical contribution, in
   grey levels) and quantised with one uniform step (``texture_step`` grey levels) for all
   components: the step on the unit basis vector is ``texture_step / sigma_i``, so bits go where the
   variance is (reverse water-filling; low-variance components end up mostly zeros); the smallest
-  int type that holds them, lzma;
+  int type that holds them, lzma. Where the canonical grid is finer than the training faces
+  (carphone: 3x), only every second pixel each way is kept and the receiver interpolates
+  (`codec.model.compact_basis`, ``basis_levels``);
 * texture mean -- rounded to ``mean_step`` grey levels, coded in its reference-grid layout with
   the LOCO-I / JPEG-LS median predictor (MED), residuals lzma;
 * background plate -- each YCrCb plane as a greyscale baseline JPEG (no colour conversion), luma
-  at ``jpeg_luma``, chroma at ``jpeg_chroma`` quality;
+  at ``jpeg_luma``, chroma at ``jpeg_chroma`` quality; a frame wider or taller than
+  ``image_side`` pixels has its plate and neutral frame halved until they fit, and again while the
+  model is over ``max_bytes`` (64 kB), and the receiver doubles them back (`codec.model.compact_scale`);
 * neutral frame -- likewise, but only the box around its head band (``crop_neutral``): the
   ``layered`` composition reads nothing else of it; outside the box the decoded neutral frame is
   the plate (so the ``warp`` / ``static`` backgrounds show the plate's scenery there);
@@ -40,7 +45,7 @@ libjpeg builds (a different build may code the same model into different, equall
 Container (all integers little-endian)::
 
     6   magic  b"SADMcm"
-    1   version (1)
+    1   version (3: the canonical frame, the kept basis samples, the images' levels)
     then sections, head first (written as head shape mesh sadm tmean tbasis neutral plate), each:
     1   name length n (1..15), n bytes ASCII name
     4   payload length
