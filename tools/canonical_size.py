@@ -49,8 +49,8 @@ SINGLE_FACE = Path(__file__).resolve().parents[2] / "shared" / "data" / "single_
 #: Canonical inter-ocular distances tried by default, texture pixels (None: the camera's scale).
 SIZES: tuple[float | None, ...] = (None, 32.0, 48.0, 64.0, 80.0)
 #: The compact settings before issue 16 (every basis pixel, finer steps, images at full size), for
-#: the ``before`` row: the camera's scale coded as the main branch coded it.
-BEFORE = CompactConfig(basis_levels=0, texture_step=2.0, mean_step=1.0, image_side=MAX_FRAME_SIDE)
+#: the ``before`` row: the camera's scale coded as the main branch coded it (and no budget).
+BEFORE = CompactConfig(basis_levels=0, texture_step=2.0, mean_step=1.0, image_side=MAX_FRAME_SIDE, max_bytes=None)
 #: The budget the compact model must stay within at every resolution (issue 16), bytes.
 BUDGET_BYTES = 64 * 1024
 
