@@ -28,6 +28,8 @@ import numpy as np
 from bitstream.concealment import ConcealingDecoder, Shown
 from bitstream.errors import BitstreamError
 from bitstream.format import EndMarker, Packet, StreamHeader
+from bitstream.items import LayerItem
+from bitstream.layout import layer_name
 from bitstream.output_bound import OutputLimits
 from bitstream.packetiser import Packetiser
 from bitstream.pipeline import PacketDecoder
@@ -208,6 +210,13 @@ class FrameDecoder:
                 if not indices.size:
                     continue
                 out += self._show(self._start().packet(int(indices[0]), values, offset=item.offset))
+            elif isinstance(item, LayerItem):
+                # This decoder draws the parameters only. Drawing them under a layer's frames would
+                # show the model's face where the layer shows something else (the conventional
+                # layer's scene cut, the appearance layer's corrected face): refuse, and say what does.
+                raise SadmError(f"stream: it carries the {layer_name(item.layer)} layer, which FrameDecoder does "
+                                "not draw; decode the whole stream with codec.decoder.decode_bytes and iter_frames "
+                                "(as `sadm decode` does)")
             elif isinstance(item, Event):
                 self.events.append(item)
             elif isinstance(item, EndMarker):

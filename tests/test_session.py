@@ -162,3 +162,17 @@ def test_a_refining_frame_encoder_sends_a_better_face_at_about_the_same_rate(car
         faces.append(clip_scores(carphone.frames[TEST], frames, carphone.tracked.landmarks[TEST])["face_psnr"].mean())
     assert faces[1] > faces[0] + 0.2  # dB
     assert len(refined_data) < 1.15 * len(plain_data)
+
+
+def test_a_stream_with_a_layer_is_refused_rather_than_drawn_without_it(carphone, wire):
+    """FrameDecoder draws the parameters only: under the conventional layer's scene cut it would
+    paint the model's face where there is none, so a stream with any layer item is refused with a
+    line that says what to use instead."""
+    from bitstream.layout import CONVENTIONAL
+
+    values = analyse_frames(wire.model, carphone.frames[TEST], carphone.tracked.landmarks[TEST],
+                            carphone.tracked.found[TEST], texture=False)
+    data, _, _ = encode_parameters(wire, values, EncoderSettings(), carphone.fps,
+                                   layers={CONVENTIONAL: {3: b"\x00" * 8}})
+    with pytest.raises(SadmError, match="conventional layer, which FrameDecoder does not draw.*decode_bytes"):
+        FrameDecoder(wire).decode(data)
