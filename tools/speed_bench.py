@@ -1,0 +1,239 @@
+"""Encoder and decoder speed at three frame sizes, frames/s on one core (issue 16 part 4).
+
+Why: a live call needs the sender to track, fit, refine and code, and the receiver to decode and
+render, faster than the camera delivers frames, at the sizes webcams deliver (640x360, 1280x720),
+not only at carphone's 176x144. The bars (issues 16 and 17): model-based fitting and refinement
+>= 30 frames/s at 640x360 and 1280x720; decoding >= 300 frames/s at 176x144 and >= 60 at 640x360;
+all on one core.
+
+Clips (as `tools.canonical_size` loads them): carphone 176x144 (train 0:72, timed on 72:120);
+``single_face.mp4`` 640x360 (train 0:43, timed on 43:72) and the same upscaled bicubic to 1280x720
+with its landmarks scaled (or, when single_face is absent, carphone alone). Each clip's model is
+trained on its training frames with the default settings and used in its compact form (what the
+decoder holds); every figure is timed on the held-out frames, in this one process, with one BLAS
+thread (threadpoolctl) and one OpenCV thread (not pinned to a given core: on a shared machine the
+scheduler then runs it on whichever core is free):
+
+* **tracking** - `codec.synthesis.track_clip` (dlib's detector and the landmark tracker);
+* **fit** - `codec.refine.fit_landmarks` (the model-based landmark fit, default iterations), on the
+  first ``--fit-frames`` held-out frames with a face;
+* **refine** - `codec.refine.refine_clip` (encoder refinement, `sadm encode --refine`'s default
+  iterations) on the same frames;
+* **encode** - `codec.encoder.encode_parameters` of the tracked parameters (default quality);
+* **decode** - `codec.decoder.decode_bytes` + `iter_frames` (parse, and render every frame);
+* **motion** - `codec.motion.clip.motion_layers` (the encoder's camera-motion estimation, `sadm
+  encode --camera-motion`), and **decode, camera motion** - decoding that stream with the plate
+  moved by the layer.
+
+Each figure is the fastest of ``--repeats`` passes after a warm-up (`tools.synth_bench.timed`), with
+frames per CPU second beside it (the one to trust when other work shares the machine: the process
+runs one thread, so CPU time is its own work, without the waits for a busy core). Ratios use the
+CPU-second figures: against the bar where one exists and against the 176x144 figure of the same
+stage, both measured here, so the figures mean something on any machine.
+
+Run ``python3 -m tools.speed_bench [--fit-frames N] [--repeats N] [--record FILE]`` (about 3 minutes
+on the 2-core machine); :func:`markdown` renders the record for docs/results.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+from codec.bench import records
+
+#: Frames/s bars (issues 16 and 17): stage -> frame size -> frames/s on one core.
+BARS: dict[str, dict[str, float]] = {
+    "fit": {"640x360": 30.0, "1280x720": 30.0},
+    "refine": {"640x360": 30.0, "1280x720": 30.0},
+    "decode": {"176x144": 300.0, "640x360": 60.0},
+}
+#: The stages, in the order printed: record key -> label.
+STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit (fit_landmarks)",
+          "refine": "refinement (refine_clip)", "encode": "encoding (encode_parameters)",
+          "decode": "decoding + rendering", "motion": "camera-motion estimation (motion_layers)",
+          "decode_motion": "decoding + rendering, camera motion"}
+#: Held-out frames timed by the fit and the refinement by default (the slowest stages).
+FIT_FRAMES = 6
+
+
+def size_of(frames: np.ndarray) -> str:
+    """'WxH' of (T, H, W, 3) frames."""
+    return f"{frames.shape[2]}x{frames.shape[1]}"
+
+
+def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
+    """Every stage's figures (`tools.synth_bench.timed`: fps, cpu_fps, ms) for one
+    `tools.canonical_size.Clip`, its model trained on the training frames."""
+    from codec.decoder import decode_bytes, iter_frames
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
+    from codec.model.face_model import TrainConfig, train
+    from codec.motion.clip import motion_layers
+    from codec.refine import fit_landmarks, refine_clip
+    from codec.synthesis import track_clip
+    from codec.wire import WireModel
+    from tools.synth_bench import timed
+
+    started = time.perf_counter()
+    trained, _, _ = train(clip.frames[clip.train], clip.landmarks[clip.train], clip.fps, TrainConfig())
+    train_s = time.perf_counter() - started
+    wire = WireModel.for_stream(trained, False)
+    model = wire.model
+    frames = clip.frames[clip.test]
+    landmarks, found = clip.landmarks[clip.test], clip.found[clip.test]
+    fps = float(clip.fps)
+    out: dict = {"frames": len(frames), "train_s": train_s}
+    out["tracking"] = timed(lambda: track_clip(frames, fps, model=model), len(frames), repeats)
+
+    values = analyse_frames(model, frames, landmarks, found, texture=False)
+    few = np.flatnonzero(found)[:fit_frames]
+    out["fit"] = timed(lambda: fit_landmarks(model, frames[few], landmarks[few], found[few]), len(few), repeats)
+    out["refine"] = timed(lambda: refine_clip(model, frames[few], landmarks[few], found[few], values[few]),
+                          len(few), repeats)
+    out["fit_frames"] = len(few)
+
+    settings = EncoderSettings()
+    streams = {}
+
+    def encode(layers=None, key="plain"):
+        streams[key] = encode_parameters(wire, values, settings, clip.fps, layers=layers)[0]
+
+    out["encode"] = timed(encode, len(frames), repeats)
+    out["decode"] = timed(lambda: list(iter_frames(decode_bytes(streams["plain"], wire=wire))), len(frames), repeats)
+    layers = {}
+
+    def estimate():
+        layers["motion"], layers["report"] = motion_layers(model, frames, values, settings, clip.fps)
+
+    out["motion"] = timed(estimate, len(frames), repeats)
+    encode(layers["motion"], "motion")
+    decoded = decode_bytes(streams["motion"], wire=wire)
+    out["motion_applied"] = bool(decoded.has_motion)
+    out["decode_motion"] = timed(lambda: list(iter_frames(decode_bytes(streams["motion"], wire=wire))),
+                                 len(frames), repeats)
+    out["bytes"] = {"plain": len(streams["plain"]), "motion": len(streams["motion"])}
+    return out
+
+
+def ratios(sizes: dict[str, dict]) -> dict[str, dict[str, dict[str, float]]]:
+    """size -> stage -> {'vs_base': frames per CPU second / the first size's, 'vs_bar': the same / the
+    bar (if any)}."""
+    base = sizes[next(iter(sizes))]
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for size, row in sizes.items():
+        out[size] = {}
+        for stage in STAGES:
+            cell = {"vs_base": row[stage]["cpu_fps"] / base[stage]["cpu_fps"]}
+            bar = BARS.get(stage, {}).get(size)
+            if bar:
+                cell["vs_bar"] = row[stage]["cpu_fps"] / bar
+            out[size][stage] = cell
+    return out
+
+
+def report(figures: dict) -> str:
+    """The table printed to stdout (the same figures as `markdown`)."""
+    sizes = figures["sizes"]
+    base = next(iter(sizes))
+    lines = [f"one thread: BLAS threads 1, OpenCV threads {figures['cv2_threads']}; "
+             f"load average {figures['load_average']}"]
+    for size, row in sizes.items():
+        lines.append(f"\n{row['clip']}: train {row['train']}, timed on {row['test']} ({row['frames']} frames; fit "
+                     f"and refinement on {row['fit_frames']}); training took {row['train_s']:.1f} s")
+        lines.append(f"  {'stage':42s} {'frames/s':>9s} {'[per CPU s]':>11s} {'ms/frame':>9s} "
+                     f"{'vs ' + base:>11s} {'vs bar':>14s}")
+        for stage, label in STAGES.items():
+            t, r = row[stage], figures["ratios"][size][stage]
+            bar = BARS.get(stage, {}).get(size)
+            against = f"{r['vs_bar']:5.2f}x of {bar:g}" if bar else ""
+            lines.append(f"  {label:42s} {t['fps']:9.1f} {t['cpu_fps']:11.1f} {t['ms']:9.2f} "
+                         f"{r['vs_base']:10.3f}x {against:>14s}")
+        if not row["motion_applied"]:
+            lines.append("  (the camera-motion layer fell back: the motion decode is the plain one)")
+    lines.append(f"\n{figures['seconds']:.0f} s")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python3 -m tools.speed_bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--fit-frames", type=int, default=FIT_FRAMES,
+                        help=f"held-out frames the fit and the refinement are timed on (default {FIT_FRAMES})")
+    parser.add_argument("--repeats", type=int, default=1, help="timed passes after the warm-up (default 1)")
+    parser.add_argument("--sizes", nargs="+", metavar="WxH",
+                        help="only these frame sizes (default: every clip tools.canonical_size loads)")
+    records.add_record_option(parser)
+    args = parser.parse_args(argv)
+    if args.fit_frames < 1 or args.repeats < 1:
+        parser.error("--fit-frames and --repeats must be >= 1")
+
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    from codec.errors import SadmError
+    from tools.canonical_size import load_clips
+    cv2.setNumThreads(1)
+    started = time.perf_counter()
+    sizes: dict[str, dict] = {}
+    try:
+        with threadpool_limits(limits=1):
+            for clip in load_clips():
+                size = size_of(clip.frames)
+                if args.sizes and size not in args.sizes:
+                    continue
+                print(f"timing {clip.name} ...", flush=True)
+                row = measure_clip(clip, args.fit_frames, args.repeats)
+                sizes[size] = {"clip": clip.name, "train": f"{clip.train.start}:{clip.train.stop}",
+                               "test": f"{clip.test.start}:{clip.test.stop}", **row}
+    except SadmError as exc:
+        sys.stderr.write(f"speed_bench: error: {exc}\n")
+        return 1
+    if not sizes:
+        parser.error(f"--sizes: no clip of size {' '.join(args.sizes)}")
+    figures = {"cv2_threads": cv2.getNumThreads(),
+               "load_average": [round(v, 2) for v in os.getloadavg()] if hasattr(os, "getloadavg") else None,
+               "bars": BARS, "sizes": sizes, "ratios": ratios(sizes), "seconds": time.perf_counter() - started}
+    print(report(figures))
+    records.save(args.record, "speed_bench", figures, argv)
+    return 0
+
+
+def markdown(record: dict) -> str:
+    """One table: a row per stage, per frame size frames/s [per CPU second] and the ratio to the bar."""
+    f = record["figures"]
+    sizes = f["sizes"]
+    names = list(sizes)
+    base = names[0]
+    lines = ["| frames/s [per CPU second] | " + " | ".join(sizes[s]["clip"] for s in names) + " |",
+             "|---" + "|---:" * len(names) + "|"]
+    for stage, label in STAGES.items():
+        cells = []
+        for size in names:
+            t, r = sizes[size][stage], f["ratios"][size][stage]
+            cell = f"{t['fps']:.1f} [{t['cpu_fps']:.1f}]"
+            if size != base:
+                cell += f", {r['vs_base']:.2f}x {base}"
+            bar = f["bars"].get(stage, {}).get(size)
+            if bar:
+                cell += f", **{r['vs_bar']:.2f}x the bar** ({bar:g})"
+            cells.append(cell)
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines.append("| ms/frame: fit / refinement / decoding | " + " | ".join(
+        f"{sizes[s]['fit']['ms']:.1f} / {sizes[s]['refine']['ms']:.1f} / {sizes[s]['decode']['ms']:.2f}"
+        for s in names) + " |")
+    fell_back = [sizes[s]["clip"] for s in names if not sizes[s]["motion_applied"]]
+    lines += ["", "One core (one BLAS and one OpenCV thread); each model trained on the clip's "
+              "first frames and timed on held-out ones (fit and refinement on the first "
+              f"{', '.join(str(sizes[s]['fit_frames']) for s in names)} of them). Ratios: against the bar "
+              "(issue 16: fit and refinement >= 30 frames/s; issue 17: decoding >= 300 at 176x144, >= 60 at "
+              f"640x360) and against {base}, measured in the same process, both from the CPU-second figures."]
+    if fell_back:
+        lines.append(f"The camera-motion layer fell back (not applied) on: {', '.join(fell_back)}.")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
