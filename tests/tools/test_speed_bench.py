@@ -1,0 +1,46 @@
+"""tools.speed_bench's table from a hand-made record (no timed run of the tool)."""
+
+from __future__ import annotations
+
+from tools.speed_bench import BARS, STAGES, markdown, ratios
+
+
+def _timing(fps: float, cpu_fps: float) -> dict:
+    return {"fps": fps, "cpu_fps": cpu_fps, "ms": 1e3 / fps}
+
+
+def _size(clip: str, scale: float, motion_applied: bool = True) -> dict:
+    """One size's figures: every stage at 100 / scale frames/s wall, twice that per CPU second."""
+    row = {stage: _timing(100.0 / scale, 200.0 / scale) for stage in STAGES}
+    return {"clip": clip, "train": "0:72", "test": "72:120", "frames": 48, "fit_frames": 6, "train_s": 3.0,
+            "motion_applied": motion_applied, "bytes": {"plain": 100, "motion": 140}, **row}
+
+
+SIZES = {"176x144": _size("carphone 176x144", 1.0), "640x360": _size("single_face 640x360", 4.0, False),
+         "1280x720": _size("single_face 1280x720 (upscaled)", 10.0)}
+RECORD = {"figures": {"bars": BARS, "sizes": SIZES, "ratios": ratios(SIZES), "seconds": 100.0}}
+
+
+def test_ratios_are_per_cpu_second_against_the_first_size_and_the_bar():
+    r = ratios(SIZES)
+    assert r["176x144"]["decode"]["vs_base"] == 1.0
+    assert abs(r["640x360"]["fit"]["vs_base"] - 0.25) < 1e-12
+    assert abs(r["640x360"]["decode"]["vs_bar"] - 50.0 / 60.0) < 1e-12  # 200/4 per CPU second against 60
+    assert abs(r["176x144"]["decode"]["vs_bar"] - 200.0 / 300.0) < 1e-12
+    assert "vs_bar" not in r["176x144"]["fit"] and "vs_bar" not in r["1280x720"]["encode"]
+
+
+def test_one_row_per_stage_and_a_cell_per_size():
+    lines = markdown(RECORD).splitlines()
+    assert lines[0] == "| frames/s [per CPU second] | carphone 176x144 | single_face 640x360 | " \
+                       "single_face 1280x720 (upscaled) |"
+    assert lines[1] == "|---|---:|---:|---:|"
+    rows = lines[2:2 + len(STAGES)]
+    assert [row.split("|")[1].strip() for row in rows] == list(STAGES.values())
+    assert all(row.count("|") == 5 for row in rows)
+    decode = rows[list(STAGES).index("decode")]
+    assert "| 100.0 [200.0], **0.67x the bar** (300) |" in decode
+    assert "25.0 [50.0], 0.25x 176x144, **0.83x the bar** (60)" in decode
+    fit = rows[list(STAGES).index("fit")]
+    assert "10.0 [20.0], 0.10x 176x144, **0.67x the bar** (30)" in fit
+    assert "The camera-motion layer fell back (not applied) on: single_face 640x360." in lines
