@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.speed_bench", description=__doc__.splitlines()[0])
     parser.add_argument("--fit-frames", type=int, default=FIT_FRAMES,
                         help=f"held-out frames the fit and the refinement are timed on (default {FIT_FRAMES})")
-    parser.add_argument("--repeats", type=int, default=1, help="timed passes after the warm-up (default 1)")
+    parser.add_argument("--repeats", type=int, default=2, help="timed passes after the warm-up (default 2)")
     parser.add_argument("--sizes", nargs="+", metavar="WxH",
                         help="only these frame sizes (default: every clip tools.canonical_size loads)")
     records.add_record_option(parser)
@@ -173,21 +173,29 @@ def main(argv: list[str] | None = None) -> int:
     import cv2
     from threadpoolctl import threadpool_limits
 
+    cv2.setNumThreads(1)
+    with threadpool_limits(limits=1):  # the record's machine section then shows the one BLAS thread timed
+        return _run(args, parser, argv)
+
+
+def _run(args: argparse.Namespace, parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
+    """Time every clip, print the table and write the record (under `main`'s thread limits)."""
+    import cv2
+
     from codec.errors import SadmError
     from tools.canonical_size import load_clips
-    cv2.setNumThreads(1)
+
     started = time.perf_counter()
     sizes: dict[str, dict] = {}
     try:
-        with threadpool_limits(limits=1):
-            for clip in load_clips():
-                size = size_of(clip.frames)
-                if args.sizes and size not in args.sizes:
-                    continue
-                print(f"timing {clip.name} ...", flush=True)
-                row = measure_clip(clip, args.fit_frames, args.repeats)
-                sizes[size] = {"clip": clip.name, "train": f"{clip.train.start}:{clip.train.stop}",
-                               "test": f"{clip.test.start}:{clip.test.stop}", **row}
+        for clip in load_clips():
+            size = size_of(clip.frames)
+            if args.sizes and size not in args.sizes:
+                continue
+            print(f"timing {clip.name} ...", flush=True)
+            row = measure_clip(clip, args.fit_frames, args.repeats)
+            sizes[size] = {"clip": clip.name, "train": f"{clip.train.start}:{clip.train.stop}",
+                           "test": f"{clip.test.start}:{clip.test.stop}", **row}
     except SadmError as exc:
         sys.stderr.write(f"speed_bench: error: {exc}\n")
         return 1
