@@ -171,7 +171,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--fit-frames and --repeats must be >= 1")
 
     import cv2
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
+
+    # Load every BLAS the timed code may call (numpy's, OpenCV's, SciPy's) before limiting them:
+    # threadpoolctl only limits the libraries already loaded.
+    import codec.decoder  # noqa: F401
+    import codec.motion.clip  # noqa: F401
+    import codec.refine  # noqa: F401
+    import tools.canonical_size  # noqa: F401
 
     cv2.setNumThreads(1)
     with threadpool_limits(limits=1):  # the record's machine section then shows the one BLAS thread timed
