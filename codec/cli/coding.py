@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from codec.cli.argtypes import byte_size, whole_number
+from codec.conventional import CODEC_NAMES, DEFAULT_CODEC
 from codec.errors import SadmError
 
 CALL_SECONDS = 600.0  # the "10-minute call" the model's cost is amortised over
@@ -53,8 +54,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     encode.add_argument("--no-conventional", action="store_true",
                         help="never switch to the conventional layer (frames without a face repeat the last "
                              "parameters, as before issue 18)")
-    encode.add_argument("--conventional-codec", choices=("vp9", "av1", "hevc"), default="vp9",
-                        help="codec of the conventional layer (frames the model cannot draw; default vp9)")
+    encode.add_argument("--conventional-codec", choices=tuple(CODEC_NAMES), default=DEFAULT_CODEC,
+                        help="codec of the conventional layer (frames the model cannot draw; default "
+                             f"{DEFAULT_CODEC})")
     encode.add_argument("--embed-model", action="store_true", help="put the compact model in the stream")
     encode.add_argument("--intra-period", type=_period, help="frames between intra frames (default: 1 s)")
     encode.add_argument("--frames-per-packet", type=_period, default=DEFAULT_FRAMES_PER_PACKET,
@@ -208,8 +210,6 @@ def _print_layers(choice, conventional, account, n_frames: int, rate) -> None:
 
     counts = choice.counts()
     why = ", ".join(f"{reason} {count}" for reason, count in counts.items() if reason != "model")
-    from codec.conventional.video import CODEC_NAMES
-
     fmt = conventional.fmt
     codec = {v: k for k, v in CODEC_NAMES.items()}[fmt.codec]
     print(f"  frames: {counts.get('model', 0)} by the model, {int(choice.conventional.sum())} by the conventional "

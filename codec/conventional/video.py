@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from codec.bench.codec_specs import SPECS
+from codec.conventional import CODEC_NAMES, DEFAULT_CODEC  # noqa: F401 - re-exported
 
 # SVT-AV1 prints its configuration banner at every encoder start unless told to log errors only.
 os.environ.setdefault("SVT_LOG", "1")
@@ -41,8 +42,6 @@ CODECS: dict[int, tuple[str, str, str]] = {
     2: ("libsvtav1", "libdav1d", "6"),
     3: ("libx265", "hevc", "medium"),
 }
-CODEC_NAMES = {"vp9": 1, "av1": 2, "hevc": 3}
-DEFAULT_CODEC = "vp9"
 #: Constant-quality knob range per codec (VP9 crf 0..63, SVT-AV1 crf 1..63, x265 crf 0..51).
 QUALITY_RANGE = {1: (0, 63), 2: (1, 63), 3: (0, 51)}
 
