@@ -72,8 +72,8 @@ Layer item (one frame's bytes of one layer, only with header flag bit5; 8 bytes 
 the two varints, 10-12 for most items)::
 
     0   2  sync A5 4C ("L")
-    2   1  layer id (1..255: ``APPEARANCE`` 1, ``BACKGROUND`` 2, ``CONVENTIONAL`` 3 reserved; readers
-           pass unknown ids on, so a new layer needs no format change; 0 is invalid)
+    2   1  layer id (1..255: ``APPEARANCE`` 1, ``BACKGROUND`` 2, ``CONVENTIONAL`` 3, ``REGION`` 4
+           reserved; readers pass unknown ids on, so a new layer needs no format change; 0 is invalid)
        v5  frame index the bytes belong to (<= MAX_FRAME_INDEX)
         1  sequence number of the layer's items (uint8, per layer, wraps at 256; a reader reports
            a jump as a gap in that layer)
@@ -151,6 +151,7 @@ from .layout import (
     MODEL_SYNC,
     PACKET_KIND,
     PACKET_SYNC,
+    REGION,
     STEP_CODE_BIAS,
     STEP_CODE_VALUES,
     STEP_CODES_PER_OCTAVE,
@@ -192,6 +193,7 @@ __all__ = [
     "APPEARANCE",
     "BACKGROUND",
     "CONVENTIONAL",
+    "REGION",
     "LAYER_NAMES",
     "MAX_LAYER_ID",
     "MAX_LAYER_PAYLOAD",

@@ -19,12 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL
+from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL, REGION
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.appearance.coding import AppearanceDecoder
 from codec.conventional.layer import ConventionalPictures
+from codec.conventional.region_layer import RegionPictures
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
 from codec.motion.body import PlateMotion, body_weight
@@ -61,6 +62,16 @@ class DecodedClip:
         """A fresh walk of the conventional layer over this clip's frames (call `picture` in order)."""
         header = self.stream.header
         return ConventionalPictures(self.stream.layers.get(CONVENTIONAL, {}), header.width, header.height, where)
+
+    @property
+    def has_regions(self) -> bool:
+        """The stream carries the region layer (`codec.conventional.region_layer`)."""
+        return bool(self.stream.header.layers and self.stream.layers.get(REGION))
+
+    def region_pictures(self, where: str = "stream") -> RegionPictures:
+        """A fresh walk of the region layer over this clip's frames (call `patch` in order)."""
+        header = self.stream.header
+        return RegionPictures(self.stream.layers.get(REGION, {}), header.width, header.height, where)
 
     def appearance_decoder(self, *, strict: bool = False, where: str = "stream") -> AppearanceDecoder:
         """A fresh walk of the appearance layer over this clip's frames (call `texture` in order)."""
@@ -119,7 +130,7 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
 
 def render_clip(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None) -> np.ndarray:
     """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
-    if clip.has_appearance or clip.has_motion or clip.has_conventional:
+    if clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_regions:
         return np.stack(list(iter_frames(clip, strict=strict, notices=notices)))
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
@@ -133,14 +144,18 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     With the background layer the plate moves with the camera (`codec.motion`); its items are
     numbered by coded frame, so when frames were left out (a resynchronisation) it is not applied.
     With the conventional layer its frames show its pictures (`codec.conventional.layer`; a lost or
-    damaged one holds the last picture, and ``notices`` says so).
+    damaged one holds the last picture, and ``notices`` says so). With the region layer its boxes
+    are composited over the model's picture (`codec.conventional.region_layer`; where a region is
+    known but its pixels are not, the last picture shown is held, never the model's face alone).
     """
-    if not clip.has_appearance and not clip.has_motion and not clip.has_conventional:
+    if not clip.has_appearance and not clip.has_motion and not clip.has_conventional and not clip.has_regions:
         yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
         return
     model = clip.wire.model
     walk = clip.appearance_decoder(strict=strict, where=where) if clip.has_appearance else None
     pictures = clip.conventional_pictures(where) if clip.has_conventional else None
+    regions = clip.region_pictures(where) if clip.has_regions else None
+    shown = None  # the last frame output (held where a region's pixels are missing)
     dropped = clip.timeline is not None and clip.timeline.dropped
     motion = clip.motion_decoder() if clip.has_motion and not dropped else None
     weight = body_weight(model) if motion is not None else None
@@ -150,19 +165,26 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
         if walk is not None:  # the layer's state walks every frame, shown or not
             texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
         picture = pictures.picture(t) if pictures is not None and not dropped else None
-        if picture is not None:  # the conventional layer's frame: the model draws nothing here
-            yield picture
-            continue
-        moved = None if motion is None else PlateMotion(motion.affine(t), motion.body_shift(t), weight)
-        if walk is not None:
-            yield model.render(pose, b_s, texture_vector=texture, plate_motion=moved)
-        else:
-            yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved)
+        patch = regions.patch(t) if regions is not None and not dropped else None
+        if picture is None and patch is not None and patch.frozen:
+            picture = shown if shown is not None else np.full((model.height, model.width, 3), 128, np.uint8)
+        if picture is None:
+            moved = None if motion is None else PlateMotion(motion.affine(t), motion.body_shift(t), weight)
+            if walk is not None:
+                picture = model.render(pose, b_s, texture_vector=texture, plate_motion=moved)
+            else:
+                picture = model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved)
+            if patch is not None:
+                picture = patch.over(picture)
+        shown = picture
+        yield picture
     if notices is not None:
         if walk is not None:
             notices.extend(walk.notices)
         if pictures is not None:
             notices.extend(pictures.notices)
+        if regions is not None:
+            notices.extend(regions.notices)
         if motion is not None:
             notices.extend(motion.notices)
         elif clip.has_motion:

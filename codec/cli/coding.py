@@ -54,6 +54,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     encode.add_argument("--no-conventional", action="store_true",
                         help="never switch to the conventional layer (frames without a face repeat the last "
                              "parameters, as before issue 18)")
+    encode.add_argument("--no-regions", action="store_true",
+                        help="send a frame with an occluder over the face (a hand over the mouth) whole through "
+                             "the conventional layer instead of coding only the occluder's region over the "
+                             "model's face")
     encode.add_argument("--conventional-codec", choices=tuple(CODEC_NAMES), default=DEFAULT_CODEC,
                         help="codec of the conventional layer (frames the model cannot draw; default "
                              f"{DEFAULT_CODEC})")
@@ -133,13 +137,25 @@ def cmd_encode(args: argparse.Namespace) -> int:
     data, encoded, header = encode_parameters(wire, values, settings, clip.fps, shot_changes=tracked.shot_change,
                                               layers=motion_layer)
     local = render_parameters(wire.model, encoded.reconstruction, args.texture)
-    choice = None
+    choice = plan = None
     if not args.no_conventional:
         from codec.conventional.clip import choose_frames
 
         choice = choose_frames(wire.model, clip.frames, local, encoded.reconstruction, tracked.landmarks,
                                tracked.found)
-        if not choice.conventional.any():
+        if not args.no_regions:
+            from codec.conventional.regions import plan_regions
+
+            def rerender(trial: np.ndarray) -> np.ndarray:
+                _, coded, _ = encode_parameters(wire, trial, settings, clip.fps, shot_changes=tracked.shot_change,
+                                                layers=motion_layer)
+                return render_parameters(wire.model, coded.reconstruction, args.texture)
+
+            plan = plan_regions(wire.model, clip.frames, values, local, tracked.landmarks, tracked.found, choice,
+                                args.texture, rerender)
+            if plan is not None:
+                values, choice = plan.values, plan.choice
+        if not choice.conventional.any() and plan is None:
             choice = None
     with_appearance = args.appearance or args.rate is not None
     appearance = None
@@ -155,7 +171,8 @@ def cmd_encode(args: argparse.Namespace) -> int:
         conventional = encode_with_conventional(wire, values, settings, clip.fps, clip.frames, choice,
                                                 codec=args.conventional_codec, shot_changes=tracked.shot_change,
                                                 appearance=appearance, found=tracked.found, rate_kbps=args.rate,
-                                                progress=report_progress, extra_layers=motion_layer)
+                                                progress=report_progress, extra_layers=motion_layer,
+                                                regions=None if plan is None else plan.boxes)
         data, encoded = conventional.data, conventional.encoded
     elif with_appearance:
         from codec.appearance.clip import encode_with_appearance
@@ -165,7 +182,8 @@ def cmd_encode(args: argparse.Namespace) -> int:
                                          progress=report_progress, extra_layers=motion_layer)
         data, encoded = layered.data, layered.encoded
     if not faceless:
-        warn_missing_faces(tracked.found, clip.first, "repeat the last parameters in the stream"
+        shown = tracked.found if plan is None else tracked.found | plan.regions  # gap frames with a region
+        warn_missing_faces(shown, clip.first, "repeat the last parameters in the stream"
                            if choice is None else "are coded by the conventional layer")
     with AtomicPath(args.output) as tmp, open(tmp.path, "wb") as handle:
         handle.write(data)
@@ -209,12 +227,18 @@ def _print_layers(choice, conventional, account, n_frames: int, rate) -> None:
     from bitstream.layout import layer_name
 
     counts = choice.counts()
-    why = ", ".join(f"{reason} {count}" for reason, count in counts.items() if reason != "model")
+    why = ", ".join(f"{reason} {count}" for reason, count in counts.items() if reason not in ("model", "occluded"))
     fmt = conventional.fmt
     codec = {v: k for k, v in CODEC_NAMES.items()}[fmt.codec]
-    print(f"  frames: {counts.get('model', 0)} by the model, {int(choice.conventional.sum())} by the conventional "
-          f"layer ({why}; {len(conventional.report.segments)} segments, {codec} quality {fmt.quality} at "
-          f"{fmt.width}x{fmt.height}" + (f", {conventional.passes} rate passes" if rate else "") + ")")
+    occluded = counts.get("occluded", 0)
+    print(f"  frames: {counts.get('model', 0) + occluded} by the model, {int(choice.conventional.sum())} by the "
+          f"conventional layer ({why or 'none'}; {len(conventional.report.segments)} segments, {codec} quality "
+          f"{fmt.quality} at {fmt.width}x{fmt.height}" + (f", {conventional.passes} rate passes" if rate else "")
+          + ")")
+    if conventional.regions is not None:
+        boxes = ", ".join(f"{box.width}x{box.height}" for _, _, box in conventional.regions.segments)
+        print(f"  occluded: {occluded} of the model's frames carry a region over the face, coded conventionally "
+              f"and composited ({len(conventional.regions.segments)} segments, boxes {boxes})")
     layers = account.layer_bits_per_frame()
     parts = [f"parameters {8 * (account.packet_bytes + account.header_bytes + account.end_bytes) / n_frames:.1f}"]
     parts += [f"{layer_name(layer)} {b['payload'] + b['framing']:.1f}" for layer, b in sorted(layers.items())]
@@ -337,9 +361,10 @@ def _layer_split(stream) -> dict[str, dict[str, float]]:
     """Bits per frame of each layer by part: the appearance layer's setup, corrections,
     innovations and fields (its payload, read without the model), the conventional layer's codec
     packets and entry fields (and the frames and segments it codes), and every layer's item framing."""
-    from bitstream.layout import APPEARANCE, CONVENTIONAL, layer_name
+    from bitstream.layout import APPEARANCE, CONVENTIONAL, REGION, layer_name
     from codec.appearance.coding import payload_parts
     from codec.conventional.layer import payload_bytes
+    from codec.conventional.region_layer import payload_bytes as region_bytes
 
     n = max(stream.account.n_frames, 1)
     out = {}
@@ -347,8 +372,10 @@ def _layer_split(stream) -> dict[str, dict[str, float]]:
         entry = {"framing": bits["framing"], "payload": bits["payload"]}
         if layer == APPEARANCE:
             entry.update({part: 8 * size / n for part, size in payload_parts(stream.layers.get(layer, {})).items()})
-        if layer == CONVENTIONAL:
-            parts = payload_bytes(stream.layers.get(layer, {}))
+        if layer in (CONVENTIONAL, REGION):
+            header = stream.header
+            parts = (payload_bytes(stream.layers.get(layer, {})) if layer == CONVENTIONAL
+                     else region_bytes(stream.layers.get(layer, {}), header.width, header.height))
             entry.update({"frames": parts["frames"], "segments": parts["segments"],
                           "packets": 8 * parts["packets"] / n, "fields": 8 * parts["fields"] / n})
         out[layer_name(layer)] = entry

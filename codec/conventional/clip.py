@@ -4,7 +4,8 @@
 the coded parameters; `encode_with_conventional` writes the parameter packets as they are (the
 model's frames keep their packets; the conventional ones' parameters are coded too, so the model
 resumes with no gap when the face is back), the conventional layer's segments and, if asked, the
-appearance layer for the model's frames. Rate control (``rate_kbps``) sets the conventional
+appearance layer for the model's frames, and the region layer for frames with an occluder
+(`codec.conventional.regions`). Rate control (``rate_kbps``) sets the conventional
 codec's quality knob by bisection, keeping the finest setting whose whole stream (header, packets,
 every layer item, end marker; the model excluded) is at or under the target; at full size, or at
 half or a quarter of it where even the coarsest setting at full size is over the rate (reduced
@@ -20,10 +21,12 @@ from fractions import Fraction
 
 import numpy as np
 
-from bitstream.layout import APPEARANCE, CONVENTIONAL
+from bitstream.layout import APPEARANCE, CONVENTIONAL, REGION
 from bitstream.pipeline import EncodedStream, encode_stream
 from codec.conventional.decide import REASONS, frame_fit, reason_for, texture_residual
 from codec.conventional.layer import ConventionalReport, code_conventional, runs
+from codec.conventional.occlusion import Box
+from codec.conventional.region_layer import RegionReport, code_regions
 from codec.conventional.video import CODEC_NAMES, DEFAULT_CODEC, QUALITY_RANGE, SegmentFormat
 from codec.encoder import EncoderSettings, make_header
 from codec.parameters import ParameterLayout, neutral_vector
@@ -76,11 +79,13 @@ def choose_frames(model, frames: np.ndarray, rendered: np.ndarray, values: np.nd
 
 def bridge_gaps(reasons: list[str]) -> FrameChoice:
     """The choice from per-frame reasons, with runs of at most `BRIDGE_FRAMES` model frames between
-    two conventional runs given to the layer too (reason "bridge")."""
+    two conventional runs given to the layer too (reason "bridge"); "occluded" frames (a region
+    over the model's picture, `codec.conventional.regions`) are the model's and never bridged."""
     reasons = list(reasons)
-    conventional = np.array([r != "model" for r in reasons], bool)
+    conventional = np.array([r not in ("model", "occluded") for r in reasons], bool)
     for start, stop in runs(~conventional):
-        if start > 0 and stop < len(reasons) and stop - start <= BRIDGE_FRAMES:
+        if start > 0 and stop < len(reasons) and stop - start <= BRIDGE_FRAMES and \
+                "occluded" not in reasons[start:stop]:
             conventional[start:stop] = True
             reasons[start:stop] = ["bridge"] * (stop - start)
     return FrameChoice(conventional, reasons)
@@ -97,6 +102,7 @@ class ConventionalStream:
     report: ConventionalReport
     fmt: SegmentFormat
     appearance: object | None = None  # the appearance layer's report, when it ran
+    regions: RegionReport | None = None  # the region layer's report, when frames carry a region
     passes: int = 1
     tried: list[tuple[int, int, float]] = field(default_factory=list)  # (scale, quality, kbit/s) per pass
 
@@ -106,13 +112,16 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
                              codec_quality: int | None = None, scale: int = 1,
                              shot_changes: np.ndarray | None = None, appearance=None, found: np.ndarray | None = None,
                              rate_kbps: float | None = None, progress=None,
-                             extra_layers: dict[int, dict[int, bytes]] | None = None) -> ConventionalStream:
+                             extra_layers: dict[int, dict[int, bytes]] | None = None,
+                             regions: dict[int, Box] | None = None) -> ConventionalStream:
     """Code ``values`` (T, D) with the conventional layer on the frames ``choice`` marks (at
     ``codec_quality``, default `codec_quality_for(settings.quality)`, and 1/``scale`` size, or at
     the size and quality that meet ``rate_kbps``: see the module docstring), plus the appearance
     layer on the model's frames when ``appearance`` (`AppearanceSettings`) is given and the model
     has frames (``found``: frames with a tracked face). ``extra_layers``: other layers' items to carry
-    too (the camera motion, `codec.motion`)."""
+    too (the camera motion, `codec.motion`). ``regions`` (frame -> box, `codec.conventional.regions`):
+    those frames' boxes go in the region layer, at the conventional layer's quality and size, and
+    the appearance layer leaves them alone (the occluder is not the face's appearance)."""
     values = np.asarray(values, np.float64)
     header = replace(make_header(wire, settings, fps, clip=values, extra_intra=shot_changes), layers=True)
     origin = neutral_vector(wire.model, header.n_texture)
@@ -129,6 +138,7 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
     layers: dict[int, dict[int, bytes]] = dict(extra_layers or {})
     appearance_report = None
     model_found = (np.ones(len(values), bool) if found is None else np.asarray(found)) & ~choice.conventional
+    model_found[list(regions or {})] = False
     if appearance is not None and model_found.any():
         from codec.appearance.coding import code_appearance
 
@@ -139,8 +149,13 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
     def run(step_scale: int, quality: int) -> ConventionalStream:
         fmt = SegmentFormat.for_frame(codec_id, quality, step_scale, width, height)
         payloads, report = code_conventional(frames, choice.conventional, fmt, fps, header.frames_per_packet)
-        data, encoded = write({**layers, CONVENTIONAL: payloads})
-        return ConventionalStream(data, encoded, choice, report, fmt, appearance_report)
+        coded = {**layers, CONVENTIONAL: payloads}
+        region_report = None
+        if regions:
+            coded[REGION], region_report = code_regions(frames, regions, codec_id, quality, step_scale, fps,
+                                                        header.frames_per_packet)
+        data, encoded = write(coded)
+        return ConventionalStream(data, encoded, choice, report, fmt, appearance_report, region_report)
 
     if rate_kbps is None:
         return run(scale, codec_quality if codec_quality is not None else codec_quality_for(settings.quality, codec))

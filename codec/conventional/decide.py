@@ -36,9 +36,10 @@ FACE_PSNR_FLOOR_DB = 21.0
 FULL_PSNR_FLOOR_DB = 13.0
 OTHER_PERSON_RESIDUAL = 27.0
 
-REASONS = ("model", "no face", "scene", "poor fit", "other person", "bridge")
+REASONS = ("model", "no face", "scene", "poor fit", "other person", "bridge", "occluded")
 """Why a frame is coded as it is; "bridge": a few model frames between two conventional runs, coded
-with them (`codec.conventional.clip.BRIDGE_FRAMES`)."""
+with them (`codec.conventional.clip.BRIDGE_FRAMES`); "occluded": the model's frame with a region
+coded over it (`codec.conventional.regions`)."""
 
 
 @dataclass

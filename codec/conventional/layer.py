@@ -69,7 +69,7 @@ def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, 
     """The layer's items (first frame of each group of ``frames_per_item`` -> payload) for the
     frames ``mask`` (T,) marks, and the report (with the decoded pictures, decoded as the decoder will)."""
     height, width = frames.shape[1:3]
-    groups: dict[int, bytearray] = {}
+    bodies: dict[int, bytes] = {}
     report = ConventionalReport()
     for start, stop in runs(mask):
         packets = encode_segment(frames[start:stop], fmt, fps)
@@ -78,14 +78,22 @@ def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, 
         report.segments.append((start, stop))
         for offset, packet in enumerate(packets):
             t = start + offset
-            entry = _entry_fields(fmt if offset == 0 else None, stop - t)
-            key = t - t % frames_per_item
-            body = entry + packet
-            framed = encode_varint(t - key, 2) + encode_varint(len(body), 3) + body
-            groups.setdefault(key, bytearray()).extend(framed)
+            bodies[t] = _entry_fields(fmt if offset == 0 else None, stop - t) + packet
             report.packet_bytes += len(packet)
-            report.field_bytes += len(framed) - len(packet)
-    return {key: bytes(data) for key, data in groups.items()}, report
+    items, framed = group_entries(bodies, frames_per_item)
+    report.field_bytes = framed - report.packet_bytes
+    return items, report
+
+
+def group_entries(bodies: dict[int, bytes], frames_per_item: int) -> tuple[dict[int, bytes], int]:
+    """Per-frame entries packed in one item per group of ``frames_per_item`` frames (keyed by the
+    group's first frame; each entry prefixed by its offset in the group and its length, varints),
+    and the items' total bytes (`split_payloads` reads them back)."""
+    groups: dict[int, bytearray] = {}
+    for t, body in sorted(bodies.items()):
+        key = t - t % frames_per_item
+        groups.setdefault(key, bytearray()).extend(encode_varint(t - key, 2) + encode_varint(len(body), 3) + body)
+    return {key: bytes(data) for key, data in groups.items()}, sum(map(len, groups.values()))
 
 
 @dataclass(frozen=True)
@@ -114,13 +122,15 @@ def _parse_entry(body: bytes, where: str) -> _Entry:
     return _Entry(SegmentFormat(codec, quality, scale, width, height), left, body[pos:])
 
 
-def split_payloads(payloads: dict[int, bytes], where: str) -> tuple[dict[int, bytes], list[str]]:
-    """Every frame's entry by frame index, and one line per item that does not parse (skipped)."""
+def split_payloads(payloads: dict[int, bytes], where: str,
+                   what: str = "conventional") -> tuple[dict[int, bytes], list[str]]:
+    """Every frame's entry by frame index, and one line per item that does not parse (skipped);
+    ``what`` names the layer in those lines."""
     entries: dict[int, bytes] = {}
     damaged: list[str] = []
     for key, payload in sorted(payloads.items()):
         try:
-            entries.update(split_group(payload, key, f"{where}: frame {key}", what="conventional"))
+            entries.update(split_group(payload, key, f"{where}: frame {key}", what=what))
         except AppearanceWireError as exc:
             damaged.append(str(exc))
     return entries, damaged
