@@ -99,6 +99,12 @@ BENCHES: tuple[Bench, ...] = (
           "Carphone cut to bikes and bigbuckbunny, and carphone with a patch over the mouth: frames per layer, "
           "the conventional frames against the same codec alone at the same rate, the model's frames with and "
           "without the layer, frames after a cut that still show the old scene."),
+    Bench("occlusion_bench", "tools.occlusion_bench", ("--png", "docs/figures/occlusion.png"),
+          "Occlusion by region (`sadm encode`, issue 18 part 3)",
+          "Carphone with a flat and a moving textured patch over the mouth: whole-frame conventional coding, "
+          "the occluder's region coded over the model's face, the model alone and the appearance layer; face, "
+          "full-frame and occluder PSNR and kbit/s; held-out frames without an occluder that must not trigger it.",
+          images=("docs/figures/occlusion.png",)),
     Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
           "Every byte of the stream counted, per quality, on two held-out splits."),
     Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",

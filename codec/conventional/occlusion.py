@@ -151,26 +151,47 @@ UPPER_FACE = slice(17, 48)
 
 def fill_tracker_gaps(frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
                       max_gap: int = MAX_GAP_FRAMES) -> tuple[np.ndarray, np.ndarray]:
-    """Landmarks (T, 68, 2) with every run of at most ``max_gap`` untracked frames after a tracked
-    one filled, and the (T,) mask of the frames filled. The last tracked frame's points are carried
-    through the run by the motion of its upper face (`UPPER_FACE`): pyramidal Lucas-Kanade optical
-    flow from frame to frame on luma, then a similarity transform fitted to the flow by RANSAC
-    moves all 68 points (the mouth's shape is held: it is what the occluder hides). A run where
-    the flow is lost (fewer than 6 points followed) stops being filled there."""
+    """Landmarks (T, 68, 2) with every run of at most ``max_gap`` untracked frames next to a tracked
+    one filled, and the (T,) mask of the frames filled. A tracked frame's points are carried into
+    the run by the motion of its upper face (`UPPER_FACE`): pyramidal Lucas-Kanade optical flow from
+    frame to frame on luma, then a similarity transform fitted to the flow by RANSAC moves all 68
+    points (the mouth's shape comes along: it is what the occluder hides). The encoder has the whole
+    clip, so a run between two tracked frames is followed from both ends and the two blended
+    linearly by distance (the drift of each ends where the other starts, and the mouth's shape goes
+    from the one before to the one after); a run with one tracked end is followed from it alone.
+    Following stops where the flow is lost (fewer than 6 points followed)."""
     from codec.conventional.layer import runs
 
     found = np.asarray(found, bool)
     points = np.array(landmarks, np.float64, copy=True)
     filled = np.zeros(len(found), bool)
     for start, stop in runs(~found):
-        if start == 0 or stop - start > max_gap:
+        if stop - start > max_gap or (start == 0 and stop == len(found)):
             continue
+        forward = _carry(frames, points[start - 1], range(start, stop), -1) if start > 0 else {}
+        backward = _carry(frames, points[stop], range(stop - 1, start - 1, -1), +1) if stop < len(found) else {}
         for t in range(start, stop):
-            moved = _follow(frames[t - 1][..., 0], frames[t][..., 0], points[t - 1])
-            if moved is None:
-                break
-            points[t], filled[t] = moved, True
+            if t in forward and t in backward:
+                weight = (t - start + 1) / float(stop - start + 1)
+                points[t] = (1.0 - weight) * forward[t] + weight * backward[t]
+            elif t in forward or t in backward:
+                points[t] = forward.get(t, backward.get(t))
+            else:
+                continue
+            filled[t] = True
     return points, filled
+
+
+def _carry(frames: np.ndarray, points: np.ndarray, order: range, step: int) -> dict[int, np.ndarray]:
+    """``points`` carried frame to frame through ``order`` (each frame from the one ``step`` away),
+    until the flow is lost: frame -> (68, 2) points."""
+    out = {}
+    for t in order:
+        moved = _follow(frames[t + step][..., 0], frames[t][..., 0], points)
+        if moved is None:
+            break
+        out[t] = points = moved
+    return out
 
 
 def _follow(previous: np.ndarray, current: np.ndarray, points: np.ndarray) -> np.ndarray | None:
