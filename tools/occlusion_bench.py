@@ -154,6 +154,8 @@ def measure_clip(name: str, wire, frames: np.ndarray, occluder: np.ndarray, clea
         }
         if plan is not None:
             row["ways"][way]["boxes"] = {str(t): [b.x0, b.y0, b.x1, b.y1] for t, b in sorted(plan.boxes.items())}
+            row["min_seed_fraction"] = float(min(plan.verdicts[t].seed_fraction if t in plan.verdicts else 0.0
+                                                 for t in span))
     return row, result
 
 
@@ -215,6 +217,8 @@ def report(row: dict) -> None:
         print(f"  {way:10s} {w['kbps']:6.2f} kbit/s  face {summary(w['face_psnr'])}  full {summary(w['full_psnr'])}"
               f"  occluder {summary(w['occluder_psnr'])}  occluder vs the model's render "
               f"{np.mean(w['occluder_vs_model_psnr']):.2f}  [{layers}]")
+    if "min_seed_fraction" in row:
+        print(f"  smallest seed on the occluded frames: {row['min_seed_fraction']:.4f} of the face")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -251,8 +255,8 @@ def main(argv: list[str] | None = None) -> int:
             region = ways["region"][0][t] if "region" in ways else ways["model"][0][t]
             box = plan.boxes.get(t) if plan is not None else None
             points = plan.landmarks[t] if plan is not None else result["tracked"].landmarks[t]
-            pictures.append((frames[t], region, ways["model"][0][t], mask_picture(frames[t], ways["model"][0][t],
-                                                                                  points, box)))
+            read = plan.rendered[t] if plan is not None else ways["model"][0][t]  # the render the rule read
+            pictures.append((frames[t], region, ways["model"][0][t], mask_picture(frames[t], read, points, box)))
     checks = []
     for quality in (args.quality, args.low_quality):
         checks.append(held_out("carphone 72:120 (model 0:72)", wire, clip.frames, clip.fps, quality, range(72, 120)))
@@ -295,6 +299,9 @@ def markdown(record: dict) -> str:
             lines.append(f"| {row['clip']} | {way} | {w['kbps']:.2f} | {summary(w['face_psnr'])} | "
                          f"{summary(w['full_psnr'])} | {summary(w['occluder_psnr'])} | "
                          f"{np.mean(w['occluder_vs_model_psnr']):.2f} | {layers} |")
+    seeds = ", ".join(f"{row['clip']} {row['min_seed_fraction']:.4f}" for row in figures["clips"]
+                      if "min_seed_fraction" in row)
+    lines += ["", f"Smallest seed on the occluded frames (share of the face): {seeds}."]
     lines += ["", "| held out, no occluder | quality | frames the region rule took | largest seed (share of the "
               "face) |", "|---|---|---|---|"]
     for c in figures["held_out"]:

@@ -29,13 +29,15 @@ REPLACEABLE = ("model", "poor fit", "no face", "bridge")
 @dataclass
 class RegionPlan:
     """The outcome: parameters (T, D) to code, the new per-frame choice, each region frame's box,
-    the points used for the tracker-gap frames (T, 68, 2) and the per-frame verdicts looked at."""
+    the points used for the tracker-gap frames (T, 68, 2), the per-frame verdicts looked at and the
+    render they read (T, H, W, 3; the tracker-gap frames' from their carried points)."""
 
     values: np.ndarray
     choice: FrameChoice
     boxes: dict[int, Box]
     landmarks: np.ndarray
     verdicts: dict[int, Occlusion] = field(default_factory=dict)
+    rendered: np.ndarray | None = None
 
     @property
     def regions(self) -> np.ndarray:
@@ -80,7 +82,7 @@ def plan_regions(model, frames: np.ndarray, values: np.ndarray, rendered: np.nda
     out = np.array(values, np.float64, copy=True)
     out[taken & filled] = trial[taken & filled]
     reasons = ["occluded" if taken[t] else ("model" if r == "bridge" else r) for t, r in enumerate(choice.reasons)]
-    return RegionPlan(out, bridge_gaps(reasons), boxes, points, verdicts)
+    return RegionPlan(out, bridge_gaps(reasons), boxes, points, verdicts, rendered)
 
 
 def _bridge(boxes: dict[int, Box], reasons: list[str]) -> dict[int, Box]:
