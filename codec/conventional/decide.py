@@ -9,7 +9,8 @@ own output against the source. A frame goes to the conventional layer when
 * ``other person``: the face's texture is far from the model's appearance space (its residual
   after projection on the texture PCA over `OTHER_PERSON_RESIDUAL` grey levels RMS);
 * ``poor fit``: the model's face misses the face (face-hull luma PSNR under `FACE_PSNR_FLOOR_DB`):
-  a hand, a cup, the face turned beyond what it learned.
+  a hand, a cup, the face turned beyond what it learned. Where the misfit is one compact region
+  (an occluder), `codec.conventional.regions` then codes only that region ("occluded").
 
 Thresholds, measured with the carphone model trained on carphone frames 0:72 (the figures
 `frame_fit` and `texture_residual` give; ``python3 -m tools.scene_cut_bench`` prints the choice):
