@@ -188,12 +188,11 @@ def cmd_encode(args: argparse.Namespace) -> int:
     if choice is not None:
         _print_layers(choice, conventional, account, len(clip.frames), args.rate)
     if layered is not None:
-        kinds = layered.report.counts()
-        parts = layered.report.bytes_by_part
-        print(f"  appearance layer (lambda {layered.lam:.3g}" + (f", {layered.passes} rate passes" if args.rate else "")
-              + f"): {kinds.get('correction', 0)} corrections, {kinds.get('innovation', 0)} innovations, "
-              f"{kinds.get('none', 0)} frames with SADM's prediction; {parts['corrections']} + "
-              f"{parts['innovations']} bytes")
+        _print_appearance(layered.report, layered.lam, f", {layered.passes} rate passes" if args.rate else "")
+    elif conventional is not None and conventional.appearance is not None:
+        shared = conventional.shared_quality
+        _print_appearance(conventional.appearance, appearance.lam if shared is None else lambda_for_quality(shared),
+                          "" if shared is None else f", shared quality {shared:.1f}")
     if motion is not None:
         print(f"  background layer: camera motion estimated on {motion.estimated} of {motion.frames} frames, the "
               f"body's shift on {motion.body_estimated}; {motion.bytes} bytes of payload"
@@ -202,6 +201,14 @@ def cmd_encode(args: argparse.Namespace) -> int:
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
           " tracking included" + (", refining included" if args.refine else "") + ")")
     return 0
+
+
+def _print_appearance(report, lam: float, how: str) -> None:
+    """The appearance layer's line of `sadm encode`'s report (``how``: how lambda was chosen)."""
+    kinds, parts = report.counts(), report.bytes_by_part
+    print(f"  appearance layer (lambda {lam:.3g}{how}): {kinds.get('correction', 0)} corrections, "
+          f"{kinds.get('innovation', 0)} innovations, {kinds.get('none', 0)} frames with SADM's prediction; "
+          f"{parts['corrections']} + {parts['innovations']} bytes")
 
 
 def _print_layers(choice, conventional, account, n_frames: int, rate) -> None:
@@ -214,7 +221,9 @@ def _print_layers(choice, conventional, account, n_frames: int, rate) -> None:
     codec = {v: k for k, v in CODEC_NAMES.items()}[fmt.codec]
     print(f"  frames: {counts.get('model', 0)} by the model, {int(choice.conventional.sum())} by the conventional "
           f"layer ({why}; {len(conventional.report.segments)} segments, {codec} quality {fmt.quality} at "
-          f"{fmt.width}x{fmt.height}" + (f", {conventional.passes} rate passes" if rate else "") + ")")
+          f"{fmt.width}x{fmt.height}" + (f", {conventional.passes} rate passes" if rate else "")
+          + ("" if conventional.shared_quality is None else f" on the quality all layers share, "
+             f"{conventional.shared_quality:.1f}") + ")")
     layers = account.layer_bits_per_frame()
     parts = [f"parameters {8 * (account.packet_bytes + account.header_bytes + account.end_bytes) / n_frames:.1f}"]
     parts += [f"{layer_name(layer)} {b['payload'] + b['framing']:.1f}" for layer, b in sorted(layers.items())]

@@ -4,11 +4,17 @@
 the coded parameters; `encode_with_conventional` writes the parameter packets as they are (the
 model's frames keep their packets; the conventional ones' parameters are coded too, so the model
 resumes with no gap when the face is back), the conventional layer's segments and, if asked, the
-appearance layer for the model's frames. Rate control (``rate_kbps``) sets the conventional
-codec's quality knob by bisection, keeping the finest setting whose whole stream (header, packets,
-every layer item, end marker; the model excluded) is at or under the target; at full size, or at
-half or a quarter of it where even the coarsest setting at full size is over the rate (reduced
-resolution where the rate demands it).
+appearance layer for the model's frames.
+
+Rate control (``rate_kbps``) is one knob over every layer. Without the appearance layer it sets
+the conventional codec's quality by bisection, keeping the finest setting whose whole stream
+(header, packets, every layer item, end marker; the model excluded) is at or under the target.
+With it, it searches the one ``--quality`` that both layers share (`codec_quality_for` gives the
+conventional codec's setting, `lambda_for_quality` the appearance layer's lambda), so both layers
+move together as they do under ``--quality``, instead of one being fixed while the other takes
+whatever rate is left; it keeps the pass closest to the target within `JOINT_RATE_TOLERANCE`, or else the finest
+one under it. Either search runs at full size, or at half or a quarter of it where even the
+coarsest setting at full size is over the rate (reduced resolution where the rate demands it).
 """
 
 from __future__ import annotations
@@ -36,9 +42,13 @@ SCALES = (1, 2, 4)
 #: on the occluded carphone clip: one model frame left inside the occluded span split the segment,
 #: and its second key frame cost 0.77 dB against the codec alone at the same rate).
 BRIDGE_FRAMES = 3
+#: The joint search (conventional and appearance layers) stops within +-5 % of the target, as the
+#: appearance layer's own search does (the bar is +-10 %), after at most `JOINT_RATE_PASSES` per size.
+JOINT_RATE_TOLERANCE = 0.05
+JOINT_RATE_PASSES = 10
 
 
-def codec_quality_for(quality: int, codec: str = DEFAULT_CODEC) -> int:
+def codec_quality_for(quality: float, codec: str = DEFAULT_CODEC) -> int:
     """The conventional codec's constant-quality knob for a ``--quality`` (0..100; 55 by default):
     VP9/AV1 crf 63 at 0 down to 23 at 100 (HEVC scaled to its 0..51), so 55 gives crf 41 (about
     50 kbit/s at 176x144 on bikes; ``--rate`` sets it from the target instead)."""
@@ -99,6 +109,7 @@ class ConventionalStream:
     appearance: object | None = None  # the appearance layer's report, when it ran
     passes: int = 1
     tried: list[tuple[int, int, float]] = field(default_factory=list)  # (scale, quality, kbit/s) per pass
+    shared_quality: float | None = None  # the joint rate control's ``--quality`` (both layers), when it ran
 
 
 def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps: Fraction,
@@ -127,23 +138,34 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
         return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin)
 
     layers: dict[int, dict[int, bytes]] = dict(extra_layers or {})
-    appearance_report = None
     model_found = (np.ones(len(values), bool) if found is None else np.asarray(found)) & ~choice.conventional
-    if appearance is not None and model_found.any():
-        from codec.appearance.coding import code_appearance
+    with_appearance = appearance is not None and model_found.any()
+    reconstruction = write(None)[1].reconstruction if with_appearance else None
+    appearance_items: dict[float, tuple[dict[int, bytes], object]] = {}
 
-        _, base = write(None)
-        layers[APPEARANCE], appearance_report = code_appearance(
-            wire.model, frames, base.reconstruction, model_found, appearance, header.frames_per_packet)
+    def appearance_at(lam: float) -> tuple[dict[int, bytes], object]:
+        """The appearance layer's items and report at ``lam`` (each lambda coded once)."""
+        if lam not in appearance_items:
+            from codec.appearance.coding import code_appearance
 
-    def run(step_scale: int, quality: int) -> ConventionalStream:
+            appearance_items[lam] = code_appearance(wire.model, frames, reconstruction, model_found,
+                                                    replace(appearance, lam=lam), header.frames_per_packet)
+        return appearance_items[lam]
+
+    def run(step_scale: int, quality: int, lam: float | None = None) -> ConventionalStream:
         fmt = SegmentFormat.for_frame(codec_id, quality, step_scale, width, height)
         payloads, report = code_conventional(frames, choice.conventional, fmt, fps, header.frames_per_packet)
-        data, encoded = write({**layers, CONVENTIONAL: payloads})
+        extra, appearance_report = {}, None
+        if with_appearance:
+            items, appearance_report = appearance_at(appearance.lam if lam is None else lam)
+            extra = {APPEARANCE: items}
+        data, encoded = write({**layers, **extra, CONVENTIONAL: payloads})
         return ConventionalStream(data, encoded, choice, report, fmt, appearance_report)
 
     if rate_kbps is None:
         return run(scale, codec_quality if codec_quality is not None else codec_quality_for(settings.quality, codec))
+    if with_appearance:
+        return _meet_rate_jointly(run, codec, rate_kbps, float(fps), len(values), progress)
     low_q, high_q = QUALITY_RANGE[codec_id]
     tried: list[tuple[int, int, float]] = []
 
@@ -170,6 +192,51 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
                 chosen, high = trial, mid - 1
             else:
                 low = mid + 1
+        break
+    chosen.passes, chosen.tried = len(tried), tried
+    return chosen
+
+
+def _meet_rate_jointly(run, codec: str, target: float, fps: float, n_frames: int, progress) -> ConventionalStream:
+    """`encode_with_conventional`'s rate control with the appearance layer too: bisection on the
+    shared quality (0..100, continuous; the rate grows with it) at the first size whose coarsest
+    quality meets ``target`` (kbit/s); see the module docstring."""
+    from codec.appearance.coding import lambda_for_quality
+
+    tried: list[tuple[int, int, float]] = []
+
+    def attempt(step_scale: int, quality: float) -> tuple[ConventionalStream, float]:
+        trial = run(step_scale, codec_quality_for(quality, codec), lambda_for_quality(quality))
+        trial.shared_quality = quality
+        kbps = stream_kbps(trial, fps, n_frames)
+        tried.append((step_scale, trial.fmt.quality, kbps))
+        if progress is not None:
+            progress(f"rate control pass {len(tried)}: quality {quality:.1f} (conventional at 1/{step_scale} size, "
+                     f"codec quality {trial.fmt.quality}; appearance lambda {lambda_for_quality(quality):.3g}) -> "
+                     f"{kbps:.2f} kbit/s (target {target:.2f})")
+        return trial, kbps
+
+    chosen = None
+    for step_scale in SCALES:
+        coarsest, kbps = attempt(step_scale, 0.0)
+        chosen = coarsest
+        if kbps > target:
+            continue
+        best, best_kbps = coarsest, kbps
+        low, high = 0.0, 100.0
+        for _ in range(JOINT_RATE_PASSES):
+            if abs(best_kbps - target) <= JOINT_RATE_TOLERANCE * target:
+                break
+            mid = 0.5 * (low + high)
+            trial, kbps = attempt(step_scale, mid)
+            within = abs(kbps - target) <= JOINT_RATE_TOLERANCE * target
+            if within or (kbps <= target and best_kbps < kbps):  # closer from below, or within the band
+                best, best_kbps = trial, kbps
+            if kbps > target:
+                high = mid
+            else:
+                low = mid
+        chosen = best
         break
     chosen.passes, chosen.tried = len(tried), tried
     return chosen

@@ -101,3 +101,29 @@ def test_another_person_is_coded_conventionally_and_reported(carphone, tmp_path,
     assert code == 0, err
     decoded = read_video(tmp_path / "other_out.y4m").frames
     assert min(psnr(a[..., 0], b[..., 0]) for a, b in zip(frames, decoded, strict=True)) > 25.0
+
+
+
+def test_one_rate_control_moves_both_layers(carphone, tmp_path, capsys):
+    """``--rate`` on a clip with model and conventional frames searches the quality both layers share:
+    each target is met within the +-10 % bar (model excluded, all framing in), and a lower target
+    makes both the appearance layer and the conventional layer cheaper, not one of them alone."""
+    import re
+
+    bikes = bikes_frames(8)
+    frames = np.concatenate([carphone.frames[72:88], bikes, carphone.frames[88:96]])
+    write_video(tmp_path / "cut.y4m", list(frames), 30)
+    layer_bits, qualities = {}, {}
+    for target in (10.0, 30.0):
+        code, out, err = _run(["encode", str(tmp_path / "cut.y4m"), "-m", carphone.model_path, "--rate", str(target),
+                               "-o", str(tmp_path / f"r{target:g}.sadm")], capsys)
+        assert code == 0, err
+        kbps = float(re.search(r"= ([0-9.]+) kbit/s without the model", out).group(1))
+        assert abs(kbps - target) <= 0.10 * target, (target, kbps)
+        by_layer = re.search(r"bits/frame by layer: (.*)", out).group(1)
+        layer_bits[target] = {name: float(re.search(rf"{name} ([0-9.]+)", by_layer).group(1))
+                              for name in ("appearance", "conventional")}
+        qualities[target] = float(re.search(r"shared quality ([0-9.]+)", out).group(1))
+    assert qualities[10.0] < qualities[30.0]
+    for name in ("appearance", "conventional"):
+        assert layer_bits[10.0][name] < layer_bits[30.0][name], (name, layer_bits)
