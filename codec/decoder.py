@@ -25,6 +25,7 @@ from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.appearance.coding import AppearanceDecoder
 from codec.conventional.layer import ConventionalPictures
+from codec.conventional.plate import PlateChain
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
 from codec.motion.body import PlateMotion, body_weight
@@ -133,7 +134,9 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     With the background layer the plate moves with the camera (`codec.motion`); its items are
     numbered by coded frame, so when frames were left out (a resynchronisation) it is not applied.
     With the conventional layer its frames show its pictures (`codec.conventional.layer`; a lost or
-    damaged one holds the last picture, and ``notices`` says so).
+    damaged one holds the last picture, and ``notices`` says so), and a picture it names the plate
+    is the one the model's next frames are drawn on (`codec.conventional.plate`; not with the
+    background layer, whose motions are relative to the trained plate).
     """
     if not clip.has_appearance and not clip.has_motion and not clip.has_conventional:
         yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
@@ -144,6 +147,7 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     dropped = clip.timeline is not None and clip.timeline.dropped
     motion = clip.motion_decoder() if clip.has_motion and not dropped else None
     weight = body_weight(model) if motion is not None else None
+    plates = PlateChain(model) if pictures is not None and not clip.has_motion else None
     poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
     for t in range(len(clip.values)):
         pose, b_s = poses[t], shapes[t]
@@ -154,10 +158,11 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
             yield picture
             continue
         moved = None if motion is None else PlateMotion(motion.affine(t), motion.body_shift(t), weight)
+        plate = None if plates is None else plates.follow(pictures.plate_frame, pictures.plate, clip.values, t)
         if walk is not None:
-            yield model.render(pose, b_s, texture_vector=texture, plate_motion=moved)
+            yield model.render(pose, b_s, texture_vector=texture, plate_motion=moved, plate=plate)
         else:
-            yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved)
+            yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved, plate=plate)
     if notices is not None:
         if walk is not None:
             notices.extend(walk.notices)

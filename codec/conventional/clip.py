@@ -4,7 +4,8 @@
 the coded parameters; `encode_with_conventional` writes the parameter packets as they are (the
 model's frames keep their packets; the conventional ones' parameters are coded too, so the model
 resumes with no gap when the face is back), the conventional layer's segments and, if asked, the
-appearance layer for the model's frames.
+appearance layer for the model's frames. Where it measures better, a run's last picture becomes the
+plate the model's next frames are drawn on (`codec.conventional.plate`).
 
 Rate control (``rate_kbps``) is one knob over every layer. Without the appearance layer it sets
 the conventional codec's quality by bisection, keeping the finest setting whose whole stream
@@ -26,10 +27,11 @@ from fractions import Fraction
 
 import numpy as np
 
-from bitstream.layout import APPEARANCE, CONVENTIONAL
+from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL
 from bitstream.pipeline import EncodedStream, encode_stream
 from codec.conventional.decide import REASONS, frame_fit, reason_for, texture_residual
 from codec.conventional.layer import ConventionalReport, code_conventional, runs
+from codec.conventional.plate import choose_plates
 from codec.conventional.video import CODEC_NAMES, DEFAULT_CODEC, QUALITY_RANGE, SegmentFormat
 from codec.encoder import EncoderSettings, make_header
 from codec.parameters import ParameterLayout, neutral_vector
@@ -138,9 +140,14 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
         return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin)
 
     layers: dict[int, dict[int, bytes]] = dict(extra_layers or {})
-    model_found = (np.ones(len(values), bool) if found is None else np.asarray(found)) & ~choice.conventional
+    found = np.ones(len(values), bool) if found is None else np.asarray(found, bool)
+    model_found = found & ~choice.conventional
     with_appearance = appearance is not None and model_found.any()
-    reconstruction = write(None)[1].reconstruction if with_appearance else None
+    reconstruction = write(None)[1].reconstruction
+    with_plates = BACKGROUND not in layers  # see codec.conventional.plate
+
+    def plates_for(pictures: dict[int, np.ndarray]) -> set[int]:
+        return choose_plates(wire.model, frames, reconstruction, choice.conventional, found, pictures)
     appearance_items: dict[float, tuple[dict[int, bytes], object]] = {}
 
     def appearance_at(lam: float) -> tuple[dict[int, bytes], object]:
@@ -154,7 +161,8 @@ def encode_with_conventional(wire: WireModel, values: np.ndarray, settings: Enco
 
     def run(step_scale: int, quality: int, lam: float | None = None) -> ConventionalStream:
         fmt = SegmentFormat.for_frame(codec_id, quality, step_scale, width, height)
-        payloads, report = code_conventional(frames, choice.conventional, fmt, fps, header.frames_per_packet)
+        payloads, report = code_conventional(frames, choice.conventional, fmt, fps, header.frames_per_packet,
+                                             plates_for if with_plates else None)
         extra, appearance_report = {}, None
         if with_appearance:
             items, appearance_report = appearance_at(appearance.lam if lam is None else lam)

@@ -3,8 +3,8 @@
 Encoder (`code_conventional`): every run of frames marked conventional is one segment
 (`codec.conventional.video`), key frame first. Each frame's entry is::
 
-    flags (1 byte: bit 0 = this frame starts a segment) | frames left in the segment, this one
-    included (varint)
+    flags (1 byte: bit 0 = this frame starts a segment, bit 1 = this frame's picture becomes the
+    plate the model's next frames are drawn on) | frames left in the segment, this one included (varint)
     [segment start only] codec id | quality | scale (1 byte each) | coded width | coded height (varints)
     the codec's packet for the frame
 
@@ -18,6 +18,12 @@ whose entries were lost or damaged are still known to be conventional: they hold
 (never the model's face), until the next segment's key frame. Every entry says how many frames its
 segment has left, so when a segment's first entry is lost the frames of any later entry still
 show a held picture (mid-grey if there is none yet), not the model.
+
+The plate flag (`codec.conventional.plate`) is set by the encoder where it measured that drawing
+the model's next frames over this picture (outside the head band) beats the trained plate. A
+decoder that does not know the bit ignores it and draws on the trained plate; a decoder that lost
+the entry, or held a picture there, keeps the plate it has (nothing is predicted from the plate,
+so this costs quality for those frames, never a drift).
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from codec.appearance.wire import AppearanceWireError
 from codec.conventional.video import CODECS, SegmentDecoder, SegmentFormat, VideoCodecError, encode_segment
 
 SEGMENT_START = 0x01
+PLATE = 0x02
 MAX_SCALE = 16
 """Largest down-scale factor a segment may declare."""
 
@@ -54,31 +61,39 @@ class ConventionalReport:
     packet_bytes: int = 0
     field_bytes: int = 0
     pictures: dict[int, np.ndarray] = field(default_factory=dict)
+    plates: set[int] = field(default_factory=set)  # frames whose picture becomes the plate
 
 
-def _entry_fields(fmt: SegmentFormat | None, left: int) -> bytes:
+def _entry_fields(fmt: SegmentFormat | None, left: int, plate: bool = False) -> bytes:
     """An entry's bytes before the codec packet: flags, frames left, and at a segment start its format."""
+    flags = PLATE if plate else 0
     if fmt is None:
-        return bytes([0]) + encode_varint(left, 4)
-    return (bytes([SEGMENT_START]) + encode_varint(left, 4) + bytes([fmt.codec, fmt.quality, fmt.scale])
+        return bytes([flags]) + encode_varint(left, 4)
+    return (bytes([flags | SEGMENT_START]) + encode_varint(left, 4) + bytes([fmt.codec, fmt.quality, fmt.scale])
             + encode_varint(fmt.width, 3) + encode_varint(fmt.height, 3))
 
 
 def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, fps: Fraction,
-                      frames_per_item: int) -> tuple[dict[int, bytes], ConventionalReport]:
+                      frames_per_item: int, choose_plates=None) -> tuple[dict[int, bytes], ConventionalReport]:
     """The layer's items (first frame of each group of ``frames_per_item`` -> payload) for the
-    frames ``mask`` (T,) marks, and the report (with the decoded pictures, decoded as the decoder will)."""
+    frames ``mask`` (T,) marks, and the report (with the decoded pictures, decoded as the decoder will).
+    ``choose_plates``: given the decoded pictures (frame -> picture), the frames whose entries
+    carry the plate flag (`codec.conventional.plate.choose_plates`); None: none do."""
     height, width = frames.shape[1:3]
     groups: dict[int, bytearray] = {}
     report = ConventionalReport()
+    coded = []
     for start, stop in runs(mask):
         packets = encode_segment(frames[start:stop], fmt, fps)
         for offset, picture in enumerate(SegmentDecoder(fmt, width, height).decode(packets)):
             report.pictures[start + offset] = picture
         report.segments.append((start, stop))
+        coded.append((start, stop, packets))
+    report.plates = set(choose_plates(report.pictures)) if choose_plates is not None else set()
+    for start, stop, packets in coded:
         for offset, packet in enumerate(packets):
             t = start + offset
-            entry = _entry_fields(fmt if offset == 0 else None, stop - t)
+            entry = _entry_fields(fmt if offset == 0 else None, stop - t, t in report.plates)
             key = t - t % frames_per_item
             body = entry + packet
             framed = encode_varint(t - key, 2) + encode_varint(len(body), 3) + body
@@ -93,6 +108,7 @@ class _Entry:
     starts: SegmentFormat | None  # the segment's format when this frame starts one
     length: int  # frames left in the segment, this one included
     packet: bytes
+    plate: bool = False  # this frame's picture becomes the plate (`PLATE`)
 
 
 def _parse_entry(body: bytes, where: str) -> _Entry:
@@ -101,8 +117,9 @@ def _parse_entry(body: bytes, where: str) -> _Entry:
     left, pos = decode_varint(body, 1, 4)
     if not left:
         raise BitstreamError(f"{where}: conventional entry with no frames left in its segment")
+    plate = bool(body[0] & PLATE)
     if not body[0] & SEGMENT_START:
-        return _Entry(None, left, body[pos:])
+        return _Entry(None, left, body[pos:], plate)
     if len(body) < pos + 3:
         raise BitstreamError(f"{where}: conventional segment header cut short")
     codec, quality, scale = body[pos], body[pos + 1], body[pos + 2]
@@ -111,7 +128,7 @@ def _parse_entry(body: bytes, where: str) -> _Entry:
     if codec not in CODECS or scale < 1 or not width or not height:
         raise BitstreamError(f"{where}: conventional segment header names codec {codec}, scale {scale}, "
                              f"{width}x{height}")
-    return _Entry(SegmentFormat(codec, quality, scale, width, height), left, body[pos:])
+    return _Entry(SegmentFormat(codec, quality, scale, width, height), left, body[pos:], plate)
 
 
 def split_payloads(payloads: dict[int, bytes], where: str) -> tuple[dict[int, bytes], list[str]]:
@@ -154,6 +171,9 @@ class ConventionalPictures:
         self._segment_end = -1  # frames below this belong to the current segment
         self._pictures: dict[int, np.ndarray] = {}
         self._last: np.ndarray | None = None
+        self.plate: np.ndarray | None = None
+        """The picture the model's frames are drawn on from now (`PLATE`), once one has been shown."""
+        self.plate_frame: int | None = None  # the frame whose picture that is
 
     @property
     def frames(self) -> list[int]:
@@ -163,12 +183,12 @@ class ConventionalPictures:
     def picture(self, t: int) -> np.ndarray | None:
         """Frame ``t``'s conventional picture, or None where the model draws it."""
         body = self.entries.get(t)
+        entry = None
         if body is not None:
             try:
                 entry = _parse_entry(body, f"{self.where}: frame {t}")
             except BitstreamError as exc:
                 self.notices.append(str(exc))
-                entry = None
             if entry is not None and entry.starts is not None:
                 self._start(t, entry)
             elif entry is not None and t >= self._segment_end:  # its segment's start was lost
@@ -182,6 +202,8 @@ class ConventionalPictures:
         if picture is None:  # lost, damaged or undecodable: hold the last picture
             self.held += 1
             picture = self._last if self._last is not None else np.full((self.height, self.width, 3), 128, np.uint8)
+        elif entry is not None and entry.plate:  # only a picture decoded for this very frame
+            self.plate, self.plate_frame = picture, t
         self._last = picture
         return picture
 

@@ -127,12 +127,9 @@ def background_plate(frames: np.ndarray, bands: np.ndarray, fallback: np.ndarray
     the neutral frame's own head from showing as a ghost where the head has moved away.
     """
     h, w = frames.shape[1:3]
-    covered = np.zeros((len(frames), h, w), np.uint8)
-    for index, band in enumerate(bands):
-        cv2.fillPoly(covered[index], [np.round(band * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
-        covered[index] = cv2.dilate(covered[index], np.ones((2 * PLATE_MARGIN_PX + 1,) * 2, np.uint8))
+    covered = np.stack([band_cover(band, (h, w)) for band in bands]) if len(bands) else np.zeros((0, h, w), bool)
     stack = frames.astype(np.float32)
-    stack[covered.astype(bool)] = np.nan
+    stack[covered] = np.nan
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         plate = np.nanmedian(stack, axis=0)
@@ -142,6 +139,29 @@ def background_plate(frames: np.ndarray, bands: np.ndarray, fallback: np.ndarray
     if never.any():
         plate = cv2.inpaint(plate, never.astype(np.uint8), 5, cv2.INPAINT_TELEA)
     return plate
+
+
+def band_cover(band: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Bool (H, W): where a frame whose head band is ``band`` (27, 2) pixels may show the person:
+    the band polygon dilated by `PLATE_MARGIN_PX` (ears and hair reach past it)."""
+    covered = np.zeros(shape, np.uint8)
+    cv2.fillPoly(covered, [np.round(band * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+    return cv2.dilate(covered, np.ones((2 * PLATE_MARGIN_PX + 1,) * 2, np.uint8)).astype(bool)
+
+
+def refreshed_plate(picture: np.ndarray, bands: list[np.ndarray], plate: np.ndarray) -> np.ndarray:
+    """A new person-free plate (H, W, 3) uint8 from a decoded picture of the scene: the picture
+    wherever the head is not, the old ``plate`` where it may be (the union of ``bands``' covers,
+    `band_cover`: the head band where the picture's frame and its neighbours put it).
+
+    Why: the plate is the scene as the training frames showed it; after the conventional layer has
+    shown the real scene (an occluded face, a cut back to the same person elsewhere), drawing the
+    model's next frames over the trained plate snaps the body and the scenery back to where they
+    were in training. Over this plate only the head band moves."""
+    out = picture.copy()
+    covered = np.logical_or.reduce([band_cover(band, picture.shape[:2]) for band in bands])
+    out[covered] = plate[covered]
+    return out
 
 
 def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, target: np.ndarray,

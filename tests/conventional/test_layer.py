@@ -10,8 +10,10 @@ import pytest
 
 from codec.conventional.decide import FrameFit, reason_for
 from codec.conventional.layer import ConventionalPictures, code_conventional, payload_bytes, runs
+from codec.conventional.plate import PlateChain
 from codec.conventional.video import CODEC_NAMES, SegmentDecoder, SegmentFormat, encode_segment
 from codec.metrics import psnr
+from codec.parameters import ParameterLayout
 
 FPS = Fraction(30)
 
@@ -124,14 +126,75 @@ def test_stream_carries_the_layer_and_model_frames_keep_their_packets():
     np.testing.assert_array_equal(coded.encoded.reconstruction, encoded.reconstruction)
     decoded = render_clip(decode_bytes(coded.data, wire=wire))
     model_frames = render_parameters(model, encoded.reconstruction, False)
+    # The run's last picture shows the scene as it is now, which the trained plate does not: it
+    # becomes the plate of the model frames after the run (codec.conventional.plate).
+    assert coded.report.plates == {13}
+    plate = PlateChain(model).candidate(coded.report.pictures[13], encoded.reconstruction, 13, 14)
+    layout = ParameterLayout.of(model)
     for t in range(20):
         if mask[t]:
             np.testing.assert_array_equal(decoded[t], coded.report.pictures[t])
             assert psnr(frames[t][..., 0], decoded[t][..., 0]) > 30.0
-        else:
+        elif t < 8:
             np.testing.assert_array_equal(decoded[t], model_frames[t])
+        else:
+            row = encoded.reconstruction[t]
+            np.testing.assert_array_equal(decoded[t], model.render(row[layout.pose], row[layout.shape], plate=plate))
+            assert psnr(frames[t][..., 0], decoded[t][..., 0]) > psnr(frames[t][..., 0], model_frames[t][..., 0])
     assert coded.encoded.account.layer_bits_per_frame()  # the layer is counted
     assert len(coded.data) > len(plain)
+
+
+def test_a_run_whose_picture_is_another_scene_does_not_become_the_plate():
+    """A cut to another scene and back: drawing the model over that scene's last picture would be
+    worse than the trained plate, and the encoder measures it and leaves the plate alone."""
+    from codec.conventional.clip import FrameChoice, encode_with_conventional
+    from codec.decoder import decode_bytes, render_clip
+    from codec.encoder import EncoderSettings
+    from codec.parameters import neutral_vector, render_parameters
+    from codec.wire import WireModel
+    from tests.tiny_model import train_tiny_model
+
+    model = train_tiny_model()
+    wire = WireModel.exact_of(model)
+    values = np.tile(neutral_vector(model), (16, 1))
+    scene = render_parameters(model, values[:1], False)[0]
+    frames = np.stack([scene] * 16)
+    other = np.clip(255 - scene.astype(np.int32), 0, 255).astype(np.uint8)  # another scene: the negative
+    mask = np.zeros(16, bool)
+    mask[6:10] = True
+    frames[mask] = other
+    choice = FrameChoice(mask, ["scene" if m else "model" for m in mask])
+    coded = encode_with_conventional(wire, values, EncoderSettings(), FPS, frames, choice, codec_quality=30)
+    assert coded.report.plates == set()
+    decoded = render_clip(decode_bytes(coded.data, wire=wire))
+    np.testing.assert_array_equal(decoded[12], scene)
+
+
+def test_the_plate_flag_needs_a_decoded_picture_of_that_very_frame():
+    from codec.conventional.layer import PLATE, SEGMENT_START, ConventionalPictures, _parse_entry
+
+    entry = _parse_entry(bytes([PLATE]) + bytes([2]) + b"packet", "test")
+    assert entry.plate and entry.starts is None and entry.packet == b"packet"
+    assert not _parse_entry(bytes([0, 2]) + b"p", "test").plate
+    start = _parse_entry(bytes([SEGMENT_START | PLATE, 1, 1, 30, 1, 64, 48]) + b"p", "test")
+    assert start.plate and start.starts is not None
+    frames = moving_frames(6)
+    mask = np.array([0, 1, 1, 1, 0, 0], bool)
+    fmt = SegmentFormat.for_frame(CODEC_NAMES["vp9"], 30, 1, 64, 48)
+    payloads, report = code_conventional(frames, mask, fmt, FPS, 1, lambda pictures: {max(pictures)})
+    assert report.plates == {3}
+
+    def walk(items):
+        pictures = ConventionalPictures(items, 64, 48)
+        shown = [pictures.picture(t) for t in range(6)]
+        return pictures, shown
+
+    pictures, shown = walk(payloads)
+    assert pictures.plate_frame == 3 and pictures.plate is shown[3]
+    lost = {k: v for k, v in payloads.items() if k != 3}  # the flagged entry is lost: its picture is held
+    pictures, shown = walk(lost)
+    assert pictures.plate is None and pictures.held == 1
 
 
 def _tiny_stream_inputs(n: int = 20):
