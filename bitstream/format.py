@@ -72,7 +72,7 @@ Layer item (one frame's bytes of one layer, only with header flag bit5; 8 bytes 
 the two varints, 10-12 for most items)::
 
     0   2  sync A5 4C ("L")
-    2   1  layer id (1..255: ``APPEARANCE`` 1, ``BACKGROUND`` 2, ``CONVENTIONAL`` 3 reserved; readers
+    2   1  layer id (1..255: ``APPEARANCE`` 1, ``BACKGROUND`` 2, ``CONVENTIONAL`` 3, ``SURROUND`` 4 reserved; readers
            pass unknown ids on, so a new layer needs no format change; 0 is invalid)
        v5  frame index the bytes belong to (<= MAX_FRAME_INDEX)
         1  sequence number of the layer's items (uint8, per layer, wraps at 256; a reader reports

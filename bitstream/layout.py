@@ -74,11 +74,13 @@ FLAG_TEXTURE, FLAG_MODEL, FLAG_OFFSETS, FLAG_MOMENTUM, FLAG_TOTAL, FLAG_LAYERS =
 """Header flag bits; FLAG_LAYERS: the stream may carry layer items."""
 KNOWN_FLAGS = FLAG_TEXTURE | FLAG_MODEL | FLAG_OFFSETS | FLAG_MOMENTUM | FLAG_TOTAL | FLAG_LAYERS
 
-APPEARANCE, BACKGROUND, CONVENTIONAL = 1, 2, 3
-"""Reserved layer ids: the appearance layer (issue 15), the background layer and a conventional
-video layer. Ids 4..255 are free for later layers (0 is invalid): readers pass every id on, and a
-decoder ignores the layers it does not know, so a new layer needs no format change."""
-LAYER_NAMES = {APPEARANCE: "appearance", BACKGROUND: "background", CONVENTIONAL: "conventional"}
+APPEARANCE, BACKGROUND, CONVENTIONAL, SURROUND = 1, 2, 3, 4
+"""Reserved layer ids: the appearance layer (issue 15), the background layer, a conventional
+video layer and the surround layer (the scene around the face as low-rate video). Ids 5..255 are
+free for later layers (0 is invalid): readers pass every id on, and a decoder ignores the layers
+it does not know, so a new layer needs no format change."""
+LAYER_NAMES = {APPEARANCE: "appearance", BACKGROUND: "background", CONVENTIONAL: "conventional",
+               SURROUND: "surround"}
 MAX_LAYER_ID = 255
 MAX_LAYER_PAYLOAD = 256 * 1024
 """Most payload bytes in one layer item (256 KiB: room for a frame of a conventional video layer);
@@ -86,7 +88,7 @@ readers refuse a larger length field before they wait for or buffer the payload.
 
 
 def layer_name(layer: int) -> str:
-    """"appearance", "background", "conventional", or "layer N" for an id without a name."""
+    """"appearance", "background", "conventional", "surround", or "layer N" for an id without a name."""
     return LAYER_NAMES.get(int(layer), f"layer {int(layer)}")
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL
+from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL, SURROUND
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
@@ -31,6 +31,8 @@ from codec.model.face_model import FaceModel
 from codec.motion.body import PlateMotion, body_weight
 from codec.motion.coding import MotionDecoder
 from codec.parameters import iter_rendered, neutral_vector, render_parameters, split_vectors
+from codec.surround.backdrop import SurroundBackdrops
+from codec.surround.layer import SurroundPictures
 from codec.wire import WireModel, check_stream_model, wire_for_stream
 
 
@@ -62,6 +64,17 @@ class DecodedClip:
         """A fresh walk of the conventional layer over this clip's frames (call `picture` in order)."""
         header = self.stream.header
         return ConventionalPictures(self.stream.layers.get(CONVENTIONAL, {}), header.width, header.height, where)
+
+    @property
+    def has_surround(self) -> bool:
+        """The stream carries the surround layer (`codec.surround`)."""
+        return bool(self.stream.header.layers and self.stream.layers.get(SURROUND))
+
+    def surround_backdrops(self, where: str = "stream") -> SurroundBackdrops:
+        """A fresh walk of the surround layer over this clip's frames (call `at` in order)."""
+        header = self.stream.header
+        pictures = SurroundPictures(self.stream.layers.get(SURROUND, {}), header.width, header.height, where)
+        return SurroundBackdrops(self.wire.model, pictures)
 
     def appearance_decoder(self, *, strict: bool = False, where: str = "stream") -> AppearanceDecoder:
         """A fresh walk of the appearance layer over this clip's frames (call `texture` in order)."""
@@ -120,7 +133,7 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
 
 def render_clip(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None) -> np.ndarray:
     """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
-    if clip.has_appearance or clip.has_motion or clip.has_conventional:
+    if clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_surround:
         return np.stack(list(iter_frames(clip, strict=strict, notices=notices)))
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
@@ -136,16 +149,19 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     With the conventional layer its frames show its pictures (`codec.conventional.layer`; a lost or
     damaged one holds the last picture, and ``notices`` says so), and a picture it names the plate
     is the one the model's next frames are drawn on (`codec.conventional.plate`; not with the
-    background layer, whose motions are relative to the trained plate).
+    background layer, whose motions are relative to the trained plate). With the surround layer
+    each of its pictures is the backdrop of the model's frames until the next
+    (`codec.surround.backdrop`; the background layer is then not applied).
     """
-    if not clip.has_appearance and not clip.has_motion and not clip.has_conventional:
+    if not (clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_surround):
         yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
         return
     model = clip.wire.model
     walk = clip.appearance_decoder(strict=strict, where=where) if clip.has_appearance else None
     pictures = clip.conventional_pictures(where) if clip.has_conventional else None
     dropped = clip.timeline is not None and clip.timeline.dropped
-    motion = clip.motion_decoder() if clip.has_motion and not dropped else None
+    surround = clip.surround_backdrops(where) if clip.has_surround and not dropped else None
+    motion = clip.motion_decoder() if clip.has_motion and not dropped and surround is None else None
     weight = body_weight(model) if motion is not None else None
     plates = PlateChain(model) if pictures is not None and not clip.has_motion else None
     poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
@@ -154,22 +170,31 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
         if walk is not None:  # the layer's state walks every frame, shown or not
             texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
         picture = pictures.picture(t) if pictures is not None and not dropped else None
+        around, mode = surround.at(t, clip.values[t]) if surround is not None else (None, "layered")
         if picture is not None:  # the conventional layer's frame: the model draws nothing here
             yield picture
             continue
         moved = None if motion is None else PlateMotion(motion.affine(t), motion.body_shift(t), weight)
-        plate = None if plates is None else plates.follow(pictures.plate_frame, pictures.plate, clip.values, t)
+        backdrop = None if plates is None else plates.follow(pictures.plate_frame, pictures.plate, clip.values, t)
+        if around is not None:
+            backdrop = around
         if walk is not None:
-            yield model.render(pose, b_s, texture_vector=texture, plate_motion=moved, plate=plate)
+            yield model.render(pose, b_s, texture_vector=texture, plate_motion=moved, backdrop=backdrop,
+                               background=mode)
         else:
-            yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved, plate=plate)
+            yield model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved,
+                               backdrop=backdrop, background=mode)
     if notices is not None:
         if walk is not None:
             notices.extend(walk.notices)
         if pictures is not None:
             notices.extend(pictures.notices)
+        if surround is not None:
+            notices.extend(surround.pictures.notices)
         if motion is not None:
             notices.extend(motion.notices)
+        elif clip.has_motion and surround is not None:
+            notices.append("background layer not applied: the surround layer draws the scene")
         elif clip.has_motion:
             notices.append("background layer not applied: frames were left out (resynchronised), "
                            "so its frame numbers no longer match the output")

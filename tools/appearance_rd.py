@@ -128,10 +128,15 @@ def measure_clip(spec: ClipSpec, rates: list[float], side_rate: float,
 def three_panel(original: np.ndarray, first: np.ndarray, second: np.ndarray,
                 labels: tuple[str, str, str]) -> np.ndarray:
     """Three YCrCb frames side by side, each labelled at its bottom left."""
+    return labelled_row([original, first, second], labels)
+
+
+def labelled_row(images: list[np.ndarray], labels) -> np.ndarray:
+    """YCrCb frames of one size side by side, each labelled at its bottom left."""
     import cv2
 
-    panel = np.hstack([original, first, second])
-    h, w = original.shape[:2]
+    panel = np.hstack(images)
+    h, w = images[0].shape[:2]
     scale = max(0.3, w / 450)
     for i, text in enumerate(labels):
         cv2.putText(panel, text, (i * w + 3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, scale, (235, 128, 128), 1, cv2.LINE_AA)

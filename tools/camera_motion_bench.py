@@ -1,4 +1,4 @@
-"""Full-frame and face PSNR with and without the camera-motion layer, on held-out frames of two clips.
+"""Full-frame and face PSNR with the whole-picture layers (camera motion, surround), on held-out frames of two clips.
 
 Why: the decoder draws the scenery from the model's plate; when the camera drifts (a handheld
 webcam) the plate stays where the training frames had it and the whole background is off by a few
@@ -12,13 +12,19 @@ face-hull luma PSNR (mean and 5th percentile over the frames with a face), head 
 full-frame luma PSNR (dB, `codec.metrics.clip_scores`), kbit/s of the whole stream (model
 excluded) and the layer's bits per frame (item framing and payload).
 
+The same frames are also coded with the surround layer (`codec.surround`, ``sadm encode
+--surround``) at a picture every `SURROUND_PERIODS` frames: the body, hair and scenery as
+low-rate VP9 at reduced size, with the model's face composited on it.
+
 Clips (model trained with `sadm train`'s defaults on the first frames, tested on the rest):
 carphone, train 0:72 / test 72:120, and /work/shared/data/single_face.mp4 (handheld), train 0:43 /
 test 43:72 (skipped where absent).
 
 Run ``python3 -m tools.camera_motion_bench [--frames-png docs/figures/camera_motion.png]
-[--record FILE]``: it prints one table per clip and writes, per clip, one held-out frame as
-original | without the layer | with it, over the same three as absolute luma error (x4).
+[--video docs/figures/whole_picture.mp4] [--record FILE]``: it prints one table per clip and
+writes, per clip, one held-out frame as original | without the layers | camera motion | surround
+(every `SHOWN_PERIOD` frames), over the same four as absolute luma error (x4), and the held-out
+frames of each clip as a video of the same four panels, one clip after the other.
 """
 
 from __future__ import annotations
@@ -31,21 +37,29 @@ import time
 import numpy as np
 
 from codec.bench import records
-from tools.appearance_rd import CLIPS, ClipSpec, three_panel, write_frames
+from tools.appearance_rd import CLIPS, ClipSpec, labelled_row, write_frames
 
 ERROR_GAIN = 4
 """The error panels show |decoded - original| luma times this (grey levels)."""
+SURROUND_PERIODS = (12, 8, 4, 1)
+"""Frames per surround picture of the surround rows."""
+SHOWN_PERIOD = 4
+"""The surround row shown in the panels and the video."""
+VIDEO_WIDTH = 1280
+"""The video's panels are shrunk (area) to at most this width in all."""
 
 
-def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray]]:
-    """The clip's two rows (without, with the layer) and its side-by-side panels (YCrCb)."""
-    from bitstream.layout import BACKGROUND
+def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray], list[np.ndarray]]:
+    """The clip's rows (without, with the camera motion, with the surround at each period), its
+    side-by-side panels and its video's frames (YCrCb)."""
+    from bitstream.layout import BACKGROUND, SURROUND
     from bitstream.pipeline import decode_stream
     from codec.decoder import decode_bytes, iter_frames
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.model.face_model import TrainConfig, train
     from codec.motion.clip import motion_layers
+    from codec.surround.clip import surround_layer
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
     from codec.wire import WireModel
@@ -65,14 +79,20 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray]]
     layers, report = motion_layers(wire.model, frames, values, settings, clip.fps)
     estimate_ms = 1000.0 * (time.perf_counter() - started) / n
     rows, decoded = [], []
-    for label, extra in (("without", None), ("camera motion", layers)):
+    variants = [("without", None), ("camera motion", layers)]
+    for period in SURROUND_PERIODS:
+        around = surround_layer(frames, np.ones(n, bool), settings.quality, clip.fps, settings.frames_per_packet,
+                                period=period)
+        variants.append((f"surround every {period}", {SURROUND: around.items}))
+    for label, extra in variants:
         data, encoded, _ = encode_parameters(wire, values, settings, clip.fps, layers=extra)
         started = time.perf_counter()
         rebuilt = np.stack(list(iter_frames(decode_bytes(data, wire=wire))))
         decode_fps = n / (time.perf_counter() - started)
         scores = clip_scores(frames[found], rebuilt[found], points[found])
         face = scores["face_psnr"]
-        layer_bits = decode_stream(data).account.layer_bits_per_frame().get(BACKGROUND, {})
+        by_layer = decode_stream(data).account.layer_bits_per_frame()
+        layer_bits = by_layer.get(BACKGROUND, by_layer.get(SURROUND, {}))
         rows.append({"row": label, "kbps": 8.0 * (len(data) - encoded.account.model_bytes) * fps / n / 1000.0,
                      "face_psnr": float(face.mean()), "face_p5": float(np.percentile(face, 5.0)),
                      "head_psnr": float(scores["head_psnr"].mean()), "full_psnr": float(scores["full_psnr"].mean()),
@@ -82,17 +102,44 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray]]
         if progress:
             progress(f"{spec.label}: {label}: full {rows[-1]['full_psnr']:.2f} dB, face {rows[-1]['face_psnr']:.2f} dB")
     shown = int(np.flatnonzero(found)[-1])  # the last frame: the camera has drifted furthest from training
-    panels = [three_panel(frames[shown], decoded[0][shown], decoded[1][shown],
-                          ("original", "without", "camera motion")),
-              three_panel(*(error_image(frames[shown], d[shown]) for d in (frames, *decoded)),
-                          ("", f"|error| x{ERROR_GAIN}", f"|error| x{ERROR_GAIN}"))]
+    chosen = [decoded[0], decoded[1], decoded[2 + SURROUND_PERIODS.index(SHOWN_PERIOD)]]
+    names = ("original", "without", "camera motion", f"surround every {SHOWN_PERIOD}")
+    panels = [labelled_row([frames[shown]] + [d[shown] for d in chosen], names),
+              labelled_row([error_image(frames[shown], d[shown]) for d in (frames, *chosen)],
+                           ("", *[f"|error| x{ERROR_GAIN}"] * 3))]
+    video = [labelled_row([frames[t]] + [d[t] for d in chosen], names) for t in range(n)]
     result = {"clip": os.path.basename(path), "train": f"{spec.train.start}:{spec.train.stop}",
               "test": f"{spec.test.start}:{spec.test.stop}", "fps": fps, "frames": n,
               "frames_with_face": int(np.count_nonzero(found)), "estimated": report.estimated,
               "body_estimated": report.body_estimated,
               "estimate_ms_per_frame": estimate_ms, "side_frame": spec.test.start + shown, "rows": rows,
               "notices": report.notices}
-    return result, panels
+    return result, panels, video
+
+
+def write_panel_video(path: str, clips: list[list[np.ndarray]], fps: float) -> None:
+    """The clips' panel frames one clip after the other, each shrunk to at most `VIDEO_WIDTH`
+    wide and padded to the widest, as one video (YCrCb frames; the container from the name)."""
+    import cv2
+
+    from codec.video import write_video
+
+    sized = []
+    for frames in clips:
+        factor = min(1.0, VIDEO_WIDTH / frames[0].shape[1])
+        sized.append([cv2.resize(f, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA) if factor < 1 else f
+                      for f in frames])
+    width = max(f[0].shape[1] for f in sized) // 2 * 2
+    height = max(f[0].shape[0] for f in sized) // 2 * 2
+    out = []
+    for frames in sized:
+        for f in frames:
+            canvas = np.zeros((height, width, 3), np.uint8)
+            canvas[..., 1:] = 128
+            h, w = min(height, f.shape[0]), min(width, f.shape[1])
+            canvas[:h, :w] = f[:h, :w]
+            out.append(canvas)
+    write_video(path, out, fps)
 
 
 def error_image(original: np.ndarray, decoded: np.ndarray) -> np.ndarray:
@@ -106,29 +153,35 @@ def error_image(original: np.ndarray, decoded: np.ndarray) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.camera_motion_bench", description=__doc__.splitlines()[0])
     parser.add_argument("--frames-png", default="docs/figures/camera_motion.png",
-                        help="side-by-side PNG to write (original | without | with, and their errors)")
+                        help="side-by-side PNG to write (original | without | camera motion | surround, and "
+                             "their errors)")
+    parser.add_argument("--video", default="docs/figures/whole_picture.mp4",
+                        help="side-by-side video of the held-out frames to write (the same four panels)")
     records.add_record_option(parser)
     args = parser.parse_args(argv)
     from codec.errors import SadmError
 
     started = time.perf_counter()
     clips: dict[str, dict] = {}
-    panels = []
+    panels, video, fps = [], [], 30.0
     try:
         for spec in CLIPS:
             if spec.path and not os.path.exists(spec.path):
                 print(f"sadm: {spec.label} skipped: {spec.path} not found", file=sys.stderr)
                 continue
-            clips[spec.label], shown = measure_clip(spec, progress=lambda text: print(text, file=sys.stderr,
-                                                                                      flush=True))
+            clips[spec.label], shown, moving = measure_clip(spec, progress=lambda text: print(text, file=sys.stderr,
+                                                                                              flush=True))
             panels.extend(shown)
+            video.append(moving)
+            fps = clips[spec.label]["fps"]
     except SadmError as exc:
         sys.stderr.write(f"camera_motion_bench: error: {exc}\n")
         return 1
     figures = {"clips": clips, "seconds": time.perf_counter() - started}
     print(markdown({"figures": figures}), end="")
     write_frames(args.frames_png, panels)
-    print(f"wrote {args.frames_png}; {figures['seconds']:.0f} s")
+    write_panel_video(args.video, video, fps)
+    print(f"wrote {args.frames_png} and {args.video}; {figures['seconds']:.0f} s")
     records.save(args.record, "camera_motion_bench", figures, argv)
     return 0
 

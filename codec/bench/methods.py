@@ -18,7 +18,11 @@ REFINED = "sadm-refined"
 APPEARANCE = "appearance"
 #: Its target rates, kbit/s all in (model excluded): from where the layer starts to 32 kbit/s.
 DEFAULT_APPEARANCE_RATES = (2.0, 4.0, 8.0, 16.0, 32.0)
-OURS = ("sadm", REFINED, APPEARANCE, "texture", "pixel-jpeg", "pixel-webp")
+#: SADM with the surround layer (`sadm encode --surround`), one point per surround period.
+SURROUND = "surround"
+#: Its periods (frames per surround picture), densest first.
+DEFAULT_SURROUND_PERIODS = (1, 2, 4, 8, 12)
+OURS = ("sadm", REFINED, APPEARANCE, SURROUND, "texture", "pixel-jpeg", "pixel-webp")
 METHODS = OURS + tuple(f"{name}{suffix}" for name in CONVENTIONAL for suffix in ("", "-crop"))
 ALIASES = {
     "all": METHODS,
@@ -37,6 +41,7 @@ REFERENCE_QUALITY = DEFAULT_QUALITY
 
 def display_name(method: str) -> str:
     names = {"sadm": "SADM", REFINED: "SADM, encoder-refined", APPEARANCE: "SADM + appearance layer",
+             SURROUND: "SADM + surround layer",
              "texture": "texture updating (b_g)", "pixel-jpeg": "pixel texture (JPEG)",
              "pixel-webp": "pixel texture (WebP)", "x264": "x264", "x265": "x265", "av1": "SVT-AV1", "vp9": "VP9"}
     if method.startswith("sadm-") and method != REFINED:

@@ -58,15 +58,17 @@ def _analysis_lines(result: dict, tag: str, level: str) -> list[str]:
     lines += _bd_lines(result["bd"], "SADM", level, tag)
     if result.get("bd_appearance"):
         lines += _bd_lines(result["bd_appearance"], "SADM + appearance layer", level, tag)
+    if result.get("bd_surround"):
+        lines += _bd_lines(result["bd_surround"], "SADM + surround layer", level, tag, "full-frame PSNR")
     return lines + _bar_and_payoff_lines(result, tag, level)
 
 
-def _bd_lines(rows: list[dict], ours: str, level: str, tag: str) -> list[str]:
-    """One BD table: ``ours`` (the rows' reference curve) against each other curve."""
-    lines = ["", f"{level} BD-rate / BD-PSNR of {ours} against each method (face PSNR, PCHIP){tag}", "",
-             f"BD-rate < 0: {ours} needs that much fewer bits at equal face PSNR; BD-PSNR > 0: its face PSNR is "
+def _bd_lines(rows: list[dict], ours: str, level: str, tag: str, measure: str = "face PSNR") -> list[str]:
+    """One BD table: ``ours`` (the rows' reference curve) against each other curve, on ``measure``."""
+    lines = ["", f"{level} BD-rate / BD-PSNR of {ours} against each method ({measure}, PCHIP){tag}", "",
+             f"BD-rate < 0: {ours} needs that much fewer bits at equal {measure}; BD-PSNR > 0: its {measure} is "
              "that much higher at equal rate. Only where the curves overlap.", "",
-             "| vs | BD-rate | over face PSNR | BD-PSNR | over rate |", "|---|---|---|---|---|"]
+             f"| vs | BD-rate | over {measure} | BD-PSNR | over rate |", "|---|---|---|---|---|"]
     for row in rows:
         if row.get("bd_rate_overlap") is None:
             lines.append(f"| {display_name(row['method'])} | — | {row.get('note', '')} | — | |")

@@ -19,10 +19,12 @@ from codec.bench.methods import (
     DEFAULT_IMAGE_QUALITIES,
     DEFAULT_QUALITIES,
     DEFAULT_RATE_STEPS,
+    DEFAULT_SURROUND_PERIODS,
     METHODS,
     OURS,
     OVERLAP_LABEL,
     REFINED,
+    SURROUND,
     display_name,
 )
 from codec.bench.plotting import plot_per_frame, plot_rd, reference_point, side_by_side_still
@@ -123,7 +125,7 @@ def run_bench(args: argparse.Namespace) -> dict:
     n_ours = (len(args.qualities) * (("sadm" in ours) * (1 + len(args.regressors)) + (REFINED in ours)
                                      + ("texture" in ours))
               + len(args.image_qualities) * sum(m.startswith("pixel-") for m in ours)
-              + len(args.appearance_rates) * (APPEARANCE in ours))
+              + len(args.appearance_rates) * (APPEARANCE in ours) + len(args.surround_periods) * (SURROUND in ours))
     progress = Progress(n_ours)
     context = {"frames": test_clip.frames, "bgr": ycc_to_bgr(test_clip.frames), "landmarks": test_tracked.landmarks,
                "found": found, "fps": clip.fps, "box": box, "still_index": still_index}
@@ -191,6 +193,7 @@ def assemble(args, points, skipped, notes, overlap, video, train_range, test_ran
         "face_crop_box": list(box), "still_frame": test_range[0] + still_index, "jobs": jobs,
         "methods": args.methods, "qualities": args.qualities, "image_qualities": args.image_qualities,
         "rate_steps": args.rate_steps, "appearance_rates": args.appearance_rates,
+        "surround_periods": args.surround_periods,
         "shape_quality": args.shape_quality, "train_seconds": train_seconds,
         "train_regressor": report.regressor, **info, "call_seconds": CALL_SECONDS,
         "conventional_rate_control": "floor = lowest_reachable_rate; targets = floor x rate steps by crf-search",
@@ -198,8 +201,10 @@ def assemble(args, points, skipped, notes, overlap, video, train_range, test_ran
     }
     # The scalable curve against every other curve too: what the appearance layer buys over them.
     bd_appearance = bd_table(by_method, reference=APPEARANCE) if by_method.get(APPEARANCE) else []
+    # The surround layer is about the whole picture: against every full-frame curve, in full-frame PSNR.
+    bd_surround = bd_table(by_method, reference=SURROUND, metric="full_psnr") if by_method.get(SURROUND) else []
     result = {"meta": meta, "floors": floors, "skipped": skipped, "bd": bd_table(by_method),
-              "bd_appearance": bd_appearance,
+              "bd_appearance": bd_appearance, "bd_surround": bd_surround,
               "bar": bar_check(by_method), "payoff": texture_payoff(by_method), "notes": notes}
     result["by_method"] = by_method
     return result
@@ -228,6 +233,11 @@ def write_outputs(out: str, result: dict, test_clip, still_index: int, first_fra
         p = min(layered, key=lambda q: abs(math.log(q.kbps / APPEARANCE_STILL_KBPS)))
         panels.append((f"{display_name(APPEARANCE)} {p.label}{tag}\n{p.kbps:.2f} kbit/s, face "
                        f"{p.per_frame_face[still_index]:.1f} dB", p.still))
+    around = by_method.get(SURROUND)
+    if around:  # the whole-picture curve's point nearest 4 kbit/s (issue 17's bar)
+        p = min(around, key=lambda q: abs(math.log(q.kbps / APPEARANCE_STILL_KBPS)))
+        panels.append((f"{display_name(SURROUND)} {p.label}{tag}\n{p.kbps:.2f} kbit/s, full "
+                       f"{p.psnr['full_psnr']:.1f} dB (clip mean)", p.still))
     # x265 on the full frame at the rate nearest SADM's; another full-frame codec if x265 did not run.
     codec = next((m for m in ("x265", "x264", "av1", "vp9") if by_method.get(m)), None)
     if codec is not None:
@@ -261,7 +271,8 @@ def command_line(args: argparse.Namespace) -> str:
     lists = (("--methods", args.methods, list(METHODS)), ("--qualities", args.qualities, list(DEFAULT_QUALITIES)),
              ("--image-qualities", args.image_qualities, list(DEFAULT_IMAGE_QUALITIES)),
              ("--rate-steps", args.rate_steps, list(DEFAULT_RATE_STEPS)), ("--regressors", args.regressors, []),
-             ("--appearance-rates", args.appearance_rates, list(DEFAULT_APPEARANCE_RATES)))
+             ("--appearance-rates", args.appearance_rates, list(DEFAULT_APPEARANCE_RATES)),
+             ("--surround-periods", args.surround_periods, list(DEFAULT_SURROUND_PERIODS)))
     for flag, value, default in lists:
         if list(value) != default:
             parts += [flag, ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)]

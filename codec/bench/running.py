@@ -7,7 +7,9 @@ import sys
 import threading
 import time
 
-from codec.bench.methods import APPEARANCE, CONVENTIONAL, REFINED
+import numpy as np
+
+from codec.bench.methods import APPEARANCE, CONVENTIONAL, REFINED, SURROUND
 from codec.bench.scoring import Point, rate_measures, score_frames
 from codec.errors import SadmError
 
@@ -296,6 +298,34 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
             steady = len(layered.data) - account.header_bytes - account.end_bytes
             measure(APPEARANCE, "appearance", f"<= {target:g} kbit/s", settings, [f"streams/{name}"],
                     os.path.getsize(os.path.join(streams, name)), steady, decoded, encode_ms, decode_ms)
+    if SURROUND in args.methods:
+        from bitstream.layout import SURROUND as SURROUND_LAYER
+        from codec.surround.clip import surround_layer
+
+        if sadm_values is None:
+            t0 = time.perf_counter()
+            sadm_values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
+            analyse_ms = 1000.0 * (time.perf_counter() - t0) / n
+        for period in args.surround_periods:
+            t0 = time.perf_counter()
+            settings = EncoderSettings()
+            layer = surround_layer(frames, np.ones(n, bool), settings.quality, fps, settings.frames_per_packet,
+                                   period=period)
+            data, encoded, _ = encode_parameters(wire, sadm_values, settings, fps, layers={SURROUND_LAYER: layer.items})
+            name = f"{SURROUND}_every{period}.sadm"
+            _write(os.path.join(streams, name), data)
+            encode_ms = track_ms + analyse_ms + 1000.0 * (time.perf_counter() - t0) / n
+            t0 = time.perf_counter()
+            with open(os.path.join(streams, name), "rb") as handle:
+                decoded = render_clip(decode_bytes(handle.read(), wire=wire, where=name))
+            decode_ms = 1000.0 * (time.perf_counter() - t0) / n
+            account = encoded.account
+            measure(SURROUND, "surround", f"every {period}", {
+                "period": period, "codec_quality": layer.fmt.quality, "coded_size": [layer.fmt.width, layer.fmt.height],
+                "pictures": len(layer.report.pictures), "surround_bytes": layer.report.packet_bytes
+                + layer.report.field_bytes, "stream_bytes": len(data), "model_wire_bytes": len(compact.data)},
+                [f"streams/{name}"], os.path.getsize(os.path.join(streams, name)),
+                len(data) - account.header_bytes - account.end_bytes, decoded, encode_ms, decode_ms)
     if "texture" in args.methods:
         parametric("texture", wire, texture=True)
     for fmt in ("jpeg", "webp"):

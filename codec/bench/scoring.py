@@ -126,8 +126,10 @@ def curves(points: list[Point]) -> dict[str, list[Point]]:
     return {m: sorted(ps, key=lambda p: p.kbps) for m, ps in out.items()}
 
 
-def bd_table(by_method: dict[str, list[Point]], reference: str = "sadm") -> list[dict]:
-    """BD-rate and BD-PSNR (face PSNR) of ``reference`` relative to every other curve.
+def bd_table(by_method: dict[str, list[Point]], reference: str = "sadm", metric: str = "face_psnr") -> list[dict]:
+    """BD-rate and BD-PSNR (``metric``: face PSNR, or ``full_psnr``, the full frame's; then the
+    face-crop runs, which code only the face, are left out) of ``reference`` relative to every
+    other curve.
 
     BD-rate < 0: SADM needs fewer bits for the same face PSNR; BD-PSNR > 0: SADM is better at the
     same rate. Computed only over the interval both curves cover, reported as no overlap otherwise.
@@ -136,13 +138,17 @@ def bd_table(by_method: dict[str, list[Point]], reference: str = "sadm") -> list
 
     ref = by_method.get(reference, [])
     rows = []
+
+    def quality(pts: list[Point]) -> list[float]:
+        return [float(p.psnr[metric]) for p in pts]
+
     for method, pts in by_method.items():
-        if method == reference:
+        if method == reference or (metric == "full_psnr" and method.endswith("-crop")):
             continue
-        row = {"method": method, "reference": reference}
+        row = {"method": method, "reference": reference, "metric": metric}
         try:
-            rate = bd_rate([p.kbps for p in pts], [p.face for p in pts], [p.kbps for p in ref], [p.face for p in ref])
-            psnr = bd_psnr([p.kbps for p in pts], [p.face for p in pts], [p.kbps for p in ref], [p.face for p in ref])
+            rate = bd_rate([p.kbps for p in pts], quality(pts), [p.kbps for p in ref], quality(ref))
+            psnr = bd_psnr([p.kbps for p in pts], quality(pts), [p.kbps for p in ref], quality(ref))
         except ValueError as exc:
             row.update(bd_rate=None, bd_psnr=None, note=str(exc))
             rows.append(row)

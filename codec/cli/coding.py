@@ -29,6 +29,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     from bitstream.output_bound import DEFAULT_MAX_BYTES, DEFAULT_MAX_FRAMES
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, TABLE_SOURCES
     from codec.refine import DEFAULT_ITERATIONS, MAX_ITERATIONS
+    from codec.surround import DEFAULT_PERIOD, MAX_PERIOD
 
     encode = sub.add_parser("encode", help="code a clip as a .sadm stream")
     encode.add_argument("video")
@@ -51,6 +52,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     encode.add_argument("--camera-motion", action="store_true",
                         help="add the background layer: the camera's motion, estimated against the model's plate "
                              "and coded in ~0.5 kbit/s, moves the scenery behind the head (issue 17)")
+    encode.add_argument("--surround", action="store_true",
+                        help="add the surround layer: the body, hair and scenery as a low-rate video (one picture "
+                             "every --surround-period frames, at reduced size) that the model's face is drawn on "
+                             "(issue 17; not with --camera-motion)")
+    encode.add_argument("--surround-period", type=whole_number(1, MAX_PERIOD), default=DEFAULT_PERIOD, metavar="N",
+                        help=f"frames per surround picture (default {DEFAULT_PERIOD})")
     encode.add_argument("--no-conventional", action="store_true",
                         help="never switch to the conventional layer (frames without a face repeat the last "
                              "parameters, as before issue 18)")
@@ -104,6 +111,8 @@ def cmd_encode(args: argparse.Namespace) -> int:
 
     if args.refine and args.texture:
         raise SadmError("--refine chooses the shape SADM renders from; it does not apply to --texture streams")
+    if args.surround and args.camera_motion:
+        raise SadmError("--surround codes the scene around the face itself; it does not combine with --camera-motion")
     started = time.perf_counter()
     model = FaceModel.load(args.model)
     clip = read_video(args.video, args.frames)
@@ -141,6 +150,18 @@ def cmd_encode(args: argparse.Namespace) -> int:
                                tracked.found)
         if not choice.conventional.any():
             choice = None
+    surround = None
+    if args.surround:
+        from bitstream.layout import SURROUND
+        from codec.surround.clip import surround_layer
+
+        drawn = np.ones(len(clip.frames), bool) if choice is None else ~choice.conventional
+        surround = surround_layer(clip.frames, drawn, args.quality, clip.fps, settings.frames_per_packet,
+                                  period=args.surround_period, codec=args.conventional_codec)
+        motion_layer = {**motion_layer, SURROUND: surround.items}
+        if choice is None and not (args.appearance or args.rate is not None):
+            data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
+                                                      shot_changes=tracked.shot_change, layers=motion_layer)
     with_appearance = args.appearance or args.rate is not None
     appearance = None
     if with_appearance:
@@ -171,6 +192,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
         handle.write(data)
     coded_seconds = time.perf_counter() - started
     if layered is not None or conventional is not None or motion_layer:  # what the decoder draws: decode it
+        # (motion_layer holds every extra layer: the camera motion's and the surround's)
         from codec.decoder import decode_bytes, render_clip
 
         local = render_clip(decode_bytes(data, wire=wire, where=args.output), strict=True)
@@ -193,6 +215,12 @@ def cmd_encode(args: argparse.Namespace) -> int:
         shared = conventional.shared_quality
         _print_appearance(conventional.appearance, appearance.lam if shared is None else lambda_for_quality(shared),
                           "" if shared is None else f", shared quality {shared:.1f}")
+    if surround is not None:
+        fmt = surround.fmt
+        codec = {v: k for k, v in CODEC_NAMES.items()}[fmt.codec]
+        print(f"  surround layer: {len(surround.report.pictures)} pictures (every {surround.period} frames, {codec} "
+              f"quality {fmt.quality} at {fmt.width}x{fmt.height}, {len(surround.report.segments)} segments); "
+              f"{surround.report.packet_bytes} + {surround.report.field_bytes} bytes")
     if motion is not None:
         print(f"  background layer: camera motion estimated on {motion.estimated} of {motion.frames} frames, the "
               f"body's shift on {motion.body_estimated}; {motion.bytes} bytes of payload"
@@ -346,9 +374,10 @@ def _layer_split(stream) -> dict[str, dict[str, float]]:
     """Bits per frame of each layer by part: the appearance layer's setup, corrections,
     innovations and fields (its payload, read without the model), the conventional layer's codec
     packets and entry fields (and the frames and segments it codes), and every layer's item framing."""
-    from bitstream.layout import APPEARANCE, CONVENTIONAL, layer_name
+    from bitstream.layout import APPEARANCE, CONVENTIONAL, SURROUND, layer_name
     from codec.appearance.coding import payload_parts
     from codec.conventional.layer import payload_bytes
+    from codec.surround.layer import payload_bytes as surround_bytes
 
     n = max(stream.account.n_frames, 1)
     out = {}
@@ -359,6 +388,10 @@ def _layer_split(stream) -> dict[str, dict[str, float]]:
         if layer == CONVENTIONAL:
             parts = payload_bytes(stream.layers.get(layer, {}))
             entry.update({"frames": parts["frames"], "segments": parts["segments"],
+                          "packets": 8 * parts["packets"] / n, "fields": 8 * parts["fields"] / n})
+        if layer == SURROUND:
+            parts = surround_bytes(stream.layers.get(layer, {}))
+            entry.update({"pictures": parts["pictures"], "segments": parts["segments"],
                           "packets": 8 * parts["packets"] / n, "fields": 8 * parts["fields"] / n})
         out[layer_name(layer)] = entry
     return out
@@ -404,10 +437,12 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"  bits/frame: {split}, framing {b['framing']:.1f}, header+end {b['header_and_end']:.1f}, "
           f"total {b['total']:.1f}")
     for name, parts in info["layers"].items():
-        counted = ("payload", "frames", "segments")
+        counted = ("payload", "frames", "segments", "pictures")
         detail = ", ".join(f"{part} {value:.1f}" for part, value in parts.items() if part not in counted)
         frames = (f" over {parts['frames']} of {info['frames']} frames in {parts['segments']} segments"
                   if "frames" in parts else "")
+        if "pictures" in parts:
+            frames = f": {parts['pictures']} pictures of {info['frames']} frames in {parts['segments']} segments"
         print(f"  {name} layer bits/frame: {detail} (payload {parts['payload']:.1f}){frames}")
     print(f"  kbit/s: {k['without_model']:.3f} without the model, {k['with_model_over_clip']:.3f} with it "
           f"amortised over this clip, {k['with_model_over_10_min_call']:.3f} over a 10-minute call")

@@ -64,7 +64,7 @@ class ConventionalReport:
     plates: set[int] = field(default_factory=set)  # frames whose picture becomes the plate
 
 
-def _entry_fields(fmt: SegmentFormat | None, left: int, plate: bool = False) -> bytes:
+def entry_fields(fmt: SegmentFormat | None, left: int, plate: bool = False) -> bytes:
     """An entry's bytes before the codec packet: flags, frames left, and at a segment start its format."""
     flags = PLATE if plate else 0
     if fmt is None:
@@ -80,7 +80,6 @@ def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, 
     ``choose_plates``: given the decoded pictures (frame -> picture), the frames whose entries
     carry the plate flag (`codec.conventional.plate.choose_plates`); None: none do."""
     height, width = frames.shape[1:3]
-    groups: dict[int, bytearray] = {}
     report = ConventionalReport()
     coded = []
     for start, stop in runs(mask):
@@ -90,28 +89,36 @@ def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, 
         report.segments.append((start, stop))
         coded.append((start, stop, packets))
     report.plates = set(choose_plates(report.pictures)) if choose_plates is not None else set()
+    entries: dict[int, bytes] = {}
     for start, stop, packets in coded:
         for offset, packet in enumerate(packets):
             t = start + offset
-            entry = _entry_fields(fmt if offset == 0 else None, stop - t, t in report.plates)
-            key = t - t % frames_per_item
-            body = entry + packet
-            framed = encode_varint(t - key, 2) + encode_varint(len(body), 3) + body
-            groups.setdefault(key, bytearray()).extend(framed)
+            entries[t] = entry_fields(fmt if offset == 0 else None, stop - t, t in report.plates) + packet
             report.packet_bytes += len(packet)
-            report.field_bytes += len(framed) - len(packet)
-    return {key: bytes(data) for key, data in groups.items()}, report
+    items = pack_groups(entries, frames_per_item)
+    report.field_bytes = sum(len(item) for item in items.values()) - report.packet_bytes
+    return items, report
+
+
+def pack_groups(entries: dict[int, bytes], frames_per_item: int) -> dict[int, bytes]:
+    """Per-frame entries (frame -> bytes) packed into one layer item per packet group, keyed by the
+    group's first frame: each entry prefixed by its offset in the group and its length (varints)."""
+    groups: dict[int, bytearray] = {}
+    for t, body in sorted(entries.items()):
+        key = t - t % frames_per_item
+        groups.setdefault(key, bytearray()).extend(encode_varint(t - key, 2) + encode_varint(len(body), 3) + body)
+    return {key: bytes(data) for key, data in groups.items()}
 
 
 @dataclass(frozen=True)
-class _Entry:
+class Entry:
     starts: SegmentFormat | None  # the segment's format when this frame starts one
     length: int  # frames left in the segment, this one included
     packet: bytes
     plate: bool = False  # this frame's picture becomes the plate (`PLATE`)
 
 
-def _parse_entry(body: bytes, where: str) -> _Entry:
+def parse_entry(body: bytes, where: str) -> Entry:
     if not body:
         raise BitstreamError(f"{where}: empty conventional entry")
     left, pos = decode_varint(body, 1, 4)
@@ -119,7 +126,7 @@ def _parse_entry(body: bytes, where: str) -> _Entry:
         raise BitstreamError(f"{where}: conventional entry with no frames left in its segment")
     plate = bool(body[0] & PLATE)
     if not body[0] & SEGMENT_START:
-        return _Entry(None, left, body[pos:], plate)
+        return Entry(None, left, body[pos:], plate)
     if len(body) < pos + 3:
         raise BitstreamError(f"{where}: conventional segment header cut short")
     codec, quality, scale = body[pos], body[pos + 1], body[pos + 2]
@@ -128,16 +135,18 @@ def _parse_entry(body: bytes, where: str) -> _Entry:
     if codec not in CODECS or scale < 1 or not width or not height:
         raise BitstreamError(f"{where}: conventional segment header names codec {codec}, scale {scale}, "
                              f"{width}x{height}")
-    return _Entry(SegmentFormat(codec, quality, scale, width, height), left, body[pos:], plate)
+    return Entry(SegmentFormat(codec, quality, scale, width, height), left, body[pos:], plate)
 
 
-def split_payloads(payloads: dict[int, bytes], where: str) -> tuple[dict[int, bytes], list[str]]:
-    """Every frame's entry by frame index, and one line per item that does not parse (skipped)."""
+def split_payloads(payloads: dict[int, bytes], where: str, what: str = "conventional"
+                   ) -> tuple[dict[int, bytes], list[str]]:
+    """Every frame's entry by frame index, and one line per item that does not parse (skipped);
+    ``what`` names the layer in those lines (the surround layer packs its entries the same way)."""
     entries: dict[int, bytes] = {}
     damaged: list[str] = []
     for key, payload in sorted(payloads.items()):
         try:
-            entries.update(split_group(payload, key, f"{where}: frame {key}", what="conventional"))
+            entries.update(split_group(payload, key, f"{where}: frame {key}", what=what))
         except AppearanceWireError as exc:
             damaged.append(str(exc))
     return entries, damaged
@@ -151,7 +160,7 @@ def payload_bytes(payloads: dict[int, bytes]) -> dict[str, int]:
              "damaged": sum(len(p) for p in payloads.values()) if damaged else 0}
     for t, body in entries.items():
         try:
-            entry = _parse_entry(body, f"frame {t}")
+            entry = parse_entry(body, f"frame {t}")
         except BitstreamError:
             continue
         parts["segments"] += entry.starts is not None
@@ -186,7 +195,7 @@ class ConventionalPictures:
         entry = None
         if body is not None:
             try:
-                entry = _parse_entry(body, f"{self.where}: frame {t}")
+                entry = parse_entry(body, f"{self.where}: frame {t}")
             except BitstreamError as exc:
                 self.notices.append(str(exc))
             if entry is not None and entry.starts is not None:
@@ -207,7 +216,7 @@ class ConventionalPictures:
         self._last = picture
         return picture
 
-    def _start(self, t: int, first: _Entry) -> None:
+    def _start(self, t: int, first: Entry) -> None:
         """Decode the segment starting at ``t`` up to its first missing entry. Its coded size must be
         the one its scale gives at the stream's frame size (so a damaged or hostile header cannot
         make the codec allocate more), else its frames hold the last picture."""
@@ -224,7 +233,7 @@ class ConventionalPictures:
         for u in range(t + 1, t + first.length):
             body = self.entries.get(u)
             try:
-                entry = None if body is None else _parse_entry(body, f"{self.where}: frame {u}")
+                entry = None if body is None else parse_entry(body, f"{self.where}: frame {u}")
             except BitstreamError:
                 entry = None
             if entry is None or entry.starts is not None:

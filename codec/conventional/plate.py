@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from codec.conventional.layer import runs
-from codec.model.compose import refreshed_plate
+from codec.model.compose import Backdrop, refreshed_plate
 from codec.parameters import ParameterLayout
 
 #: Model frames after a conventional run over which the encoder compares the two plates (about a
@@ -44,8 +44,12 @@ class PlateChain:
     def __init__(self, model):
         self.model = model
         self.layout = ParameterLayout.of(model)
-        self.plate: np.ndarray = model.plate
+        self.backdrop: Backdrop = model.backdrop
         self.frame: int | None = None  # the frame whose picture the plate is now, None: the trained one
+
+    @property
+    def plate(self) -> np.ndarray:
+        return self.backdrop.plate
 
     def candidate(self, picture: np.ndarray, values: np.ndarray, frame: int, now: int) -> np.ndarray:
         """The plate ``picture`` (frame ``frame``'s) would give, drawn first at model frame ``now``:
@@ -53,12 +57,13 @@ class PlateChain:
         bands = [self.model.head_band(values[t][self.layout.pose], values[t][self.layout.shape]) for t in (frame, now)]
         return refreshed_plate(picture, bands, self.plate)
 
-    def follow(self, frame: int | None, picture: np.ndarray | None, values: np.ndarray, now: int) -> np.ndarray:
-        """The plate for model frame ``now``, after the layer has named ``frame``'s ``picture`` the
-        plate (None: none yet); ``values`` (T, D) are the decoded parameters."""
+    def follow(self, frame: int | None, picture: np.ndarray | None, values: np.ndarray, now: int) -> Backdrop:
+        """The backdrop for model frame ``now``, after the layer has named ``frame``'s ``picture``
+        the plate (None: none yet); ``values`` (T, D) are the decoded parameters."""
         if frame is not None and frame != self.frame and picture is not None:
-            self.plate, self.frame = self.candidate(picture, values, frame, now), frame
-        return self.plate
+            self.backdrop = self.backdrop.with_plate(self.candidate(picture, values, frame, now))
+            self.frame = frame
+        return self.backdrop
 
 
 def choose_plates(model, frames: np.ndarray, values: np.ndarray, mask: np.ndarray, found: np.ndarray,
@@ -82,8 +87,8 @@ def choose_plates(model, frames: np.ndarray, values: np.ndarray, mask: np.ndarra
         for t in range(stop, end):
             pose, b_s = values[t, layout.pose], values[t, layout.shape]
             source = frames[t][..., 0].astype(np.int32)
-            for which, plate in enumerate((chain.plate, candidate)):
-                drawn = model.render(pose, b_s, plate=plate)[..., 0].astype(np.int32)
+            for which, backdrop in enumerate((chain.backdrop, chain.backdrop.with_plate(candidate))):
+                drawn = model.render(pose, b_s, backdrop=backdrop)[..., 0].astype(np.int32)
                 errors[which] += float(np.sum((drawn - source) ** 2))
         if errors[1] < errors[0]:
             chosen.add(last)

@@ -75,6 +75,21 @@ class FrameMesh:
         return target[N_RING : 2 * N_RING]
 
 
+@dataclass(frozen=True)
+class Backdrop:
+    """What a frame's face is composited on (`compose_background`): a picture of the person whose
+    head band moves with the pose (``neutral``: the model's neutral frame, or a decoded picture),
+    the scene without the person behind it (``plate``), and the mesh of the first (its head's
+    landmarks and pose). Images (H, W, 3) uint8 YCrCb."""
+
+    neutral: np.ndarray
+    plate: np.ndarray
+    mesh: FrameMesh
+
+    def with_plate(self, plate: np.ndarray) -> Backdrop:
+        return Backdrop(self.neutral, plate, self.mesh)
+
+
 def bounding_box(points: np.ndarray, width: int, height: int, margin: int = 0) -> tuple[int, int, int, int]:
     """Integer (x0, y0, x1, y1) box around ``points``, clipped to the frame (x1, y1 exclusive)."""
     x0, y0 = np.floor(points.min(axis=0)).astype(int) - margin
@@ -161,6 +176,34 @@ def refreshed_plate(picture: np.ndarray, bands: list[np.ndarray], plate: np.ndar
     out = picture.copy()
     covered = np.logical_or.reduce([band_cover(band, picture.shape[:2]) for band in bands])
     out[covered] = plate[covered]
+    return out
+
+
+#: Radius (pixels) of the inpainting that fills where a picture's head was (`plate_from_picture`).
+INPAINT_RADIUS_PX = 3
+
+
+def plate_from_picture(picture: np.ndarray, bands: list[np.ndarray], scale: int = 1) -> np.ndarray:
+    """A person-free plate (H, W, 3) uint8 from a decoded picture alone: the picture, with where
+    its head may be (the union of ``bands``' covers, `band_cover`) inpainted from around it, at
+    1/``scale`` size (a picture coded at that size has no finer detail to carry in; the
+    inpainting's cost falls with the area) and enlarged back over the covered pixels only.
+
+    Why not the old plate there (`refreshed_plate`): behind a moving head the old plate is the
+    training frames' scene, inpainted where they never showed it, and beside a head that moved it
+    shows as a pale blob; the surrounding picture's colours are nearer (carphone, surround layer
+    every 4th frame: +0.2 dB full frame, see `codec.surround.backdrop`)."""
+    height, width = picture.shape[:2]
+    covered = np.logical_or.reduce([band_cover(band, (height, width)) for band in bands])
+    small_size = (max(1, width // scale), max(1, height // scale))
+    small = cv2.resize(picture, small_size, interpolation=cv2.INTER_AREA) if scale > 1 else picture
+    hole = cv2.resize(covered.astype(np.uint8), small_size, interpolation=cv2.INTER_NEAREST) if scale > 1 else covered
+    hole = cv2.dilate(hole.astype(np.uint8), np.ones((3, 3), np.uint8)) if scale > 1 else hole.astype(np.uint8)
+    filled = cv2.inpaint(small, hole, INPAINT_RADIUS_PX, cv2.INPAINT_TELEA)
+    if scale > 1:
+        filled = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR)
+    out = picture.copy()
+    out[covered] = filled[covered]
     return out
 
 

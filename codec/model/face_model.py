@@ -26,6 +26,7 @@ from codec.errors import SadmError
 from codec.model.compose import (
     BACKGROUNDS,
     SEAMS,
+    Backdrop,
     FrameMesh,
     background_plate,
     compose_background,
@@ -127,7 +128,7 @@ class FaceModel:
     def render(self, pose: np.ndarray, shape_params: np.ndarray, texture_params: np.ndarray | None = None,
                *, seam: str = "feather", background: str = "layered",
                texture_vector: np.ndarray | None = None, plate_motion=None,
-               plate: np.ndarray | None = None) -> np.ndarray:
+               backdrop: Backdrop | None = None) -> np.ndarray:
         """The decoded frame (H, W, 3) uint8 YCrCb.
 
         ``texture_params`` (b_g) replaces the SADM prediction when given (texture updating); pass
@@ -137,8 +138,9 @@ class FaceModel:
         frame's head with the pose over the person-free plate; ``warp`` warps the whole neutral
         frame (drags scenery near the head along); ``static`` pastes on the unmoved neutral frame
         (the ghost-head baseline). ``plate_motion``: how the background layer moves the ``layered``
-        plate (`codec.motion.body.PlateMotion`: the camera's affine, the body's shift). ``plate``:
-        the plate to draw on instead of the model's (`codec.model.compose.refreshed_plate`).
+        plate (`codec.motion.body.PlateMotion`: the camera's affine, the body's shift). ``backdrop``:
+        what to draw on instead of the model's own (`backdrop`): a refreshed plate
+        (`codec.conventional.plate`), a decoded picture of the person (`codec.surround`).
         """
         if seam not in SEAMS:
             raise SadmError(f"--seam {seam!r}: choose one of {', '.join(SEAMS)}")
@@ -152,11 +154,16 @@ class FaceModel:
                 texture_params = self.texture_params(shape_params, pose)
             g = self.texture.reconstruct(texture_params)
         rgba = np.dstack([self.texture.space.to_image(g), self.texture.space.alpha])
-        target = self.frame_mesh.target_points(face, pose)
-        canvas = compose_background(self.neutral_frame, self.plate if plate is None else plate, self.frame_mesh,
-                                    target, background, plate_motion)
+        backdrop = self.backdrop if backdrop is None else backdrop
+        target = backdrop.mesh.target_points(face, pose)
+        canvas = compose_background(backdrop.neutral, backdrop.plate, backdrop.mesh, target, background, plate_motion)
         layout = self.texture.space.layout
         return paste_face(canvas, rgba, layout.points, layout.triangles, face, seam=seam)
+
+    @property
+    def backdrop(self) -> Backdrop:
+        """The model's own backdrop: its neutral frame over its person-free plate."""
+        return Backdrop(self.neutral_frame, self.plate, self.frame_mesh)
 
     def head_band(self, pose: np.ndarray, shape_params: np.ndarray) -> np.ndarray:
         """The head band's points (27, 2) image pixels for a frame's pose and b_s: the region that

@@ -66,12 +66,12 @@ def test_bar_check():
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
-    """One small end-to-end run: four methods (sadm, sadm-refined, the appearance layer, x264), two
-    qualities, two appearance rates."""
+    """One small end-to-end run: five methods (sadm, sadm-refined, the appearance layer, the
+    surround layer, x264), two qualities, two appearance rates, two surround periods."""
     out = str(tmp_path_factory.mktemp("bench") / "rd")
     code = main(["bench", "carphone", "--train", "0:40", "--test", "40:52", "--out", out, "--methods",
-                 "sadm,sadm-refined,appearance,x264", "--qualities", "0,50", "--rate-steps", "2",
-                 "--appearance-rates", "3,24", *SMALL,
+                 "sadm,sadm-refined,appearance,surround,x264", "--qualities", "0,50", "--rate-steps", "2",
+                 "--appearance-rates", "3,24", "--surround-periods", "1,6", *SMALL,
                  "--record", os.path.join(os.path.dirname(out), "rd.json")])
     assert code == 0
     with open(os.path.join(out, "results.json")) as handle:
@@ -104,6 +104,22 @@ def test_end_to_end_outputs(bench):
     assert "| SADM | q50 |" in table and "## The bar" in table and "floor" in table
 
 
+def test_the_surround_curve_draws_the_whole_picture_and_is_compared_on_it(bench):
+    """The surround layer's points: one per period, a picture every frame costs more and draws the
+    full frame better than one every 6th, both far above SADM alone's full frame (a margin: about
+    5 dB measured on carphone), the face kept; its BD table is on full-frame PSNR, without the
+    face-crop runs."""
+    _, result = bench
+    around = {p["settings"]["period"]: p["measures"] for p in result["points"] if p["method"] == "surround"}
+    sadm = next(p["measures"] for p in result["points"] if p["method"] == "sadm" and p["settings"]["quality"] == 50)
+    assert sorted(around) == [1, 6]
+    assert around[1]["bytes"] > around[6]["bytes"] and around[1]["full_psnr"] > around[6]["full_psnr"]
+    assert around[6]["full_psnr"] > sadm["full_psnr"] + 2.0
+    assert abs(around[6]["face_psnr"] - sadm["face_psnr"]) < 0.5
+    rows = result["bd_surround"]
+    assert rows and all(r["metric"] == "full_psnr" and not r["method"].endswith("-crop") for r in rows)
+
+
 def test_the_scalable_curve_buys_fidelity_with_bits_and_reports_its_worst_frames(bench):
     """The appearance layer's points: one per target rate, more bytes buy a better face (a margin:
     at 24 against 3 kbit/s it measured several dB on these 12 frames), the 5th percentile is
@@ -134,7 +150,7 @@ def test_the_record_holds_every_point_and_the_command_without_the_record_option(
     assert [p["label"] for p in record["figures"]["points"]] == [p["label"] for p in result["points"]]
     assert "per_frame" not in record["figures"]["points"][0]
     table = headline(record)
-    assert table.count("\n| ") == 4 and "| SADM q0 … q50 |" in table  # a row per curve: sadm, refined, layer, x264
+    assert table.count("\n| ") == 5 and "| SADM q0 … q50 |" in table  # a row per curve: sadm, refined, two layers, x264
     assert "BD-rate / BD-PSNR" in markdown(record)
 
 

@@ -139,7 +139,8 @@ def test_stream_carries_the_layer_and_model_frames_keep_their_packets():
             np.testing.assert_array_equal(decoded[t], model_frames[t])
         else:
             row = encoded.reconstruction[t]
-            np.testing.assert_array_equal(decoded[t], model.render(row[layout.pose], row[layout.shape], plate=plate))
+            np.testing.assert_array_equal(decoded[t], model.render(row[layout.pose], row[layout.shape],
+                                                                   backdrop=model.backdrop.with_plate(plate)))
             assert psnr(frames[t][..., 0], decoded[t][..., 0]) > psnr(frames[t][..., 0], model_frames[t][..., 0])
     assert coded.encoded.account.layer_bits_per_frame()  # the layer is counted
     assert len(coded.data) > len(plain)
@@ -172,12 +173,12 @@ def test_a_run_whose_picture_is_another_scene_does_not_become_the_plate():
 
 
 def test_the_plate_flag_needs_a_decoded_picture_of_that_very_frame():
-    from codec.conventional.layer import PLATE, SEGMENT_START, ConventionalPictures, _parse_entry
+    from codec.conventional.layer import PLATE, SEGMENT_START, ConventionalPictures, parse_entry
 
-    entry = _parse_entry(bytes([PLATE]) + bytes([2]) + b"packet", "test")
+    entry = parse_entry(bytes([PLATE]) + bytes([2]) + b"packet", "test")
     assert entry.plate and entry.starts is None and entry.packet == b"packet"
-    assert not _parse_entry(bytes([0, 2]) + b"p", "test").plate
-    start = _parse_entry(bytes([SEGMENT_START | PLATE, 1, 1, 30, 1, 64, 48]) + b"p", "test")
+    assert not parse_entry(bytes([0, 2]) + b"p", "test").plate
+    start = parse_entry(bytes([SEGMENT_START | PLATE, 1, 1, 30, 1, 64, 48]) + b"p", "test")
     assert start.plate and start.starts is not None
     frames = moving_frames(6)
     mask = np.array([0, 1, 1, 1, 0, 0], bool)

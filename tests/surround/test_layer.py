@@ -1,0 +1,128 @@
+"""The surround layer on synthetic frames: pictures every period round-trip, a lost or hostile
+entry is refused without a wrong picture, and the decoder draws the model's face on them."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from codec.conventional.video import CODEC_NAMES, SegmentFormat
+from codec.metrics import psnr
+from codec.surround import surround_scale
+from codec.surround.layer import SurroundPictures, code_surround, payload_bytes
+from tests.conventional.test_layer import moving_frames
+
+FPS = Fraction(30)
+
+
+def _fmt(width: int = 64, height: int = 48, scale: int = 1) -> SegmentFormat:
+    return SegmentFormat.for_frame(CODEC_NAMES["vp9"], 40, scale, width, height)
+
+
+def test_pictures_every_period_of_each_model_run_round_trip():
+    frames = moving_frames(14)
+    drawn = np.ones(14, bool)
+    drawn[6:8] = False  # the conventional layer's frames: the surround has none there
+    payloads, report = code_surround(frames, drawn, _fmt(), 3, FPS, frames_per_item=4)
+    assert sorted(report.pictures) == [0, 3, 8, 11]  # every 3rd frame of the runs 0:6 and 8:14
+    assert report.segments == [(0, 6, 3), (8, 14, 3)]
+    walk = SurroundPictures(payloads, 64, 48)
+    for t in range(14):
+        picture = walk.picture(t)
+        if t in report.pictures:
+            np.testing.assert_array_equal(picture, report.pictures[t])
+            assert psnr(frames[t][..., 0], picture[..., 0]) > 30.0
+        else:
+            assert picture is None
+    assert walk.decoded == 4 and not walk.notices
+    parts = payload_bytes(payloads)
+    assert parts["pictures"] == 4 and parts["segments"] == 2 and not parts["damaged"]
+    assert parts["packets"] == report.packet_bytes
+    assert parts["packets"] + parts["fields"] == sum(len(p) for p in payloads.values())
+
+
+def test_a_lost_entry_ends_its_segment_and_a_hostile_one_is_refused():
+    frames = moving_frames(12)
+    payloads, report = code_surround(frames, np.ones(12, bool), _fmt(), 2, FPS, frames_per_item=2)
+    lost = {k: v for k, v in payloads.items() if k != 4}  # the item carrying frame 4's picture
+    walk = SurroundPictures(lost, 64, 48)
+    shown = [walk.picture(t) for t in range(12)]
+    assert [t for t, p in enumerate(shown) if p is not None] == [0, 2]  # nothing after the gap
+    assert any("frame 4 is missing" in line for line in walk.notices)
+    # A segment that declares another frame size is refused, not decoded at that size.
+    walk = SurroundPictures(payloads, 128, 96)
+    assert all(walk.picture(t) is None for t in range(12))
+    assert any("declares" in line for line in walk.notices)
+    # A damaged item is reported in one line, and its pictures are not shown.
+    walk = SurroundPictures({**payloads, 0: b"\xff\xff\xff"}, 64, 48)
+    assert walk.picture(0) is None and walk.notices
+
+
+def test_period_out_of_range_is_refused():
+    with pytest.raises(ValueError, match="period"):
+        code_surround(moving_frames(4), np.ones(4, bool), _fmt(), 0, FPS, 2)
+
+
+def test_the_picture_size_follows_the_frame_width():
+    assert [surround_scale(w) for w in (64, 176, 640, 1280)] == [1, 2, 4, 8]
+
+
+def test_the_decoder_draws_the_model_face_on_the_surround_pictures():
+    """A scene unlike the model's plate: with the surround layer the decoded frames are close to
+    it; on a picture's own frame the face is pasted straight on that picture."""
+    from bitstream.layout import SURROUND
+    from codec.decoder import decode_bytes, render_clip
+    from codec.encoder import EncoderSettings, encode_parameters
+    from codec.parameters import ParameterLayout, neutral_vector, render_parameters
+    from codec.surround.clip import surround_layer
+    from codec.wire import WireModel
+    from tests.tiny_model import train_tiny_model
+
+    model = train_tiny_model()
+    wire = WireModel.exact_of(model)
+    n = 12
+    values = np.tile(neutral_vector(model), (n, 1))
+    values[:, 2] += np.linspace(0, 2, n)  # the head drifts right by two pixels
+    plain = render_parameters(model, values, False)
+    scene = np.pad(moving_frames(1)[0], ((48, 48), (56, 56), (0, 0)), mode="edge")[None]
+    frames = plain.copy()
+    outside = np.ones(plain.shape[1:3], bool)
+    outside[40:104, 50:126] = False  # around the face: a scene the plate never showed
+    frames[:, outside] = scene[:, outside]  # a still scene: the held frames are right too
+    layer = surround_layer(frames, np.ones(n, bool), 90, FPS, 3, period=4)
+    data, _, _ = encode_parameters(wire, values, EncoderSettings(), FPS, layers={SURROUND: layer.items})
+    clip = decode_bytes(data, wire=wire)
+    assert clip.has_surround
+    decoded = render_clip(clip)
+    layout = ParameterLayout.of(model)
+    for t in range(n):
+        assert psnr(frames[t][..., 0], decoded[t][..., 0]) > psnr(frames[t][..., 0], plain[t][..., 0]) + 3.0, t
+        if t % 4 == 0:
+            picture = layer.report.pictures[t]
+            row = clip.values[t]
+            from codec.model.compose import Backdrop
+
+            expected = model.render(row[layout.pose], row[layout.shape],
+                                    backdrop=Backdrop(picture, picture, model.frame_mesh), background="static")
+            np.testing.assert_array_equal(decoded[t], expected)
+
+
+def test_a_plate_from_a_picture_changes_only_where_the_head_may_be():
+    from codec.model.compose import band_cover, plate_from_picture
+    from codec.parameters import ParameterLayout, neutral_vector
+    from tests.tiny_model import train_tiny_model
+
+    model = train_tiny_model()
+    layout = ParameterLayout.of(model)
+    row = neutral_vector(model)
+    band = model.head_band(row[layout.pose], row[layout.shape])
+    rng = np.random.default_rng(3)
+    picture = rng.integers(0, 256, (model.height, model.width, 3), dtype=np.uint8)
+    cover = band_cover(band, picture.shape[:2])
+    assert 0 < cover.sum() < cover.size
+    for scale in (1, 2):
+        plate = plate_from_picture(picture, [band], scale)
+        np.testing.assert_array_equal(plate[~cover], picture[~cover])
+        assert np.any(plate[cover] != picture[cover])
