@@ -91,10 +91,11 @@ BENCHES: tuple[Bench, ...] = (
           "SADM's texture residual coded as a low-delay AV1 video in the shape-normalised texture space "
           "(every frame, every 2nd, every 4th), beside SADM alone, on held-out frames of carphone and single_face."),
     Bench("camera_motion_bench", "tools.camera_motion_bench", (),
-          "Camera motion (`sadm encode --camera-motion`)",
-          "Full-frame, head and face PSNR and kbit/s without and with the background layer (the plate moved "
-          "with the camera), on held-out frames of carphone and single_face.",
-          images=("docs/figures/camera_motion.png",)),
+          "The whole picture (`sadm encode --camera-motion`, `--surround`)",
+          "Full-frame, head and face PSNR and kbit/s without the whole-picture layers, with the background layer "
+          "(the plate moved with the camera) and with the surround layer at four periods, on held-out frames of "
+          "carphone and single_face.",
+          images=("docs/figures/camera_motion.png", "docs/figures/whole_picture.mp4")),
     Bench("scene_cut_bench", "tools.scene_cut_bench", (), "The conventional layer (`sadm encode`, issue 18)",
           "Carphone cut to bikes and bigbuckbunny, and carphone with a patch over the mouth: frames per layer, "
           "the conventional frames against the same codec alone at the same rate, the model's frames with and "
@@ -182,7 +183,8 @@ def results_markdown(records: dict[str, dict]) -> str:
         lines += [f"Command: `{record['command']}`  ", f"Ran on: {provenance(record)}.", "",
                   _renderer(record)(record).rstrip("\n")]
         for image in bench.shown() if bench else []:
-            lines += ["", f"![{Path(image).stem.replace('_', ' ')}]({Path(image).relative_to('docs')})"]
+            name, target = Path(image).stem.replace('_', ' '), Path(image).relative_to('docs')
+            lines += ["", f"[{name} (video)]({target})" if target.suffix == ".mp4" else f"![{name}]({target})"]
     return "\n".join(lines) + "\n"
 
 
