@@ -19,18 +19,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL, REGION
+from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL, REGION, SURROUND
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
 from codec.appearance.coding import AppearanceDecoder
 from codec.conventional.layer import ConventionalPictures
+from codec.conventional.plate import PlateChain
 from codec.conventional.region_layer import RegionPictures
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
 from codec.motion.body import PlateMotion, body_weight
 from codec.motion.coding import MotionDecoder
 from codec.parameters import iter_rendered, neutral_vector, render_parameters, split_vectors
+from codec.surround.backdrop import SurroundBackdrops
+from codec.surround.layer import SurroundPictures
 from codec.wire import WireModel, check_stream_model, wire_for_stream
 
 
@@ -72,6 +75,17 @@ class DecodedClip:
         """A fresh walk of the region layer over this clip's frames (call `patch` in order)."""
         header = self.stream.header
         return RegionPictures(self.stream.layers.get(REGION, {}), header.width, header.height, where)
+
+    @property
+    def has_surround(self) -> bool:
+        """The stream carries the surround layer (`codec.surround`)."""
+        return bool(self.stream.header.layers and self.stream.layers.get(SURROUND))
+
+    def surround_backdrops(self, where: str = "stream") -> SurroundBackdrops:
+        """A fresh walk of the surround layer over this clip's frames (call `at` in order)."""
+        header = self.stream.header
+        pictures = SurroundPictures(self.stream.layers.get(SURROUND, {}), header.width, header.height, where)
+        return SurroundBackdrops(self.wire.model, pictures)
 
     def appearance_decoder(self, *, strict: bool = False, where: str = "stream") -> AppearanceDecoder:
         """A fresh walk of the appearance layer over this clip's frames (call `texture` in order)."""
@@ -130,7 +144,7 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
 
 def render_clip(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None) -> np.ndarray:
     """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
-    if clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_regions:
+    if clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_regions or clip.has_surround:
         return np.stack(list(iter_frames(clip, strict=strict, notices=notices)))
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
@@ -144,11 +158,16 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     With the background layer the plate moves with the camera (`codec.motion`); its items are
     numbered by coded frame, so when frames were left out (a resynchronisation) it is not applied.
     With the conventional layer its frames show its pictures (`codec.conventional.layer`; a lost or
-    damaged one holds the last picture, and ``notices`` says so). With the region layer its boxes
-    are composited over the model's picture (`codec.conventional.region_layer`; where a region is
-    known but its pixels are not, the last picture shown is held, never the model's face alone).
+    damaged one holds the last picture, and ``notices`` says so), and a picture it names the plate
+    is the one the model's next frames are drawn on (`codec.conventional.plate`; not with the
+    background layer, whose motions are relative to the trained plate). With the region layer its
+    boxes are composited over the model's picture (`codec.conventional.region_layer`; where a
+    region is known but its pixels are not, the last picture shown is held, never the model's face
+    alone). With the surround layer each of its pictures is the backdrop of the model's frames
+    until the next (`codec.surround.backdrop`; the background layer is then not applied).
     """
-    if not clip.has_appearance and not clip.has_motion and not clip.has_conventional and not clip.has_regions:
+    if not (clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_regions
+            or clip.has_surround):
         yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
         return
     model = clip.wire.model
@@ -157,8 +176,10 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     regions = clip.region_pictures(where) if clip.has_regions else None
     shown = None  # the last frame output (held where a region's pixels are missing)
     dropped = clip.timeline is not None and clip.timeline.dropped
-    motion = clip.motion_decoder() if clip.has_motion and not dropped else None
+    surround = clip.surround_backdrops(where) if clip.has_surround and not dropped else None
+    motion = clip.motion_decoder() if clip.has_motion and not dropped and surround is None else None
     weight = body_weight(model) if motion is not None else None
+    plates = PlateChain(model) if pictures is not None and not clip.has_motion else None
     poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
     for t in range(len(clip.values)):
         pose, b_s = poses[t], shapes[t]
@@ -166,14 +187,20 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
             texture = walk.texture(t, pose, b_s, bool(clip.received[t]) and not dropped)
         picture = pictures.picture(t) if pictures is not None and not dropped else None
         patch = regions.patch(t) if regions is not None and not dropped else None
+        around, mode = surround.at(t, clip.values[t]) if surround is not None else (None, "layered")
         if picture is None and patch is not None and patch.frozen:
             picture = shown if shown is not None else np.full((model.height, model.width, 3), 128, np.uint8)
-        if picture is None:
+        if picture is None:  # the model draws this frame (the conventional layer's frames show its pictures)
             moved = None if motion is None else PlateMotion(motion.affine(t), motion.body_shift(t), weight)
+            backdrop = None if plates is None else plates.follow(pictures.plate_frame, pictures.plate, clip.values, t)
+            if around is not None:
+                backdrop = around
             if walk is not None:
-                picture = model.render(pose, b_s, texture_vector=texture, plate_motion=moved)
+                picture = model.render(pose, b_s, texture_vector=texture, plate_motion=moved, backdrop=backdrop,
+                                       background=mode)
             else:
-                picture = model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved)
+                picture = model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved,
+                                       backdrop=backdrop, background=mode)
             if patch is not None:
                 picture = patch.over(picture)
         shown = picture
@@ -185,8 +212,12 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
             notices.extend(pictures.notices)
         if regions is not None:
             notices.extend(regions.notices)
+        if surround is not None:
+            notices.extend(surround.pictures.notices)
         if motion is not None:
             notices.extend(motion.notices)
+        elif clip.has_motion and surround is not None:
+            notices.append("background layer not applied: the surround layer draws the scene")
         elif clip.has_motion:
             notices.append("background layer not applied: frames were left out (resynchronised), "
                            "so its frame numbers no longer match the output")

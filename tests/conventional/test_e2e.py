@@ -101,3 +101,59 @@ def test_another_person_is_coded_conventionally_and_reported(carphone, tmp_path,
     assert code == 0, err
     decoded = read_video(tmp_path / "other_out.y4m").frames
     assert min(psnr(a[..., 0], b[..., 0]) for a, b in zip(frames, decoded, strict=True)) > 25.0
+
+
+
+def test_one_rate_control_moves_both_layers(carphone, tmp_path, capsys):
+    """``--rate`` on a clip with model and conventional frames searches the quality both layers share:
+    each target is met within the +-10 % bar (model excluded, all framing in), and a lower target
+    makes both the appearance layer and the conventional layer cheaper, not one of them alone."""
+    import re
+
+    bikes = bikes_frames(8)
+    frames = np.concatenate([carphone.frames[72:88], bikes, carphone.frames[88:96]])
+    write_video(tmp_path / "cut.y4m", list(frames), 30)
+    layer_bits, qualities = {}, {}
+    for target in (10.0, 30.0):
+        code, out, err = _run(["encode", str(tmp_path / "cut.y4m"), "-m", carphone.model_path, "--rate", str(target),
+                               "-o", str(tmp_path / f"r{target:g}.sadm")], capsys)
+        assert code == 0, err
+        kbps = float(re.search(r"= ([0-9.]+) kbit/s without the model", out).group(1))
+        assert abs(kbps - target) <= 0.10 * target, (target, kbps)
+        by_layer = re.search(r"bits/frame by layer: (.*)", out).group(1)
+        layer_bits[target] = {name: float(re.search(rf"{name} ([0-9.]+)", by_layer).group(1))
+                              for name in ("appearance", "conventional")}
+        qualities[target] = float(re.search(r"shared quality ([0-9.]+)", out).group(1))
+    assert qualities[10.0] < qualities[30.0]
+    for name in ("appearance", "conventional"):
+        assert layer_bits[10.0][name] < layer_bits[30.0][name], (name, layer_bits)
+
+
+def test_the_model_resumes_over_the_scene_the_conventional_layer_last_showed(carphone, tmp_path, capsys):
+    """A patch over the mouth on held-out frames 84:100 sends them to the conventional layer; the
+    model frames after it are drawn over that layer's last picture (outside the head band), not
+    over the trained plate, which puts the body and the scenery back where training had them.
+    Measured here: +6.4 dB full-frame luma PSNR over the 20 frames after the run."""
+    from codec.decoder import decode_bytes, render_clip
+    from codec.parameters import render_parameters
+
+    frames = carphone.frames[72:120].copy()
+    landmarks = carphone.tracked.landmarks[72:120]
+    for t in range(12, 28):
+        mouth = landmarks[t, 48:68]
+        centre, half = mouth.mean(axis=0), 0.8 * np.ptp(mouth, axis=0)
+        (x0, y0), (x1, y1) = np.round(centre - half).astype(int), np.round(centre + half).astype(int)
+        frames[t, y0:y1, x0:x1] = (150, 150, 110)
+    write_video(tmp_path / "occluded.y4m", list(frames), 30)
+    code, out, err = _run(["encode", str(tmp_path / "occluded.y4m"), "-m", carphone.model_path, "-o",
+                           str(tmp_path / "occluded.sadm")], capsys)
+    assert code == 0, err
+    clip = decode_bytes((tmp_path / "occluded.sadm").read_bytes(), carphone.model_path)
+    decoded = render_clip(clip)
+    on_trained_plate = render_parameters(clip.wire.model, clip.values, False)
+    conventional = [t for t in range(48) if t in clip.conventional_pictures().entries]
+    after = range(max(conventional) + 1, 48)
+    assert 12 in conventional and len(after) >= 10
+    gain = np.mean([psnr(frames[t][..., 0], decoded[t][..., 0]) - psnr(frames[t][..., 0], on_trained_plate[t][..., 0])
+                    for t in after])
+    assert gain > 3.0, gain
