@@ -130,7 +130,8 @@ def test_one_rate_control_moves_both_layers(carphone, tmp_path, capsys):
 
 
 def test_the_model_resumes_over_the_scene_the_conventional_layer_last_showed(carphone, tmp_path, capsys):
-    """A patch over the mouth on held-out frames 84:100 sends them to the conventional layer; the
+    """A patch over the mouth on held-out frames 84:100 sends them to the conventional layer (as
+    whole frames: ``--no-regions``, as for any run of whole frames with the face back after it); the
     model frames after it are drawn over that layer's last picture (outside the head band), not
     over the trained plate, which puts the body and the scenery back where training had them.
     Measured here: +6.4 dB full-frame luma PSNR over the 20 frames after the run."""
@@ -145,8 +146,8 @@ def test_the_model_resumes_over_the_scene_the_conventional_layer_last_showed(car
         (x0, y0), (x1, y1) = np.round(centre - half).astype(int), np.round(centre + half).astype(int)
         frames[t, y0:y1, x0:x1] = (150, 150, 110)
     write_video(tmp_path / "occluded.y4m", list(frames), 30)
-    code, out, err = _run(["encode", str(tmp_path / "occluded.y4m"), "-m", carphone.model_path, "-o",
-                           str(tmp_path / "occluded.sadm")], capsys)
+    code, out, err = _run(["encode", str(tmp_path / "occluded.y4m"), "-m", carphone.model_path, "--no-regions",
+                           "-o", str(tmp_path / "occluded.sadm")], capsys)  # whole frames, not a region
     assert code == 0, err
     clip = decode_bytes((tmp_path / "occluded.sadm").read_bytes(), carphone.model_path)
     decoded = render_clip(clip)

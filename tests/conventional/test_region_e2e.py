@@ -48,9 +48,11 @@ def test_an_occluder_over_the_mouth_is_coded_as_a_region(carphone, tmp_path, cap
         model_there = psnr(decoded["model"][t][..., 0], decoded["region"][t][..., 0], mask)
         assert shown > 30.0 and shown > model_there + 10.0, (t, shown, model_there)
     assert sizes["region"] < 0.7 * sizes["whole"], sizes
-    # The model's frames away from the occluder barely move (the tracker-gap frames' parameters are
-    # new, so the clip's quantiser steps and tables are refitted).
+    # The model's frames away from the occluder barely move against the model alone's (the
+    # tracker-gap frames' parameters are new, so the clip's quantiser steps and tables are refitted).
+    # Not against "whole": after its run of whole frames the model draws on that run's last picture
+    # (codec.conventional.plate), which a region leaves no reason to do.
     for t in [*range(SPAN.start - 3), *range(SPAN.stop + 3, len(frames))]:
-        assert psnr(decoded["whole"][t][..., 0], decoded["region"][t][..., 0]) > 35.0, t
+        assert psnr(decoded["model"][t][..., 0], decoded["region"][t][..., 0]) > 35.0, t
     code, out, _ = _run(["info", str(tmp_path / "region.sadm")], capsys)
     assert code == 0 and "region layer bits/frame" in out
