@@ -56,8 +56,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         help="add the surround layer: the body, hair and scenery as a low-rate video (one picture "
                              "every --surround-period frames, at reduced size) that the model's face is drawn on "
                              "(issue 17; not with --camera-motion)")
-    encode.add_argument("--surround-period", type=whole_number(1, MAX_PERIOD), default=DEFAULT_PERIOD, metavar="N",
-                        help=f"frames per surround picture (default {DEFAULT_PERIOD})")
+    encode.add_argument("--surround-period", type=whole_number(1, MAX_PERIOD), default=None, metavar="N",
+                        help=f"frames per surround picture (default: from --quality, {DEFAULT_PERIOD} at "
+                             f"{DEFAULT_QUALITY}; with --rate, the densest that leaves a quarter of the rate to "
+                             "the face)")
     encode.add_argument("--no-conventional", action="store_true",
                         help="never switch to the conventional layer (frames without a face repeat the last "
                              "parameters, as before issue 18)")
@@ -166,14 +168,20 @@ def cmd_encode(args: argparse.Namespace) -> int:
                 values, choice = plan.values, plan.choice
         if not choice.conventional.any() and plan is None:
             choice = None
-    surround = None
+    surround = plan_around = None
     if args.surround:
-        from bitstream.layout import SURROUND
-        from codec.surround.clip import surround_layer
+        from codec.surround.clip import SurroundPlan
 
         drawn = np.ones(len(clip.frames), bool) if choice is None else ~choice.conventional
-        surround = surround_layer(clip.frames, drawn, args.quality, clip.fps, settings.frames_per_packet,
-                                  period=args.surround_period, codec=args.conventional_codec)
+        plan_around = SurroundPlan(clip.frames, drawn, clip.fps, settings.frames_per_packet,
+                                   period=args.surround_period, codec=args.conventional_codec)
+        if args.rate is None:
+            surround = plan_around.at(args.quality)
+        else:  # the densest period that leaves a quarter of the rate to the face
+            base_kbps = 8.0 * (len(data) - encoded.account.model_bytes) * float(clip.fps) / len(clip.frames) / 1000
+            surround = plan_around.for_rate(args.quality, args.rate, base_kbps)
+        from bitstream.layout import SURROUND
+
         motion_layer = {**motion_layer, SURROUND: surround.items}
         if choice is None and not (args.appearance or args.rate is not None):
             data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
@@ -225,6 +233,11 @@ def cmd_encode(args: argparse.Namespace) -> int:
     print(f"  rate: {bits['total']:.1f} bits/frame = {bits['total'] * float(clip.fps) / 1000:.3f} kbit/s "
           f"without the model (symbols {bits['symbols']:.1f}, framing {bits['framing']:.1f}, "
           f"header+end {bits['stream']:.1f} bits/frame)")
+    kbps = bits["total"] * float(clip.fps) / 1000
+    if layered is not None and args.rate is not None and abs(kbps - args.rate) > RATE_BAR * args.rate:
+        sys.stderr.write(f"sadm: warning: {args.video}: the stream is at {kbps:.2f} kbit/s, not within "
+                         f"{RATE_BAR:.0%} of --rate {args.rate:g} (the lowest or highest this clip reaches"
+                         + (", the surround layer included" if surround is not None else "") + ")\n")
     if choice is not None:
         _print_layers(choice, conventional, account, len(clip.frames), args.rate)
     if layered is not None:
@@ -247,6 +260,10 @@ def cmd_encode(args: argparse.Namespace) -> int:
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
           " tracking included" + (", refining included" if args.refine else "") + ")")
     return 0
+
+
+RATE_BAR = 0.10
+"""``--rate`` is met when the whole stream is within this fraction of the target; else a warning."""
 
 
 def _print_appearance(report, lam: float, how: str) -> None:

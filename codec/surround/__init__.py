@@ -24,6 +24,23 @@ MIN_CODED_WIDTH = 88
 SCALES = (1, 2, 4, 8)
 
 
+#: ``--quality`` below each bound -> frames per picture, when the period is not given (at the
+#: default quality, 55, `DEFAULT_PERIOD`; ``--rate`` picks it from the rate instead,
+#: `codec.surround.clip.SurroundPlan.for_rate`).
+PERIOD_FOR_QUALITY = ((30.0, 12), (45.0, 8), (65.0, 4), (85.0, 2))
+#: The periods ``--rate`` chooses from, densest first.
+RATE_PERIODS = (1, 2, 4, 8, 12, 16)
+#: With ``--rate`` the surround layer (with the parameter stream) takes at most this share of the
+#: target; the rate control spends the rest on the face (the appearance layer). A period is a
+#: step, so the rate control cannot meet a target between two periods by the period alone.
+RATE_SHARE = 0.75
+
+
+def period_for_quality(quality: float) -> int:
+    """Frames per surround picture at a ``--quality`` (`PERIOD_FOR_QUALITY`; 1 from 85 up)."""
+    return next((period for bound, period in PERIOD_FOR_QUALITY if quality < bound), 1)
+
+
 def surround_scale(width: int) -> int:
     """The down-scale factor of the surround video for frames ``width`` pixels wide."""
     return max(s for s in SCALES if s == 1 or width / s >= MIN_CODED_WIDTH)

@@ -9,7 +9,14 @@ import numpy as np
 
 from codec.conventional.clip import codec_quality_for
 from codec.conventional.video import CODEC_NAMES, DEFAULT_CODEC, QUALITY_RANGE, SegmentFormat
-from codec.surround import DEFAULT_PERIOD, surround_quality, surround_scale
+from codec.surround import (
+    DEFAULT_PERIOD,
+    RATE_PERIODS,
+    RATE_SHARE,
+    period_for_quality,
+    surround_quality,
+    surround_scale,
+)
 from codec.surround.layer import SurroundReport, code_surround
 
 
@@ -36,4 +43,45 @@ def surround_layer(frames: np.ndarray, drawn: np.ndarray, quality: float, fps: F
     return SurroundLayer(items, report, fmt, period)
 
 
-__all__ = ["SurroundLayer", "surround_layer"]
+class SurroundPlan:
+    """The surround layer of one clip at any ``--quality`` (`at`) or rate (`for_rate`): with
+    ``period`` None the period follows the quality (`codec.surround.period_for_quality`) or the
+    rate, else it is fixed; each distinct coding is done once."""
+
+    def __init__(self, frames: np.ndarray, drawn: np.ndarray, fps: Fraction, frames_per_item: int, *,
+                 period: int | None = None, codec: str = DEFAULT_CODEC):
+        self.frames, self.drawn, self.fps, self.frames_per_item = frames, np.asarray(drawn, bool), fps, frames_per_item
+        self.period, self.codec = period, codec
+        self._coded: dict[tuple[int, int], SurroundLayer] = {}
+
+    def at(self, quality: float) -> SurroundLayer:
+        """The layer at ``quality``."""
+        period = self.period if self.period is not None else period_for_quality(quality)
+        knob = surround_quality(codec_quality_for(quality, self.codec), QUALITY_RANGE[CODEC_NAMES[self.codec]][1])
+        if (knob, period) not in self._coded:
+            self._coded[knob, period] = surround_layer(self.frames, self.drawn, quality, self.fps,
+                                                       self.frames_per_item, period=period, codec=self.codec)
+        return self._coded[knob, period]
+
+    def for_rate(self, quality: float, target_kbps: float, base_kbps: float) -> SurroundLayer:
+        """The layer at ``quality`` with the densest period (`RATE_PERIODS`) whose bits and the
+        parameter stream's (``base_kbps``) take at most `RATE_SHARE` of ``target_kbps``, else the
+        sparsest; a fixed ``period`` stays."""
+        if self.period is not None:
+            return self.at(quality)
+        n_seconds = len(self.frames) / float(self.fps)
+        layer = None
+        for period in RATE_PERIODS:
+            layer = self._with_period(quality, period)
+            kbps = 8.0 * sum(len(item) for item in layer.items.values()) / n_seconds / 1000.0
+            if base_kbps + kbps <= RATE_SHARE * target_kbps:
+                return layer
+        return layer
+
+    def _with_period(self, quality: float, period: int) -> SurroundLayer:
+        fixed = SurroundPlan(self.frames, self.drawn, self.fps, self.frames_per_item, period=period, codec=self.codec)
+        fixed._coded = self._coded  # share the codings
+        return fixed.at(quality)
+
+
+__all__ = ["SurroundLayer", "SurroundPlan", "surround_layer"]

@@ -46,3 +46,24 @@ def test_surround_and_camera_motion_do_not_combine(carphone, tmp_path, capsys):
                          "--camera-motion", "-o", str(tmp_path / "x.sadm")], capsys)
     assert code != 0 and err.count("\n") == 1 and "--surround" in err and "Traceback" not in err
     assert not (tmp_path / "x.sadm").exists()
+
+
+def test_the_rate_control_moves_the_surround_with_the_other_layers(carphone, tmp_path, capsys):
+    """``--surround --rate``: the target is met within the 10 % bar with the surround's bits in,
+    and a higher target buys pictures more often (the densest period that leaves a quarter of the
+    rate to the face, `codec.surround.clip.SurroundPlan.for_rate`); a target under what the clip
+    reaches is warned about in one line."""
+    import re
+
+    periods = {}
+    for target in (8.0, 20.0):  # on 24 frames: the lowest this clip reaches is about 6.5 kbit/s
+        code, out, err = _run(["encode", carphone.path, "-m", carphone.model_path, "--frames", "72:96", "--surround",
+                               "--rate", str(target), "-o", str(tmp_path / f"r{target:g}.sadm")], capsys)
+        assert code == 0, err
+        kbps = float(re.search(r"= ([0-9.]+) kbit/s without the model", out).group(1))
+        assert abs(kbps - target) <= 0.10 * target, (target, kbps)
+        periods[target] = int(re.search(r"surround layer: \d+ pictures \(every (\d+) frames", out).group(1))
+    assert periods[20.0] < periods[8.0], periods
+    code, _, err = _run(["encode", carphone.path, "-m", carphone.model_path, "--frames", "72:96", "--surround",
+                         "--rate", "2", "-o", str(tmp_path / "low.sadm")], capsys)
+    assert code == 0 and "not within 10% of --rate 2" in err and "surround layer included" in err

@@ -126,3 +126,19 @@ def test_a_plate_from_a_picture_changes_only_where_the_head_may_be():
         plate = plate_from_picture(picture, [band], scale)
         np.testing.assert_array_equal(plate[~cover], picture[~cover])
         assert np.any(plate[cover] != picture[cover])
+
+
+def test_the_period_follows_the_quality_unless_given_and_each_coding_is_done_once():
+    from codec.surround import DEFAULT_PERIOD, period_for_quality
+    from codec.surround.clip import SurroundPlan
+
+    assert period_for_quality(55) == DEFAULT_PERIOD
+    assert [period_for_quality(q) for q in (0, 40, 55, 80, 100)] == [12, 8, 4, 2, 1]
+    frames = moving_frames(8)
+    plan = SurroundPlan(frames, np.ones(8, bool), FPS, 4)
+    assert plan.at(55).period == 4 and plan.at(100).period == 1
+    assert plan.at(54) is plan.at(55)  # the same codec setting and period: coded once
+    fixed = SurroundPlan(frames, np.ones(8, bool), FPS, 4, period=3)
+    assert fixed.at(0).period == fixed.at(100).period == 3 == fixed.for_rate(55, 1000.0, 0.0).period
+    assert plan.for_rate(55, 1e6, 0.0).period == 1  # room for a picture every frame
+    assert plan.for_rate(55, 0.1, 0.0).period == 16  # no room: the sparsest
