@@ -16,6 +16,12 @@ A step is taken only when it lowers the error, so the result is never worse than
 Against Powell's method with 150 renders a frame (measured once, on carphone's two held-out splits):
 0.02-0.08 dB less face PSNR, 3.5 times faster.
 
+A faster fitter stands beside this search: Gauss-Newton in the canonical texture frame
+(`codec.canonical_fit`, as active appearance model trackers fit), which samples the frame instead
+of rendering it. `refine_clip` and `fit_landmarks` take either (``method``: `SEARCH`,
+`GAUSS_NEWTON`, or `AUTO`, the default, which picks by the model's face size where each measured
+no worse in held-out face PSNR: see `auto_method`).
+
 The same search, with the texture target `SPAN`, is also a landmark tracker: model-based fitting
 in the manner of an active appearance model. At each candidate geometry the frame's own texture is
 sampled and projected onto the texture model's span (the best b_g any sender could send there), and
@@ -52,6 +58,19 @@ SPAN = "span"
 
 #: What is rendered on each candidate geometry: None (SADM's prediction), b_g, or `SPAN`.
 TextureTarget = np.ndarray | str | None
+#: Fitting methods: this module's search (renders the frame), Gauss-Newton in the canonical frame
+#: (`codec.canonical_fit`), or the one of the two `auto_method` picks for the model.
+SEARCH = "search"
+GAUSS_NEWTON = "gauss-newton"
+AUTO = "auto"
+METHODS = (AUTO, SEARCH, GAUSS_NEWTON)
+#: `AUTO` picks Gauss-Newton for a model whose mean face has its eyes at least this far apart
+#: (image pixels at pose scale 1), the search below it. Measured by ``tools.speed_bench`` (held-out
+#: face PSNR, the README's speed section): Gauss-Newton was no worse than the 4-iteration search on
+#: single_face at 640x360 (eyes 70 px apart) and 1280x720 (139 px), and worse on carphone (22 px)
+#: and carphone upscaled to 352x288 (43 px), where the frame's pixels, not the texture model's,
+#: decide the fit (see `codec.canonical_fit`).
+AUTO_MIN_IOD_PX = 56.0
 
 
 def _render_luma(model: FaceModel, frame: np.ndarray, values: np.ndarray, mask: np.ndarray,
@@ -119,25 +138,64 @@ def refine_frame(model: FaceModel, frame: np.ndarray, landmarks: np.ndarray, val
     return best
 
 
+def auto_method(model: FaceModel, method: str = AUTO) -> str:
+    """`SEARCH` or `GAUSS_NEWTON`: ``method`` itself, or for `AUTO` the one that measured no worse
+    for faces of the model's size (`AUTO_MIN_IOD_PX`)."""
+    from codec.model.texture import inter_ocular_distance
+
+    if method not in METHODS:
+        raise ValueError(f"fitting method {method!r}: one of {', '.join(METHODS)}")
+    if method != AUTO:
+        return method
+    return GAUSS_NEWTON if inter_ocular_distance(model.shape.mean) >= AUTO_MIN_IOD_PX else SEARCH
+
+
 def refine_clip(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
                 values: np.ndarray, *, iterations: int = DEFAULT_ITERATIONS,
-                texture_params: TextureTarget = None) -> np.ndarray:
+                texture_params: TextureTarget = None, method: str = AUTO) -> np.ndarray:
     """`refine_frame` on every frame with a face; (T, 4 + n_s) like ``values``. Frames without a
-    face keep their values (they repeat the previous frame's, which the refined one replaces)."""
+    face keep their values (they repeat the previous frame's, which the refined one replaces).
+
+    ``method`` (`auto_method`): with `GAUSS_NEWTON` (SADM's texture only: ``texture_params``
+    None) each frame is fitted by `codec.canonical_fit` from its tracked values or the previous
+    frame's fit, whichever the model explains better; ``iterations`` then counts the search's
+    iterations only, and the Gauss-Newton fit takes its own default."""
     out = np.array(values, dtype=np.float64, copy=True)
+    fitter = _fast_fitter(model, method, texture_params)
     previous = None
     for index in progress(range(len(frames)), len(frames), "refine"):
         if found[index]:
-            out[index] = refine_frame(model, frames[index], landmarks[index], values[index],
-                                      iterations=iterations, texture_params=texture_params)
+            if fitter is not None:
+                from codec.canonical_fit import SADM
+
+                starts = () if previous is None else (previous,)
+                fitted = fitter.fit(frames[index], values[index], target=SADM, starts=starts, region=landmarks[index])
+                out[index, ParameterLayout.of(model).geometry] = fitted.values
+            else:
+                out[index] = refine_frame(model, frames[index], landmarks[index], values[index],
+                                          iterations=iterations, texture_params=texture_params)
             previous = out[index]
         elif previous is not None:
             out[index] = previous
     return out
 
 
+def _fast_fitter(model: FaceModel, method: str, texture_params: TextureTarget = None):
+    """A `codec.canonical_fit.CanonicalFitter` when ``method`` resolves to Gauss-Newton (which fits
+    SADM's texture or the span, not a given b_g), else None (the search)."""
+    if auto_method(model, method) != GAUSS_NEWTON:
+        return None
+    if texture_params is not None and not isinstance(texture_params, str):
+        if method == GAUSS_NEWTON:
+            raise ValueError("the Gauss-Newton fitter fits SADM's texture or the span, not a given b_g")
+        return None
+    from codec.canonical_fit import CanonicalFitter
+
+    return CanonicalFitter(model)
+
+
 def fit_landmarks(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray, *,
-                  iterations: int = DEFAULT_ITERATIONS) -> np.ndarray:
+                  iterations: int = DEFAULT_ITERATIONS, method: str = AUTO) -> np.ndarray:
     """Model-based landmark tracking: each frame's tracked ``landmarks`` (T, 68, 2) pixels refitted
     to the person's model (the `SPAN` target, over the hull of the tracked points), as the 68 points
     of the fitted pose and b_s (`model.analyse` of them gives those values back). Frames without a
@@ -147,13 +205,24 @@ def fit_landmarks(model: FaceModel, frames: np.ndarray, landmarks: np.ndarray, f
     50-pixel face blurs every texture registered with them. The fitted points are the ones at which
     the texture model explains the frame best; they say nothing about SADM, so the SADM render and
     the mean-texture reference drawn on them are compared like for like.
+
+    ``method`` as in `refine_clip` (Gauss-Newton: `codec.canonical_fit` with the `SPAN` target,
+    from the tracked points or the previous frame's fit).
     """
     out = np.array(landmarks, dtype=np.float64, copy=True)
+    fitter = _fast_fitter(model, method, SPAN)
+    layout = ParameterLayout.of(model)
+    previous = None
     for index in progress(range(len(frames)), len(frames), "fit"):
         if found[index]:
             pose, shape_params = model.analyse(landmarks[index])
-            fitted = refine_frame(model, frames[index], landmarks[index], np.concatenate([pose, shape_params]),
-                                  iterations=iterations, texture_params=SPAN)
-            layout = ParameterLayout.of(model)
+            tracked = np.concatenate([pose, shape_params])
+            if fitter is not None:
+                starts = () if previous is None else (previous,)
+                fitted = fitter.fit(frames[index], tracked, target=SPAN, starts=starts, region=landmarks[index]).values
+            else:
+                fitted = refine_frame(model, frames[index], landmarks[index], tracked, iterations=iterations,
+                                      texture_params=SPAN)
+            previous = fitted
             out[index] = model.shape.to_image(fitted[layout.pose], fitted[layout.shape])
     return out

@@ -64,3 +64,13 @@ def byte_size(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be at least 0")
     return value * _SIZE_UNITS[unit]
+
+
+def add_fitter_option(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--fitter {auto,search,gauss-newton}``: which method ``what`` uses (`codec.refine.auto_method`)."""
+    from codec.refine import AUTO, METHODS
+
+    parser.add_argument("--fitter", choices=METHODS, default=AUTO,
+                        help=f"{what}: gauss-newton (in the canonical texture frame, real time), search (renders "
+                             "the frame per step, several times slower), or auto (default: gauss-newton for models "
+                             "whose face has its eyes at least 56 px apart, where it measured no worse)")

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from codec.cli.argtypes import byte_size, whole_number
+from codec.cli.argtypes import add_fitter_option, byte_size, whole_number
 from codec.conventional import CODEC_NAMES, DEFAULT_CODEC
 from codec.errors import SadmError
 
@@ -42,7 +42,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         help="search near the tracked pose and shape for the ones the decoder renders closest "
                              "to each frame (about 1 dB face PSNR, ~10 frames/s; not with --texture)")
     encode.add_argument("--refine-iterations", type=whole_number(1, MAX_ITERATIONS), default=DEFAULT_ITERATIONS,
-                        metavar="N", help=f"search iterations per frame with --refine (default {DEFAULT_ITERATIONS})")
+                        metavar="N", help=f"search iterations per frame with --refine (default {DEFAULT_ITERATIONS}; "
+                                          "the search only)")
+    add_fitter_option(encode, "how --refine refines")
     encode.add_argument("--appearance", action="store_true",
                         help="add the appearance layer: per frame, rate-distortion optimised at --quality, a "
                              "correction of SADM's texture or a coded innovation the model learns (issue 15)")
@@ -122,7 +124,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
     values = analyse_frames(wire.model, clip.frames, tracked.landmarks, tracked.found, args.texture)
     if args.refine and not faceless:  # render with the model the decoder will hold
         values = refine_clip(wire.model, clip.frames, tracked.landmarks, tracked.found, values,
-                             iterations=args.refine_iterations)
+                             iterations=args.refine_iterations, method=args.fitter)
     motion_layer, motion = {}, None
     if args.camera_motion:
         from codec.motion.clip import motion_layers

@@ -21,7 +21,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from bitstream.errors import BitstreamError
-from codec.cli.argtypes import real_number, whole_number
+from codec.cli.argtypes import add_fitter_option, real_number, whole_number
 from codec.clip_checks import check_frame_size, warn_missing_faces
 from codec.errors import SadmError
 
@@ -97,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="fitted (default): dlib's tracked landmarks, then fitted to the person's model "
                             "(appearance-model fitting, no SADM in it), every variant rendered on that geometry; "
                             "tracked: dlib's tracked landmarks as they are")
+    add_fitter_option(synth, "how --landmarks fitted fits")
     synth.add_argument("--refine", action="store_true",
                        help="render from encoder-refined parameters, as sadm encode --refine sends them (searched "
                             "from the --landmarks points; SADM and the mean texture each searched on their own); not "
@@ -193,12 +194,12 @@ def cmd_synth(args: argparse.Namespace) -> int:
     tracked = track_clip(clip.frames, float(clip.fps), model=model)
     if not tracked.found.any():
         raise SadmError(f"{args.video}: no face found in frames {args.frames or 'all'}")
-    from codec.refine import DEFAULT_ITERATIONS, fit_landmarks
+    from codec.refine import DEFAULT_ITERATIONS, SEARCH, auto_method, fit_landmarks
 
     iterations = DEFAULT_ITERATIONS if args.refine else 0
     started = time.perf_counter()
-    points = fit_landmarks(model, clip.frames, tracked.landmarks, tracked.found) if args.landmarks == "fitted" \
-        else tracked.landmarks
+    points = fit_landmarks(model, clip.frames, tracked.landmarks, tracked.found, method=args.fitter) \
+        if args.landmarks == "fitted" else tracked.landmarks
     fit_ms = 1000 * (time.perf_counter() - started) / len(clip.frames)
     result = run_and_write(model, clip, tracked, args.output, args.side_by_side, noise=args.noise,
                            seam=args.seam, background=args.background, refine_iterations=iterations,
@@ -206,7 +207,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
     print_synth_report(result, args.output, len(clip.frames))
     warn_missing_faces(tracked.found, clip.first, "held the last parameters")
     if args.landmarks == "fitted":
-        print(f"  (landmarks tracked by dlib, then fitted to the model: {DEFAULT_ITERATIONS} iterations, "
+        how = (f"{DEFAULT_ITERATIONS} search iterations" if auto_method(model, args.fitter) == SEARCH
+               else "Gauss-Newton in the canonical texture frame")
+        print(f"  (landmarks tracked by dlib, then fitted to the model: {how}, "
               f"{fit_ms:.0f} ms a frame; --landmarks tracked skips the fit)")
     if args.refine:
         print(f"  (rendered from encoder-refined parameters, {iterations} search iterations a frame; SADM and the "

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from codec.cli.argtypes import real_number, whole_number
+from codec.cli.argtypes import add_fitter_option, real_number, whole_number
 from codec.errors import SadmError
 
 _drop = real_number(0.0, 1.0, include_hi=False, hint=", e.g. 0.05 for 5 %")
@@ -53,6 +53,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                            "closest to the frame (about 20 ms a frame per iteration)")
     send.add_argument("--refine-iterations", type=whole_number(1, MAX_ITERATIONS), default=1, metavar="N",
                       help="search iterations per frame with --refine (default 1, which keeps up with 30 frames/s)")
+    add_fitter_option(send, "how each frame is fitted and refined before --refine's search")
     send.add_argument("--drop", type=_drop, default=0.0, metavar="P",
                       help="drop this fraction of datagrams at random (UDP; seeded by --seed)")
     send.add_argument("--seed", type=int, default=0, help="seed of --drop (default 0)")
@@ -153,7 +154,8 @@ def cmd_send(args: argparse.Namespace) -> int:
     options = SendOptions(host=host, port=port, udp=args.udp, quality=args.quality, realtime=args.realtime,
                           drop=args.drop, seed=args.seed, frames_per_packet=args.frames_per_packet,
                           intra_period=args.intra_period, timeout=args.timeout,
-                          refine_iterations=args.refine_iterations if args.refine else 0, key=_key(args.key))
+                          refine_iterations=args.refine_iterations if args.refine else 0, fitter=args.fitter,
+                          key=_key(args.key))
     printer = FigurePrinter(args.json)
     transport = "udp" if args.udp else "tcp"
     try:

@@ -47,6 +47,7 @@ from codec.live.keys import CallKey
 from codec.live.sealing import TAG_BYTES, SealedControlParser, TcpSealer, UdpSealer
 from codec.live.source import CameraSource, ClipSource
 from codec.parameters import neutral_vector
+from codec.refine import AUTO
 from codec.wire import WireModel
 
 BYE_WAIT_S = 3.0
@@ -69,8 +70,12 @@ class SendOptions:
     frames_per_packet: int = DEFAULT_FRAMES_PER_PACKET
     intra_period: int | None = None
     timeout: float = DEFAULT_TIMEOUT_S
-    #: Refinement iterations per frame (`codec.refine`; 0: send the tracked parameters).
+    #: Refinement iterations per frame (`codec.refine`'s search, after the fitter; 0: none).
     refine_iterations: int = 0
+    #: Model fitting and refinement per frame (`codec.live.analyser.FrameAnalyser`): `AUTO`
+    #: (Gauss-Newton where it measured no worse than the search: `codec.refine.auto_method`),
+    #: `GAUSS_NEWTON`, or `SEARCH` (the tracked parameters, refined only by ``refine_iterations``).
+    fitter: str = AUTO
     #: Pre-shared key (``--key``): the call is sealed (`codec.live.sealing`); None: in the clear.
     key: CallKey | None = None
 
@@ -129,7 +134,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                                frames_per_packet=options.frames_per_packet)
     header = make_header(wire, settings, fps)
     if analyser is None:
-        analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations)
+        analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations,
+                                 fitter=options.fitter)
     where = f"{options.host}:{options.port}"
     try:
         tcp = connect_tcp(options.host, options.port, options.timeout)

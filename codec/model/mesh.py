@@ -162,13 +162,18 @@ class ReferenceSampler:
 
     def sample(self, image: np.ndarray, image_points: np.ndarray) -> np.ndarray:
         """Warp ``image`` (H, W[, C]) onto the reference: (P[, C]) float32 values of the masked pixels."""
-        coords = self.source_coordinates(image_points).astype(np.float32)
-        n = len(coords)
-        # remap wants a 2-D map below 32767 per side: fold the pixel list into rows of 256.
-        rows = -(-n // 256)
-        padded = np.zeros((rows * 256, 2), np.float32)
-        padded[:n] = coords
-        grid = padded.reshape(rows, 256, 2)
-        values = cv2.remap(image, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE).reshape(rows * 256, -1)[:n]
+        values = remap_points(image, self.source_coordinates(image_points))
         return (values[:, 0] if image.ndim == 2 else values).astype(np.float32)
+
+
+def remap_points(image: np.ndarray, coords: np.ndarray) -> np.ndarray:
+    """Bilinear samples (P, C) of ``image`` (H, W[, C]) at (P, 2) pixel coordinates (x, y), in the
+    image's dtype; beyond its edge the edge pixel is repeated."""
+    n = len(coords)
+    # remap wants a 2-D map below 32767 per side: fold the pixel list into rows of 256.
+    rows = -(-n // 256)
+    padded = np.zeros((rows * 256, 2), np.float32)
+    padded[:n] = coords
+    grid = padded.reshape(rows, 256, 2)
+    return cv2.remap(image, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).reshape(rows * 256, -1)[:n]

@@ -131,8 +131,23 @@ class TextureSpace:
         sigma = (self.minification(mesh_points) - 1.0) / 2.0
         if sigma < MIN_BLUR_SIGMA:
             return frame, mesh_points
+        box, offset = self._blurred_box(frame, mesh_points, sigma, 0)
+        return box, mesh_points - offset
+
+    def prefiltered_box(self, frame: np.ndarray, mesh_points: np.ndarray, *,
+                        margin_px: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The box of ``frame`` (H, W[, C]) around a mesh at ``mesh_points`` (V, 2), ``margin_px``
+        pixels wider on every side, anti-aliased as `sample` filters it, and its (x, y) offset in
+        the frame (pixels): what a fitter samples while the mesh moves a little (`codec.canonical_fit`)."""
+        sigma = (self.minification(mesh_points) - 1.0) / 2.0
+        return self._blurred_box(frame, mesh_points, sigma if sigma >= MIN_BLUR_SIGMA else 0.0, int(margin_px))
+
+    def _blurred_box(self, frame: np.ndarray, mesh_points: np.ndarray, sigma: float,
+                     margin_px: int) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's box around the mesh (with the blur's reach and ``margin_px``), blurred with
+        ``sigma`` (none at 0), and its (x, y) offset."""
         h, w = frame.shape[:2]
-        reach = int(np.ceil(3.0 * sigma)) + 2
+        reach = int(np.ceil(3.0 * sigma)) + 2 + margin_px
         low = np.floor(mesh_points.min(axis=0)).astype(int) - reach
         high = np.ceil(mesh_points.max(axis=0)).astype(int) + reach + 1
         x0, y0 = min(max(int(low[0]), 0), w - 1), min(max(int(low[1]), 0), h - 1)
@@ -140,8 +155,10 @@ class TextureSpace:
         # Even offsets and sides, so the half-resolution chroma grid of the box lines up with the frame's.
         x0, y0 = x0 - (x0 & 1), y0 - (y0 & 1)
         x1, y1 = x0 + max((x1 - x0) // 2 * 2, 2), y0 + max((y1 - y0) // 2 * 2, 2)
-        box = cv2.GaussianBlur(frame[y0:y1, x0:x1], (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
-        return box, mesh_points - np.array([x0, y0], np.float64)
+        box = frame[y0:y1, x0:x1]
+        if sigma > 0:
+            box = cv2.GaussianBlur(box, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        return box, np.array([x0, y0], np.float64)
 
     def to_image(self, g: np.ndarray) -> np.ndarray:
         """Reference-grid YCrCb float32 image (H, W, 3) of a texture vector, edge-filled outside."""
