@@ -15,10 +15,16 @@ thread (threadpoolctl) and one OpenCV thread (not pinned to a given core: on a s
 scheduler then runs it on whichever core is free):
 
 * **tracking** - `codec.synthesis.track_clip` (dlib's detector and the landmark tracker);
-* **fit** - `codec.refine.fit_landmarks` (the model-based landmark fit, default iterations), on the
-  first ``--fit-frames`` held-out frames with a face;
-* **refine** - `codec.refine.refine_clip` (encoder refinement, `sadm encode --refine`'s default
-  iterations) on the same frames;
+* **fit** - `codec.refine.fit_landmarks` with the search (the model-based landmark fit, default
+  iterations), on the first ``--fit-frames`` held-out frames with a face;
+* **refine** - `codec.refine.refine_clip` with the search (encoder refinement, `sadm encode
+  --refine`'s default iterations) on the same frames;
+* **fit, Gauss-Newton** and **refine, Gauss-Newton** - the same with `codec.canonical_fit` (the
+  fast fitter, each frame from its tracked values or the previous frame's fit), on every held-out
+  frame, with their speed-up over the search (per CPU second, in this process);
+* **held-out face PSNR** (untimed) - over every held-out frame with a face, the SADM render from
+  the tracked values, from each method's refined values, and from each method's fitted landmarks
+  (what `sadm synth` renders), scored on the tracked landmarks' hull (`codec.metrics`);
 * **encode** - `codec.encoder.encode_parameters` of the tracked parameters (default quality);
 * **decode** - `codec.decoder.decode_bytes` + `iter_frames` (parse, and render every frame);
 * **motion** - `codec.motion.clip.motion_layers` (the encoder's camera-motion estimation, `sadm
@@ -50,15 +56,24 @@ from codec.bench import records
 BARS: dict[str, dict[str, float]] = {
     "fit": {"640x360": 30.0, "1280x720": 30.0},
     "refine": {"640x360": 30.0, "1280x720": 30.0},
+    "fit_gn": {"640x360": 30.0, "1280x720": 30.0},
+    "refine_gn": {"640x360": 30.0, "1280x720": 30.0},
     "decode": {"176x144": 300.0, "640x360": 60.0},
 }
 #: The stages, in the order printed: record key -> label.
-STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit (fit_landmarks)",
-          "refine": "refinement (refine_clip)", "encode": "encoding (encode_parameters)",
+STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit, search (fit_landmarks)",
+          "fit_gn": "landmark fit, Gauss-Newton (fit_landmarks)", "refine": "refinement, search (refine_clip)",
+          "refine_gn": "refinement, Gauss-Newton (refine_clip)", "encode": "encoding (encode_parameters)",
           "decode": "decoding + rendering", "motion": "camera-motion estimation (motion_layers)",
           "decode_motion": "decoding + rendering, camera motion"}
-#: Held-out frames timed by the fit and the refinement by default (the slowest stages).
+#: Held-out frames timed by the search's fit and refinement by default (the slowest stages).
 FIT_FRAMES = 6
+#: The fast fitter's stages and the search's they are compared with.
+AGAINST_SEARCH = {"fit_gn": "fit", "refine_gn": "refine"}
+#: Held-out face PSNR rows: record key -> label.
+PSNR_ROWS = {"tracked": "tracked values", "fit_search": "fitted landmarks, search",
+             "fit_gn": "fitted landmarks, Gauss-Newton", "refine_search": "refined values, search",
+             "refine_gn": "refined values, Gauss-Newton"}
 
 
 def size_of(frames: np.ndarray) -> str:
@@ -73,7 +88,7 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.model.face_model import TrainConfig, train
     from codec.motion.clip import motion_layers
-    from codec.refine import fit_landmarks, refine_clip
+    from codec.refine import GAUSS_NEWTON, SEARCH, fit_landmarks, refine_clip
     from codec.synthesis import track_clip
     from codec.wire import WireModel
     from tools.synth_bench import timed
@@ -91,10 +106,17 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
 
     values = analyse_frames(model, frames, landmarks, found, texture=False)
     few = np.flatnonzero(found)[:fit_frames]
-    out["fit"] = timed(lambda: fit_landmarks(model, frames[few], landmarks[few], found[few]), len(few), repeats)
-    out["refine"] = timed(lambda: refine_clip(model, frames[few], landmarks[few], found[few], values[few]),
-                          len(few), repeats)
+    out["fit"] = timed(lambda: fit_landmarks(model, frames[few], landmarks[few], found[few], method=SEARCH),
+                       len(few), repeats)
+    out["refine"] = timed(lambda: refine_clip(model, frames[few], landmarks[few], found[few], values[few],
+                                              method=SEARCH), len(few), repeats)
     out["fit_frames"] = len(few)
+    faces = int(found.sum())
+    out["fit_gn"] = timed(lambda: fit_landmarks(model, frames, landmarks, found, method=GAUSS_NEWTON), faces,
+                          repeats)
+    out["refine_gn"] = timed(lambda: refine_clip(model, frames, landmarks, found, values, method=GAUSS_NEWTON),
+                             faces, repeats)
+    out["face_psnr"] = held_out_psnr(model, frames, landmarks, found, values)
 
     settings = EncoderSettings()
     streams = {}
@@ -119,9 +141,30 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
     return out
 
 
+def held_out_psnr(model, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,
+                  values: np.ndarray) -> dict[str, float]:
+    """Mean face PSNR (dB) over the frames with a face of the SADM render from the tracked
+    ``values``, from each method's refined values and from each method's fitted landmarks, all
+    scored on the tracked landmarks' hull (see `PSNR_ROWS`)."""
+    from codec.encoder import analyse_frames
+    from codec.metrics import frame_scores
+    from codec.refine import GAUSS_NEWTON, SEARCH, fit_landmarks, refine_clip
+
+    def mean_face(rows: np.ndarray) -> float:
+        return float(np.mean([frame_scores(frames[k], model.render(rows[k, :4], rows[k, 4:]), landmarks[k])["face_psnr"]
+                              for k in np.flatnonzero(found)]))
+
+    out = {"tracked": mean_face(values)}
+    for name, method in (("search", SEARCH), ("gn", GAUSS_NEWTON)):
+        points = fit_landmarks(model, frames, landmarks, found, method=method)
+        out[f"fit_{name}"] = mean_face(analyse_frames(model, frames, points, found, texture=False))
+        out[f"refine_{name}"] = mean_face(refine_clip(model, frames, landmarks, found, values, method=method))
+    return out
+
+
 def ratios(sizes: dict[str, dict]) -> dict[str, dict[str, dict[str, float]]]:
     """size -> stage -> {'vs_base': frames per CPU second / the first size's, 'vs_bar': the same / the
-    bar (if any)}."""
+    bar (if any), 'vs_search': the same / the search's (the fast fitter's stages)}."""
     base = sizes[next(iter(sizes))]
     out: dict[str, dict[str, dict[str, float]]] = {}
     for size, row in sizes.items():
@@ -131,6 +174,8 @@ def ratios(sizes: dict[str, dict]) -> dict[str, dict[str, dict[str, float]]]:
             bar = BARS.get(stage, {}).get(size)
             if bar:
                 cell["vs_bar"] = row[stage]["cpu_fps"] / bar
+            if stage in AGAINST_SEARCH:
+                cell["vs_search"] = row[stage]["cpu_fps"] / row[AGAINST_SEARCH[stage]]["cpu_fps"]
             out[size][stage] = cell
     return out
 
@@ -150,8 +195,13 @@ def report(figures: dict) -> str:
             t, r = row[stage], figures["ratios"][size][stage]
             bar = BARS.get(stage, {}).get(size)
             against = f"{r['vs_bar']:5.2f}x of {bar:g}" if bar else ""
+            faster = f"  {r['vs_search']:.1f}x the search" if "vs_search" in r else ""
             lines.append(f"  {label:42s} {t['fps']:9.1f} {t['cpu_fps']:11.1f} {t['ms']:9.2f} "
-                         f"{r['vs_base']:10.3f}x {against:>14s}")
+                         f"{r['vs_base']:10.3f}x {against:>14s}{faster}")
+        psnr = row.get("face_psnr")
+        if psnr:
+            lines.append("  held-out face PSNR (dB), SADM rendered from: "
+                         + "; ".join(f"{label} {psnr[key]:.2f}" for key, label in PSNR_ROWS.items()))
         if not row["motion_applied"]:
             lines.append("  (the camera-motion layer fell back: the motion decode is the plain one)")
     lines.append(f"\n{figures['seconds']:.0f} s")
@@ -176,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # Load every BLAS the timed code may call (numpy's, OpenCV's, SciPy's) before limiting them:
     # threadpoolctl only limits the libraries already loaded.
+    import codec.canonical_fit  # noqa: F401
     import codec.decoder  # noqa: F401
     import codec.motion.clip  # noqa: F401
     import codec.refine  # noqa: F401
@@ -237,13 +288,21 @@ def markdown(record: dict) -> str:
                 cell += f", **{r['vs_bar']:.2f}x the bar** ({bar:g})"
             cells.append(cell)
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    lines.append("| ms/frame: fit / refinement / decoding | " + " | ".join(
-        f"{sizes[s]['fit']['ms']:.1f} / {sizes[s]['refine']['ms']:.1f} / {sizes[s]['decode']['ms']:.2f}"
+    for key, label in PSNR_ROWS.items():
+        if all("face_psnr" in sizes[s] for s in names):
+            lines.append(f"| held-out face PSNR (dB), SADM from {label} | "
+                         + " | ".join(f"{sizes[s]['face_psnr'][key]:.2f}" for s in names) + " |")
+    lines.append("| Gauss-Newton per CPU second against the search: fit / refinement | " + " | ".join(
+        f"{f['ratios'][s]['fit_gn']['vs_search']:.1f}x / {f['ratios'][s]['refine_gn']['vs_search']:.1f}x"
         for s in names) + " |")
+    lines.append("| ms/frame: fit / refinement, search; the same, Gauss-Newton; decoding | " + " | ".join(
+        f"{sizes[s]['fit']['ms']:.1f} / {sizes[s]['refine']['ms']:.1f}; {sizes[s]['fit_gn']['ms']:.1f} / "
+        f"{sizes[s]['refine_gn']['ms']:.1f}; {sizes[s]['decode']['ms']:.2f}" for s in names) + " |")
     fell_back = [sizes[s]["clip"] for s in names if not sizes[s]["motion_applied"]]
     lines += ["", "One core (one BLAS and one OpenCV thread); each model trained on the clip's "
-              "first frames and timed on held-out ones (fit and refinement on the first "
-              f"{', '.join(str(sizes[s]['fit_frames']) for s in names)} of them). Ratios: against the bar "
+              "first frames and timed on held-out ones (the search's fit and refinement on the first "
+              f"{', '.join(str(sizes[s]['fit_frames']) for s in names)} of them, Gauss-Newton's on all). Face "
+              "PSNR: every held-out frame with a face, scored on the tracked landmarks' hull. Ratios: against the bar "
               "(issue 16: fit and refinement >= 30 frames/s; issue 17: decoding >= 300 at 176x144, >= 60 at "
               f"640x360) and against {base}, measured in the same process, both from the CPU-second figures."]
     if fell_back:

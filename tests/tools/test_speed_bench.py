@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from tools.speed_bench import BARS, STAGES, markdown, ratios
+from tools.speed_bench import BARS, PSNR_ROWS, STAGES, markdown, ratios
 
 
 def _timing(fps: float, cpu_fps: float) -> dict:
@@ -12,8 +12,10 @@ def _timing(fps: float, cpu_fps: float) -> dict:
 def _size(clip: str, scale: float, motion_applied: bool = True) -> dict:
     """One size's figures: every stage at 100 / scale frames/s wall, twice that per CPU second."""
     row = {stage: _timing(100.0 / scale, 200.0 / scale) for stage in STAGES}
+    row["fit_gn"] = _timing(1000.0 / scale, 2000.0 / scale)  # ten times the search's
+    psnr = {key: 30.0 + i / 10 for i, key in enumerate(PSNR_ROWS)}
     return {"clip": clip, "train": "0:72", "test": "72:120", "frames": 48, "fit_frames": 6, "train_s": 3.0,
-            "motion_applied": motion_applied, "bytes": {"plain": 100, "motion": 140}, **row}
+            "motion_applied": motion_applied, "bytes": {"plain": 100, "motion": 140}, "face_psnr": psnr, **row}
 
 
 SIZES = {"176x144": _size("carphone 176x144", 1.0), "640x360": _size("single_face 640x360", 4.0, False),
@@ -28,6 +30,8 @@ def test_ratios_are_per_cpu_second_against_the_first_size_and_the_bar():
     assert abs(r["640x360"]["decode"]["vs_bar"] - 50.0 / 60.0) < 1e-12  # 200/4 per CPU second against 60
     assert abs(r["176x144"]["decode"]["vs_bar"] - 200.0 / 300.0) < 1e-12
     assert "vs_bar" not in r["176x144"]["fit"] and "vs_bar" not in r["1280x720"]["encode"]
+    assert abs(r["640x360"]["fit_gn"]["vs_search"] - 10.0) < 1e-12  # against the search, same size
+    assert abs(r["640x360"]["refine_gn"]["vs_search"] - 1.0) < 1e-12 and "vs_search" not in r["640x360"]["fit"]
 
 
 def test_one_row_per_stage_and_a_cell_per_size():
@@ -44,3 +48,6 @@ def test_one_row_per_stage_and_a_cell_per_size():
     fit = rows[list(STAGES).index("fit")]
     assert "10.0 [20.0], 0.10x 176x144, **0.67x the bar** (30)" in fit
     assert "The camera-motion layer fell back (not applied) on: single_face 640x360." in lines
+    assert "| held-out face PSNR (dB), SADM from fitted landmarks, Gauss-Newton | 30.20 | 30.20 | 30.20 |" in lines
+    assert "| Gauss-Newton per CPU second against the search: fit / refinement | 10.0x / 1.0x | 10.0x / 1.0x | " \
+           "10.0x / 1.0x |" in lines
