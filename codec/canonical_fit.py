@@ -7,30 +7,38 @@ An AAM tracker never renders inside its loop. It samples the frame into the mode
 the canonical, shape-normalised texture frame of `codec.model.texture`, at most 64 px between the
 eyes whatever the camera) once per iteration and compares it there with the model's texture:
 
-* residual ``r(p) = I(x(p)) - T(p)`` over the luma reference pixels inside the hull of the 68
-  landmarks (the face region that is scored), where ``x(p)`` is where each reference pixel falls in
-  the frame for parameters p = (pose, b_s): a fixed barycentric combination of the mesh vertices
-  (`codec.model.mesh.ReferenceSampler`), which are a fixed linear function of the 68 landmarks
-  (`extend_landmarks`), which are ``exp(s) R(theta) (mean + P_s b_s) + t``;
-* Jacobian (forward additive): ``dI/dp = grad I(x(p)) . dx/dp``, the frame's gradient sampled
-  through the warp (computed once a frame on the anti-aliased face box), and ``dx/dp`` from the
-  analytic landmark derivatives through the same fixed sparse matrix, minus ``dT/dp``;
+* residual ``r(p) = I(x(p)) - T(p)`` at the luma reference pixels (every ``stride``-th, about
+  `TARGET_PIXELS`), where ``x(p)`` is where each falls in the frame for p = (pose, b_s): a fixed
+  barycentric combination of the mesh vertices (`codec.model.mesh.ReferenceSampler`), which are a
+  fixed linear map of the 68 landmarks (`extend_landmarks`), which are
+  ``exp(s) R(theta) (mean + P_s b_s) + t``; ``I`` is the frame's luma, anti-aliased as the texture
+  model samples it, in a box cut once a frame;
+* Jacobian (forward additive): ``dI/dp = grad I(x(p)) . dx/dp``, the frame's gradient (central
+  differences, once a frame) sampled through the warp, ``dx/dp`` from the analytic landmark
+  derivatives through the same fixed sparse matrix, minus ``dT/dp``;
 * a Levenberg-Marquardt step on the 4 + n_s parameters (in `codec.refine`'s search units), taken
-  only when it lowers the error, so the result is never worse than the start by this error.
+  only when it lowers the error, so the result is never worse than its start by this error; the
+  start is the lowest-error of the tracked values and any others given (the previous frame's fit).
+
+What is scored is the decoder's render in the image over the hull of the tracked landmarks, so the
+error stands for that one: a reference pixel counts where it falls inside that hull (fixed in the
+image, its edge blurred by `REGION_SIGMA` so the error is smooth as pixels cross it, and that
+crossing is in the Jacobian), weighted by the image area it stands for and by the pasted face's
+alpha (where the decoder fades the face into the background). Measured on carphone, a region
+fixed in the grid instead let the fit shrink the face by about 2 % onto its smooth inside, for
+0.6 dB less face PSNR than the search; the fixed image region closed that gap.
 
 Two targets T, as in `codec.refine`:
 
-* `SPAN` (the model fit, a landmark tracker): the frame's own texture projected on the span of the
-  texture basis (luma rows, orthonormalised): project-out, so ``r = (1 - Q Q^T)(I(x(p)) - mean)`` and
-  its Jacobian is the projected-out image Jacobian; the fitted geometry is the one whose texture
-  the model explains best, whatever b_g the sender would send;
-* `SADM` (the encoder's refinement): SADM's predicted texture at the current b_s and pose, i.e.
-  what the decoder draws; ``dT/dp`` is the texture basis times a forward difference of SADM's
-  prediction (a few small regressions, no pixels).
+* `SPAN` (the model fit, a landmark tracker): the frame's own texture at p projected on the
+  texture basis (luma rows, least squares, clamped as b_g is): project-out, whose Jacobian is the
+  image Jacobian with its component in the span removed; the fitted geometry is the one whose
+  texture the model explains best, whatever b_g a sender would send;
+* `SADM` (the encoder's refinement): SADM's predicted texture at the current b_s and pose, what the
+  decoder draws; ``dT/dp`` is the texture basis times a forward difference of SADM's prediction
+  (a few small regressions, no pixels).
 
-What is finally scored is the decoder's render in the image; the canonical error stands in for it
-(the render is this texture, warped back and pasted). ``tools.speed_bench`` measures both the
-speed and the held-out face PSNR each gives against `codec.refine`'s search.
+``tools.speed_bench`` measures the speed and the held-out face PSNR each gives against the search.
 """
 
 from __future__ import annotations

@@ -142,3 +142,35 @@ def test_on_carphone_the_fast_fit_beats_the_tracked_start_by_the_decoders_face_e
     for name, row in gains.items():  # dB: better on average, and on no frame much worse
         assert np.mean(row) > 0.2 and min(row) > -0.3, (name, row)
     assert np.all(np.abs(refined[:, 4:]) <= 3 * model.shape.pca.sigmas + 1e-9)
+
+
+def test_a_live_sender_fits_and_refines_with_it_and_sends_what_the_analyser_computes(carphone, wire):
+    import io
+
+    from codec.encoder import EncoderSettings, encode_parameters
+    from codec.live import ClipSource, FigurePrinter, SendOptions, run_sender
+    from codec.live.analyser import FrameAnalyser
+    from tests.stream_helpers import finish, receiving
+
+    assert SendOptions("127.0.0.1", 1).fitter == AUTO and auto_method(wire.model) == SEARCH  # carphone: as before
+    frames = carphone.frames[72:84]
+    with receiving(wire) as (rx, result, thread):
+        sent = run_sender(wire, ClipSource(carphone.path, "72:84"),
+                          SendOptions("127.0.0.1", rx.address[1], realtime=False, timeout=5.0, fitter=GAUSS_NEWTON),
+                          printer=FigurePrinter(False, out=io.StringIO(), err=io.StringIO()))
+        report = finish(result, thread)
+    assert report.sessions[0].received.all()
+    fast, plain = (FrameAnalyser(wire.model, float(carphone.fps), fitter=f) for f in (GAUSS_NEWTON, SEARCH))
+    rows, cuts, tracked = [], [], []
+    for frame in frames:
+        rows.append(fast(frame).copy())
+        cuts.append(fast.shot_change)
+        tracked.append(plain(frame).copy())
+    _, encoded, _ = encode_parameters(wire, np.stack(rows), EncoderSettings(tables="training"), carphone.fps,
+                                      shot_changes=np.array(cuts))
+    np.testing.assert_array_equal(sent.reconstruction, encoded.reconstruction)
+    t = carphone.tracked
+    gains = [10 * np.log10(face_error(wire.model, f, hull_mask(t.landmarks[i], f.shape[:2]), b)
+                           / face_error(wire.model, f, hull_mask(t.landmarks[i], f.shape[:2]), a))
+             for i, f, a, b in zip(range(72, 84), frames, rows, tracked, strict=True)]
+    assert np.mean(gains) > 0.2  # dB: the fitted and refined values draw a closer face than the tracked
