@@ -22,6 +22,8 @@ scheduler then runs it on whichever core is free):
 * **fit, Gauss-Newton** and **refine, Gauss-Newton** - the same with `codec.canonical_fit` (the
   fast fitter, each frame from its tracked values or the previous frame's fit), on every held-out
   frame, with their speed-up over the search (per CPU second, in this process);
+* **live analysis** - `codec.live.analyser.FrameAnalyser` with the Gauss-Newton fitter, frame by
+  frame as the live sender runs it: tracking, then the refinement (every held-out frame);
 * **held-out face PSNR** (untimed) - over every held-out frame with a face, the SADM render from
   the tracked values, from each method's refined values, and from each method's fitted landmarks
   (what `sadm synth` renders), scored on the tracked landmarks' hull (`codec.metrics`);
@@ -58,12 +60,15 @@ BARS: dict[str, dict[str, float]] = {
     "refine": {"640x360": 30.0, "1280x720": 30.0},
     "fit_gn": {"640x360": 30.0, "1280x720": 30.0},
     "refine_gn": {"640x360": 30.0, "1280x720": 30.0},
+    "live_analysis": {"640x360": 30.0, "1280x720": 30.0},
     "decode": {"176x144": 300.0, "640x360": 60.0},
 }
 #: The stages, in the order printed: record key -> label.
 STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit, search (fit_landmarks)",
           "fit_gn": "landmark fit, Gauss-Newton (fit_landmarks)", "refine": "refinement, search (refine_clip)",
-          "refine_gn": "refinement, Gauss-Newton (refine_clip)", "encode": "encoding (encode_parameters)",
+          "refine_gn": "refinement, Gauss-Newton (refine_clip)",
+          "live_analysis": "live analysis: tracking + Gauss-Newton (FrameAnalyser)",
+          "encode": "encoding (encode_parameters)",
           "decode": "decoding + rendering", "motion": "camera-motion estimation (motion_layers)",
           "decode_motion": "decoding + rendering, camera motion"}
 #: Held-out frames timed by the search's fit and refinement by default (the slowest stages).
@@ -116,6 +121,7 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
                           repeats)
     out["refine_gn"] = timed(lambda: refine_clip(model, frames, landmarks, found, values, method=GAUSS_NEWTON),
                              faces, repeats)
+    out["live_analysis"] = timed(lambda: _live_analysis(model, frames, fps), len(frames), repeats)
     out["face_psnr"] = held_out_psnr(model, frames, landmarks, found, values)
 
     settings = EncoderSettings()
@@ -139,6 +145,17 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
                                  len(frames), repeats)
     out["bytes"] = {"plain": len(streams["plain"]), "motion": len(streams["motion"])}
     return out
+
+
+def _live_analysis(model, frames: np.ndarray, fps: float) -> None:
+    """What the live sender computes per frame (`codec.live.analyser.FrameAnalyser` with the
+    Gauss-Newton fitter): tracking, then the refinement."""
+    from codec.live.analyser import FrameAnalyser
+    from codec.refine import GAUSS_NEWTON
+
+    analyser = FrameAnalyser(model, fps, fitter=GAUSS_NEWTON)
+    for frame in frames:
+        analyser(frame)
 
 
 def held_out_psnr(model, frames: np.ndarray, landmarks: np.ndarray, found: np.ndarray,

@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from codec.encoder import frame_parameters, held_parameters
-from codec.refine import GAUSS_NEWTON, SEARCH, SPAN, auto_method
+from codec.refine import GAUSS_NEWTON, SEARCH, auto_method
 
 
 class FrameAnalyser:
@@ -17,13 +17,14 @@ class FrameAnalyser:
     (`codec.encoder.analyse_frames`): a frame without a face repeats the previous parameters.
 
     ``fitter`` (`codec.refine.auto_method`): with Gauss-Newton (`codec.canonical_fit`), each frame's
-    tracked landmarks are fitted to the model (the `SPAN` target, from the tracked points or the
-    previous frame's fit) and the parameters refined for SADM's render (from the fit, the tracked
-    values or the previous frame's, whichever the model explains best): some 10-20 ms a frame on
-    one core at any frame size (``tools.speed_bench``). `SEARCH` sends the tracked parameters.
-    ``refine_iterations`` > 0 then refines them further by analysis by synthesis (`codec.refine`,
-    as ``sadm encode --refine N``): about 20 ms a frame per iteration at carphone size, several
-    times more at 640x360 and beyond.
+    parameters are fitted to the frame for SADM's render (the encoder's refinement, a model fit of
+    pose and b_s to the frame), from the tracked values or the previous frame's, whichever the model
+    explains better: 15-20 ms a frame on one core at any frame size. A landmark fit (the span
+    target) before it changed the held-out face PSNR by under 0.01 dB on carphone and single_face
+    at 640x360 and 1280x720, for 1.6 times the time, so it is not run. `SEARCH` sends the tracked
+    parameters. ``refine_iterations`` > 0 then refines them further by analysis by synthesis
+    (`codec.refine`, as ``sadm encode --refine N``): about 20 ms a frame per iteration at carphone
+    size, several times more at 640x360 and beyond.
     """
 
     def __init__(self, model, fps: float, *, refine_iterations: int = 0, fitter: str = SEARCH):
@@ -38,7 +39,6 @@ class FrameAnalyser:
             from codec.canonical_fit import CanonicalFitter
 
             self._fast = CanonicalFitter(model)
-        self._fitted: np.ndarray | None = None  # the previous frame's landmark fit (pose, b_s)
         # As codec.synthesis.track_clip(model=...): after a cut, re-detect the face that matches the model's.
         self.tracker = LandmarkTracker(smooth=SMOOTH_LANDMARKS, fps=float(fps),
                                        reference_box=landmark_box(model.neutral_landmarks))
@@ -55,7 +55,11 @@ class FrameAnalyser:
         if result.found:
             tracked = frame_parameters(self.model, frame, result.landmarks, texture=False)
             if self._fast is not None:
-                tracked = self._fit_and_refine(frame, result.landmarks, tracked)
+                from codec.canonical_fit import SADM
+
+                carry = () if self.shot_change or self.previous is None else (self.previous,)
+                fitted = self._fast.fit(frame, tracked, target=SADM, starts=carry, region=result.landmarks).values
+                tracked[: len(fitted)] = fitted
             self.previous = tracked
             if self.refine_iterations > 0:
                 from codec.refine import refine_frame
@@ -67,19 +71,6 @@ class FrameAnalyser:
             self.previous = held_parameters(self.model, self.previous, texture=False)
         self.seconds += time.perf_counter() - started
         return self.previous
-
-    def _fit_and_refine(self, frame: np.ndarray, landmarks: np.ndarray, tracked: np.ndarray) -> np.ndarray:
-        """Gauss-Newton: the landmark fit, then the refinement for SADM's render (see the class)."""
-        from codec.canonical_fit import SADM
-
-        carry = () if self.shot_change else tuple(v for v in (self._fitted,) if v is not None)
-        fitted = self._fast.fit(frame, tracked, target=SPAN, starts=carry, region=landmarks).values
-        self._fitted = fitted
-        starts = (tracked,) + (() if self.shot_change or self.previous is None else (self.previous,))
-        refined = self._fast.fit(frame, fitted, target=SADM, starts=starts, region=landmarks).values
-        out = tracked.copy()
-        out[: len(refined)] = refined
-        return out
 
 
 class ReplayAnalyser:
