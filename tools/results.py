@@ -115,8 +115,9 @@ BENCHES: tuple[Bench, ...] = (
     Bench("synth_bench", "tools.synth_bench", (), "Synthesis and tracking speed",
           "Frames/s of one rendered frame per regressor and background, and of landmark tracking, on one core."),
     Bench("speed_bench", "tools.speed_bench", (), "Speed at 176x144, 640x360 and 1280x720 (issue 16)",
-          "Frames/s on one thread of tracking, the model-based fit, refinement, encoding and decoding (with and "
-          "without the camera-motion layer) at three frame sizes, against the bars and against 176x144."),
+          "Frames/s on one thread of tracking, the model-based fit and refinement (the search and the Gauss-Newton "
+          "fitter, with the held-out face PSNR each gives), the live sender's analysis, encoding and decoding "
+          "(with and without the camera-motion layer) at three frame sizes, against the bars and against 176x144."),
     Bench("landmark_bench", "tools.landmark_bench", (), "Landmark tracker: speed, jitter, lag",
           "The tracker against detecting every frame, and the optional One-Euro smoothing's jitter and lag."),
     Bench("loss_bench", "tools.loss_bench", (), "Packet loss over UDP",
