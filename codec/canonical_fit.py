@@ -54,9 +54,9 @@ from codec.model.face_model import FaceModel
 from codec.model.mesh import N_LANDMARKS, extend_landmarks, remap_points, triangle_areas
 from codec.model.shape import POSE_SIZE
 from codec.parameters import ParameterLayout
-from codec.refine import SEARCH_UNITS, SHAPE_UNIT_SIGMAS, SPAN
+from codec.search_space import SEARCH_UNITS, SHAPE_UNIT_SIGMAS, SPAN
 
-#: Targets: the frame's texture projected on the model's span (`codec.refine.SPAN`: the landmark
+#: Targets: the frame's texture projected on the model's span (`codec.search_space.SPAN`: the landmark
 #: fit), or SADM's texture (the encoder's refinement).
 SADM = "sadm"
 #: Gauss-Newton iterations a frame at most (each: one Jacobian, one sample of the frame per step

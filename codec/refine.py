@@ -38,11 +38,8 @@ from codec.metrics import hull_mask
 from codec.model.face_model import FaceModel
 from codec.parameters import ParameterLayout
 from codec.progress import progress
+from codec.search_space import SEARCH_UNITS, SHAPE_UNIT_SIGMAS, SPAN
 
-#: Search units for the pose [log scale, rotation (rad), tx (px), ty (px)].
-SEARCH_UNITS = np.array([0.01, 0.01, 0.5, 0.5])
-#: Search unit for each b_s component, in its standard deviations.
-SHAPE_UNIT_SIGMAS = 0.3
 #: Levenberg-Marquardt iterations per frame (each: one render per parameter for the Jacobian, and
 #: one or more for the step): 4 gains about 1 dB face PSNR on carphone (see the README).
 DEFAULT_ITERATIONS = 4
@@ -53,8 +50,6 @@ MAX_ITERATIONS = 100
 #: error, multiplied by 4 after one that does not, and the search stops beyond `MAX_DAMPING`.
 INITIAL_DAMPING = 1.0
 MAX_DAMPING = 1e4
-#: Texture target of a model-based landmark fit: the frame's own texture projected on the span.
-SPAN = "span"
 
 #: What is rendered on each candidate geometry: None (SADM's prediction), b_g, or `SPAN`.
 TextureTarget = np.ndarray | str | None

@@ -72,5 +72,5 @@ def add_fitter_option(parser: argparse.ArgumentParser, what: str) -> None:
 
     parser.add_argument("--fitter", choices=METHODS, default=AUTO,
                         help=f"{what}: gauss-newton (in the canonical texture frame, real time), search (renders "
-                             "the frame per step, several times slower), or auto (default: gauss-newton for models "
+                             "the frame per step, 6-90 times slower), or auto (default: gauss-newton for models "
                              "whose face has its eyes at least 56 px apart, where it measured no worse)")

@@ -53,7 +53,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                            "closest to the frame (about 20 ms a frame per iteration)")
     send.add_argument("--refine-iterations", type=whole_number(1, MAX_ITERATIONS), default=1, metavar="N",
                       help="search iterations per frame with --refine (default 1, which keeps up with 30 frames/s)")
-    add_fitter_option(send, "how each frame is fitted and refined before --refine's search")
+    add_fitter_option(send, "how each frame is refined (before --refine's search, if asked)")
     send.add_argument("--drop", type=_drop, default=0.0, metavar="P",
                       help="drop this fraction of datagrams at random (UDP; seeded by --seed)")
     send.add_argument("--seed", type=int, default=0, help="seed of --drop (default 0)")

@@ -72,7 +72,7 @@ class SendOptions:
     timeout: float = DEFAULT_TIMEOUT_S
     #: Refinement iterations per frame (`codec.refine`'s search, after the fitter; 0: none).
     refine_iterations: int = 0
-    #: Model fitting and refinement per frame (`codec.live.analyser.FrameAnalyser`): `AUTO`
+    #: How each frame's parameters are refined (`codec.live.analyser.FrameAnalyser`): `AUTO`
     #: (Gauss-Newton where it measured no worse than the search: `codec.refine.auto_method`),
     #: `GAUSS_NEWTON`, or `SEARCH` (the tracked parameters, refined only by ``refine_iterations``).
     fitter: str = AUTO
