@@ -9,23 +9,36 @@ import time
 import numpy as np
 
 from codec.encoder import frame_parameters, held_parameters
+from codec.refine import GAUSS_NEWTON, SEARCH, auto_method
 
 
 class FrameAnalyser:
     """Landmarks and model parameters of one frame at a time, as ``sadm encode`` computes them
     (`codec.encoder.analyse_frames`): a frame without a face repeats the previous parameters.
 
-    ``refine_iterations`` > 0 refines each frame's parameters by analysis by synthesis
+    ``fitter`` (`codec.refine.auto_method`): with Gauss-Newton (`codec.canonical_fit`), each frame's
+    parameters are fitted to the frame for SADM's render (the encoder's refinement, a model fit of
+    pose and b_s to the frame), from the tracked values or the previous frame's, whichever the model
+    explains better: 15-20 ms a frame on one core at any frame size. A landmark fit (the span
+    target) before it changed the held-out face PSNR by under 0.01 dB on carphone and single_face
+    at 640x360 and 1280x720, for 1.6 times the time, so it is not run. `SEARCH` sends the tracked
+    parameters. ``refine_iterations`` > 0 then refines them further by analysis by synthesis
     (`codec.refine`, as ``sadm encode --refine N``): about 20 ms a frame per iteration at carphone
-    size here, so 1 keeps up with 30 frames/s on one core.
+    size, several times more at 640x360 and beyond.
     """
 
-    def __init__(self, model, fps: float, *, refine_iterations: int = 0):
+    def __init__(self, model, fps: float, *, refine_iterations: int = 0, fitter: str = SEARCH):
         from codec.model.landmarks import LandmarkTracker, landmark_box
         from codec.synthesis import SMOOTH_LANDMARKS
 
         self.model = model
         self.refine_iterations = int(refine_iterations)
+        self.fitter = auto_method(model, fitter)
+        self._fast = None
+        if self.fitter == GAUSS_NEWTON:
+            from codec.canonical_fit import CanonicalFitter
+
+            self._fast = CanonicalFitter(model)
         # As codec.synthesis.track_clip(model=...): after a cut, re-detect the face that matches the model's.
         self.tracker = LandmarkTracker(smooth=SMOOTH_LANDMARKS, fps=float(fps),
                                        reference_box=landmark_box(model.neutral_landmarks))
@@ -40,7 +53,14 @@ class FrameAnalyser:
         result = self.tracker.track(frame[..., 0])
         self.shot_change = bool(result.shot_change)
         if result.found:
-            self.previous = frame_parameters(self.model, frame, result.landmarks, texture=False)
+            tracked = frame_parameters(self.model, frame, result.landmarks, texture=False)
+            if self._fast is not None:
+                from codec.canonical_fit import SADM
+
+                carry = () if self.shot_change or self.previous is None else (self.previous,)
+                fitted = self._fast.fit(frame, tracked, target=SADM, starts=carry, region=result.landmarks).values
+                tracked[: len(fitted)] = fitted
+            self.previous = tracked
             if self.refine_iterations > 0:
                 from codec.refine import refine_frame
 
