@@ -24,7 +24,10 @@ its own, and is sent only when the receiver lacks it); then the sender announces
 source port (UDP_SOURCE) and sends one packet per datagram to HOST:PORT. The end marker goes as a
 datagram and, because a datagram may be lost, also inside an END control message on the side
 channel. Datagrams are at most MAX_DATAGRAM_BYTES, under the IPv6 minimum MTU (1280) minus the
-IPv6 and UDP headers, so they are never fragmented on any path.
+IPv6 and UDP headers, so they are never fragmented on any path. Layer items (the conventional
+layer's pictures, `codec.live.conventional`) go one per datagram too, and one longer than that as
+fragment datagrams (`fragment_datagrams`) that the receiver reassembles (`Reassembler`); the
+receiver asks for a new key picture (KEY_PICTURE on the side channel) when one is lost.
 
 Control message (both directions)::
 
@@ -122,6 +125,7 @@ class ControlKind(enum.IntEnum):
     UDP_SOURCE = 6  # sender -> receiver: datagrams will come from this port (body: uint16)
     END = 7  # sender -> receiver over the UDP side channel: the end marker's bytes
     BYE = 8  # receiver -> sender: end marker received (body: frames the session gives, as text)
+    KEY_PICTURE = 9  # receiver -> sender: a conventional picture was lost; start a new key frame
 
 
 @dataclass(frozen=True)
@@ -339,15 +343,89 @@ class TcpSink:
         """Nothing is buffered: ``write`` already sent it."""
 
 
+FRAGMENT_SYNC = b"\xa5\x46"
+"""Starts a fragment datagram ("F"): a piece of a layer item too long for one datagram (UDP only,
+never in a file)."""
+FRAGMENT_HEAD_BYTES = 2 + 2 + 1 + 1
+FRAGMENT_BYTES = MAX_DATAGRAM_BYTES - FRAGMENT_HEAD_BYTES - 2
+"""Item bytes per fragment datagram."""
+MAX_FRAGMENTS = 255
+"""Most fragments of one item (255 x 1226 bytes: room for the largest layer item, 256 KiB)."""
+MAX_REASSEMBLING = 4
+"""Items a receiver reassembles at once; a fifth drops the oldest (its pieces were lost)."""
+
+
+def fragment_datagrams(data: bytes, message: int) -> list[bytes]:
+    """A (sealed) layer item longer than a datagram as fragment datagrams::
+
+        0   2  sync A5 46
+        2   2  message number (uint16 big-endian: the sender's count of fragmented items, wrapping)
+        4   1  fragment index (0..count - 1)
+        5   1  fragment count (2..MAX_FRAGMENTS)
+        6   n  the item's bytes from index * FRAGMENT_BYTES on (n <= FRAGMENT_BYTES)
+            2  CRC-16/CCITT-FALSE over sync .. bytes
+
+    The item inside keeps its own CRC (and, in a keyed call, its tag): a fragment's CRC only
+    keeps stray bytes out of the reassembly."""
+    count = -(-len(data) // FRAGMENT_BYTES)
+    if count > MAX_FRAGMENTS:
+        raise TransportError(f"item of {len(data)} bytes needs more than {MAX_FRAGMENTS} datagrams")
+    out = []
+    for index in range(count):
+        body = (FRAGMENT_SYNC + (message % 65536).to_bytes(2, "big") + bytes([index, count])
+                + data[index * FRAGMENT_BYTES:(index + 1) * FRAGMENT_BYTES])
+        out.append(body + crc16(body).to_bytes(2, "big"))
+    return out
+
+
+class Reassembler:
+    """Fragment datagrams -> the items they carry: ``add(datagram)`` returns the item's bytes once
+    its last fragment arrived, else None; ``damaged`` counts fragments refused (bad CRC, fields or
+    size) and ``abandoned`` the items dropped unfinished (at most MAX_REASSEMBLING are held, so
+    memory stays under MAX_REASSEMBLING x MAX_FRAGMENTS x FRAGMENT_BYTES)."""
+
+    def __init__(self) -> None:
+        self._parts: dict[int, dict[int, bytes]] = {}
+        self._counts: dict[int, int] = {}
+        self.damaged = 0
+        self.abandoned = 0
+
+    def add(self, data: bytes) -> bytes | None:
+        n = len(data)
+        if (n < FRAGMENT_HEAD_BYTES + 3 or n > MAX_DATAGRAM_BYTES or bytes(data[:2]) != FRAGMENT_SYNC
+                or crc16(bytes(data[:-2])) != int.from_bytes(data[-2:], "big")):
+            self.damaged += 1
+            return None
+        message, index, count = int.from_bytes(data[2:4], "big"), data[4], data[5]
+        if not 2 <= count <= MAX_FRAGMENTS or index >= count or self._counts.get(message, count) != count:
+            self.damaged += 1
+            return None
+        if message not in self._parts:
+            if len(self._parts) >= MAX_REASSEMBLING:
+                oldest = next(iter(self._parts))
+                del self._parts[oldest], self._counts[oldest]
+                self.abandoned += 1
+            self._parts[message], self._counts[message] = {}, count
+        parts = self._parts[message]
+        parts[index] = bytes(data[FRAGMENT_HEAD_BYTES:-2])
+        if len(parts) < count:
+            return None
+        del self._parts[message], self._counts[message]
+        return b"".join(parts[i] for i in range(count))
+
+
 class DatagramSink:
     """File-like sink for ``StreamWriter`` in a UDP session: header and model chunks go over the
     TCP side channel, each packet and the end marker as one datagram.
 
     ``drop`` (0..1) drops that fraction of datagrams at random, from a ``random.Random(seed)``, to
     measure loss concealment reproducibly. Datagrams longer than MAX_DATAGRAM_BYTES are refused
-    (the live encoder splits packets before that). ``seal``, when set, transforms every datagram
-    (a keyed call). ``packets_dropped`` counts the dropped datagrams that held a packet (the end
-    marker's datagram is also sent inside an END control message, so it is never lost).
+    (the live encoder splits packets before that), except layer items: one longer than a
+    datagram goes as fragment datagrams (`fragment_datagrams`), each dropped or sent on its own.
+    ``seal``, when set, transforms every item (a keyed call; a layer item is sealed whole, then
+    split). ``packets_dropped`` counts the dropped datagrams that held a packet (the end
+    marker's datagram is also sent inside an END control message, so it is never lost);
+    ``layer_datagrams_dropped`` the dropped ones that held a layer item or a piece of one.
     """
 
     def __init__(self, udp: socket.socket, side: TcpSink, *, drop: float = 0.0, seed: int = 0):
@@ -363,27 +441,39 @@ class DatagramSink:
         self.bytes_sent = 0
         self.end_marker: bytes | None = None
         self.seal: Callable[[bytes], bytes] | None = None
+        self.layer_datagrams_dropped = 0
+        self.items_fragmented = 0
+        """Layer items sent as fragment datagrams (too long for one)."""
 
     def write(self, data: bytes) -> int:
         kind = item_kind(data)
         if kind in ("header", "model"):
             return self.side.write(data)
         wire = self.seal(data) if self.seal is not None else data
+        if kind == "layer" and len(wire) > MAX_DATAGRAM_BYTES:
+            self.items_fragmented += 1
+            for piece in fragment_datagrams(wire, self.items_fragmented - 1):
+                self._send(piece, kind)
+            return len(data)
         if len(wire) > MAX_DATAGRAM_BYTES:
             raise TransportError(f"{kind} of {len(wire)} bytes does not fit a {MAX_DATAGRAM_BYTES}-byte datagram")
         if kind == "end":
             self.end_marker = bytes(data)
+        self._send(wire, kind)
+        return len(data)
+
+    def _send(self, wire: bytes, kind: str) -> None:
         if self.drop and self._rng.random() < self.drop:
             self.datagrams_dropped += 1
             self.packets_dropped += kind == "packet"
-            return len(data)
+            self.layer_datagrams_dropped += kind == "layer"
+            return
         try:
             self.udp.send(wire)
         except OSError as exc:
             raise TransportError(f"receiver: {describe_socket_error(exc)}") from None
         self.datagrams_sent += 1
         self.bytes_sent += len(wire)
-        return len(data)
 
     def flush(self) -> None:
         """Nothing is buffered."""
@@ -394,22 +484,22 @@ class DatagramSink:
 class Datagram:
     """What one received datagram held: a Packet or EndMarker, or ``None`` with a ``reason``."""
 
-    item: Packet | EndMarker | None
+    item: Packet | EndMarker | LayerItem | None
     size: int
     reason: str = ""
 
 
-def parse_datagram(data: bytes, header: StreamHeader, offset: int = 0) -> Datagram:
-    """Parse one datagram as exactly one packet or end marker (anything else is rejected).
+def parse_datagram(data: bytes, header: StreamHeader, offset: int = 0, *,
+                   max_bytes: int = MAX_DATAGRAM_BYTES) -> Datagram:
+    """Parse one datagram as exactly one packet, layer item or end marker (anything else is
+    rejected); ``max_bytes``: a layer item reassembled from fragments may be longer than a datagram.
 
-    Never raises on bad input: oversize, truncated, garbage, bad CRC, trailing bytes, model
-    chunks (which belong on the side channel) and layer items (not carried over UDP yet: a
-    layer's datagrams need their own loss and replay rules) all come back as ``item=None`` with
-    a reason.
+    Never raises on bad input: oversize, truncated, garbage, bad CRC, trailing bytes and model
+    chunks (which belong on the side channel) all come back as ``item=None`` with a reason.
     """
     n = len(data)
-    if n > MAX_DATAGRAM_BYTES:
-        return Datagram(None, n, f"datagram of {n} bytes exceeds {MAX_DATAGRAM_BYTES}")
+    if n > max_bytes:
+        return Datagram(None, n, f"datagram of {n} bytes exceeds {max_bytes}")
     view = memoryview(bytes(data))
     try:
         item = parse_item(view, 0, header, offset)
@@ -419,8 +509,8 @@ def parse_datagram(data: bytes, header: StreamHeader, offset: int = 0) -> Datagr
         return Datagram(None, n, bad.reason)
     if isinstance(item, ModelChunk):
         return Datagram(None, n, "model chunk in a datagram (models go over the side channel)")
-    if isinstance(item, LayerItem):
-        return Datagram(None, n, "layer item in a datagram (layers are not carried over UDP yet)")
+    if n > MAX_DATAGRAM_BYTES and not isinstance(item, LayerItem):
+        return Datagram(None, n, f"datagram of {n} bytes exceeds {MAX_DATAGRAM_BYTES}")
     if item.size != n:
         return Datagram(None, n, f"{n - item.size} bytes after the item in the datagram")
     return Datagram(item, n)

@@ -64,6 +64,14 @@ def _entry_fields(fmt: SegmentFormat | None, left: int) -> bytes:
             + encode_varint(fmt.width, 3) + encode_varint(fmt.height, 3))
 
 
+def framed_entry(offset: int, fmt: SegmentFormat | None, left: int, packet: bytes) -> bytes:
+    """One frame's entry as it goes in its group's item: offset from the item's key frame and
+    length (varints), then the entry (``fmt`` at a segment start, ``left`` frames left in the
+    segment as far as the writer knows, this one included) and the codec's packet."""
+    body = _entry_fields(fmt, left) + packet
+    return encode_varint(offset, 2) + encode_varint(len(body), 3) + body
+
+
 def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, fps: Fraction,
                       frames_per_item: int) -> tuple[dict[int, bytes], ConventionalReport]:
     """The layer's items (first frame of each group of ``frames_per_item`` -> payload) for the
@@ -78,10 +86,8 @@ def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, 
         report.segments.append((start, stop))
         for offset, packet in enumerate(packets):
             t = start + offset
-            entry = _entry_fields(fmt if offset == 0 else None, stop - t)
             key = t - t % frames_per_item
-            body = entry + packet
-            framed = encode_varint(t - key, 2) + encode_varint(len(body), 3) + body
+            framed = framed_entry(t - key, fmt if offset == 0 else None, stop - t, packet)
             groups.setdefault(key, bytearray()).extend(framed)
             report.packet_bytes += len(packet)
             report.field_bytes += len(framed) - len(packet)
@@ -185,6 +191,14 @@ class ConventionalPictures:
         self._last = picture
         return picture
 
+    def _continues(self, u: int) -> bool:
+        """Whether frame ``u``, just past the segment's declared end, carries an entry that goes on
+        with it (not a segment start): a live sender cannot know a segment's length when it starts
+        it, so its entries count only the frames it knew (`codec.live.conventional`); a file's
+        segments are separated by model frames, so this never holds in a file."""
+        body = self.entries.get(u)
+        return body is not None and len(body) > 0 and not body[0] & SEGMENT_START
+
     def _start(self, t: int, first: _Entry) -> None:
         """Decode the segment starting at ``t`` up to its first missing entry. Its coded size must be
         the one its scale gives at the stream's frame size (so a damaged or hostile header cannot
@@ -199,7 +213,8 @@ class ConventionalPictures:
                                 "the last picture is held")
             return
         packets = [first.packet]
-        for u in range(t + 1, t + first.length):
+        u = t + 1
+        while u < self._segment_end or self._continues(u):
             body = self.entries.get(u)
             try:
                 entry = None if body is None else _parse_entry(body, f"{self.where}: frame {u}")
@@ -209,7 +224,9 @@ class ConventionalPictures:
                 self.notices.append(f"{self.where}: conventional frame {u} is missing or damaged; "
                                     "the last picture is held until the next key frame")
                 break
+            self._segment_end = max(self._segment_end, u + entry.length)
             packets.append(entry.packet)
+            u += 1
         try:
             pictures = SegmentDecoder(first.starts, self.width, self.height).decode(packets)
         except VideoCodecError as exc:

@@ -93,9 +93,10 @@ def from_planes(planes: tuple[np.ndarray, np.ndarray, np.ndarray], fmt: SegmentF
     return np.ascontiguousarray(full)
 
 
-def encode_segment(frames: np.ndarray, fmt: SegmentFormat, fps: Fraction) -> list[bytes]:
-    """One packet per frame of a run of YCrCb frames (T, H, W, 3): the first a key frame, then
-    each predicted from the frames before it only."""
+def open_encoder(fmt: SegmentFormat, fps: Fraction):
+    """The segment's encoder context, opened: the codec's low-delay options at constant quality
+    (`codec.bench.codec_specs`), one thread. Both the file's `encode_segment` and the live
+    sender (`codec.live.conventional`) code through it, so they code alike."""
     encoder, _, preset = CODECS[fmt.codec]
     options = dict(SPECS[encoder].quality_options(preset, float(fmt.quality)))
     ctx = av.CodecContext.create(encoder, "w")
@@ -105,6 +106,28 @@ def encode_segment(frames: np.ndarray, fmt: SegmentFormat, fps: Fraction) -> lis
     ctx.framerate = Fraction(fps)
     ctx.thread_count = 1
     ctx.options = options
+    try:
+        ctx.open()
+    except av.error.FFmpegError as exc:
+        raise VideoCodecError(f"{encoder} could not start ({exc})") from None
+    return ctx
+
+
+def video_frame(frame: np.ndarray, fmt: SegmentFormat, pts: int):
+    """A YCrCb frame (H, W, 3) uint8 as the codec's yuv420p picture with time stamp ``pts`` (frames)."""
+    picture = av.VideoFrame(fmt.width, fmt.height, "yuv420p")
+    for plane, values in zip(picture.planes, to_planes(frame, fmt), strict=True):
+        rows = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)
+        rows[: values.shape[0], : values.shape[1]] = values
+    picture.pts = pts
+    return picture
+
+
+def encode_segment(frames: np.ndarray, fmt: SegmentFormat, fps: Fraction) -> list[bytes]:
+    """One packet per frame of a run of YCrCb frames (T, H, W, 3): the first a key frame, then
+    each predicted from the frames before it only."""
+    encoder = CODECS[fmt.codec][0]
+    ctx = open_encoder(fmt, fps)
     packets: dict[int, bytes] = {}
 
     def take(out) -> None:
@@ -112,14 +135,8 @@ def encode_segment(frames: np.ndarray, fmt: SegmentFormat, fps: Fraction) -> lis
             packets[int(packet.pts)] = bytes(packet)
 
     try:
-        ctx.open()
         for index, frame in enumerate(frames):
-            picture = av.VideoFrame(fmt.width, fmt.height, "yuv420p")
-            for plane, values in zip(picture.planes, to_planes(frame, fmt), strict=True):
-                rows = np.frombuffer(plane, np.uint8).reshape(-1, plane.line_size)
-                rows[: values.shape[0], : values.shape[1]] = values
-            picture.pts = index
-            take(ctx.encode(picture))
+            take(ctx.encode(video_frame(frame, fmt, index)))
         take(ctx.encode(None))
     except av.error.FFmpegError as exc:
         raise VideoCodecError(f"{encoder} could not encode ({exc})") from None
@@ -142,15 +159,19 @@ class SegmentDecoder:
     def decode(self, packets: list[bytes]) -> list[np.ndarray]:
         """The pictures of ``packets`` (the segment's, from its key frame on, in order), flushed."""
         pictures = []
-        try:
-            for data in [*packets, None]:
-                for frame in self.ctx.decode(None if data is None else av.Packet(data)):
-                    pictures.append(self._picture(frame))
-        except (av.error.FFmpegError, ValueError) as exc:
-            raise VideoCodecError(f"{self.ctx.name} refused the bytes ({exc})") from None
+        for data in [*packets, None]:
+            pictures += self.decode_packet(data)
         if len(pictures) != len(packets):
             raise VideoCodecError(f"{self.ctx.name} gave {len(pictures)} pictures for {len(packets)} packets")
         return pictures
+
+    def decode_packet(self, data: bytes | None) -> list[np.ndarray]:
+        """The pictures one packet gives (None: flush the decoder), without waiting for later
+        packets: the live receiver decodes frame by frame (`codec.live.conventional`)."""
+        try:
+            return [self._picture(frame) for frame in self.ctx.decode(None if data is None else av.Packet(data))]
+        except (av.error.FFmpegError, ValueError) as exc:
+            raise VideoCodecError(f"{self.ctx.name} refused the bytes ({exc})") from None
 
     def _picture(self, frame) -> np.ndarray:
         fmt = self.fmt

@@ -34,11 +34,17 @@ class FrameAnalyser:
         self.seconds = 0.0
         self.shot_change = False
         """Whether the last frame started a new shot (the encoder then codes it intra)."""
+        self.found = False
+        """Whether the tracker found a face in the last frame."""
+        self.landmarks: np.ndarray | None = None
+        """The last frame's tracked points (68, 2), None without a face."""
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         started = time.perf_counter()
         result = self.tracker.track(frame[..., 0])
         self.shot_change = bool(result.shot_change)
+        self.found = bool(result.found)
+        self.landmarks = result.landmarks if result.found else None
         if result.found:
             self.previous = frame_parameters(self.model, frame, result.landmarks, texture=False)
             if self.refine_iterations > 0:
@@ -57,10 +63,18 @@ class ReplayAnalyser:
     """An analyser that returns precomputed parameter vectors in order, instead of tracking: for
     benchmarks and tests that stream the same parameters several times."""
 
-    def __init__(self, values: np.ndarray):
+    def __init__(self, values: np.ndarray, found: np.ndarray | None = None, landmarks: np.ndarray | None = None):
+        """``found`` (T,) bool: which frames had a face (all, when None); ``landmarks`` (T, 68, 2):
+        their tracked points (None: the conventional layer judges by ``found`` alone)."""
         self.values, self.index, self.seconds = values, 0, 0.0
         self.shot_change = False
+        self._found, self._landmarks = found, landmarks
+        self.found = True
+        self.landmarks: np.ndarray | None = None
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         self.index += 1
-        return self.values[self.index - 1]
+        t = self.index - 1
+        self.found = True if self._found is None else bool(self._found[t])
+        self.landmarks = None if self._landmarks is None or not self.found else self._landmarks[t]
+        return self.values[t]

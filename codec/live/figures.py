@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from bitstream.accounting import PacketStats, StreamAccount
+from bitstream.accounting import LayerStats, PacketStats, StreamAccount
 from bitstream.transport import (
     overhead_bytes,
 )
@@ -42,6 +42,9 @@ class LiveFigures:
     account: StreamAccount = field(default_factory=StreamAccount)
     """The packets of the session (sent, or placed by the receiver); ``packet_bytes`` includes the
     seal bytes."""
+    layer_bytes: int = 0
+    """Bytes of layer items (the conventional layer's pictures), seal included; not in ``account``."""
+    layer_items: int = 0
     latencies: list[float] = field(default_factory=list)
     groupings: list[float] = field(default_factory=list)
     _window: dict = field(default_factory=dict)
@@ -57,6 +60,11 @@ class LiveFigures:
         sealed = replace(stats, packet_bytes=stats.packet_bytes + self.seal_bytes)
         self.account.add_packet(sealed)
         self._window["account"].add_packet(sealed)
+
+    def layer(self, stats: LayerStats) -> None:
+        """Count one layer item (its whole bytes plus the seal), apart from the packets."""
+        self.layer_bytes += stats.item_bytes + self.seal_bytes
+        self.layer_items += 1
 
     def frame(self, latency_s: float | None = None, grouping_s: float | None = None, concealed: bool = False) -> None:
         self.frames += 1
@@ -100,6 +108,9 @@ class LiveFigures:
                "seconds": round(now - self.started, 3), **self._rates(a, seconds),
                "lost_packets": self.lost_packets, "dropped_datagrams": self.dropped_datagrams,
                "concealed_frames": self.concealed_frames}
+        if self.layer_items:  # a call with the conventional layer: its bytes and rate (absent otherwise)
+            out.update(layer_items=self.layer_items, layer_bytes=self.layer_bytes,
+                       kbps_layers=8 * self.layer_bytes / max(seconds, 1e-9) / 1000)
         out.update(_latency_fields(self.latencies, self.groupings))
         return out
 

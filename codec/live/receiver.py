@@ -14,12 +14,17 @@ import numpy as np
 
 from bitstream.errors import BitstreamError
 from bitstream.format import (
+    MAX_LAYER_PAYLOAD,
+    MAX_PREFIX_BYTES,
     EndMarker,
+    LayerItem,
     Packet,
     StreamHeader,
 )
+from bitstream.layout import CONVENTIONAL
 from bitstream.stream import Event, EventKind, ModelData
 from bitstream.transport import (
+    FRAGMENT_SYNC,
     MAX_DATAGRAM_BYTES,
     RECV_BYTES,
     ControlKind,
@@ -123,8 +128,8 @@ class Receiver:
         deadlines = [c.clock.deadline for c in self.conns if c.session is None or not c.session.finishing]
         s = self.session
         if s is not None:
-            if s.playout is not None and s.playout.next_due() is not None:
-                deadlines.append(s.playout.next_due())
+            if s.show_due() is not None:
+                deadlines.append(s.show_due())
             elif s.finishing:
                 deadlines.append(now)
             deadlines.append(s.next_tick)
@@ -304,6 +309,8 @@ class Receiver:
         conn.clock.progress(now)
         if isinstance(item, Packet):
             self._packet(s, item, now)
+        elif isinstance(item, LayerItem):
+            self._layer(s, item)
         elif isinstance(item, EndMarker):
             self._end(s, item.total_frames, now, item.n_packets)
 
@@ -440,12 +447,21 @@ class Receiver:
             self._datagram(s, data, now)
 
     def _datagram(self, s: _Session, data: bytes, now: float) -> None:
+        whole = MAX_DATAGRAM_BYTES
+        if data[:2] == FRAGMENT_SYNC:  # a piece of a layer item: wait for the rest
+            if not s.header.layers:
+                s.events.append("datagram dropped: a fragment in a stream whose header declares no layers")
+                return
+            data = s.reassembler.add(data)
+            if data is None:
+                return
+            whole = MAX_LAYER_PAYLOAD + MAX_PREFIX_BYTES + TAG_BYTES + 8
         if s.udp_opener is not None:
             data = s.udp_opener.open(data)
             if data is None:
                 self.unauthenticated += 1
                 return  # forged, replayed or damaged: dropped before any decoding
-        got = parse_datagram(data, s.header, s.datagram_offset)
+        got = parse_datagram(data, s.header, s.datagram_offset, max_bytes=whole)
         s.datagram_offset += len(data)
         if got.item is None:
             s.events.append(f"datagram dropped: {got.reason}")
@@ -453,8 +469,18 @@ class Receiver:
         s.conn.clock.progress(now)
         if isinstance(got.item, EndMarker):
             self._end(s, got.item.total_frames, now, got.item.n_packets)
+        elif isinstance(got.item, LayerItem):
+            self._layer(s, got.item)
         else:
             self._packet(s, got.item, now)
+
+    def _layer(self, s: _Session, item: LayerItem) -> None:
+        """A layer item: the conventional layer's go to its receiver; other layers are not shown live."""
+        if s.finishing or not s.header.layers:
+            return
+        s.figures.layer(item.stats)
+        if s.conventional is not None and item.layer == CONVENTIONAL:
+            s.conventional.item(item)
 
     # ------------------------------------------------------------------------------ decoding
     def _packet(self, s: _Session, pkt: Packet, now: float) -> None:
@@ -466,6 +492,8 @@ class Receiver:
             return
         s.figures.packet(placed.stats)
         s.playout.packet(placed, now)
+        if s.conventional is not None:
+            s.conventional.packet(placed.first_frame, placed.n_frames)
         self._bounds(s)
 
     def _end(self, s: _Session, total_frames: int | None, now: float, n_packets: int | None = None) -> None:
@@ -476,6 +504,8 @@ class Receiver:
         it, the gaps in the sequence numbers."""
         if s.finishing:
             return
+        if s.conventional is not None:
+            s.conventional.end()
         if n_packets is not None:
             s.figures.lost_packets = max(int(n_packets) - s.figures.account.n_packets, 0)
         if total_frames is not None:
@@ -509,15 +539,21 @@ class Receiver:
         s = self.session
         if s is None or s.playout is None:
             return
-        entry = s.playout.pop_due(now)
+        due = s.show_due()
+        entry = s.playout.queue.popleft() if due is not None and due <= now else None
         if entry is not None:
             self._show(s, entry)
+            if s.conventional is not None and not s.finishing and s.conventional.wants_key(now):
+                self._send(s.conn, ControlKind.KEY_PICTURE)
         if s.finishing and not s.playout.queue:
             self._drop(s.conn, "", completed=True)
 
     def _show(self, s: _Session, entry: _Entry) -> None:
         started, cpu = time.perf_counter(), time.thread_time()
-        if s.last_frame is not None and np.array_equal(s.last_frame[0], entry.values):
+        picture = None if s.conventional is None else s.conventional.picture(entry.index)
+        if picture is not None:
+            frame = picture  # drawn by the conventional layer (or its last picture held): not the model
+        elif s.last_frame is not None and np.array_equal(s.last_frame[0], entry.values):
             frame = s.last_frame[1]  # a held frame: same parameters, same picture
         else:
             frame = s.render(entry.values)

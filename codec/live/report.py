@@ -37,6 +37,8 @@ class SessionReport:
     """CPU seconds spent rebuilding a received model."""
     wakeups: int = 0
     """Times the event loop woke up during the session (sockets, due frames, figures)."""
+    conventional: object | None = None
+    """The conventional layer's counts (`codec.live.conventional.ConventionalCounts`), None without it."""
 
 
 @dataclass
@@ -53,7 +55,8 @@ def _session_record(r: SessionReport) -> dict:
             "model_bytes": r.model_bytes, "model_held": r.model_held, **r.figures,
             "recovery_ms": [1000 * f / r.fps for f in r.recoveries_frames], "events": r.events[:20],
             "cpu_s": r.cpu_s, "render_s": r.cpu_render_s, "render_cpu_s": r.render_cpu_s, "wall_s": r.wall_s,
-            "model_cpu_s": r.model_cpu_s, "wakeups": r.wakeups}
+            "model_cpu_s": r.model_cpu_s, "wakeups": r.wakeups,
+            **({} if r.conventional is None else {"conventional": vars(r.conventional)})}
 
 
 def _session_text(r: SessionReport) -> str:
@@ -71,6 +74,10 @@ def _session_text(r: SessionReport) -> str:
         lines.append(f"  latency capture->display: mean {f['latency_ms']:.1f} ms, max {f['latency_max_ms']:.1f} ms "
                      f"(grouping delay {f['grouping_ms']:.1f} ms + {f['beyond_grouping_ms']:.1f} ms mean, "
                      f"{f['beyond_grouping_p95_ms']:.1f} ms 95th percentile, {f['beyond_grouping_max_ms']:.1f} ms max)")
+    c = r.conventional
+    if c is not None and (c.frames or c.key_requests):
+        lines.append(f"  conventional layer: {c.frames} frames ({c.held} held), {c.segments} key frames, "
+                     f"{c.key_requests} key pictures asked for, {f.get('layer_bytes', 0)} bytes")
     if r.recoveries_frames:
         ms = [1000 * n / r.fps for n in r.recoveries_frames]
         lines.append(f"  recovery after loss: mean {np.mean(ms):.0f} ms, max {max(ms):.0f} ms over {len(ms)} losses")

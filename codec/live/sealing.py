@@ -14,8 +14,11 @@ Nonces (96 bits) are never sent, so a packet costs exactly the tag, 16 bytes:
 - TCP, each direction: the item's position in the connection (0, 1, 2, ...): TCP delivers in
   order, so both ends count the same; a replayed, dropped or reordered item fails its tag.
 - UDP: the packet's first frame index, which every datagram carries (``index_every_packet``)
-  and which never repeats within a session; the end marker has a nonce of its own. `ReplayWindow`
-  refuses a frame index seen before or older than the window, before any decryption.
+  and which never repeats within a session; the end marker has a nonce of its own, and a layer
+  item its layer id and frame index (a live sender writes at most one item per layer and frame).
+  `ReplayWindow` refuses a frame index seen before or older than the window (per layer for layer
+  items), before any decryption. A layer item too long for a datagram is sealed whole, then split
+  (`bitstream.transport.fragment_datagrams`), and opened once reassembled.
 
 Every session has fresh keys (`codec.live.keys.session_keys`), one per direction and channel, so
 a counter or frame index never meets the same key twice. A receiver drops anything whose tag
@@ -49,7 +52,7 @@ TAG_BYTES = 16
 """What sealing adds to every item (bytes): the Poly1305 tag; the nonce is implicit."""
 REPLAY_WINDOW_FRAMES = 4096
 """How far behind the newest frame index a datagram may be (frames) and still be accepted once."""
-_UDP_PACKET, _UDP_END = b"\x01", b"\x02"
+_UDP_PACKET, _UDP_END, _UDP_LAYER = b"\x01", b"\x02", b"\x03"
 
 
 def _span(data: bytes | bytearray | memoryview, header: StreamHeader | None) -> tuple[int, int, int]:
@@ -221,9 +224,11 @@ class ReplayWindow:
             self.seen = {i for i in self.seen if self.newest - i < self.frames}
 
 
-def _udp_nonce(item: Packet | EndMarker) -> bytes:
+def _udp_nonce(item: Packet | EndMarker | LayerItem) -> bytes:
     if isinstance(item, EndMarker):
         return _UDP_END + bytes(11)
+    if isinstance(item, LayerItem):
+        return _UDP_LAYER + bytes([item.layer]) + bytes(2) + int(item.frame).to_bytes(8, "big")
     return _UDP_PACKET + bytes(3) + int(item.first_frame).to_bytes(8, "big")
 
 
@@ -236,8 +241,9 @@ class UdpSealer:
 
     def seal(self, data: bytes) -> bytes:
         item = parse_item(memoryview(data), 0, self.header, 0)
-        if isinstance(item, (ModelChunk, LayerItem)) or (isinstance(item, Packet) and item.first_frame is None):
-            raise TransportError("a keyed datagram must be a packet with its frame index, or the end marker")
+        if isinstance(item, ModelChunk) or (isinstance(item, Packet) and item.first_frame is None):
+            raise TransportError("a keyed datagram must be a packet with its frame index, a layer item or the "
+                                 "end marker")
         return seal_item(self.aead, _udp_nonce(item), data, _span(data, self.header))
 
 
@@ -249,8 +255,18 @@ class UdpOpener:
         self.aead = ChaCha20Poly1305(key)
         self.header = header
         self.window = ReplayWindow()
+        self.layer_windows: dict[int, ReplayWindow] = {}
         self.end_seen = False
         self.dropped = 0
+
+    def _window_of(self, item: Packet | LayerItem) -> tuple[ReplayWindow, int]:
+        if isinstance(item, LayerItem):
+            return self.layer_windows.setdefault(item.layer, ReplayWindow()), item.frame
+        return self.window, item.first_frame
+
+    def _fresh(self, item: Packet | LayerItem) -> bool:
+        window, index = self._window_of(item)
+        return window.fresh(index)
 
     def open(self, data: bytes) -> bytes | None:
         body = data[:-TAG_BYTES]
@@ -258,8 +274,9 @@ class UdpOpener:
             item = parse_item(memoryview(body), 0, self.header, 0)
         except (IncompleteError, InvalidItemError):
             item = None
-        if (not isinstance(item, (Packet, EndMarker)) or item.size != len(body) or len(data) < TAG_BYTES
-                or (isinstance(item, Packet) and (item.first_frame is None or not self.window.fresh(item.first_frame)))
+        if (not isinstance(item, (Packet, EndMarker, LayerItem)) or item.size != len(body) or len(data) < TAG_BYTES
+                or (isinstance(item, Packet) and item.first_frame is None)
+                or (isinstance(item, (Packet, LayerItem)) and not self._fresh(item))
                 or (isinstance(item, EndMarker) and self.end_seen)):
             self.dropped += 1
             return None
@@ -268,8 +285,9 @@ class UdpOpener:
         except AuthError:
             self.dropped += 1
             return None
-        if isinstance(item, Packet):
-            self.window.mark(item.first_frame)
-        else:
+        if isinstance(item, EndMarker):
             self.end_seen = True
+        else:
+            window, index = self._window_of(item)
+            window.mark(index)
         return plain

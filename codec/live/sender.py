@@ -4,11 +4,12 @@ one, end marker, and the sender's closing report.
 
 from __future__ import annotations
 
+import select
 import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
 
 import numpy as np
@@ -17,6 +18,7 @@ from bitstream.accounting import PacketStats
 from bitstream.format import (
     StreamHeader,
 )
+from bitstream.layout import CONVENTIONAL
 from bitstream.packetiser import Packetiser
 from bitstream.stream import StreamWriter
 from bitstream.transport import (
@@ -73,6 +75,14 @@ class SendOptions:
     refine_iterations: int = 0
     #: Pre-shared key (``--key``): the call is sealed (`codec.live.sealing`); None: in the clear.
     key: CallKey | None = None
+    #: Codec of the conventional layer (`codec.conventional.CODEC_NAMES`; frames the model cannot
+    #: draw go as ordinary video, `codec.live.conventional`); None: no layer, the stream as before.
+    conventional: str | None = None
+    #: The conventional codec's quality knob (None: `codec.conventional.clip.codec_quality_for` ``quality``).
+    conventional_quality: int | None = None
+    #: Also judge frames with a face by the decoder's render (scene cut, poor fit, another person);
+    #: False: only frames without a face go to the conventional layer (no render per frame).
+    conventional_fit: bool = True
 
 
 @dataclass
@@ -92,6 +102,11 @@ class SendReport:
     reconstruction: np.ndarray | None = None
     intra_period: int = 0
     frames_per_packet: int = 0
+    #: The conventional layer's counts (`codec.live.conventional.ConventionalCounts`), None without it.
+    conventional: object | None = None
+    #: Per frame: the decision's cost (render and scores) and the conventional encoder's (ms).
+    decide_ms_per_frame: float = 0.0
+    conventional_ms_per_frame: float = 0.0
 
 
 UDP_INTRA_FRAMES = 10
@@ -128,6 +143,16 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
     settings = EncoderSettings(quality=options.quality, intra_period=default_intra_period(options),
                                frames_per_packet=options.frames_per_packet)
     header = make_header(wire, settings, fps)
+    layer = None
+    if options.conventional is not None:
+        from codec.conventional.clip import codec_quality_for
+        from codec.live.conventional import ConventionalSender
+
+        header = replace(header, layers=True)
+        quality = options.conventional_quality
+        layer = ConventionalSender(wire.model, header.width, header.height, fps, codec=options.conventional,
+                                   quality=codec_quality_for(options.quality, options.conventional)
+                                   if quality is None else quality, fit=options.conventional_fit)
     if analyser is None:
         analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations)
     where = f"{options.host}:{options.port}"
@@ -170,13 +195,17 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         encoder = Packetiser(header, writer, max_packet_bytes=datagram if options.udp else None,
                              origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
         interrupted = False
+        live_layer = None if layer is None else _LiveLayer(layer, writer, tcp, control, header, figures)
         try:
-            _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps)
+            _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps, live_layer)
         except KeyboardInterrupt:
             interrupted = True
         receiver_frames = None
         try:
-            _count_packets(encoder.flush(), figures)
+            flushed = encoder.flush()
+            _count_packets(flushed, figures)
+            if live_layer is not None:
+                live_layer.write(flushed)
             writer.close()
             if options.udp:
                 side.write(encode_control(ControlKind.END, sink.end_marker or b""))
@@ -184,7 +213,10 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             if not interrupted:
                 raise
         try:
+            deadline = time.monotonic() + BYE_WAIT_S
             bye = recv_control(tcp, control, BYE_WAIT_S, f"receiver at {where}")
+            while bye.kind == ControlKind.KEY_PICTURE:  # asked for while the end marker was on its way
+                bye = recv_control(tcp, control, max(deadline - time.monotonic(), 0.01), f"receiver at {where}")
             if bye.kind == ControlKind.BYE:
                 receiver_frames = int(bye.text) if bye.text.isdigit() else None
         except TransportError as exc:
@@ -206,7 +238,11 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                         interrupted=interrupted, track_ms_per_frame=track_ms,
                         refine_iterations=getattr(analyser, "refine_iterations", 0),
                         reconstruction=np.array(encoder.reconstruction), intra_period=header.intra_period,
-                        frames_per_packet=header.frames_per_packet)
+                        frames_per_packet=header.frames_per_packet,
+                        conventional=None if layer is None else layer.counts,
+                        decide_ms_per_frame=0.0 if layer is None else 1000 * layer.decide_s / max(figures.frames, 1),
+                        conventional_ms_per_frame=0.0 if layer is None else
+                        1000 * layer.code_s / max(figures.frames, 1))
     if interrupted:
         raise _Interrupted(report)
     return report
@@ -249,8 +285,45 @@ def _count_packets(stats: list[PacketStats], figures: LiveFigures) -> None:
         figures.packet(s)
 
 
+class _LiveLayer:
+    """The sender's conventional layer in the loop: per frame the decision and the coding, the
+    layer items after each packet, and the receiver's key-picture requests read off the TCP
+    side channel without blocking (other messages are kept for the end: BYE)."""
+
+    def __init__(self, layer, writer: StreamWriter, tcp: socket.socket, control, header: StreamHeader,
+                 figures: LiveFigures):
+        self.layer, self.writer, self.tcp, self.control = layer, writer, tcp, control
+        self.header, self.figures = header, figures
+
+    def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray) -> None:
+        found = bool(getattr(analyser, "found", True))
+        reason = self.layer.reason(frame, coded, found, getattr(analyser, "landmarks", None), self.header.n_shape,
+                                   self.header.n_texture)
+        self.layer.frame(index, frame, reason)
+
+    def write(self, stats: list[PacketStats]) -> None:
+        for key, payload in self.layer.items(stats):
+            self.figures.layer(self.writer.write_layer(CONVENTIONAL, key, payload))
+
+    def poll(self) -> None:
+        """Read what the receiver sent, if anything (never waits)."""
+        while select.select([self.tcp], [], [], 0)[0]:
+            try:
+                data = self.tcp.recv(4096)
+            except OSError:
+                return  # the next write reports the broken connection
+            if not data:
+                return
+            for message in self.control.feed(data):
+                if message.kind == ControlKind.KEY_PICTURE:
+                    self.layer.request_key()
+                else:
+                    self.control.queue.append(message)
+
+
 def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, sink, options: SendOptions,
-                 printer: FigurePrinter, stop: threading.Event | None, fps: Fraction) -> None:
+                 printer: FigurePrinter, stop: threading.Event | None, fps: Fraction,
+                 layer: _LiveLayer | None = None) -> None:
     period = 1.0 / float(fps)
     started = time.monotonic()
     next_tick = started + FIGURES_PERIOD_S
@@ -264,7 +337,13 @@ def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, si
                 time.sleep(wait)  # blocking sleep: no CPU while waiting for the frame's time
         stamp = _wall_us() if options.realtime else None
         values = analyser(frame)
-        _count_packets(encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False)), figures)
+        if layer is not None:
+            layer.poll()
+        stats = encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False))
+        _count_packets(stats, figures)
+        if layer is not None:
+            layer.frame(index, frame, analyser, encoder.reconstruction[-1])
+            layer.write(stats)
         figures.frame()
         now = time.monotonic()
         if now >= next_tick:

@@ -15,6 +15,7 @@ from bitstream.stream import PacketParser
 from bitstream.transport import (
     DEFAULT_TIMEOUT_S,
     ControlParser,
+    Reassembler,
     SequenceTracker,
 )
 from codec.live.budget import DEFAULT_MAX_FRAMES
@@ -100,11 +101,29 @@ class _Session:
         self.wall_start = time.monotonic()
         self.max_buffered = 0
         self.datagram_offset = 0
+        self.conventional = None  # `codec.live.conventional.ConventionalReceiver`, when the header has layers
+        self.reassembler = Reassembler()  # layer items split over several datagrams
 
     def start(self, wire: WireModel, max_frames: int) -> None:
         self.wire = wire
         self.playout = Playout(self.header, neutral_vector(wire.model, self.header.n_texture), max_frames=max_frames)
         self.resyncs_told = 0
+        if self.header.layers:  # the sender may send the conventional layer (`codec.live.conventional`)
+            from codec.live.conventional import ConventionalReceiver
+
+            self.conventional = ConventionalReceiver(self.header.width, self.header.height, self.conn.name)
+
+    def show_due(self) -> float | None:
+        """When the next queued frame is to be shown (monotonic seconds): its due time, or a little
+        later while its conventional layer item may still be on its way (`LAYER_GRACE_S`)."""
+        if self.playout is None or not self.playout.queue:
+            return None
+        head = self.playout.queue[0]
+        if self.conventional is not None and not self.conventional.resolved(head.index):
+            from codec.live.conventional import LAYER_GRACE_S
+
+            return head.due + LAYER_GRACE_S
+        return head.due
 
     def render(self, values: np.ndarray) -> np.ndarray:
         """The frame (H, W, 3 YCrCb) of one parameter vector, as the sender's model renders it."""
@@ -123,4 +142,5 @@ class _Session:
             fps=float(self.header.frame_rate), events=self.events, max_buffered=self.max_buffered,
             cpu_render_s=self.render_s, render_cpu_s=self.render_cpu_s, cpu_s=time.process_time() - self.cpu_start,
             wall_s=time.monotonic() - self.wall_start, model_cpu_s=self.model_cpu_s, wakeups=self.wakeups,
+            conventional=None if self.conventional is None else self.conventional.counts,
         )

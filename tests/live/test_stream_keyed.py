@@ -109,9 +109,10 @@ def test_udp_opener_refuses_replays_tampering_and_strangers(items):
     assert opener.open(b"") is None and opener.open(b"\xa5" * 40) is None
 
 
-def test_layer_items_are_sealed_on_tcp_and_refused_as_datagrams():
+def test_layer_items_are_sealed_on_tcp_and_as_datagrams():
     """Synthetic layered stream: every item (layer items with their CRC-32) seals and opens, a layer
-    payload is hidden and a tampered one fails; a keyed datagram may not be a layer item."""
+    payload is hidden and a tampered one fails; as a datagram a layer item seals and opens once
+    (a replay is dropped), a model chunk may not be one."""
     import dataclasses
     import io
 
@@ -137,8 +138,14 @@ def test_layer_items_are_sealed_on_tcp_and_refused_as_datagrams():
     bad[at] ^= 0x01
     opener = TcpOpener(sealer.key)
     assert opener.feed(bytes(bad)) == data[: layer.offset] and opener.failed
+    plain_layer = data[layer.offset : layer.offset + layer.size]
+    udp_key = os.urandom(32)
+    datagram = UdpSealer(udp_key, header).seal(plain_layer)
+    assert secret not in datagram and len(datagram) == len(plain_layer) + TAG_BYTES
+    udp_opener = UdpOpener(udp_key, header)
+    assert udp_opener.open(datagram) == plain_layer and udp_opener.open(datagram) is None  # replayed
     with pytest.raises(TransportError):
-        UdpSealer(os.urandom(32), header).seal(data[layer.offset : layer.offset + layer.size])
+        UdpSealer(udp_key, header).seal(encode_model_chunks(b"model bytes")[0])
 
 
 # --------------------------------------------------------------------------------------- key files
