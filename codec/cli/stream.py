@@ -26,6 +26,7 @@ _period = whole_number(1, 65535)
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add ``stream send`` and ``stream receive`` to the main parser's subcommands."""
     from bitstream.transport import DEFAULT_TIMEOUT_S
+    from codec.conventional import CODEC_NAMES, DEFAULT_CODEC
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY
     from codec.live.budget import DEFAULT_MAX_FRAMES
     from codec.live.output import DEFAULT_MAX_OUTPUT_BYTES
@@ -66,6 +67,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                       help=f"seconds to wait for the receiver (default {DEFAULT_TIMEOUT_S:g})")
     send.add_argument("--key", metavar="FILE",
                       help="seal the call with this pre-shared key (sadm stream keygen): encrypted, authenticated")
+    send.add_argument("--no-conventional", action="store_true",
+                      help="never switch to the conventional layer (frames without a face repeat the last "
+                           "parameters, as before; the stream is then exactly what it was before the layer)")
+    send.add_argument("--conventional-codec", choices=tuple(CODEC_NAMES), default=DEFAULT_CODEC,
+                      help="codec of the conventional layer: frames the model cannot draw (no face, a new "
+                           f"scene, another person) go as low-delay video (default {DEFAULT_CODEC})")
     send.add_argument("--json", action="store_true", help="figures and results as JSON lines on stdout")
     send.set_defaults(handler=cmd_send)
 
@@ -153,7 +160,8 @@ def cmd_send(args: argparse.Namespace) -> int:
     options = SendOptions(host=host, port=port, udp=args.udp, quality=args.quality, realtime=args.realtime,
                           drop=args.drop, seed=args.seed, frames_per_packet=args.frames_per_packet,
                           intra_period=args.intra_period, timeout=args.timeout,
-                          refine_iterations=args.refine_iterations if args.refine else 0, key=_key(args.key))
+                          refine_iterations=args.refine_iterations if args.refine else 0, key=_key(args.key),
+                          conventional=None if args.no_conventional else args.conventional_codec)
     printer = FigurePrinter(args.json)
     transport = "udp" if args.udp else "tcp"
     try:

@@ -107,6 +107,9 @@ class SendReport:
     #: Per frame: the decision's cost (render and scores) and the conventional encoder's (ms).
     decide_ms_per_frame: float = 0.0
     conventional_ms_per_frame: float = 0.0
+    #: UDP: layer items sent as fragment datagrams, and datagrams of layer items dropped (--drop).
+    items_fragmented: int = 0
+    layer_datagrams_dropped: int = 0
 
 
 UDP_INTRA_FRAMES = 10
@@ -164,6 +167,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                             f"--listen {where}{' --udp' if options.udp else ''}' there first") from None
         raise SadmError(str(exc)) from None
     udp = None
+    udp_layer = (0, 0)
     figures = LiveFigures("send", "udp" if options.udp else "tcp", float(fps))
     try:
         side = TcpSink(tcp, options.timeout)
@@ -224,6 +228,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         if options.udp:
             figures.dropped_datagrams = sink.datagrams_dropped
             figures.lost_packets = sink.packets_dropped
+            udp_layer = (sink.items_fragmented, sink.layer_datagrams_dropped)
     except TransportError as exc:
         raise SadmError(f"{exc} (after {figures.frames} frames)") from None
     finally:
@@ -242,7 +247,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                         conventional=None if layer is None else layer.counts,
                         decide_ms_per_frame=0.0 if layer is None else 1000 * layer.decide_s / max(figures.frames, 1),
                         conventional_ms_per_frame=0.0 if layer is None else
-                        1000 * layer.code_s / max(figures.frames, 1))
+                        1000 * layer.code_s / max(figures.frames, 1),
+                        items_fragmented=udp_layer[0], layer_datagrams_dropped=udp_layer[1])
     if interrupted:
         raise _Interrupted(report)
     return report
@@ -370,6 +376,13 @@ def sender_text(report: SendReport, transport: str) -> str:
              f"{f['kbps_wire']:.3f} kbit/s; tracking "
              + (f"+ refinement ({report.refine_iterations} iterations) " if report.refine_iterations else "")
              + f"{report.track_ms_per_frame:.1f} ms/frame"]
+    c = report.conventional
+    if c is not None:
+        why = ", ".join(f"{n} {reason}" for reason, n in sorted((c.reasons or {}).items()))
+        lines.append(f"  conventional layer: {c.frames} of {report.frames} frames ({why}), {c.segments} key frames "
+                     f"({c.key_requests} asked for by the receiver), {f.get('layer_bytes', 0)} bytes "
+                     f"({f.get('kbps_layers', 0.0):.2f} kbit/s); deciding {report.decide_ms_per_frame:.1f} ms/frame, "
+                     f"coding {report.conventional_ms_per_frame:.1f} ms/frame")
     return "\n".join(lines)
 
 
@@ -377,4 +390,7 @@ def sender_record(report: SendReport, transport: str) -> dict:
     return {"type": "sent", "transport": transport, "frames": report.frames, "header_bytes": report.header_bytes,
             "model_bytes": report.model_bytes, "model_needed": report.model_needed,
             "receiver_frames": report.receiver_frames, "track_ms_per_frame": report.track_ms_per_frame,
-            "interrupted": report.interrupted, **report.figures}
+            "interrupted": report.interrupted, **report.figures,
+            **({} if report.conventional is None else
+               {"conventional": vars(report.conventional), "decide_ms_per_frame": report.decide_ms_per_frame,
+                "conventional_ms_per_frame": report.conventional_ms_per_frame})}
