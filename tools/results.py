@@ -99,6 +99,10 @@ BENCHES: tuple[Bench, ...] = (
           "Carphone cut to bikes and bigbuckbunny, and carphone with a patch over the mouth: frames per layer, "
           "the conventional frames against the same codec alone at the same rate, the model's frames with and "
           "without the layer, frames after a cut that still show the old scene."),
+    Bench("live_conventional", "tools.live_conventional", (), "The conventional layer in live calls (issue 18)",
+          "Carphone cut to bikes and bigbuckbunny streamed live: the sender's per-frame cost of the decision and "
+          "of the VP9 coder at 176x144 and 640x360, the faceless frames live (TCP, UDP with loss) against the "
+          "file encoder at the same codec quality."),
     Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
           "Every byte of the stream counted, per quality, on two held-out splits."),
     Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",

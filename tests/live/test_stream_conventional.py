@@ -245,3 +245,58 @@ def test_fragments_reassemble_in_any_order_and_refuse_damage():
     for m in range(9, 20):
         joiner.add(fragment_datagrams(data, m)[0])
     assert joiner.abandoned > 0 and len(joiner._parts) <= 4
+
+
+def _captured_call(wire, clip: CutClip, frames: slice, conventional) -> bytes:
+    """The bytes a TCP sender sends for ``frames`` of the clip, to a minimal receiver on 127.0.0.1
+    that holds the model (HAVE_MODEL), reads to the end marker and says BYE."""
+    import socket
+    import threading
+
+    from bitstream.stream import EndMarker, PacketParser, StreamHeader
+    from bitstream.transport import ControlKind, encode_control
+
+    listener = socket.create_server(("127.0.0.1", 0))
+    listener.settimeout(10.0)
+    got = bytearray()
+
+    def serve():
+        conn, _ = listener.accept()
+        conn.settimeout(10.0)
+        parser = PacketParser()
+        with conn:
+            while True:
+                data = conn.recv(65536)
+                if not data:
+                    return
+                got.extend(data)
+                for item in parser.feed(data):
+                    if isinstance(item, StreamHeader):
+                        conn.sendall(encode_control(ControlKind.HAVE_MODEL))
+                    elif isinstance(item, EndMarker):
+                        conn.sendall(encode_control(ControlKind.BYE, "0"))
+                        return
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        options = SendOptions("127.0.0.1", listener.getsockname()[1], realtime=False, timeout=5.0,
+                              conventional=conventional)
+        run_sender(wire, ClipSource.from_frames(clip.frames[frames], clip.fps), options,
+                   analyser=ReplayAnalyser(clip.values[frames], clip.found[frames], clip.landmarks[frames]))
+        thread.join(10.0)
+    finally:
+        listener.close()
+    assert not thread.is_alive()
+    return bytes(got)
+
+
+def test_a_face_throughout_sends_the_same_bytes_but_the_header_flag(wire, cut):
+    from bitstream.format import parse_header
+
+    face = slice(0, FACE_BEFORE)
+    with_layer, without = (_captured_call(wire, cut, face, codec) for codec in ("vp9", None))
+    head_with, head_without = parse_header(with_layer), parse_header(without)
+    assert head_with.layers and not head_without.layers
+    assert dataclasses.replace(head_with, layers=False) == dataclasses.replace(head_without, size=head_with.size)
+    assert with_layer[head_with.size:] == without[head_without.size:]  # every packet and the end marker
