@@ -25,6 +25,7 @@ Run: ``python3 -m tools.live_conventional [--quality Q] [--drop P] [--repeats N]
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from fractions import Fraction
 
@@ -68,7 +69,8 @@ def cost_per_frame(clip, repeats: int, quality: int) -> dict:
     coded = encoded.reconstruction
     height, width = frames.shape[1:3]
     header = make_header(wire, EncoderSettings(), Fraction(clip.fps))
-    sender = ConventionalSender(wire.model, width, height, Fraction(clip.fps), codec="vp9", quality=quality)
+    sender = ConventionalSender(wire.model, width, height, Fraction(clip.fps), codec="vp9", quality=quality,
+                                fit_budget_ms=None)  # every frame judged: the judgement's own cost
     reasons: list[str] = []
 
     def decide() -> None:
@@ -174,14 +176,15 @@ def faceless_frames(quality: int, drop: float) -> dict:
                       "faceless_psnr": float(np.mean([_luma_psnr(frames[t], shown[t]) for t in faceless])),
                       "layer_kbps": 8 * sent.figures.get("layer_bytes", 0) / seconds / 1000,
                       "held": c.held, "key_requests": c.key_requests, "key_frames": c.segments,
-                      "decide_ms": sent.decide_ms_per_frame, "encode_ms": sent.conventional_ms_per_frame}
+                      "decide_ms": sent.decide_ms_per_frame, "encode_ms": sent.conventional_ms_per_frame,
+                      "judged": sent.conventional.judged, "with_face": int(np.sum(tracked.found))}
     return {"frames": len(frames), "faceless": len(faceless), "codec_quality": codec_quality_for(quality),
             "model_drew_psnr": model_drew, "rows": rows}
 
 
 def report(figures: dict) -> str:
-    lines = ["cost per frame (ms, fastest pass): decision on frames with a face (render + scores), VP9 encoder, "
-             "decoder"]
+    lines = ["cost per frame (ms, fastest pass): judging a frame with a face (render + scores), VP9 encoder, "
+             f"decoder (the live sender judges within {figures['fit_budget_ms']:g} ms/frame on average)"]
     for row in figures["cost"]:
         lines.append(f"  {row['clip']:28s} {row['size']:>8s}: decide {row['decide_ms']:.2f}, encode "
                      f"{row['encode_ms']:.2f}, decode {row['decode_ms']:.2f} ({row['frames']} frames, "
@@ -193,7 +196,9 @@ def report(figures: dict) -> str:
     for name, row in f["rows"].items():
         extra = "" if "held" not in row else (f", {row['shown']} frames shown, {row['held']} held, "
                                               f"{row['key_requests']} key pictures asked for, "
-                                              f"{row['key_frames']} key frames")
+                                              f"{row['key_frames']} key frames; {row['judged']} of "
+                                              f"{row['with_face']} frames with a face judged, deciding "
+                                              f"{row['decide_ms']:.2f} ms/frame, coding {row['encode_ms']:.2f}")
         lines.append(f"  {name:22s}: {row['conventional_frames']} conventional frames, faceless full-frame PSNR "
                      f"{row['faceless_psnr']:.2f} dB, layer {row['layer_kbps']:.2f} kbit/s{extra}")
     return "\n".join(lines)
@@ -202,7 +207,7 @@ def report(figures: dict) -> str:
 def markdown(record: dict) -> str:
     """The record as two tables: the per-frame costs, and the faceless frames file against live."""
     figures = record["figures"]
-    lines = ["| clip | size | decide (render + scores), ms/frame | VP9 encode, ms/frame | VP9 decode, ms/frame |",
+    lines = ["| clip | size | judging a frame (render + scores), ms | VP9 encode, ms/frame | VP9 decode, ms/frame |",
              "|---|---|---|---|---|"]
     for row in figures["cost"]:
         lines.append(f"| {row['clip']} | {row['size']} | {row['decide_ms']:.2f} | {row['encode_ms']:.2f} | "
@@ -211,11 +216,14 @@ def markdown(record: dict) -> str:
     lines += ["", f"Faceless frames ({f['faceless']} of {f['frames']}: bikes and bigbuckbunny after carphone 72:120), "
               f"VP9 crf {f['codec_quality']}; the model alone drew them at {f['model_drew_psnr']:.2f} dB.", "",
               "| coded by | conventional frames | faceless full-frame PSNR, dB | layer, kbit/s over them | "
-              "held / key pictures asked for / key frames |", "|---|---|---|---|---|"]
+              "held / key pictures asked for / key frames | frames with a face judged; deciding, coding ms/frame |",
+              "|---|---|---|---|---|---|"]
     for name, row in f["rows"].items():
         keys = f"{row['held']} / {row['key_requests']} / {row['key_frames']}" if "held" in row else "-"
+        cost = (f"{row['judged']} of {row['with_face']}; {row['decide_ms']:.2f}, {row['encode_ms']:.2f}"
+                if "judged" in row else "all (file encoder)")
         lines.append(f"| {name} | {row['conventional_frames']} | {row['faceless_psnr']:.2f} | "
-                     f"{row['layer_kbps']:.2f} | {keys} |")
+                     f"{row['layer_kbps']:.2f} | {keys} | {cost} |")
     return "\n".join(lines)
 
 
@@ -227,6 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     records.add_record_option(parser)
     args = parser.parse_args(argv)
     from codec.conventional.clip import codec_quality_for
+    from codec.live.conventional import FIT_BUDGET_MS
     from tools.canonical_size import load_clips
 
     started = time.perf_counter()
@@ -236,7 +245,8 @@ def main(argv: list[str] | None = None) -> int:
         cost.append({"clip": clip.name, **cost_per_frame(clip, args.repeats, codec_quality_for(args.quality))})
     print("coding the cut clip ...", flush=True)
     figures = {"cost": cost, "faceless": faceless_frames(args.quality, args.drop),
-               "seconds": time.perf_counter() - started}
+               "seconds": time.perf_counter() - started, "fit_budget_ms": FIT_BUDGET_MS,
+               "load_average": [round(v, 2) for v in os.getloadavg()] if hasattr(os, "getloadavg") else None}
     print(report(figures))
     records.save(args.record, "live_conventional", figures, argv)
     return 0

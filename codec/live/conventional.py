@@ -49,6 +49,12 @@ from codec.conventional.video import SegmentDecoder, SegmentFormat, VideoCodecEr
 KEY_REQUEST_INTERVAL_S = 0.25
 """Shortest time between two key-picture requests (seconds): a request and the key frame it brings
 take a round trip and a packet's grouping; asking again sooner would only cost more key frames."""
+FIT_BUDGET_MS = 8.0
+"""Sender time per frame (ms, on average) the render-based judgement may take. Judging a frame with
+a face costs a render of the coded parameters and its scores: about 3 ms at 176x144, 45 ms at
+640x360 on the 2-core AMD EPYC VM (``tools.live_conventional``), more than a 30 frames/s call has
+beside tracking; so frames are judged as often as the budget allows, always the first one with a
+face after a faceless one or a shot change, and a frame not judged keeps the last verdict."""
 LAYER_GRACE_S = 0.05
 """How long a due frame waits for its packet's layer item (seconds) before it is shown as what the
 receiver knows: the item leaves right after its packet, so it is normally there already."""
@@ -66,6 +72,7 @@ class ConventionalCounts:
     segments: int = 0  # key frames: segment starts
     held: int = 0  # receiver: conventional frames that held the last picture (an entry lost or undecodable)
     key_requests: int = 0  # key-picture requests sent (receiver) or received (sender)
+    judged: int = 0  # sender: frames with a face judged by the decoder's render (the others kept the last verdict)
     packet_bytes: int = 0  # bytes of codec packets
     reasons: dict[str, int] | None = None  # sender: frames per reason (`codec.conventional.decide.REASONS`)
 
@@ -76,11 +83,16 @@ class ConventionalSender:
     decoder's render (scene cut, poor fit, another person), at a render per frame."""
 
     def __init__(self, model, width: int, height: int, fps: Fraction, *, codec: str, quality: int,
-                 scale: int = 1, fit: bool = True):
+                 scale: int = 1, fit: bool = True, fit_budget_ms: float | None = FIT_BUDGET_MS):
         self.model = model
         self.fps = Fraction(fps)
         self.fmt = SegmentFormat.for_frame(CODEC_NAMES[codec], int(quality), int(scale), int(width), int(height))
         self.fit = bool(fit)
+        self.fit_budget_s = None if fit_budget_ms is None else float(fit_budget_ms) / 1000.0
+        self._credit_s = 0.0
+        self._judge_s = 0.0  # what the last judgement cost
+        self._verdict = "model"  # the last judgement's
+        self._had_face = False
         self.counts = ConventionalCounts(reasons={})
         self._ctx = None
         self._pts = 0
@@ -103,19 +115,28 @@ class ConventionalSender:
             self._marker = True
 
     def reason(self, frame: np.ndarray, values: np.ndarray, found: bool, landmarks: np.ndarray | None,
-               n_shape: int, n_texture: int) -> str:
+               n_shape: int, n_texture: int, shot_change: bool = False) -> str:
         """Why frame ``frame`` (YCrCb) goes where it goes (`REASONS`): ``values`` (D,) the coded
-        parameters as the decoder has them, ``landmarks`` (68, 2) the tracked points."""
+        parameters as the decoder has them, ``landmarks`` (68, 2) the tracked points; a frame with a
+        face is judged by the render within `FIT_BUDGET_MS` (``fit_budget_ms``; None: every frame)."""
         import time
 
         started = time.perf_counter()
+        had_face, self._had_face = self._had_face, bool(found)
         if not found or not self.fit or landmarks is None:
             reason = reason_for(bool(found), None)
         else:
-            pose, shape = values[:4], values[4:4 + n_shape]
-            rendered = self.model.render(pose, shape, values[4 + n_shape:] if n_texture else None)
-            reason = reason_for(True, frame_fit(frame, rendered, landmarks),
-                                texture_residual(self.model, frame, pose, shape))
+            if self.fit_budget_s is not None:
+                self._credit_s = min(self._credit_s + self.fit_budget_s, max(self._judge_s, self.fit_budget_s) * 2)
+            if self.fit_budget_s is None or not had_face or shot_change or self._credit_s >= self._judge_s:
+                pose, shape = values[:4], values[4:4 + n_shape]
+                rendered = self.model.render(pose, shape, values[4 + n_shape:] if n_texture else None)
+                self._verdict = reason_for(True, frame_fit(frame, rendered, landmarks),
+                                           texture_residual(self.model, frame, pose, shape))
+                self._judge_s = time.perf_counter() - started
+                self._credit_s -= self._judge_s
+                self.counts.judged += 1
+            reason = self._verdict
         self.decide_s += time.perf_counter() - started
         return reason
 

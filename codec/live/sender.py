@@ -43,6 +43,7 @@ from codec.encoder import (
 from codec.errors import SadmError
 from codec.live.analyser import FrameAnalyser
 from codec.live.clock import _wall_us
+from codec.live.conventional import FIT_BUDGET_MS
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter, LiveFigures
 from codec.live.keyed import sender_handshake
 from codec.live.keys import CallKey
@@ -83,6 +84,9 @@ class SendOptions:
     #: Also judge frames with a face by the decoder's render (scene cut, poor fit, another person);
     #: False: only frames without a face go to the conventional layer (no render per frame).
     conventional_fit: bool = True
+    #: Sender time per frame (ms, average) that judgement may take (`codec.live.conventional.FIT_BUDGET_MS`);
+    #: None: judge every frame with a face, whatever it costs (reproducible: tests, benchmarks).
+    conventional_fit_budget_ms: float | None = FIT_BUDGET_MS
 
 
 @dataclass
@@ -155,7 +159,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         quality = options.conventional_quality
         layer = ConventionalSender(wire.model, header.width, header.height, fps, codec=options.conventional,
                                    quality=codec_quality_for(options.quality, options.conventional)
-                                   if quality is None else quality, fit=options.conventional_fit)
+                                   if quality is None else quality, fit=options.conventional_fit,
+                                   fit_budget_ms=options.conventional_fit_budget_ms)
     if analyser is None:
         analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations)
     where = f"{options.host}:{options.port}"
@@ -304,7 +309,7 @@ class _LiveLayer:
     def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray) -> None:
         found = bool(getattr(analyser, "found", True))
         reason = self.layer.reason(frame, coded, found, getattr(analyser, "landmarks", None), self.header.n_shape,
-                                   self.header.n_texture)
+                                   self.header.n_texture, bool(getattr(analyser, "shot_change", False)))
         self.layer.frame(index, frame, reason)
 
     def write(self, stats: list[PacketStats]) -> None:
@@ -381,7 +386,8 @@ def sender_text(report: SendReport, transport: str) -> str:
         why = ", ".join(f"{n} {reason}" for reason, n in sorted((c.reasons or {}).items()))
         lines.append(f"  conventional layer: {c.frames} of {report.frames} frames ({why}), {c.segments} key frames "
                      f"({c.key_requests} asked for by the receiver), {f.get('layer_bytes', 0)} bytes "
-                     f"({f.get('kbps_layers', 0.0):.2f} kbit/s); deciding {report.decide_ms_per_frame:.1f} ms/frame, "
+                     f"({f.get('kbps_layers', 0.0):.2f} kbit/s); {c.judged} frames with a face judged by the "
+                     f"decoder's render; deciding {report.decide_ms_per_frame:.1f} ms/frame, "
                      f"coding {report.conventional_ms_per_frame:.1f} ms/frame")
     return "\n".join(lines)
 

@@ -68,7 +68,7 @@ def _call(wire, clip: CutClip, *, udp=False, realtime=False, key=None, conventio
     found = clip.found if found is None else found
     with receiving(wire, udp=udp, on_frame=on_frame, key=key) as (rx, result, thread):
         options = SendOptions("127.0.0.1", rx.address[1], udp=udp, realtime=realtime, timeout=5.0, key=key,
-                              conventional=conventional)
+                              conventional=conventional, conventional_fit_budget_ms=None)
         sent = run_sender(wire, ClipSource.from_frames(clip.frames[:len(values)], clip.fps), options,
                           analyser=ReplayAnalyser(values, found, clip.landmarks))
         session = finish(result, thread).sessions[0]
@@ -152,7 +152,7 @@ def test_sealed_udp_call_with_random_loss_shows_every_frame_and_never_the_model_
     shown: dict[int, np.ndarray] = {}
     with receiving(wire, udp=True, key=key, on_frame=lambda i, f, r: shown.__setitem__(i, f)) as (rx, result, thread):
         options = SendOptions("127.0.0.1", rx.address[1], udp=True, realtime=True, timeout=5.0, key=key,
-                              conventional="vp9", drop=0.15, seed=4)
+                              conventional="vp9", conventional_fit_budget_ms=None, drop=0.15, seed=4)
         sent = run_sender(wire, ClipSource.from_frames(cut.frames, cut.fps), options,
                           analyser=ReplayAnalyser(cut.values, cut.found, cut.landmarks))
         session = finish(result, thread).sessions[0]
@@ -196,7 +196,8 @@ def test_a_live_stream_with_the_layer_decodes_as_a_file(wire, cut):
     writer = StreamWriter(out)
     writer.write_header(header)
     encoder = Packetiser(header, writer, origin=neutral_vector(wire.model, header.n_texture))
-    layer = ConventionalSender(wire.model, header.width, header.height, cut.fps, codec="vp9", quality=41)
+    layer = ConventionalSender(wire.model, header.width, header.height, cut.fps, codec="vp9", quality=41,
+                               fit_budget_ms=None)
     for t, frame in enumerate(cut.frames):
         stats = encoder.push(cut.values[t])
         layer.frame(t, frame, layer.reason(frame, encoder.reconstruction[-1], bool(cut.found[t]), cut.landmarks[t],
@@ -281,7 +282,7 @@ def _captured_call(wire, clip: CutClip, frames: slice, conventional) -> bytes:
     thread.start()
     try:
         options = SendOptions("127.0.0.1", listener.getsockname()[1], realtime=False, timeout=5.0,
-                              conventional=conventional)
+                              conventional=conventional, conventional_fit_budget_ms=None)
         run_sender(wire, ClipSource.from_frames(clip.frames[frames], clip.fps), options,
                    analyser=ReplayAnalyser(clip.values[frames], clip.found[frames], clip.landmarks[frames]))
         thread.join(10.0)
@@ -300,3 +301,17 @@ def test_a_face_throughout_sends_the_same_bytes_but_the_header_flag(wire, cut):
     assert head_with.layers and not head_without.layers
     assert dataclasses.replace(head_with, layers=False) == dataclasses.replace(head_without, size=head_with.size)
     assert with_layer[head_with.size:] == without[head_without.size:]  # every packet and the end marker
+
+
+def test_the_render_judgement_keeps_within_its_budget_and_judges_a_face_that_comes_back(wire, cut):
+    from codec.encoder import EncoderSettings, make_header
+    from codec.live.conventional import ConventionalSender
+
+    header = make_header(wire, EncoderSettings(), cut.fps)
+    sender = ConventionalSender(wire.model, header.width, header.height, cut.fps, codec="vp9", quality=41,
+                                fit_budget_ms=0.001)  # far less than a render: judge only where it must
+    order = [*range(6), *cut.faceless[:3], *range(6, 12)]  # faces, no face, the face back
+    for t in order:
+        sender.reason(cut.frames[t], cut.values[t], bool(cut.found[t]), cut.landmarks[t], header.n_shape,
+                      header.n_texture, shot_change=(t == 3))
+    assert sender.counts.judged == 3  # the first face, the shot change, the face back after the faceless frames
