@@ -207,7 +207,10 @@ def report(figures: dict) -> str:
 def markdown(record: dict) -> str:
     """The record as two tables: the per-frame costs, and the faceless frames file against live."""
     figures = record["figures"]
-    lines = ["| clip | size | judging a frame (render + scores), ms | VP9 encode, ms/frame | VP9 decode, ms/frame |",
+    load = figures.get("load_average")
+    lines = ([f"Load average at the end of the run: {', '.join(f'{v:g}' for v in load)} (the machine was shared: "
+              "wall-clock costs are high)", ""] if load else [])
+    lines += ["| clip | size | judging a frame (render + scores), ms | VP9 encode, ms/frame | VP9 decode, ms/frame |",
              "|---|---|---|---|---|"]
     for row in figures["cost"]:
         lines.append(f"| {row['clip']} | {row['size']} | {row['decide_ms']:.2f} | {row['encode_ms']:.2f} | "
