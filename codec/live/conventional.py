@@ -233,6 +233,10 @@ class ConventionalReceiver:
         except AppearanceWireError as exc:
             self.notices.append(str(exc))
             return
+        if len(self._items) >= MAX_PENDING_ENTRIES:
+            self.notices.append(f"{self.where}: conventional items beyond {MAX_PENDING_ENTRIES} ahead of playout "
+                                "dropped")
+            return
         self._items.add(key)
         if key in self._packets:
             self._covered[key] = self._packets[key]
