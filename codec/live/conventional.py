@@ -87,6 +87,10 @@ class ConventionalSender:
         self.model = model
         self.fps = Fraction(fps)
         self.fmt = SegmentFormat.for_frame(CODEC_NAMES[codec], int(quality), int(scale), int(width), int(height))
+        try:  # refuse a codec this PyAV lacks before the call starts, not at the first faceless frame
+            open_encoder(self.fmt, self.fps)
+        except (VideoCodecError, ValueError) as exc:
+            raise VideoCodecError(f"the conventional layer's {codec} encoder cannot start ({exc})") from None
         self.fit = bool(fit)
         self.fit_budget_s = None if fit_budget_ms is None else float(fit_budget_ms) / 1000.0
         self._credit_s = 0.0
@@ -313,7 +317,12 @@ class ConventionalReceiver:
                                     f"{fmt.width}x{fmt.height} at 1/{fmt.scale} size; the last picture is held")
                 self._broken, self._decoder = True, None
                 return None
-            self._decoder = SegmentDecoder(fmt, self.width, self.height)
+            try:
+                self._decoder = SegmentDecoder(fmt, self.width, self.height)
+            except (VideoCodecError, ValueError, OSError) as exc:  # PyAV without that decoder
+                self.notices.append(f"{self.where}: conventional segment at frame {t}: no decoder ({exc})")
+                self._broken, self._decoder = True, None
+                return None
             self._decoded_upto, self._broken = t - 1, False
             self.counts.segments += 1
         if self._decoder is None or self._broken or self._decoded_upto != t - 1:

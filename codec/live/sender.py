@@ -34,6 +34,7 @@ from bitstream.transport import (
     encode_control,
     recv_control,
 )
+from codec.conventional.video import VideoCodecError
 from codec.encoder import (
     DEFAULT_FRAMES_PER_PACKET,
     DEFAULT_QUALITY,
@@ -157,10 +158,13 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
 
         header = replace(header, layers=True)
         quality = options.conventional_quality
-        layer = ConventionalSender(wire.model, header.width, header.height, fps, codec=options.conventional,
-                                   quality=codec_quality_for(options.quality, options.conventional)
-                                   if quality is None else quality, fit=options.conventional_fit,
-                                   fit_budget_ms=options.conventional_fit_budget_ms)
+        try:
+            layer = ConventionalSender(wire.model, header.width, header.height, fps, codec=options.conventional,
+                                       quality=codec_quality_for(options.quality, options.conventional)
+                                       if quality is None else quality, fit=options.conventional_fit,
+                                       fit_budget_ms=options.conventional_fit_budget_ms)
+        except (VideoCodecError, KeyError) as exc:
+            raise SadmError(f"{exc} (--no-conventional sends without it)") from None
     if analyser is None:
         analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations)
     where = f"{options.host}:{options.port}"
@@ -209,6 +213,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps, live_layer)
         except KeyboardInterrupt:
             interrupted = True
+        except VideoCodecError as exc:
+            raise SadmError(f"conventional layer after {figures.frames} frames: {exc}") from None
         receiver_frames = None
         try:
             flushed = encoder.flush()

@@ -315,3 +315,12 @@ def test_the_render_judgement_keeps_within_its_budget_and_judges_a_face_that_com
         sender.reason(cut.frames[t], cut.values[t], bool(cut.found[t]), cut.landmarks[t], header.n_shape,
                       header.n_texture, shot_change=(t == 3))
     assert sender.counts.judged == 3  # the first face, the shot change, the face back after the faceless frames
+
+
+def test_a_conventional_codec_that_cannot_start_is_one_error_before_the_call(wire, cut):
+    from codec.errors import SadmError
+
+    options = SendOptions("127.0.0.1", 9, conventional="no-such-codec", realtime=False, timeout=1.0)
+    with pytest.raises(SadmError, match="--no-conventional"):
+        run_sender(wire, ClipSource.from_frames(cut.frames[:2], cut.fps), options,
+                   analyser=ReplayAnalyser(cut.values[:2]))
