@@ -312,11 +312,16 @@ def test_a_layer_item_in_an_unflagged_stream_is_reported_and_skipped():
     assert decode_stream(data[:at] + stray + data[at:]).layers == {}
 
 
-def test_a_datagram_may_not_be_a_layer_item():
-    from bitstream.transport import parse_datagram
+def test_a_datagram_may_be_one_layer_item_and_a_longer_one_only_reassembled():
+    from bitstream.transport import MAX_DATAGRAM_BYTES, parse_datagram
 
-    got = parse_datagram(encode_layer_item(APPEARANCE, 0, 0, b"xyz"), _header())
-    assert got.item is None and "layer item" in got.reason
+    item = encode_layer_item(APPEARANCE, 0, 0, b"xyz")
+    got = parse_datagram(item, _header())
+    assert got.item is not None and got.item.payload == b"xyz" and got.item.layer == APPEARANCE
+    assert parse_datagram(item + b"\x00", _header()).item is None  # one item, nothing after it
+    long = encode_layer_item(APPEARANCE, 0, 0, bytes(2 * MAX_DATAGRAM_BYTES))
+    assert parse_datagram(long, _header()).item is None
+    assert parse_datagram(long, _header(), max_bytes=len(long)).item.payload == bytes(2 * MAX_DATAGRAM_BYTES)
 
 
 # ------------------------------------------------------------------------------------ fuzz
