@@ -188,7 +188,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             sink = DatagramSink(udp, side, drop=options.drop, seed=options.seed)
         else:
             sink = side
-        writer = StreamWriter(sink, flush=True, index_every_packet=options.udp)
+        held = _HeldSink(sink)  # with the layer: a packet waits for its frames' layer item, then both go
+        writer = StreamWriter(held if layer is not None else sink, flush=True, index_every_packet=options.udp)
         control = ControlParser()
         if options.key is not None:
             keys = sender_handshake(tcp, options.key, options.timeout, f"receiver at {where}")
@@ -208,7 +209,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         encoder = Packetiser(header, writer, max_packet_bytes=datagram if options.udp else None,
                              origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
         interrupted = False
-        live_layer = None if layer is None else _LiveLayer(layer, writer, tcp, control, header, figures)
+        live_layer = None if layer is None else _LiveLayer(layer, writer, held, tcp, control, header, figures)
         try:
             _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps, live_layer)
         except KeyboardInterrupt:
@@ -217,10 +218,13 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             raise SadmError(f"conventional layer after {figures.frames} frames: {exc}") from None
         receiver_frames = None
         try:
+            if live_layer is not None:
+                held.hold()
             flushed = encoder.flush()
             _count_packets(flushed, figures)
             if live_layer is not None:
                 live_layer.write(flushed)
+                held.release()
             writer.close()
             if options.udp:
                 side.write(encode_control(ControlKind.END, sink.end_marker or b""))
@@ -302,14 +306,42 @@ def _count_packets(stats: list[PacketStats], figures: LiveFigures) -> None:
         figures.packet(s)
 
 
+class _HeldSink:
+    """A sink that, between `hold` and `release`, keeps what is written and then sends it in order:
+    a packet closed by frame t is held while frame t is coded conventionally, and goes with its
+    layer item, so the receiver never has a packet long before its pictures."""
+
+    def __init__(self, sink):
+        self.sink = sink
+        self._held: list[bytes] | None = None
+
+    def hold(self) -> None:
+        if self._held is None:  # still held (Ctrl-C between hold and release): kept, sent at the next release
+            self._held = []
+
+    def release(self) -> None:
+        held, self._held = self._held or [], None
+        for data in held:
+            self.sink.write(data)
+
+    def write(self, data: bytes) -> int:
+        if self._held is None:
+            return self.sink.write(data)
+        self._held.append(bytes(data))
+        return len(data)
+
+    def flush(self) -> None:
+        """Nothing to do: the sinks send at once (what is held goes at `release`)."""
+
+
 class _LiveLayer:
     """The sender's conventional layer in the loop: per frame the decision and the coding, the
     layer items after each packet, and the receiver's key-picture requests read off the TCP
     side channel without blocking (other messages are kept for the end: BYE)."""
 
-    def __init__(self, layer, writer: StreamWriter, tcp: socket.socket, control, header: StreamHeader,
-                 figures: LiveFigures):
-        self.layer, self.writer, self.tcp, self.control = layer, writer, tcp, control
+    def __init__(self, layer, writer: StreamWriter, held: _HeldSink, tcp: socket.socket, control,
+                 header: StreamHeader, figures: LiveFigures):
+        self.layer, self.writer, self.held, self.tcp, self.control = layer, writer, held, tcp, control
         self.header, self.figures = header, figures
 
     def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray) -> None:
@@ -356,11 +388,13 @@ def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, si
         values = analyser(frame)
         if layer is not None:
             layer.poll()
+            layer.held.hold()
         stats = encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False))
         _count_packets(stats, figures)
         if layer is not None:
             layer.frame(index, frame, analyser, encoder.reconstruction[-1])
             layer.write(stats)
+            layer.held.release()
         figures.frame()
         now = time.monotonic()
         if now >= next_tick:

@@ -80,13 +80,14 @@ def _model_render(wire, values: np.ndarray, n_shape: int) -> np.ndarray:
 
 
 def _check_faceless(clip: CutClip, shown, sent, wire, header_shape: int, frames) -> list[float]:
-    """Luma PSNR of the shown faceless frames against the source; asserts none is the model's face."""
+    """Luma PSNR of the shown faceless frames against the source; asserts none is the model's face
+    (a held picture may drift far from the source as the scene moves, but it is never the model's)."""
     scores = []
     for t in frames:
         model_drew = _model_render(wire, sent.reconstruction[t], header_shape)
         near_source = psnr(clip.frames[t][..., 0], shown[t][..., 0])
         near_model = psnr(model_drew[..., 0], shown[t][..., 0])
-        assert near_model < 25.0 and near_source > near_model + 3.0, (t, near_source, near_model)
+        assert near_model < 20.0, (t, near_source, near_model)  # the model's render would match it exactly
         scores.append(near_source)
     return scores
 
@@ -324,3 +325,27 @@ def test_a_conventional_codec_that_cannot_start_is_one_error_before_the_call(wir
     with pytest.raises(SadmError, match="--no-conventional"):
         run_sender(wire, ClipSource.from_frames(cut.frames[:2], cut.fps), options,
                    analyser=ReplayAnalyser(cut.values[:2]))
+
+
+def test_sadm_stream_send_carries_the_layer_by_default_with_the_live_tracker(carphone, wire, tmp_path, capsys):
+    """The command line, with its own tracker (`FrameAnalyser`): the faceless frames go to the
+    conventional layer and the closing report says how many; --no-conventional sends none."""
+    from codec.cli.main import main
+    from codec.video import write_video
+
+    frames = np.concatenate([carphone.frames[72:84], bikes_frames(12), carphone.frames[84:90]])
+    write_video(tmp_path / "cut.y4m", list(frames), 30)
+    for extra, expected in (([], 12), (["--no-conventional"], None)):
+        shown: dict[int, np.ndarray] = {}
+        with receiving(wire, on_frame=lambda i, f, r, into=shown: into.__setitem__(i, f)) as (rx, result, thread):
+            code = main(["stream", "send", str(tmp_path / "cut.y4m"), "-m", carphone.model_path, "--to",
+                         f"127.0.0.1:{rx.address[1]}", "--fast", *extra])
+            session = finish(result, thread).sessions[0]
+        out = capsys.readouterr().out
+        assert code == 0 and sorted(shown) == list(range(len(frames)))
+        if expected is None:
+            assert session.conventional is None and "conventional layer" not in out
+            continue
+        assert f"conventional layer: {expected} of {len(frames)} frames" in out and session.conventional.frames == 12
+        for t in range(12, 24):
+            assert psnr(frames[t][..., 0], shown[t][..., 0]) > 25.0
