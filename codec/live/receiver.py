@@ -14,17 +14,13 @@ import numpy as np
 
 from bitstream.errors import BitstreamError
 from bitstream.format import (
-    MAX_LAYER_PAYLOAD,
-    MAX_PREFIX_BYTES,
     EndMarker,
     LayerItem,
     Packet,
     StreamHeader,
 )
-from bitstream.layout import CONVENTIONAL
 from bitstream.stream import Event, EventKind, ModelData
 from bitstream.transport import (
-    FRAGMENT_SYNC,
     MAX_DATAGRAM_BYTES,
     RECV_BYTES,
     ControlKind,
@@ -447,15 +443,9 @@ class Receiver:
             self._datagram(s, data, now)
 
     def _datagram(self, s: _Session, data: bytes, now: float) -> None:
-        whole = MAX_DATAGRAM_BYTES
-        if data[:2] == FRAGMENT_SYNC:  # a piece of a layer item: wait for the rest
-            if not s.header.layers:
-                s.events.append("datagram dropped: a fragment in a stream whose header declares no layers")
-                return
-            data = s.reassembler.add(data)
-            if data is None:
-                return
-            whole = MAX_LAYER_PAYLOAD + MAX_PREFIX_BYTES + TAG_BYTES + 8
+        data, whole = s.reassemble(data)
+        if data is None:
+            return  # a piece of a layer item: the rest is still on its way
         if s.udp_opener is not None:
             data = s.udp_opener.open(data)
             if data is None:
@@ -475,12 +465,8 @@ class Receiver:
             self._packet(s, got.item, now)
 
     def _layer(self, s: _Session, item: LayerItem) -> None:
-        """A layer item: the conventional layer's go to its receiver; other layers are not shown live."""
-        if s.finishing or not s.header.layers:
-            return
-        s.figures.layer(item.stats)
-        if s.conventional is not None and item.layer == CONVENTIONAL:
-            s.conventional.item(item)
+        if not s.finishing:
+            s.layer(item)
 
     # ------------------------------------------------------------------------------ decoding
     def _packet(self, s: _Session, pkt: Packet, now: float) -> None:

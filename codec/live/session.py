@@ -9,11 +9,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.format import (
+    MAX_LAYER_PAYLOAD,
+    MAX_PREFIX_BYTES,
+    LayerItem,
     StreamHeader,
 )
+from bitstream.layout import CONVENTIONAL
 from bitstream.stream import PacketParser
 from bitstream.transport import (
     DEFAULT_TIMEOUT_S,
+    FRAGMENT_SYNC,
+    MAX_DATAGRAM_BYTES,
     ControlParser,
     Reassembler,
     SequenceTracker,
@@ -25,7 +31,7 @@ from codec.live.keyed import KeyedInbound
 from codec.live.keys import CallKey
 from codec.live.playout import Playout
 from codec.live.report import SessionReport
-from codec.live.sealing import UdpOpener
+from codec.live.sealing import TAG_BYTES, UdpOpener
 from codec.parameters import neutral_vector
 from codec.wire import WireModel
 
@@ -112,6 +118,26 @@ class _Session:
             from codec.live.conventional import ConventionalReceiver
 
             self.conventional = ConventionalReceiver(self.header.width, self.header.height, self.conn.name)
+
+    def reassemble(self, data: bytes) -> tuple[bytes | None, int]:
+        """A datagram's item and the most bytes it may hold: a fragment (a piece of a layer item too
+        long for one datagram, `bitstream.transport.fragment_datagrams`) gives None until the item's
+        last piece is in, then the whole item."""
+        if data[:2] != FRAGMENT_SYNC:
+            return data, MAX_DATAGRAM_BYTES
+        if not self.header.layers:
+            self.events.append("datagram dropped: a fragment in a stream whose header declares no layers")
+            return None, 0
+        return self.reassembler.add(data), MAX_LAYER_PAYLOAD + MAX_PREFIX_BYTES + TAG_BYTES + 8
+
+    def layer(self, item: LayerItem) -> None:
+        """A layer item: counted; the conventional layer's go to its receiver (other layers are not
+        shown in live calls)."""
+        if not self.header.layers:
+            return
+        self.figures.layer(item.stats)
+        if self.conventional is not None and item.layer == CONVENTIONAL:
+            self.conventional.item(item)
 
     def show_due(self) -> float | None:
         """When the next queued frame is to be shown (monotonic seconds): its due time, or a little
