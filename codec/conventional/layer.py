@@ -73,6 +73,18 @@ def entry_fields(fmt: SegmentFormat | None, left: int, plate: bool = False) -> b
             + encode_varint(fmt.width, 3) + encode_varint(fmt.height, 3))
 
 
+def framed_entry(offset: int, fmt: SegmentFormat | None, left: int, packet: bytes) -> bytes:
+    """One frame's entry as it goes in its group's item: offset from the item's key frame and
+    length (varints), then the entry (``fmt`` at a segment start, ``left`` frames left in the
+    segment as far as the writer knows, this one included) and the codec's packet."""
+    return _framed(offset, entry_fields(fmt, left) + packet)
+
+
+def _framed(offset: int, body: bytes) -> bytes:
+    """An entry's bytes in its item: offset from the item's key frame and length (varints), then it."""
+    return encode_varint(offset, 2) + encode_varint(len(body), 3) + body
+
+
 def code_conventional(frames: np.ndarray, mask: np.ndarray, fmt: SegmentFormat, fps: Fraction,
                       frames_per_item: int, choose_plates=None) -> tuple[dict[int, bytes], ConventionalReport]:
     """The layer's items (first frame of each group of ``frames_per_item`` -> payload) for the
@@ -108,7 +120,7 @@ def group_entries(bodies: dict[int, bytes], frames_per_item: int) -> tuple[dict[
     groups: dict[int, bytearray] = {}
     for t, body in sorted(bodies.items()):
         key = t - t % frames_per_item
-        groups.setdefault(key, bytearray()).extend(encode_varint(t - key, 2) + encode_varint(len(body), 3) + body)
+        groups.setdefault(key, bytearray()).extend(_framed(t - key, body))
     return {key: bytes(data) for key, data in groups.items()}, sum(map(len, groups.values()))
 
 
@@ -218,6 +230,14 @@ class ConventionalPictures:
         self._last = picture
         return picture
 
+    def _continues(self, u: int) -> bool:
+        """Whether frame ``u``, just past the segment's declared end, carries an entry that goes on
+        with it (not a segment start): a live sender cannot know a segment's length when it starts
+        it, so its entries count only the frames it knew (`codec.live.conventional`); a file's
+        segments are separated by model frames, so this never holds in a file."""
+        body = self.entries.get(u)
+        return body is not None and len(body) > 0 and not body[0] & SEGMENT_START
+
     def _start(self, t: int, first: Entry) -> None:
         """Decode the segment starting at ``t`` up to its first missing entry. Its coded size must be
         the one its scale gives at the stream's frame size (so a damaged or hostile header cannot
@@ -232,7 +252,8 @@ class ConventionalPictures:
                                 "the last picture is held")
             return
         packets = [first.packet]
-        for u in range(t + 1, t + first.length):
+        u = t + 1
+        while u < self._segment_end or self._continues(u):
             body = self.entries.get(u)
             try:
                 entry = None if body is None else parse_entry(body, f"{self.where}: frame {u}")
@@ -242,7 +263,9 @@ class ConventionalPictures:
                 self.notices.append(f"{self.where}: conventional frame {u} is missing or damaged; "
                                     "the last picture is held until the next key frame")
                 break
+            self._segment_end = max(self._segment_end, u + entry.length)
             packets.append(entry.packet)
+            u += 1
         try:
             pictures = SegmentDecoder(first.starts, self.width, self.height).decode(packets)
         except VideoCodecError as exc:

@@ -4,11 +4,12 @@ one, end marker, and the sender's closing report.
 
 from __future__ import annotations
 
+import select
 import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
 
 import numpy as np
@@ -17,6 +18,7 @@ from bitstream.accounting import PacketStats
 from bitstream.format import (
     StreamHeader,
 )
+from bitstream.layout import CONVENTIONAL
 from bitstream.packetiser import Packetiser
 from bitstream.stream import StreamWriter
 from bitstream.transport import (
@@ -32,6 +34,7 @@ from bitstream.transport import (
     encode_control,
     recv_control,
 )
+from codec.conventional.video import VideoCodecError
 from codec.encoder import (
     DEFAULT_FRAMES_PER_PACKET,
     DEFAULT_QUALITY,
@@ -41,6 +44,7 @@ from codec.encoder import (
 from codec.errors import SadmError
 from codec.live.analyser import FrameAnalyser
 from codec.live.clock import _wall_us
+from codec.live.conventional import FIT_BUDGET_MS
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter, LiveFigures
 from codec.live.keyed import sender_handshake
 from codec.live.keys import CallKey
@@ -78,6 +82,17 @@ class SendOptions:
     fitter: str = AUTO
     #: Pre-shared key (``--key``): the call is sealed (`codec.live.sealing`); None: in the clear.
     key: CallKey | None = None
+    #: Codec of the conventional layer (`codec.conventional.CODEC_NAMES`; frames the model cannot
+    #: draw go as ordinary video, `codec.live.conventional`); None: no layer, the stream as before.
+    conventional: str | None = None
+    #: The conventional codec's quality knob (None: `codec.conventional.clip.codec_quality_for` ``quality``).
+    conventional_quality: int | None = None
+    #: Also judge frames with a face by the decoder's render (scene cut, poor fit, another person);
+    #: False: only frames without a face go to the conventional layer (no render per frame).
+    conventional_fit: bool = True
+    #: Sender time per frame (ms, average) that judgement may take (`codec.live.conventional.FIT_BUDGET_MS`);
+    #: None: judge every frame with a face, whatever it costs (reproducible: tests, benchmarks).
+    conventional_fit_budget_ms: float | None = FIT_BUDGET_MS
 
 
 @dataclass
@@ -97,6 +112,14 @@ class SendReport:
     reconstruction: np.ndarray | None = None
     intra_period: int = 0
     frames_per_packet: int = 0
+    #: The conventional layer's counts (`codec.live.conventional.ConventionalCounts`), None without it.
+    conventional: object | None = None
+    #: Per frame: the decision's cost (render and scores) and the conventional encoder's (ms).
+    decide_ms_per_frame: float = 0.0
+    conventional_ms_per_frame: float = 0.0
+    #: UDP: layer items sent as fragment datagrams, and datagrams of layer items dropped (--drop).
+    items_fragmented: int = 0
+    layer_datagrams_dropped: int = 0
 
 
 UDP_INTRA_FRAMES = 10
@@ -133,6 +156,20 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
     settings = EncoderSettings(quality=options.quality, intra_period=default_intra_period(options),
                                frames_per_packet=options.frames_per_packet)
     header = make_header(wire, settings, fps)
+    layer = None
+    if options.conventional is not None:
+        from codec.conventional.clip import codec_quality_for
+        from codec.live.conventional import ConventionalSender
+
+        header = replace(header, layers=True)
+        quality = options.conventional_quality
+        try:
+            layer = ConventionalSender(wire.model, header.width, header.height, fps, codec=options.conventional,
+                                       quality=codec_quality_for(options.quality, options.conventional)
+                                       if quality is None else quality, fit=options.conventional_fit,
+                                       fit_budget_ms=options.conventional_fit_budget_ms)
+        except (VideoCodecError, KeyError) as exc:
+            raise SadmError(f"{exc} (--no-conventional sends without it)") from None
     if analyser is None:
         analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations,
                                  fitter=options.fitter)
@@ -145,6 +182,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                             f"--listen {where}{' --udp' if options.udp else ''}' there first") from None
         raise SadmError(str(exc)) from None
     udp = None
+    udp_layer = (0, 0)
     figures = LiveFigures("send", "udp" if options.udp else "tcp", float(fps))
     try:
         side = TcpSink(tcp, options.timeout)
@@ -156,7 +194,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             sink = DatagramSink(udp, side, drop=options.drop, seed=options.seed)
         else:
             sink = side
-        writer = StreamWriter(sink, flush=True, index_every_packet=options.udp)
+        held = _HeldSink(sink)  # with the layer: a packet waits for its frames' layer item, then both go
+        writer = StreamWriter(held if layer is not None else sink, flush=True, index_every_packet=options.udp)
         control = ControlParser()
         if options.key is not None:
             keys = sender_handshake(tcp, options.key, options.timeout, f"receiver at {where}")
@@ -176,13 +215,22 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         encoder = Packetiser(header, writer, max_packet_bytes=datagram if options.udp else None,
                              origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
         interrupted = False
+        live_layer = None if layer is None else _LiveLayer(layer, writer, held, tcp, control, header, figures)
         try:
-            _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps)
+            _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps, live_layer)
         except KeyboardInterrupt:
             interrupted = True
+        except VideoCodecError as exc:
+            raise SadmError(f"conventional layer after {figures.frames} frames: {exc}") from None
         receiver_frames = None
         try:
-            _count_packets(encoder.flush(), figures)
+            if live_layer is not None:
+                held.hold()
+            flushed = encoder.flush()
+            _count_packets(flushed, figures)
+            if live_layer is not None:
+                live_layer.write(flushed)
+                held.release()
             writer.close()
             if options.udp:
                 side.write(encode_control(ControlKind.END, sink.end_marker or b""))
@@ -190,7 +238,10 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             if not interrupted:
                 raise
         try:
+            deadline = time.monotonic() + BYE_WAIT_S
             bye = recv_control(tcp, control, BYE_WAIT_S, f"receiver at {where}")
+            while bye.kind == ControlKind.KEY_PICTURE:  # asked for while the end marker was on its way
+                bye = recv_control(tcp, control, max(deadline - time.monotonic(), 0.01), f"receiver at {where}")
             if bye.kind == ControlKind.BYE:
                 receiver_frames = int(bye.text) if bye.text.isdigit() else None
         except TransportError as exc:
@@ -198,6 +249,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         if options.udp:
             figures.dropped_datagrams = sink.datagrams_dropped
             figures.lost_packets = sink.packets_dropped
+            udp_layer = (sink.items_fragmented, sink.layer_datagrams_dropped)
     except TransportError as exc:
         raise SadmError(f"{exc} (after {figures.frames} frames)") from None
     finally:
@@ -212,7 +264,12 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                         interrupted=interrupted, track_ms_per_frame=track_ms,
                         refine_iterations=getattr(analyser, "refine_iterations", 0),
                         reconstruction=np.array(encoder.reconstruction), intra_period=header.intra_period,
-                        frames_per_packet=header.frames_per_packet)
+                        frames_per_packet=header.frames_per_packet,
+                        conventional=None if layer is None else layer.counts,
+                        decide_ms_per_frame=0.0 if layer is None else 1000 * layer.decide_s / max(figures.frames, 1),
+                        conventional_ms_per_frame=0.0 if layer is None else
+                        1000 * layer.code_s / max(figures.frames, 1),
+                        items_fragmented=udp_layer[0], layer_datagrams_dropped=udp_layer[1])
     if interrupted:
         raise _Interrupted(report)
     return report
@@ -255,8 +312,73 @@ def _count_packets(stats: list[PacketStats], figures: LiveFigures) -> None:
         figures.packet(s)
 
 
+class _HeldSink:
+    """A sink that, between `hold` and `release`, keeps what is written and then sends it in order:
+    a packet closed by frame t is held while frame t is coded conventionally, and goes with its
+    layer item, so the receiver never has a packet long before its pictures."""
+
+    def __init__(self, sink):
+        self.sink = sink
+        self._held: list[bytes] | None = None
+
+    def hold(self) -> None:
+        if self._held is None:  # still held (Ctrl-C between hold and release): kept, sent at the next release
+            self._held = []
+
+    def release(self) -> None:
+        held, self._held = self._held or [], None
+        for data in held:
+            self.sink.write(data)
+
+    def write(self, data: bytes) -> int:
+        if self._held is None:
+            return self.sink.write(data)
+        self._held.append(bytes(data))
+        return len(data)
+
+    def flush(self) -> None:
+        """Nothing to do: the sinks send at once (what is held goes at `release`)."""
+
+
+class _LiveLayer:
+    """The sender's conventional layer in the loop: per frame the decision and the coding, the
+    layer items after each packet, and the receiver's key-picture requests read off the TCP
+    side channel without blocking (other messages are kept for the end: BYE)."""
+
+    def __init__(self, layer, writer: StreamWriter, held: _HeldSink, tcp: socket.socket, control,
+                 header: StreamHeader, figures: LiveFigures):
+        self.layer, self.writer, self.held, self.tcp, self.control = layer, writer, held, tcp, control
+        self.header, self.figures = header, figures
+
+    def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray) -> None:
+        found = bool(getattr(analyser, "found", True))
+        reason = self.layer.reason(frame, coded, found, getattr(analyser, "landmarks", None), self.header.n_shape,
+                                   self.header.n_texture, bool(getattr(analyser, "shot_change", False)))
+        self.layer.frame(index, frame, reason)
+
+    def write(self, stats: list[PacketStats]) -> None:
+        for key, payload in self.layer.items(stats):
+            self.figures.layer(self.writer.write_layer(CONVENTIONAL, key, payload))
+
+    def poll(self) -> None:
+        """Read what the receiver sent, if anything (never waits)."""
+        while select.select([self.tcp], [], [], 0)[0]:
+            try:
+                data = self.tcp.recv(4096)
+            except OSError:
+                return  # the next write reports the broken connection
+            if not data:
+                return
+            for message in self.control.feed(data):
+                if message.kind == ControlKind.KEY_PICTURE:
+                    self.layer.request_key()
+                else:
+                    self.control.queue.append(message)
+
+
 def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, sink, options: SendOptions,
-                 printer: FigurePrinter, stop: threading.Event | None, fps: Fraction) -> None:
+                 printer: FigurePrinter, stop: threading.Event | None, fps: Fraction,
+                 layer: _LiveLayer | None = None) -> None:
     period = 1.0 / float(fps)
     started = time.monotonic()
     next_tick = started + FIGURES_PERIOD_S
@@ -270,7 +392,15 @@ def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, si
                 time.sleep(wait)  # blocking sleep: no CPU while waiting for the frame's time
         stamp = _wall_us() if options.realtime else None
         values = analyser(frame)
-        _count_packets(encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False)), figures)
+        if layer is not None:
+            layer.poll()
+            layer.held.hold()
+        stats = encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False))
+        _count_packets(stats, figures)
+        if layer is not None:
+            layer.frame(index, frame, analyser, encoder.reconstruction[-1])
+            layer.write(stats)
+            layer.held.release()
         figures.frame()
         now = time.monotonic()
         if now >= next_tick:
@@ -297,6 +427,14 @@ def sender_text(report: SendReport, transport: str) -> str:
              f"{f['kbps_wire']:.3f} kbit/s; tracking "
              + (f"+ refinement ({report.refine_iterations} iterations) " if report.refine_iterations else "")
              + f"{report.track_ms_per_frame:.1f} ms/frame"]
+    c = report.conventional
+    if c is not None:
+        why = ", ".join(f"{n} {reason}" for reason, n in sorted((c.reasons or {}).items()))
+        lines.append(f"  conventional layer: {c.frames} of {report.frames} frames ({why}), {c.segments} key frames "
+                     f"({c.key_requests} asked for by the receiver), {f.get('layer_bytes', 0)} bytes "
+                     f"({f.get('kbps_layers', 0.0):.2f} kbit/s); {c.judged} frames with a face judged by the "
+                     f"decoder's render; deciding {report.decide_ms_per_frame:.1f} ms/frame, "
+                     f"coding {report.conventional_ms_per_frame:.1f} ms/frame")
     return "\n".join(lines)
 
 
@@ -304,4 +442,7 @@ def sender_record(report: SendReport, transport: str) -> dict:
     return {"type": "sent", "transport": transport, "frames": report.frames, "header_bytes": report.header_bytes,
             "model_bytes": report.model_bytes, "model_needed": report.model_needed,
             "receiver_frames": report.receiver_frames, "track_ms_per_frame": report.track_ms_per_frame,
-            "interrupted": report.interrupted, **report.figures}
+            "interrupted": report.interrupted, **report.figures,
+            **({} if report.conventional is None else
+               {"conventional": vars(report.conventional), "decide_ms_per_frame": report.decide_ms_per_frame,
+                "conventional_ms_per_frame": report.conventional_ms_per_frame})}

@@ -9,12 +9,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.format import (
+    MAX_LAYER_PAYLOAD,
+    MAX_PREFIX_BYTES,
+    LayerItem,
     StreamHeader,
 )
+from bitstream.layout import CONVENTIONAL
 from bitstream.stream import PacketParser
 from bitstream.transport import (
     DEFAULT_TIMEOUT_S,
+    FRAGMENT_SYNC,
+    MAX_DATAGRAM_BYTES,
     ControlParser,
+    Reassembler,
     SequenceTracker,
 )
 from codec.live.budget import DEFAULT_MAX_FRAMES
@@ -24,7 +31,7 @@ from codec.live.keyed import KeyedInbound
 from codec.live.keys import CallKey
 from codec.live.playout import Playout
 from codec.live.report import SessionReport
-from codec.live.sealing import UdpOpener
+from codec.live.sealing import TAG_BYTES, UdpOpener
 from codec.parameters import neutral_vector
 from codec.wire import WireModel
 
@@ -100,11 +107,49 @@ class _Session:
         self.wall_start = time.monotonic()
         self.max_buffered = 0
         self.datagram_offset = 0
+        self.conventional = None  # `codec.live.conventional.ConventionalReceiver`, when the header has layers
+        self.reassembler = Reassembler()  # layer items split over several datagrams
 
     def start(self, wire: WireModel, max_frames: int) -> None:
         self.wire = wire
         self.playout = Playout(self.header, neutral_vector(wire.model, self.header.n_texture), max_frames=max_frames)
         self.resyncs_told = 0
+        if self.header.layers:  # the sender may send the conventional layer (`codec.live.conventional`)
+            from codec.live.conventional import ConventionalReceiver
+
+            self.conventional = ConventionalReceiver(self.header.width, self.header.height, self.conn.name)
+
+    def reassemble(self, data: bytes) -> tuple[bytes | None, int]:
+        """A datagram's item and the most bytes it may hold: a fragment (a piece of a layer item too
+        long for one datagram, `bitstream.transport.fragment_datagrams`) gives None until the item's
+        last piece is in, then the whole item."""
+        if data[:2] != FRAGMENT_SYNC:
+            return data, MAX_DATAGRAM_BYTES
+        if not self.header.layers:
+            self.events.append("datagram dropped: a fragment in a stream whose header declares no layers")
+            return None, 0
+        return self.reassembler.add(data), MAX_LAYER_PAYLOAD + MAX_PREFIX_BYTES + TAG_BYTES + 8
+
+    def layer(self, item: LayerItem) -> None:
+        """A layer item: counted; the conventional layer's go to its receiver (other layers are not
+        shown in live calls)."""
+        if not self.header.layers:
+            return
+        self.figures.layer(item.stats)
+        if self.conventional is not None and item.layer == CONVENTIONAL:
+            self.conventional.item(item)
+
+    def show_due(self) -> float | None:
+        """When the next queued frame is to be shown (monotonic seconds): its due time, or a little
+        later while its conventional layer item may still be on its way (`LAYER_GRACE_S`)."""
+        if self.playout is None or not self.playout.queue:
+            return None
+        head = self.playout.queue[0]
+        if self.conventional is not None and not self.conventional.resolved(head.index):
+            from codec.live.conventional import LAYER_GRACE_S
+
+            return head.due + LAYER_GRACE_S
+        return head.due
 
     def render(self, values: np.ndarray) -> np.ndarray:
         """The frame (H, W, 3 YCrCb) of one parameter vector, as the sender's model renders it."""
@@ -123,4 +168,5 @@ class _Session:
             fps=float(self.header.frame_rate), events=self.events, max_buffered=self.max_buffered,
             cpu_render_s=self.render_s, render_cpu_s=self.render_cpu_s, cpu_s=time.process_time() - self.cpu_start,
             wall_s=time.monotonic() - self.wall_start, model_cpu_s=self.model_cpu_s, wakeups=self.wakeups,
+            conventional=None if self.conventional is None else self.conventional.counts,
         )
