@@ -262,7 +262,16 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
                     os.path.getsize(os.path.join(streams, name)), encoded.account.packet_bytes, decoded,
                     encode_ms, decode_ms)
 
-    sadm_values, analyse_ms = None, 0.0
+    analysed: list = []  # the tracked pose + b_s rows and their ms/frame, once computed
+
+    def base_values() -> tuple[np.ndarray, float]:
+        """The pose + b_s rows the appearance, surround and pixel methods share (timed once)."""
+        if not analysed:
+            t0 = time.perf_counter()
+            analysed.extend([analyse_frames(wire.model, frames, landmarks, found, texture=False),
+                             1000.0 * (time.perf_counter() - t0) / n])
+        return analysed[0], analysed[1]
+
     if "sadm" in args.methods:
         parametric("sadm", wire, texture=False)
         for kind in args.regressors:
@@ -274,10 +283,7 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
     if REFINED in args.methods:
         parametric(REFINED, wire, texture=False, refine=True)
     if APPEARANCE in args.methods:
-        if sadm_values is None:
-            t0 = time.perf_counter()
-            sadm_values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
-            analyse_ms = 1000.0 * (time.perf_counter() - t0) / n
+        sadm_values, analyse_ms = base_values()
         for target in args.appearance_rates:
             t0 = time.perf_counter()
             layered = encode_with_appearance(wire, sadm_values, EncoderSettings(), fps, frames, found,
@@ -302,10 +308,7 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
         from bitstream.layout import SURROUND as SURROUND_LAYER
         from codec.surround.clip import surround_layer
 
-        if sadm_values is None:
-            t0 = time.perf_counter()
-            sadm_values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
-            analyse_ms = 1000.0 * (time.perf_counter() - t0) / n
+        sadm_values, analyse_ms = base_values()
         for period in args.surround_periods:
             t0 = time.perf_counter()
             settings = EncoderSettings()
@@ -332,10 +335,7 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
         method = f"pixel-{fmt}"
         if method not in args.methods:
             continue
-        if sadm_values is None:  # pose + b_s rows, shared by both image formats (timed once)
-            t0 = time.perf_counter()
-            sadm_values = analyse_frames(wire.model, frames, landmarks, found, texture=False)
-            analyse_ms = 1000.0 * (time.perf_counter() - t0) / n
+        sadm_values, analyse_ms = base_values()  # pose + b_s rows, shared by both image formats
         for quality in args.image_qualities:
             t0 = time.perf_counter()
             coded = pixel_texture.encode_clip(wire, frames, landmarks, found, fps, fmt, quality,

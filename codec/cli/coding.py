@@ -170,7 +170,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
                 values, choice = plan.values, plan.choice
         if not choice.conventional.any() and plan is None:
             choice = None
-    surround = plan_around = None
+    surround = None
     if args.surround:
         from codec.surround.clip import SurroundPlan
 

@@ -28,8 +28,10 @@ so this costs quality for those frames, never a drift).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 
@@ -152,6 +154,43 @@ def parse_entry(body: bytes, where: str) -> Entry:
     return Entry(SegmentFormat(codec, quality, scale, width, height), left, body[pos:], plate)
 
 
+def declares_stream_size(fmt: SegmentFormat, width: int, height: int) -> bool:
+    """Whether a segment's declared format is the one its scale gives at a ``width`` x ``height``
+    stream (so a damaged or hostile header cannot make the codec allocate more)."""
+    return fmt.scale <= MAX_SCALE and fmt == SegmentFormat.for_frame(fmt.codec, fmt.quality, fmt.scale, width, height)
+
+
+def continuation(body: bytes | None, parse: Callable[[bytes, str], Any], where: str) -> Any | None:
+    """The entry ``body`` holds if it goes on with the current segment: present, parsed by
+    ``parse`` (this layer's, the region's or the surround's `parse_entry`; ``where`` names it in a
+    refusal), and not a segment start; None where a segment's walk must stop (lost, damaged, or a
+    new segment)."""
+    try:
+        entry = None if body is None else parse(body, where)
+    except BitstreamError:
+        return None
+    return entry if entry is not None and entry.starts is None else None
+
+
+def entry_parts(payloads: dict[int, bytes], what: str, parse: Callable[[bytes, str], Any],
+                start_extra: int = 0) -> dict[str, int]:
+    """Bytes of a layer packed with `group_entries` by part, read without decoding (`sadm info`):
+    entries ("frames"), segments, codec packets (less ``start_extra`` bytes of fields a segment
+    start carries inside its packet), fields, and the bytes of items that do not parse."""
+    entries, damaged = split_payloads(payloads, "info", what=what)
+    parts = {"frames": len(entries), "segments": 0, "packets": 0, "fields": 0,
+             "damaged": sum(len(p) for p in payloads.values()) if damaged else 0}
+    for t, body in entries.items():
+        try:
+            entry = parse(body, f"frame {t}")
+        except BitstreamError:
+            continue
+        parts["segments"] += entry.starts is not None
+        parts["packets"] += len(entry.packet) - start_extra * (entry.starts is not None)
+    parts["fields"] = sum(len(p) for p in payloads.values()) - parts["packets"]
+    return parts
+
+
 def split_payloads(payloads: dict[int, bytes], where: str,
                    what: str = "conventional") -> tuple[dict[int, bytes], list[str]]:
     """Every frame's entry by frame index, and one line per item that does not parse (skipped);
@@ -169,18 +208,7 @@ def split_payloads(payloads: dict[int, bytes], where: str,
 def payload_bytes(payloads: dict[int, bytes]) -> dict[str, int]:
     """Bytes of the layer by part (codec packets, entry fields), read without decoding (`sadm info`),
     and the frames and segments it codes."""
-    entries, damaged = split_payloads(payloads, "info")
-    parts = {"frames": len(entries), "segments": 0, "packets": 0, "fields": 0,
-             "damaged": sum(len(p) for p in payloads.values()) if damaged else 0}
-    for t, body in entries.items():
-        try:
-            entry = parse_entry(body, f"frame {t}")
-        except BitstreamError:
-            continue
-        parts["segments"] += entry.starts is not None
-        parts["packets"] += len(entry.packet)
-    parts["fields"] = sum(len(p) for p in payloads.values()) - parts["packets"]
-    return parts
+    return entry_parts(payloads, "conventional", parse_entry)
 
 
 class ConventionalPictures:
@@ -245,8 +273,7 @@ class ConventionalPictures:
         self._segment_end = t + first.length
         self._pictures = {}
         fmt = first.starts
-        if fmt.scale > MAX_SCALE or fmt != SegmentFormat.for_frame(fmt.codec, fmt.quality, fmt.scale, self.width,
-                                                                   self.height):
+        if not declares_stream_size(fmt, self.width, self.height):
             self.notices.append(f"{self.where}: conventional segment at frame {t} declares {fmt.width}x{fmt.height} "
                                 f"at 1/{fmt.scale} size, not what a {self.width}x{self.height} stream has; "
                                 "the last picture is held")
@@ -254,12 +281,8 @@ class ConventionalPictures:
         packets = [first.packet]
         u = t + 1
         while u < self._segment_end or self._continues(u):
-            body = self.entries.get(u)
-            try:
-                entry = None if body is None else parse_entry(body, f"{self.where}: frame {u}")
-            except BitstreamError:
-                entry = None
-            if entry is None or entry.starts is not None:
+            entry = continuation(self.entries.get(u), parse_entry, f"{self.where}: frame {u}")
+            if entry is None:
                 self.notices.append(f"{self.where}: conventional frame {u} is missing or damaged; "
                                     "the last picture is held until the next key frame")
                 break

@@ -34,7 +34,15 @@ import numpy as np
 
 from bitstream.errors import BitstreamError
 from bitstream.varint import decode_varint, encode_varint
-from codec.conventional.layer import MAX_SCALE, SEGMENT_START, group_entries, runs, split_payloads
+from codec.conventional.layer import (
+    MAX_SCALE,
+    SEGMENT_START,
+    continuation,
+    entry_parts,
+    group_entries,
+    runs,
+    split_payloads,
+)
 from codec.conventional.occlusion import Box
 from codec.conventional.video import CODECS, SegmentDecoder, SegmentFormat, VideoCodecError, encode_segment
 
@@ -176,18 +184,7 @@ def composite(picture: np.ndarray, patch: np.ndarray, box: Box, feather: int = F
 def payload_bytes(payloads: dict[int, bytes], width: int, height: int) -> dict[str, int]:
     """Bytes of the layer by part (codec packets, entry fields), read without decoding (`sadm info`),
     and the frames and segments it codes."""
-    entries, damaged = split_payloads(payloads, "info", what="region")
-    parts = {"frames": len(entries), "segments": 0, "packets": 0,
-             "damaged": sum(len(p) for p in payloads.values()) if damaged else 0}
-    for t, body in entries.items():
-        try:
-            entry = parse_entry(body, f"frame {t}", width, height)
-        except BitstreamError:
-            continue
-        parts["segments"] += entry.starts is not None
-        parts["packets"] += len(entry.packet)
-    parts["fields"] = sum(len(p) for p in payloads.values()) - parts["packets"]
-    return parts
+    return entry_parts(payloads, "region", lambda body, where: parse_entry(body, where, width, height))
 
 
 @dataclass(frozen=True)
@@ -257,14 +254,13 @@ class RegionPictures:
         """Decode the segment starting at ``t`` up to its first missing or damaged entry."""
         self._segment_end, self._segment, self._patches, self._last = t + first.length, first.starts, {}, None
         packets = [first.packet]
+
+        def parse(body: bytes, where: str) -> _Entry:
+            return parse_entry(body, where, self.width, self.height)
+
         for u in range(t + 1, t + first.length):
-            body = self.entries.get(u)
-            try:
-                entry = None if body is None else parse_entry(body, f"{self.where}: frame {u}", self.width,
-                                                              self.height)
-            except BitstreamError:
-                entry = None
-            if entry is None or entry.starts is not None:
+            entry = continuation(self.entries.get(u), parse, f"{self.where}: frame {u}")
+            if entry is None:
                 self.notices.append(f"{self.where}: region frame {u} is missing or damaged; "
                                     "the segment's last pixels are held until the next key frame")
                 break

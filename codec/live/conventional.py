@@ -43,7 +43,7 @@ from codec.appearance.coding import split_group
 from codec.appearance.wire import AppearanceWireError
 from codec.conventional import CODEC_NAMES
 from codec.conventional.decide import frame_fit, reason_for, texture_residual
-from codec.conventional.layer import MAX_SCALE, framed_entry, parse_entry
+from codec.conventional.layer import declares_stream_size, framed_entry, parse_entry
 from codec.conventional.video import SegmentDecoder, SegmentFormat, VideoCodecError, open_encoder, video_frame
 
 KEY_REQUEST_INTERVAL_S = 0.25
@@ -311,8 +311,7 @@ class ConventionalReceiver:
             return None
         if entry.starts is not None:
             fmt = entry.starts
-            if fmt.scale > MAX_SCALE or fmt != SegmentFormat.for_frame(fmt.codec, fmt.quality, fmt.scale, self.width,
-                                                                       self.height):
+            if not declares_stream_size(fmt, self.width, self.height):
                 self.notices.append(f"{self.where}: conventional segment at frame {t} declares "
                                     f"{fmt.width}x{fmt.height} at 1/{fmt.scale} size; the last picture is held")
                 self._broken, self._decoder = True, None

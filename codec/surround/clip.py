@@ -54,9 +54,10 @@ class SurroundPlan:
         self.period, self.codec = period, codec
         self._coded: dict[tuple[int, int], SurroundLayer] = {}
 
-    def at(self, quality: float) -> SurroundLayer:
-        """The layer at ``quality``."""
-        period = self.period if self.period is not None else period_for_quality(quality)
+    def at(self, quality: float, period: int | None = None) -> SurroundLayer:
+        """The layer at ``quality`` (and ``period``, when given; else the plan's own rule)."""
+        if period is None:
+            period = self.period if self.period is not None else period_for_quality(quality)
         knob = surround_quality(codec_quality_for(quality, self.codec), QUALITY_RANGE[CODEC_NAMES[self.codec]][1])
         if (knob, period) not in self._coded:
             self._coded[knob, period] = surround_layer(self.frames, self.drawn, quality, self.fps,
@@ -72,16 +73,11 @@ class SurroundPlan:
         n_seconds = len(self.frames) / float(self.fps)
         layer = None
         for period in RATE_PERIODS:
-            layer = self._with_period(quality, period)
+            layer = self.at(quality, period)
             kbps = 8.0 * sum(len(item) for item in layer.items.values()) / n_seconds / 1000.0
             if base_kbps + kbps <= RATE_SHARE * target_kbps:
                 return layer
         return layer
-
-    def _with_period(self, quality: float, period: int) -> SurroundLayer:
-        fixed = SurroundPlan(self.frames, self.drawn, self.fps, self.frames_per_item, period=period, codec=self.codec)
-        fixed._coded = self._coded  # share the codings
-        return fixed.at(quality)
 
 
 __all__ = ["SurroundLayer", "SurroundPlan", "surround_layer"]

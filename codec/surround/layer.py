@@ -21,7 +21,16 @@ from fractions import Fraction
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from codec.conventional.layer import MAX_SCALE, entry_fields, group_entries, parse_entry, runs, split_payloads
+from codec.conventional.layer import (
+    continuation,
+    declares_stream_size,
+    entry_fields,
+    entry_parts,
+    group_entries,
+    parse_entry,
+    runs,
+    split_payloads,
+)
 from codec.conventional.video import SegmentDecoder, SegmentFormat, VideoCodecError, encode_segment
 from codec.surround import MAX_PERIOD
 
@@ -67,18 +76,8 @@ def code_surround(frames: np.ndarray, drawn: np.ndarray, fmt: SegmentFormat, per
 def payload_bytes(payloads: dict[int, bytes]) -> dict[str, int]:
     """Bytes of the layer by part (codec packets, entry fields) and its pictures and segments, read
     without decoding (`sadm info`)."""
-    entries, damaged = split_payloads(payloads, "info", what="surround")
-    parts = {"pictures": len(entries), "segments": 0, "packets": 0, "fields": 0,
-             "damaged": sum(len(p) for p in payloads.values()) if damaged else 0}
-    for t, body in entries.items():
-        try:
-            entry = parse_entry(body, f"frame {t}")
-        except BitstreamError:
-            continue
-        parts["segments"] += entry.starts is not None
-        parts["packets"] += len(entry.packet) - (entry.starts is not None)
-    parts["fields"] = sum(len(p) for p in payloads.values()) - parts["packets"]
-    return parts
+    parts = entry_parts(payloads, "surround", parse_entry, start_extra=1)  # the period byte is a field
+    return {"pictures": parts.pop("frames"), **parts}
 
 
 class SurroundPictures:
@@ -112,8 +111,7 @@ class SurroundPictures:
         self._pictures = {}
         fmt = first.starts
         period = first.packet[0] if first.packet else 0
-        if (fmt.scale > MAX_SCALE or not 1 <= period <= MAX_PERIOD
-                or fmt != SegmentFormat.for_frame(fmt.codec, fmt.quality, fmt.scale, self.width, self.height)):
+        if not 1 <= period <= MAX_PERIOD or not declares_stream_size(fmt, self.width, self.height):
             self.notices.append(f"{self.where}: surround segment at frame {t} declares {fmt.width}x{fmt.height} at "
                                 f"1/{fmt.scale} size every {period} frames, not what a {self.width}x{self.height} "
                                 "stream has; it is skipped")
@@ -121,12 +119,8 @@ class SurroundPictures:
         frames, packets = [t], [first.packet[1:]]
         for k in range(1, first.length):
             u = t + k * period
-            body = self.entries.get(u)
-            try:
-                entry = None if body is None else parse_entry(body, f"{self.where}: surround frame {u}")
-            except BitstreamError:
-                entry = None
-            if entry is None or entry.starts is not None:
+            entry = continuation(self.entries.get(u), parse_entry, f"{self.where}: surround frame {u}")
+            if entry is None:
                 self.notices.append(f"{self.where}: surround frame {u} is missing or damaged; the backdrop is "
                                     "held until the next key frame")
                 break
