@@ -129,6 +129,10 @@ BENCHES: tuple[Bench, ...] = (
           "Frames/s on one thread of tracking, the model-based fit and refinement (the search and the Gauss-Newton "
           "fitter, with the held-out face PSNR each gives), the live sender's analysis, encoding and decoding "
           "(with and without the camera-motion layer) at three frame sizes, against the bars and against 176x144."),
+    Bench("train_bench", "tools.train_bench", (), "Training time and memory (issue 16)",
+          "Seconds (wall and CPU) of landmark tracking and training on carphone 0:72 and on 10 s of 640x360 "
+          "(single_face played forwards and backwards), the peak memory, and the plate's median against the "
+          "former nanmedian in the same process."),
     Bench("landmark_bench", "tools.landmark_bench", (), "Landmark tracker: speed, jitter, lag",
           "The tracker against detecting every frame, and the optional One-Euro smoothing's jitter and lag."),
     Bench("loss_bench", "tools.loss_bench", (), "Packet loss over UDP",

@@ -16,7 +16,6 @@ cloning (``cv2.seamlessClone``) is available as an option; it shifts intensities
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -143,16 +142,46 @@ def background_plate(frames: np.ndarray, bands: np.ndarray, fallback: np.ndarray
     """
     h, w = frames.shape[1:3]
     covered = np.stack([band_cover(band, (h, w)) for band in bands]) if len(bands) else np.zeros((0, h, w), bool)
-    stack = frames.astype(np.float32)
-    stack[covered] = np.nan
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        plate = np.nanmedian(stack, axis=0)
+    plate = visible_median(frames, covered)
     never = np.isnan(plate[..., 0])
     plate[never] = fallback[never]
     plate = np.clip(np.rint(plate), 0, 255).astype(np.uint8)
     if never.any():
         plate = cv2.inpaint(plate, never.astype(np.uint8), 5, cv2.INPAINT_TELEA)
+    return plate
+
+
+#: Rows of the frame sorted at once by `visible_median`: bounds its memory (frames x rows x width x 3
+#: x 2 bytes: 28 MB for 300 frames at 640 px) whatever the clip's length.
+MEDIAN_ROWS = 24
+_HIDDEN = 256  # sorts after every uint8 value
+
+
+def visible_median(frames: np.ndarray, covered: np.ndarray) -> np.ndarray:
+    """Per pixel and channel, the median (float32, grey levels; x.5 where the count is even) of the
+    frames (M, H, W, C) uint8 that ``covered`` (M, H, W) bool does not hide; NaN where every frame
+    hides it. The same values as ``np.nanmedian`` over a NaN-masked float stack, ten times faster
+    and in bounded memory: each band of `MEDIAN_ROWS` rows is sorted as uint16 with hidden samples
+    pushed past 255 (a radix sort along contiguous lanes), and the two middle visible samples are
+    picked by count. (nanmedian took 31 of training's 50 CPU seconds on 300 frames of 640x360,
+    and 5.5 GB.)"""
+    m, h, w, c = frames.shape
+    plate = np.full((h, w, c), np.nan, np.float32)
+    if m == 0:
+        return plate
+    for top in range(0, h, MEDIAN_ROWS):
+        rows = slice(top, min(h, top + MEDIAN_ROWS))
+        block = frames[:, rows].astype(np.uint16)
+        hidden = covered[:, rows]
+        block[hidden] = _HIDDEN
+        lanes = np.ascontiguousarray(np.moveaxis(block, 0, -1))  # (rows, W, C, M)
+        lanes.sort(axis=-1, kind="stable")
+        shown = (~hidden).sum(axis=0)[..., None, None]  # (rows, W, 1, 1)
+        low = np.take_along_axis(lanes, np.broadcast_to(np.maximum(shown - 1, 0) // 2, lanes.shape[:3] + (1,)), -1)
+        high = np.take_along_axis(lanes, np.broadcast_to(np.minimum(shown // 2, m - 1), lanes.shape[:3] + (1,)), -1)
+        median = (low[..., 0].astype(np.float32) + high[..., 0]) / 2
+        median[np.broadcast_to(shown[..., 0] == 0, median.shape)] = np.nan
+        plate[rows] = median
     return plate
 
 

@@ -217,16 +217,34 @@ def predict_members(members: list[ArrayMap], z: np.ndarray) -> np.ndarray:
 
 
 def cv_error(kinds: tuple[str, ...], params: dict[str, dict], z: np.ndarray, t: np.ndarray,
-             weights: np.ndarray, blocks: int = CV_BLOCKS) -> float:
+             weights: np.ndarray, blocks: int = CV_BLOCKS, cache: dict | None = None) -> float:
     """Mean squared texture error per frame (sum over b_g of weighted squared error) on held-out
-    contiguous blocks, for one regressor or the average of several."""
+    contiguous blocks, for one regressor or the average of several.
+
+    ``cache`` (kept by the caller across calls on the same ``z``, ``t``) holds each regressor's
+    held-out predictions by kind and parameters: the ensemble's score then reuses its members'
+    fits from the grid search instead of fitting them again (the same numbers: every fit is
+    deterministic; on 300 frames of 640x360 about a seventh of the search's time)."""
+    cache = {} if cache is None else cache
+    folds = contiguous_blocks(len(z), blocks)
+    per_kind = [_held_out_predictions(kind, params[kind], z, t, folds, cache) for kind in kinds]
     errors = []
-    for held in contiguous_blocks(len(z), blocks):
-        train = np.setdiff1d(np.arange(len(z)), held)
-        predicted = predict_members(fit_members(kinds, params, z[train], t[train]), z[held])
+    for i, held in enumerate(folds):
+        predicted = np.mean([predictions[i] for predictions in per_kind], axis=0)
         diff = (np.clip(predicted, -3.0, 3.0) - t[held]) * weights
         errors.append((diff * diff).sum(1))
     return float(np.concatenate(errors).mean())
+
+
+def _held_out_predictions(kind: str, params: dict, z: np.ndarray, t: np.ndarray, folds: list[np.ndarray],
+                          cache: dict) -> list[np.ndarray]:
+    """One regressor's prediction of each held-out block, fitted on the other blocks (cached)."""
+    key = (kind, tuple(sorted(params.items())), len(folds))
+    if key not in cache:
+        everything = np.arange(len(z))
+        cache[key] = [FITTERS[kind](z[np.setdiff1d(everything, held)], t[np.setdiff1d(everything, held)],
+                                    **params).predict(z[held]) for held in folds]
+    return cache[key]
 
 
 @dataclass
@@ -244,17 +262,17 @@ def select(z: np.ndarray, t: np.ndarray, weights: np.ndarray, kinds: tuple[str, 
 
     ``kinds`` may include ``ensemble`` (scored with its members at their own best settings).
     """
-    scores, best_params = {}, {}
+    scores, best_params, cache = {}, {}, {}
     singles = tuple(dict.fromkeys(k for kind in kinds
                                   for k in (ENSEMBLE_MEMBERS if kind == "ensemble" else (kind,))))
     for kind in singles:
         grid = GRIDS[kind]
         candidates = [dict(zip(grid, values, strict=True)) for values in product(*grid.values())] or [{}]
-        errors = [cv_error((kind,), {kind: p}, z, t, weights) for p in candidates]
+        errors = [cv_error((kind,), {kind: p}, z, t, weights, cache=cache) for p in candidates]
         best = first_within_tolerance(errors)
         scores[kind], best_params[kind] = errors[best], candidates[best]
     if "ensemble" in kinds:
-        scores["ensemble"] = cv_error(ENSEMBLE_MEMBERS, best_params, z, t, weights)
+        scores["ensemble"] = cv_error(ENSEMBLE_MEMBERS, best_params, z, t, weights, cache=cache)
     scores = {k: v for k, v in scores.items() if k in kinds}
     names = list(scores)
     chosen = names[first_within_tolerance([scores[k] for k in names])]

@@ -14,6 +14,7 @@ from codec.model.sadm import (
     CHOICES,
     CV_BLOCKS,
     ENSEMBLE_MEMBERS,
+    FITTERS,
     GRIDS,
     POSE_TERMS,
     ArrayMap,
@@ -215,6 +216,24 @@ def test_cv_error_is_contiguous_block_cross_validation():
         errors.append((diff**2).sum(1))
     expected = float(np.concatenate(errors).mean())
     assert cv_error(("linear",), {"linear": {}}, z, t, weights) == pytest.approx(expected, rel=1e-9)
+
+
+def test_cv_error_with_a_shared_cache_gives_the_same_scores_and_reuses_fits(monkeypatch):
+    """The selection's cache: an ensemble scored after its members gives the score it gives
+    alone, and fits nothing again."""
+    rng = np.random.default_rng(31)
+    z = rng.normal(size=(30, 2))
+    t = np.tanh(z @ rng.normal(size=(2, 2))) + rng.normal(0, 0.1, (30, 2))
+    weights = np.ones(2)
+    params = {"linear": {}, "poly2": {"alpha": 1.0}}
+    alone = cv_error(("linear", "poly2"), params, z, t, weights)
+    cache: dict = {}
+    for kind in params:
+        cv_error((kind,), params, z, t, weights, cache=cache)
+    fits = []
+    monkeypatch.setitem(FITTERS, "linear", lambda *a, **k: fits.append(1))
+    assert cv_error(("linear", "poly2"), params, z, t, weights, cache=cache) == alone
+    assert not fits
 
 
 def test_auto_on_a_linear_map_does_not_choose_worse_than_linear(monkeypatch):
