@@ -11,8 +11,12 @@ open_encoder`: the file's settings, no B frames, no look-ahead, one packet per f
 parameters are coded for every frame as before, so the model resumes with no gap.
 
 Framing: the file's (`codec.conventional.layer`): the entries of the frames one parameter packet
-carries go in one layer item keyed by the packet's first frame, written right after the packet
-(`bitstream.layers` order), so the layer adds no delay beyond the packet's own grouping. A live
+carries go in one layer item keyed by the packet's first frame. A live sender writes it right
+BEFORE the packet (a file has it after, `bitstream.layers` order; the receiver takes either), so
+that a receiver holding a packet knows whether an item came for it: a packet with no item ahead of
+it, where none is due, is drawn by the model at once instead of waiting `LAYER_GRACE_S` for an
+item that will not come (that wait was 55 ms of latency on every frame of a call whose face
+never left: ``tools.live_bench``, carphone). A live
 sender cannot know how long a segment will be when it starts it, so an entry's "frames left"
 counts the segment's frames in its own packet; the next packet's entries go on with it (the file
 decoder follows them, `ConventionalPictures._continues`). An item is also written, possibly
@@ -21,9 +25,12 @@ key-picture request: an empty item says "the model draws these frames", so the r
 segment's end from a lost item. A clip with a face throughout sends no layer item at all.
 
 Receiver (`ConventionalReceiver`): ``picture(t)``, in playout order, is frame ``t``'s conventional
-picture or None (the model draws). Frame ``t`` is conventional when its packet's item has an entry
-for it; when the item is missing (lost, damaged) while a segment is open, the last picture is held
-(never the model's face on a faceless frame) and a key picture is asked for over the TCP side
+picture or None (the model draws). An item is due for a packet when the last entry received was
+for the frame before it (the sender then always sends one) or a key picture was asked for and no
+item has come since; a packet for which no item is due and none came first is the model's. Frame
+``t`` is conventional when its packet's item has an entry for it; when the item is missing (lost,
+damaged) while a segment is open, the last picture is held (never the model's face on a faceless
+frame) and a key picture is asked for over the TCP side
 channel (`ControlKind.KEY_PICTURE`, at most one per `KEY_REQUEST_INTERVAL_S`); the sender then
 starts a new segment (a key frame), or, with no segment open, sends an empty item. Until the
 decoder has a key frame again, every conventional frame holds the last picture.
@@ -56,8 +63,9 @@ a face costs a render of the coded parameters and its scores: about 3 ms at 176x
 beside tracking; so frames are judged as often as the budget allows, always the first one with a
 face after a faceless one or a shot change, and a frame not judged keeps the last verdict."""
 LAYER_GRACE_S = 0.05
-"""How long a due frame waits for its packet's layer item (seconds) before it is shown as what the
-receiver knows: the item leaves right after its packet, so it is normally there already."""
+"""How long a due frame waits for its packet's layer item (seconds), when one is due (see the module
+docstring), before it is shown as what the receiver knows: the item leaves right before its packet,
+so it is normally there already."""
 MAX_PENDING_ENTRIES = 1024
 """Most frames' entries held ahead of playout; more (a hostile or broken sender) are dropped."""
 MAX_PENDING_BYTES = 16 * 1024 * 1024
@@ -208,6 +216,8 @@ class ConventionalReceiver:
         self._packets: dict[int, int] = {}  # packet first frame -> frames, for the items still to come
         self._items: set[int] = set()  # keys of the items received
         self._newest_packet = -1
+        self._last_entry: int | None = None  # the newest frame an item gave an entry for
+        self._awaiting_item = False  # a key picture was asked for and no item has come since
         self._ended = False
         self._next = 0  # the next frame playout gives
         self._decoder: SegmentDecoder | None = None
@@ -225,9 +235,14 @@ class ConventionalReceiver:
         self._newest_packet = max(self._newest_packet, first)
         if first + n_frames > self._next:
             self._packets[first] = n_frames
-        if first in self._items:
-            self._covered[first] = n_frames
+        if first in self._items or not self._item_due(first):
+            self._covered[first] = n_frames  # its item came first, or none is coming: resolved
         self._trim()
+
+    def _item_due(self, first: int) -> bool:
+        """Whether the sender sends an item for the packet starting at ``first`` even if it has no
+        new segment: after a packet whose last frame was conventional, and after a key request."""
+        return self._awaiting_item or (self._last_entry is not None and self._last_entry == first - 1)
 
     def item(self, item: LayerItem) -> None:
         """A conventional layer item arrived (damaged ones never get here: their CRC fails)."""
@@ -242,6 +257,9 @@ class ConventionalReceiver:
                                 "dropped")
             return
         self._items.add(key)
+        self._awaiting_item = False
+        if entries:
+            self._last_entry = max(max(entries), self._last_entry if self._last_entry is not None else -1)
         if key in self._packets:
             self._covered[key] = self._packets[key]
         for t, body in entries.items():
@@ -344,6 +362,7 @@ class ConventionalReceiver:
         if not self._broken or now - self._last_request < KEY_REQUEST_INTERVAL_S:
             return False
         self._last_request = now
+        self._awaiting_item = True
         self.counts.key_requests += 1
         return True
 

@@ -314,18 +314,32 @@ def _count_packets(stats: list[PacketStats], figures: LiveFigures) -> None:
 
 class _HeldSink:
     """A sink that, between `hold` and `release`, keeps what is written and then sends it in order:
-    a packet closed by frame t is held while frame t is coded conventionally, and goes with its
-    layer item, so the receiver never has a packet long before its pictures."""
+    a packet closed by frame t is held while frame t is coded conventionally, and goes just after
+    its layer item (`ahead`), so the receiver never has a packet long before its pictures, and
+    knows on the packet's arrival whether an item came for it."""
 
     def __init__(self, sink):
         self.sink = sink
         self._held: list[bytes] | None = None
+        self._ahead: list[bytes] | None = None  # between `ahead` and `behind`: sent before what is held
 
     def hold(self) -> None:
         if self._held is None:  # still held (Ctrl-C between hold and release): kept, sent at the next release
             self._held = []
 
+    def ahead(self) -> None:
+        """What is written from now until `behind` goes before what is already held (a packet's
+        layer items before the packet: `codec.live.conventional`'s framing)."""
+        if self._held is not None and self._ahead is None:
+            self._ahead = []
+
+    def behind(self) -> None:
+        ahead, self._ahead = self._ahead or [], None
+        if self._held is not None:
+            self._held[:0] = ahead
+
     def release(self) -> None:
+        self.behind()
         held, self._held = self._held or [], None
         for data in held:
             self.sink.write(data)
@@ -333,7 +347,7 @@ class _HeldSink:
     def write(self, data: bytes) -> int:
         if self._held is None:
             return self.sink.write(data)
-        self._held.append(bytes(data))
+        (self._ahead if self._ahead is not None else self._held).append(bytes(data))
         return len(data)
 
     def flush(self) -> None:
@@ -357,8 +371,13 @@ class _LiveLayer:
         self.layer.frame(index, frame, reason)
 
     def write(self, stats: list[PacketStats]) -> None:
-        for key, payload in self.layer.items(stats):
-            self.figures.layer(self.writer.write_layer(CONVENTIONAL, key, payload))
+        """The layer items of the packets ``stats`` (held, not yet sent), ahead of those packets."""
+        self.held.ahead()
+        try:
+            for key, payload in self.layer.items(stats):
+                self.figures.layer(self.writer.write_layer(CONVENTIONAL, key, payload))
+        finally:
+            self.held.behind()
 
     def poll(self) -> None:
         """Read what the receiver sent, if anything (never waits)."""
