@@ -133,6 +133,10 @@ BENCHES: tuple[Bench, ...] = (
           "Seconds (wall and CPU) of landmark tracking and training on carphone 0:72 and on 10 s of 640x360 "
           "(single_face played forwards and backwards), the peak memory, and the plate's median against the "
           "former nanmedian in the same process."),
+    Bench("live_bench", "tools.live_bench", (), "The whole live call at three sizes (issue 16)",
+          "`sadm stream send` and `sadm stream receive` as two processes on 127.0.0.1, 10 s of held-out video in "
+          "real time at 176x144, 640x360 and 1280x720 (upscaled): the sender's CPU per frame beyond start-up, the "
+          "rate it kept, and the capture-to-display latency beyond the grouping delay."),
     Bench("landmark_bench", "tools.landmark_bench", (), "Landmark tracker: speed, jitter, lag",
           "The tracker against detecting every frame, and the optional One-Euro smoothing's jitter and lag."),
     Bench("loss_bench", "tools.loss_bench", (), "Packet loss over UDP",
