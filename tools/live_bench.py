@@ -50,9 +50,10 @@ START_TIMEOUT_S = 60.0
 
 
 def camera_frames(frames: np.ndarray, fps: float, seconds: float) -> np.ndarray:
-    """``seconds`` of video from ``frames`` played forwards and backwards (no jump at the turns)."""
-    order = np.concatenate([np.arange(len(frames)), np.arange(len(frames) - 2, 0, -1)])
-    return frames[np.resize(order, max(1, int(round(seconds * fps))))]
+    """``seconds`` of video from ``frames`` played forwards and backwards (`tools.train_bench.ping_pong`)."""
+    from tools.train_bench import ping_pong
+
+    return ping_pong(frames, max(1, int(round(seconds * fps))))
 
 
 def _sadm(*args: str) -> list[str]:
