@@ -30,6 +30,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY, TABLE_SOURCES
     from codec.refine import DEFAULT_ITERATIONS, MAX_ITERATIONS
     from codec.surround import DEFAULT_PERIOD, MAX_PERIOD
+    from codec.whole_picture import WHOLE_PICTURE
 
     encode = sub.add_parser("encode", help="code a clip as a .sadm stream")
     encode.add_argument("video")
@@ -58,6 +59,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         help="add the surround layer: the body, hair and scenery as a low-rate video (one picture "
                              "every --surround-period frames, at reduced size) that the model's face is drawn on "
                              "(issue 17; not with --camera-motion)")
+    encode.add_argument("--whole-picture", choices=WHOLE_PICTURE, metavar="|".join(WHOLE_PICTURE),
+                        help="auto: code the clip with the camera motion and with the surround layer, decode both "
+                             "and keep the one with the lower full-frame distortion + lambda x rate at --quality "
+                             "(under --rate: the one within the rate with the higher full-frame PSNR); surround, "
+                             "camera-motion: the same as --surround, --camera-motion")
     encode.add_argument("--surround-period", type=whole_number(1, MAX_PERIOD), default=None, metavar="N",
                         help=f"frames per surround picture (default: from --quality, {DEFAULT_PERIOD} at "
                              f"{DEFAULT_QUALITY}; with --rate, the densest that leaves a quarter of the rate to "
@@ -119,8 +125,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
 
     if args.refine and args.texture:
         raise SadmError("--refine chooses the shape SADM renders from; it does not apply to --texture streams")
-    if args.surround and args.camera_motion:
-        raise SadmError("--surround codes the scene around the face itself; it does not combine with --camera-motion")
+    auto = _whole_picture(args)
     started = time.perf_counter()
     model = FaceModel.load(args.model)
     clip = read_video(args.video, args.frames)
@@ -141,12 +146,15 @@ def cmd_encode(args: argparse.Namespace) -> int:
         values = refine_clip(wire.model, clip.frames, tracked.landmarks, tracked.found, values,
                              iterations=args.refine_iterations, method=args.fitter)
     motion_layer, motion = {}, None
-    if args.camera_motion:
+    if args.camera_motion or auto:
         from codec.motion.clip import motion_layers
 
         motion_layer, motion = motion_layers(wire.model, clip.frames, values, settings, clip.fps)
         for line in motion.notices:
             sys.stderr.write(f"sadm: warning: {args.video}: {line}\n")
+    motion_candidate = motion_layer
+    if auto:  # no extra layer until the choice is made
+        motion_layer = {}
     data, encoded, header = encode_parameters(wire, values, settings, clip.fps, shot_changes=tracked.shot_change,
                                               layers=motion_layer)
     local = render_parameters(wire.model, encoded.reconstruction, args.texture)
@@ -170,8 +178,8 @@ def cmd_encode(args: argparse.Namespace) -> int:
                 values, choice = plan.values, plan.choice
         if not choice.conventional.any() and plan is None:
             choice = None
-    surround = None
-    if args.surround:
+    surround = whole = None
+    if args.surround or auto:
         from codec.surround.clip import SurroundPlan
 
         drawn = np.ones(len(clip.frames), bool) if choice is None else ~choice.conventional
@@ -184,7 +192,20 @@ def cmd_encode(args: argparse.Namespace) -> int:
             surround = plan_around.for_rate(args.quality, args.rate, base_kbps)
         from bitstream.layout import SURROUND
 
-        motion_layer = {**motion_layer, SURROUND: surround.items}
+        if auto:
+            from codec.whole_picture import SURROUND as CHOSE_SURROUND
+            from codec.whole_picture import decide
+
+            whole = decide(wire, values, settings, clip.fps, clip.frames, drawn, motion=motion_candidate,
+                           motion_note=" ".join(motion.notices), surround={SURROUND: surround.items},
+                           quality=args.quality, rate_kbps=args.rate, shot_changes=tracked.shot_change)
+            motion_layer = whole.chosen.layers
+            if whole.chosen.name != CHOSE_SURROUND:
+                surround = None
+            if motion_layer is not motion_candidate:
+                motion = None
+        else:
+            motion_layer = {**motion_layer, SURROUND: surround.items}
         if choice is None and not (args.appearance or args.rate is not None):
             data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
                                                       shot_changes=tracked.shot_change, layers=motion_layer)
@@ -248,6 +269,8 @@ def cmd_encode(args: argparse.Namespace) -> int:
         shared = conventional.shared_quality
         _print_appearance(conventional.appearance, appearance.lam if shared is None else lambda_for_quality(shared),
                           "" if shared is None else f", shared quality {shared:.1f}")
+    if whole is not None:
+        print("  " + whole.line())
     if surround is not None:
         fmt = surround.fmt
         codec = {v: k for k, v in CODEC_NAMES.items()}[fmt.codec]
@@ -266,6 +289,24 @@ def cmd_encode(args: argparse.Namespace) -> int:
 
 RATE_BAR = 0.10
 """``--rate`` is met when the whole stream is within this fraction of the target; else a warning."""
+
+
+def _whole_picture(args: argparse.Namespace) -> bool:
+    """Check the whole-picture flags (one of ``--whole-picture``, ``--surround``,
+    ``--camera-motion``; ``--surround-period`` only with a surround layer) and set ``args.surround``
+    / ``args.camera_motion`` from ``--whole-picture``; True when the encoder is to choose."""
+    given = [flag for flag, on in (("--whole-picture", args.whole_picture is not None), ("--surround", args.surround),
+                                   ("--camera-motion", args.camera_motion)) if on]
+    if len(given) > 1:
+        raise SadmError(f"{' and '.join(given)}: give one of --whole-picture, --surround, --camera-motion (the "
+                        "surround layer codes the scene itself; the camera motion moves the trained plate)")
+    args.surround = args.surround or args.whole_picture == "surround"
+    args.camera_motion = args.camera_motion or args.whole_picture == "camera-motion"
+    auto = args.whole_picture == "auto"
+    if args.surround_period is not None and not (args.surround or auto):
+        raise SadmError("--surround-period sets the surround layer's period: give it with --surround or "
+                        "--whole-picture auto")
+    return auto
 
 
 def _print_appearance(report, lam: float, how: str) -> None:

@@ -55,13 +55,19 @@ class FrameMesh:
     head_triangles: np.ndarray  # (T', 3) indices into [ring, band]: spans the band polygon only
 
     @classmethod
-    def build(cls, neutral_landmarks: np.ndarray, neutral_pose: np.ndarray, width: int, height: int) -> FrameMesh:
+    def build(cls, neutral_landmarks: np.ndarray, neutral_pose: np.ndarray, width: int, height: int, *,
+              whole: bool = True) -> FrameMesh:
+        """The mesh of a frame whose landmarks (68, 2) pixels and pose are given. ``whole=False``
+        leaves out the whole-frame triangulation (``triangles`` empty), which only the ``warp``
+        background uses: a surround picture's backdrop (`codec.surround.backdrop`) is always
+        ``layered``, and the Delaunay of the whole frame was a fifth of its cost."""
         ring = extend_landmarks(neutral_landmarks)[-N_RING:]
         band = head_band(neutral_landmarks, BAND_EXPAND, BAND_LIFT)
         border = border_points(width, height)
         points = np.concatenate([ring, band, border])
+        triangles = triangulate(points) if whole else np.zeros((0, 3), np.int32)
         return cls(neutral_points=points, band_reference=invert_pose(band, neutral_pose), border=border,
-                   triangles=triangulate(points), head_triangles=triangulate(points[: 2 * N_RING]))
+                   triangles=triangles, head_triangles=triangulate(points[: 2 * N_RING]))
 
     def target_points(self, face_points: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Whole-frame mesh for a frame whose extended face points (105, 2) and pose are given."""
@@ -180,7 +186,10 @@ def refreshed_plate(picture: np.ndarray, bands: list[np.ndarray], plate: np.ndar
 
 
 #: Radius (pixels) of the inpainting that fills where a picture's head was (`plate_from_picture`).
-INPAINT_RADIUS_PX = 3
+#: 2, not 3: Telea's cost grows with the radius squared (carphone's hole: 5.0 -> 2.8 ms), and held
+#: out with the surround layer every 4th / 12th frame full-frame PSNR moved by +0.001 / -0.003 dB
+#: on carphone and +0.007 / +0.008 dB on single_face (radius 1: -0.014 dB on carphone every 12th).
+INPAINT_RADIUS_PX = 2
 
 
 def plate_from_picture(picture: np.ndarray, bands: list[np.ndarray], scale: int = 1) -> np.ndarray:
@@ -222,6 +231,8 @@ def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, 
     if mode == "static":
         return neutral  # callers paste onto a copy (`paste_face` copies)
     if mode == "warp":
+        if not len(mesh.triangles):
+            raise ValueError("the warp background needs a whole-frame mesh (FrameMesh.build(whole=True))")
         return warp_region(neutral, mesh.neutral_points, target, mesh.triangles, (0, 0, w, h), keep_missing=True)
     band = mesh.band_points(target)
     box = bounding_box(band, w, h, margin=int(3 * BAND_FEATHER_PX) + 1)

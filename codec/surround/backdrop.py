@@ -69,7 +69,7 @@ def backdrop_of(model, picture: np.ndarray, values: np.ndarray, layout: Paramete
     layout = layout or ParameterLayout.of(model)
     pose, b_s = values[layout.pose], values[layout.shape]
     height, width = picture.shape[:2]
-    mesh = FrameMesh.build(model.shape.to_image(pose, b_s), pose, width, height)
+    mesh = FrameMesh.build(model.shape.to_image(pose, b_s), pose, width, height, whole=False)  # layered only
     plate = plate_from_picture(picture, [model.head_band(pose, b_s)], max(1, width // INPAINT_WIDTH_PX))
     return Backdrop(picture, plate, mesh)
 
