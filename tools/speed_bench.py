@@ -31,7 +31,12 @@ scheduler then runs it on whichever core is free):
 * **decode** - `codec.decoder.decode_bytes` + `iter_frames` (parse, and render every frame);
 * **motion** - `codec.motion.clip.motion_layers` (the encoder's camera-motion estimation, `sadm
   encode --camera-motion`), and **decode, camera motion** - decoding that stream with the plate
-  moved by the layer.
+  moved by the layer;
+* **decode, surround** - decoding the stream with the surround layer at the default quality's
+  period (`codec.surround.period_for_quality`: a picture every 4th frame), each picture the
+  backdrop of the frames after it (its plate inpainted once per picture);
+* **decode, whole picture auto** - decoding the stream `sadm encode --whole-picture auto` keeps
+  (`codec.whole_picture.decide`: camera motion or surround, whichever costs less).
 
 Each figure is the fastest of ``--repeats`` passes after a warm-up (`tools.synth_bench.timed`), with
 frames per CPU second beside it (the one to trust when other work shares the machine: the process
@@ -62,6 +67,9 @@ BARS: dict[str, dict[str, float]] = {
     "refine_gn": {"640x360": 30.0, "1280x720": 30.0},
     "live_analysis": {"640x360": 30.0, "1280x720": 30.0},
     "decode": {"176x144": 300.0, "640x360": 60.0},
+    "decode_motion": {"176x144": 300.0, "640x360": 60.0},
+    "decode_surround": {"176x144": 300.0, "640x360": 60.0},
+    "decode_auto": {"176x144": 300.0, "640x360": 60.0},
 }
 #: The stages, in the order printed: record key -> label.
 STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit, search (fit_landmarks)",
@@ -70,7 +78,9 @@ STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit, search (fit
           "live_analysis": "live analysis: tracking + Gauss-Newton (FrameAnalyser)",
           "encode": "encoding (encode_parameters)",
           "decode": "decoding + rendering", "motion": "camera-motion estimation (motion_layers)",
-          "decode_motion": "decoding + rendering, camera motion"}
+          "decode_motion": "decoding + rendering, camera motion",
+          "decode_surround": "decoding + rendering, surround (every 4th frame)",
+          "decode_auto": "decoding + rendering, whole picture auto"}
 #: Held-out frames timed by the search's fit and refinement by default (the slowest stages).
 FIT_FRAMES = 6
 #: The fast fitter's stages and the search's they are compared with.
@@ -143,7 +153,24 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
     out["motion_applied"] = bool(decoded.has_motion)
     out["decode_motion"] = timed(lambda: list(iter_frames(decode_bytes(streams["motion"], wire=wire))),
                                  len(frames), repeats)
-    out["bytes"] = {"plain": len(streams["plain"]), "motion": len(streams["motion"])}
+    from bitstream.layout import SURROUND
+    from codec.surround import period_for_quality
+    from codec.surround.clip import surround_layer
+    from codec.whole_picture import decide
+
+    around = surround_layer(frames, np.ones(len(frames), bool), settings.quality, clip.fps,
+                            settings.frames_per_packet, period=period_for_quality(settings.quality))
+    encode({SURROUND: around.items}, "surround")
+    out["decode_surround"] = timed(lambda: list(iter_frames(decode_bytes(streams["surround"], wire=wire))),
+                                   len(frames), repeats)
+    whole = decide(wire, values, settings, clip.fps, frames, np.ones(len(frames), bool), motion=layers["motion"],
+                   motion_note=" ".join(layers["report"].notices), surround={SURROUND: around.items},
+                   quality=settings.quality)
+    streams["auto"] = whole.chosen.data
+    out["auto_choice"] = whole.chosen.name
+    out["decode_auto"] = timed(lambda: list(iter_frames(decode_bytes(streams["auto"], wire=wire))), len(frames),
+                               repeats)
+    out["bytes"] = {key: len(data) for key, data in streams.items()}
     return out
 
 
@@ -221,6 +248,8 @@ def report(figures: dict) -> str:
                          + "; ".join(f"{label} {psnr[key]:.2f}" for key, label in PSNR_ROWS.items()))
         if not row["motion_applied"]:
             lines.append("  (the camera-motion layer fell back: the motion decode is the plain one)")
+        if "auto_choice" in row:
+            lines.append(f"  whole picture auto chose: {row['auto_choice']}")
     lines.append(f"\n{figures['seconds']:.0f} s")
     return "\n".join(lines)
 
@@ -247,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     import codec.decoder  # noqa: F401
     import codec.motion.clip  # noqa: F401
     import codec.refine  # noqa: F401
+    import codec.whole_picture  # noqa: F401
     import tools.canonical_size  # noqa: F401
 
     cv2.setNumThreads(1)
@@ -322,6 +352,10 @@ def markdown(record: dict) -> str:
               "PSNR: every held-out frame with a face, scored on the tracked landmarks' hull. Ratios: against the bar "
               "(issue 16: fit and refinement >= 30 frames/s; issue 17: decoding >= 300 at 176x144, >= 60 at "
               f"640x360) and against {base}, measured in the same process, both from the CPU-second figures."]
+    chose = [f"{sizes[s]['clip']} {sizes[s]['auto_choice']}" for s in names if "auto_choice" in sizes[s]]
+    if chose:
+        lines.append("The whole picture auto stream is the one `sadm encode --whole-picture auto` keeps: "
+                     + ", ".join(chose) + ".")
     if fell_back:
         lines.append(f"The camera-motion layer fell back (not applied) on: {', '.join(fell_back)}.")
     return "\n".join(lines) + "\n"

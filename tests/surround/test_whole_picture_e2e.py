@@ -1,0 +1,104 @@
+"""End to end: ``sadm encode --whole-picture auto`` keeps the surround layer on carphone (a body
+moving before a fixed camera) and the camera motion on single_face (a still room, a handheld
+camera), prints both figures, and the stream decodes to the frames it scored (closed loop); the
+flags that do not go together are refused in one line."""
+
+from __future__ import annotations
+
+import os
+import re
+
+import numpy as np
+import pytest
+
+from codec.cli.main import main
+from codec.metrics import psnr
+from codec.video import read_video
+
+pytestmark = pytest.mark.e2e
+
+SINGLE_FACE = "/work/shared/data/single_face.mp4"
+LINE = re.compile(r"whole picture: (?P<chosen>[a-z ]+) \((?P<why>[^)]*)\); "
+                  r"(?P<first>[a-z ]+): full (?P<first_db>[0-9.]+) dB at (?P<first_kbps>[0-9.]+) kbit/s.*; "
+                  r"(?P<second>[a-z ]+): full (?P<second_db>[0-9.]+) dB at (?P<second_kbps>[0-9.]+) kbit/s")
+
+
+def _run(argv, capsys):
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _auto(video, model, frames, tmp_path, capsys, *extra):
+    """Encode with --whole-picture auto, decode; (the choice line's fields, the decoded frames)."""
+    stream, decoded = tmp_path / "auto.sadm", tmp_path / "auto.y4m"
+    code, out, err = _run(["encode", video, "-m", model, "--frames", frames, "-o", str(stream), "--whole-picture",
+                           "auto", *extra], capsys)
+    assert code == 0, err
+    match = LINE.search(out)
+    assert match and out.count("whole picture:") == 1, out
+    code, _, err = _run(["decode", str(stream), "-m", model, "-o", str(decoded)], capsys)
+    assert code == 0, err
+    return match, read_video(decoded).frames, out
+
+
+def _full(original, decoded) -> float:
+    return float(np.mean([psnr(a[..., 0], b[..., 0]) for a, b in zip(original, decoded, strict=True)]))
+
+
+def test_carphone_keeps_the_surround_and_decodes_what_it_scored(carphone, tmp_path, capsys):
+    match, decoded, out = _auto(carphone.path, carphone.model_path, "72:96", tmp_path, capsys)
+    assert match["chosen"] == "surround" and match["first"] == "surround", out
+    assert match["why"].startswith("lower D + lambda*R")
+    assert float(match["first_db"]) > float(match["second_db"]) + 2.0, out  # measured on 72:120: 23.63 vs 19.95
+    assert "surround layer: 6 pictures (every 4 frames" in out and "background layer" not in out
+    # closed loop: what the decoder shows is what the choice was scored on
+    assert abs(_full(carphone.frames[72:96], decoded) - float(match["first_db"])) < 0.005
+
+
+def test_single_face_keeps_the_camera_motion(tmp_path, capsys):
+    if not os.path.exists(SINGLE_FACE):
+        pytest.skip(f"{SINGLE_FACE} not found")
+    model = str(tmp_path / "single_face.npz")
+    code, _, err = _run(["train", SINGLE_FACE, "-o", model, "--frames", "0:43"], capsys)
+    assert code == 0, err
+    match, decoded, out = _auto(SINGLE_FACE, model, "43:72", tmp_path, capsys)
+    assert match["chosen"] == "camera motion" and match["second"] == "surround", out
+    # camera motion is both cheaper and better here (measured 30.92 dB at 1.72 kbit/s against 28.65 at 6.85)
+    assert float(match["first_db"]) > float(match["second_db"]) + 1.0, out
+    assert float(match["first_kbps"]) < float(match["second_kbps"]), out
+    assert "background layer: camera motion estimated" in out and "surround layer:" not in out
+    assert abs(_full(read_video(SINGLE_FACE, "43:72").frames, decoded) - float(match["first_db"])) < 0.005
+
+
+def test_under_a_rate_the_choice_is_within_it(carphone, tmp_path, capsys):
+    match, _, out = _auto(carphone.path, carphone.model_path, "72:84", tmp_path, capsys, "--rate", "12")
+    assert match["chosen"] == "surround" and "within --rate 12 kbit/s" in match["why"], out
+
+
+def test_whole_picture_surround_is_the_surround_flag(carphone, tmp_path, capsys):
+    streams = []
+    for flags in (["--surround"], ["--whole-picture", "surround"]):
+        path = tmp_path / f"{len(streams)}.sadm"
+        code, _, err = _run(["encode", carphone.path, "-m", carphone.model_path, "--frames", "72:80", "-o", str(path),
+                             *flags], capsys)
+        assert code == 0, err
+        streams.append(path.read_bytes())
+    assert streams[0] == streams[1]
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--whole-picture", "auto", "--surround"], "--whole-picture and --surround"),
+    (["--whole-picture", "auto", "--camera-motion"], "--whole-picture and --camera-motion"),
+    (["--surround-period", "3"], "--surround-period"),
+    (["--camera-motion", "--surround-period", "3"], "--surround-period"),
+    (["--whole-picture", "both"], "--whole-picture"),
+])
+def test_flags_that_do_not_go_together_are_refused(carphone, tmp_path, capsys, flags, says):
+    try:
+        code, _, err = _run(["encode", carphone.path, "-m", carphone.model_path, "--frames", "72:76", "-o",
+                             str(tmp_path / "x.sadm"), *flags], capsys)
+    except SystemExit as exc:  # argparse's own refusals (a choice not offered) exit from the parser
+        code, err = exc.code, capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and says in err and "Traceback" not in err, err
+    assert not (tmp_path / "x.sadm").exists()
