@@ -14,7 +14,10 @@ excluded) and the layer's bits per frame (item framing and payload).
 
 The same frames are also coded with the surround layer (`codec.surround`, ``sadm encode
 --surround``) at a picture every `SURROUND_PERIODS` frames: the body, hair and scenery as
-low-rate VP9 at reduced size, with the model's face composited on it.
+low-rate VP9 at reduced size, with the model's face composited on it. The last row is the stream
+``sadm encode --whole-picture auto`` keeps at the default quality (`codec.whole_picture.decide`:
+camera motion or the surround every `SHOWN_PERIOD` frames, the lower D + lambda*R); its panel is
+marked "(auto)" in the figure and the video.
 
 Clips (model trained with `sadm train`'s defaults on the first frames, tested on the rest):
 carphone, train 0:72 / test 72:120, and /work/shared/data/single_face.mp4 (handheld), train 0:43 /
@@ -62,6 +65,8 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
     from codec.surround.clip import surround_layer
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
+    from codec.whole_picture import SURROUND as CHOSE_SURROUND
+    from codec.whole_picture import decide
     from codec.wire import WireModel
 
     path = spec.path or carphone_path()
@@ -84,6 +89,10 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
         around = surround_layer(frames, np.ones(n, bool), settings.quality, clip.fps, settings.frames_per_packet,
                                 period=period)
         variants.append((f"surround every {period}", {SURROUND: around.items}))
+    shown_items = variants[2 + SURROUND_PERIODS.index(SHOWN_PERIOD)][1]
+    whole = decide(wire, values, settings, clip.fps, frames, np.ones(n, bool), motion=layers,
+                   motion_note=" ".join(report.notices), surround=shown_items, quality=settings.quality)
+    variants.append((f"whole picture auto: {whole.chosen.name}", whole.chosen.layers))
     for label, extra in variants:
         data, encoded, _ = encode_parameters(wire, values, settings, clip.fps, layers=extra)
         started = time.perf_counter()
@@ -103,7 +112,9 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
             progress(f"{spec.label}: {label}: full {rows[-1]['full_psnr']:.2f} dB, face {rows[-1]['face_psnr']:.2f} dB")
     shown = int(np.flatnonzero(found)[-1])  # the last frame: the camera has drifted furthest from training
     chosen = [decoded[0], decoded[1], decoded[2 + SURROUND_PERIODS.index(SHOWN_PERIOD)]]
-    names = ("original", "without", "camera motion", f"surround every {SHOWN_PERIOD}")
+    auto = " (auto)"
+    names = ("original", "without", "camera motion" + ("" if whole.chosen.name == CHOSE_SURROUND else auto),
+             f"surround every {SHOWN_PERIOD}" + (auto if whole.chosen.name == CHOSE_SURROUND else ""))
     panels = [labelled_row([frames[shown]] + [d[shown] for d in chosen], names),
               labelled_row([error_image(frames[shown], d[shown]) for d in (frames, *chosen)],
                            ("", *[f"|error| x{ERROR_GAIN}"] * 3))]
@@ -113,7 +124,8 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
               "frames_with_face": int(np.count_nonzero(found)), "estimated": report.estimated,
               "body_estimated": report.body_estimated,
               "estimate_ms_per_frame": estimate_ms, "side_frame": spec.test.start + shown, "rows": rows,
-              "notices": report.notices}
+              "notices": report.notices,
+              "auto": {"chosen": whole.chosen.name, "lambda": whole.lam, "line": whole.line()}}
     return result, panels, video
 
 
@@ -206,6 +218,9 @@ def markdown(record: dict) -> str:
             layer = f"{bits:.1f} ({r['layer_framing_bits']:.1f} + {r['layer_payload_bits']:.1f})" if bits else "-"
             out.append(f"| {r['row']} | {r['kbps']:.2f} | {r['face_psnr']:.2f} | {r['face_p5']:.2f} | "
                        f"{r['head_psnr']:.2f} | {r['full_psnr']:.2f} | {layer} | {r['decode_fps']:.0f} |")
+        if "auto" in result:
+            out.append("")
+            out.append(f"`sadm encode --whole-picture auto`: {result['auto']['line']}.")
         out.append("")
     out.append("Luma PSNR in dB over the face hull of the tracked landmarks (mean and 5th percentile over the "
                "frames with a face), the 1.6x head hull and the full frame; kbit/s of the whole stream without the "
