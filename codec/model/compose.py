@@ -185,35 +185,57 @@ def refreshed_plate(picture: np.ndarray, bands: list[np.ndarray], plate: np.ndar
     return out
 
 
-#: Radius (pixels) of the inpainting that fills where a picture's head was (`plate_from_picture`).
-#: 2, not 3: Telea's cost grows with the radius squared (carphone's hole: 5.0 -> 2.8 ms), and held
-#: out with the surround layer every 4th / 12th frame full-frame PSNR moved by +0.001 / -0.003 dB
-#: on carphone and +0.007 / +0.008 dB on single_face (radius 1: -0.014 dB on carphone every 12th).
-INPAINT_RADIUS_PX = 2
+#: Gaussian sigma (pixels of the fill's grid) that smooths the nearest-pixel fill of a picture's
+#: head band (`plate_from_picture`).
+FILL_SIGMA_PX = 2.0
 
 
 def plate_from_picture(picture: np.ndarray, bands: list[np.ndarray], scale: int = 1) -> np.ndarray:
     """A person-free plate (H, W, 3) uint8 from a decoded picture alone: the picture, with where
-    its head may be (the union of ``bands``' covers, `band_cover`) inpainted from around it, at
-    1/``scale`` size (a picture coded at that size has no finer detail to carry in; the
-    inpainting's cost falls with the area) and enlarged back over the covered pixels only.
+    its head may be (the union of ``bands``' covers, `band_cover`) filled from around it: each
+    covered pixel takes the nearest uncovered one (an exact Euclidean distance transform), then a
+    Gaussian blur (`FILL_SIGMA_PX`) smooths the fill. With ``scale`` > 1 the fill is computed at
+    1/``scale`` size (a picture coded at that size has no finer detail to carry in; the cost falls
+    with the area) and enlarged back over the covered pixels only.
 
     Why not the old plate there (`refreshed_plate`): behind a moving head the old plate is the
     training frames' scene, inpainted where they never showed it, and beside a head that moved it
     shows as a pale blob; the surrounding picture's colours are nearer (carphone, surround layer
-    every 4th frame: +0.2 dB full frame, see `codec.surround.backdrop`)."""
+    every 4th frame: +0.2 dB full frame, see `codec.surround.backdrop`). Why not Telea's
+    inpainting (``cv2.inpaint``, radius 2, used before): it took 3.2 ms a picture at 176x144 and
+    7.8 at 640x360 against 1.4 and 5.3 for this fill (at a picture every 4th frame Telea was a
+    quarter of the surround's decoding time at 176x144), and measured no better: held out, this
+    fill gave +0.013 / +0.011 dB full frame on carphone and +0.007 / +0.006 dB on single_face
+    with a picture every 4th / 12th frame (head +0.02 to +0.03 dB). Both smear the scene into the
+    band (this one in straighter streaks), where the moved head mostly covers it."""
+    from scipy import ndimage
+
     height, width = picture.shape[:2]
-    covered = np.logical_or.reduce([band_cover(band, (height, width)) for band in bands])
+    covered = band_cover(bands[0], (height, width))
+    for band in bands[1:]:
+        covered |= band_cover(band, (height, width))
+    if not covered.any() or covered.all():
+        return picture.copy()
     small_size = (max(1, width // scale), max(1, height // scale))
     small = cv2.resize(picture, small_size, interpolation=cv2.INTER_AREA) if scale > 1 else picture
-    hole = cv2.resize(covered.astype(np.uint8), small_size, interpolation=cv2.INTER_NEAREST) if scale > 1 else covered
-    hole = cv2.dilate(hole.astype(np.uint8), np.ones((3, 3), np.uint8)) if scale > 1 else hole.astype(np.uint8)
-    filled = cv2.inpaint(small, hole, INPAINT_RADIUS_PX, cv2.INPAINT_TELEA)
+    hole = covered if scale == 1 else cv2.dilate(cv2.resize(covered.view(np.uint8), small_size,
+                                                            interpolation=cv2.INTER_NEAREST),
+                                                 np.ones((3, 3), np.uint8)).astype(bool)
+    ys, xs = np.nonzero(hole)
+    reach = int(np.ceil(3.0 * FILL_SIGMA_PX)) + 1  # the blur's reach: the box holds what it reads
+    y0, y1 = max(int(ys.min()) - reach, 0), min(int(ys.max()) + reach + 1, hole.shape[0])
+    x0, x1 = max(int(xs.min()) - reach, 0), min(int(xs.max()) + reach + 1, hole.shape[1])
+    inside = hole[y0:y1, x0:x1]
+    if inside.all():  # nothing to fill from in the box: the whole small picture
+        y0, y1, x0, x1, inside = 0, hole.shape[0], 0, hole.shape[1], hole
+    box = small[y0:y1, x0:x1]
+    _, (rows, cols) = ndimage.distance_transform_edt(inside, return_indices=True)
+    filled = small.copy()
+    filled[y0:y1, x0:x1] = cv2.GaussianBlur(box[rows, cols], (0, 0), FILL_SIGMA_PX)
     if scale > 1:
         filled = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR)
-    out = picture.copy()
-    out[covered] = filled[covered]
-    return out
+    np.copyto(filled, picture, where=~covered[..., None])  # the picture itself wherever the head is not
+    return filled
 
 
 def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, target: np.ndarray,

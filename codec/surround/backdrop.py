@@ -5,7 +5,7 @@ scene. For frame ``s`` itself the face is pasted straight on it. For the frames 
 the next picture) the head has moved on, so the picture takes the place of the model's neutral
 frame in the usual composition (`codec.model.compose.compose_background`): its head band, placed
 by frame ``s``'s coded pose and b_s, moves rigidly with the pose over a plate that is the picture
-itself with that band inpainted from around it (`codec.model.compose.plate_from_picture`).
+itself with that band filled from around it (`codec.model.compose.plate_from_picture`).
 Pasting the face on the held picture instead leaves the picture's own face beside the model's
 wherever the head moved (a doubled outline, seen on carphone at every 4th frame); moving the band
 gives one head, with a smear at the band's edge where the inpainted plate shows.
@@ -57,9 +57,10 @@ class SurroundBackdrops:
         return self._held, "layered"
 
 
-#: The plate's inpainting runs on the picture shrunk to about this width (pixels): at carphone's
-#: 176 at full size (shrinking it there cost 0.1 dB full frame), at 640x360 at a third, so that
-#: its cost does not grow with the camera's resolution.
+#: The plate's fill (`codec.model.compose.plate_from_picture`) runs on the picture shrunk to about
+#: this width (pixels): at carphone's 176 at full size (shrinking Telea's inpainting there cost
+#: 0.1 dB full frame), at 640x360 at a third, so that its cost does not grow with the camera's
+#: resolution.
 INPAINT_WIDTH_PX = 176
 
 

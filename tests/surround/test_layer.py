@@ -126,6 +126,11 @@ def test_a_plate_from_a_picture_changes_only_where_the_head_may_be():
         plate = plate_from_picture(picture, [band], scale)
         np.testing.assert_array_equal(plate[~cover], picture[~cover])
         assert np.any(plate[cover] != picture[cover])
+    # a flat scene around the head fills the head's place with that scene, within a grey level
+    flat = np.full_like(picture, (90, 140, 110))
+    flat[cover] = (250, 60, 200)  # the head
+    for scale in (1, 2):
+        assert np.abs(plate_from_picture(flat, [band], scale)[cover].astype(int) - (90, 140, 110)).max() <= 1
 
 
 def test_the_period_follows_the_quality_unless_given_and_each_coding_is_done_once():
