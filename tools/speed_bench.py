@@ -40,7 +40,10 @@ scheduler then runs it on whichever core is free):
 
 Each figure is the fastest of ``--repeats`` passes after a warm-up (`tools.synth_bench.timed`), with
 frames per CPU second beside it (the one to trust when other work shares the machine: the process
-runs one thread, so CPU time is its own work, without the waits for a busy core). Ratios use the
+runs one thread, so CPU time is its own work, without the waits for a busy core). The four
+decoding stages instead run in `DECODE_ROUNDS` rounds of one pass each, interleaved
+(`timed_together`): they are short, and on the shared machine the load moved back-to-back
+figures of one stream by 20 %; interleaved, every stage sees the same load. Ratios use the
 CPU-second figures: against the bar where one exists and against the 176x144 figure of the same
 stage, both measured here, so the figures mean something on any machine.
 
@@ -81,6 +84,10 @@ STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit, search (fit
           "decode_motion": "decoding + rendering, camera motion",
           "decode_surround": "decoding + rendering, surround (every 4th frame)",
           "decode_auto": "decoding + rendering, whole picture auto"}
+#: Rounds of the interleaved decoding stages (`timed_together`).
+DECODE_ROUNDS = 6
+#: The decoding stages, timed together: stage -> the stream it decodes.
+DECODE_STAGES = {"decode": "plain", "decode_motion": "motion", "decode_surround": "surround", "decode_auto": "auto"}
 #: Held-out frames timed by the search's fit and refinement by default (the slowest stages).
 FIT_FRAMES = 6
 #: The fast fitter's stages and the search's they are compared with.
@@ -141,7 +148,6 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
         streams[key] = encode_parameters(wire, values, settings, clip.fps, layers=layers)[0]
 
     out["encode"] = timed(encode, len(frames), repeats)
-    out["decode"] = timed(lambda: list(iter_frames(decode_bytes(streams["plain"], wire=wire))), len(frames), repeats)
     layers = {}
 
     def estimate():
@@ -151,8 +157,6 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
     encode(layers["motion"], "motion")
     decoded = decode_bytes(streams["motion"], wire=wire)
     out["motion_applied"] = bool(decoded.has_motion)
-    out["decode_motion"] = timed(lambda: list(iter_frames(decode_bytes(streams["motion"], wire=wire))),
-                                 len(frames), repeats)
     from bitstream.layout import SURROUND
     from codec.surround import period_for_quality
     from codec.surround.clip import surround_layer
@@ -161,17 +165,37 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
     around = surround_layer(frames, np.ones(len(frames), bool), settings.quality, clip.fps,
                             settings.frames_per_packet, period=period_for_quality(settings.quality))
     encode({SURROUND: around.items}, "surround")
-    out["decode_surround"] = timed(lambda: list(iter_frames(decode_bytes(streams["surround"], wire=wire))),
-                                   len(frames), repeats)
     whole = decide(wire, values, settings, clip.fps, frames, np.ones(len(frames), bool), motion=layers["motion"],
                    motion_note=" ".join(layers["report"].notices), surround={SURROUND: around.items},
                    quality=settings.quality)
     streams["auto"] = whole.chosen.data
     out["auto_choice"] = whole.chosen.name
-    out["decode_auto"] = timed(lambda: list(iter_frames(decode_bytes(streams["auto"], wire=wire))), len(frames),
-                               repeats)
+
+    def decoder(data: bytes):
+        return lambda: list(iter_frames(decode_bytes(data, wire=wire)))
+
+    out.update(timed_together({stage: decoder(streams[key]) for stage, key in DECODE_STAGES.items()}, len(frames),
+                              DECODE_ROUNDS))
     out["bytes"] = {key: len(data) for key, data in streams.items()}
     return out
+
+
+def timed_together(runs: dict, frames: int, rounds: int) -> dict[str, dict]:
+    """`tools.synth_bench.timed`'s figures for each of ``runs`` (name -> a call that processes
+    ``frames`` frames), timed in ``rounds`` rounds that call each once in turn, after one warm-up
+    each: every run sees the same load on a shared machine."""
+    for run in runs.values():
+        run()
+    walls: dict[str, list[float]] = {name: [] for name in runs}
+    cpus: dict[str, float] = dict.fromkeys(runs, 0.0)
+    for _ in range(rounds):
+        for name, run in runs.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            run()
+            walls[name].append(time.perf_counter() - w0)
+            cpus[name] += time.process_time() - c0
+    return {name: {"fps": frames / min(walls[name]), "cpu_fps": frames * rounds / max(cpus[name], 1e-9),
+                   "ms": 1e3 * min(walls[name]) / frames} for name in runs}
 
 
 def _live_analysis(model, frames: np.ndarray, fps: float) -> None:
@@ -352,6 +376,12 @@ def markdown(record: dict) -> str:
               "PSNR: every held-out frame with a face, scored on the tracked landmarks' hull. Ratios: against the bar "
               "(issue 16: fit and refinement >= 30 frames/s; issue 17: decoding >= 300 at 176x144, >= 60 at "
               f"640x360) and against {base}, measured in the same process, both from the CPU-second figures."]
+    if all("decode_surround" in sizes[s] for s in names):
+        lines.append("Decoding per CPU second against plain decoding in the same rounds: camera motion / surround "
+                     "/ whole picture auto: " + "; ".join(
+                         f"{sizes[s]['clip']} " + " / ".join(
+                             f"{sizes[s][k]['cpu_fps'] / sizes[s]['decode']['cpu_fps']:.2f}x"
+                             for k in ("decode_motion", "decode_surround", "decode_auto")) for s in names) + ".")
     chose = [f"{sizes[s]['clip']} {sizes[s]['auto_choice']}" for s in names if "auto_choice" in sizes[s]]
     if chose:
         lines.append("The whole picture auto stream is the one `sadm encode --whole-picture auto` keeps: "
