@@ -139,21 +139,29 @@ def evaluate(name: str, layers: dict[int, dict[int, bytes]], wire, values: np.nd
 
 
 def decide(wire, values: np.ndarray, settings, fps, frames: np.ndarray, drawn: np.ndarray, *,
-           motion: dict[int, dict[int, bytes]], motion_note: str, surround: dict[int, dict[int, bytes]],
+           motion: dict[int, dict[int, bytes]], motion_note: str,
+           surround: dict[int, dict[int, bytes]] | list[dict[int, dict[int, bytes]]],
            quality: float, rate_kbps: float | None = None, shot_changes: np.ndarray | None = None) -> Choice:
     """`choose` between the camera-motion layer ``motion`` and the surround layer ``surround``
     (each ``{layer id: items}``, empty when it could not be made: ``motion_note`` says why for the
-    camera motion), each scored by `evaluate` on the clip's ``frames`` over the ``drawn`` ones."""
+    camera motion), each scored by `evaluate` on the clip's ``frames`` over the ``drawn`` ones.
+    ``surround`` may be a list of the layer's alternatives, densest first: under ``rate_kbps`` the
+    first whose whole stream is within it takes part (else the last), without a rate the first."""
     lam = whole_picture_lambda(quality)
     run = dict(wire=wire, values=values, settings=settings, fps=fps, frames=frames, drawn=drawn,
                shot_changes=shot_changes)
     first = evaluate(CAMERA_MOTION if motion else NONE, motion, note="" if motion else
                      f"camera motion not estimated: {motion_note}", **run)
-    if not any(surround.values()):
+    alternatives = surround if isinstance(surround, list) else [surround]
+    alternatives = [layers for layers in alternatives if any(layers.values())]
+    if not alternatives:
         second = Candidate(NONE, {}, first.bits_per_frame, first.kbps, first.sse, first.full_psnr, first.data,
                            first.decoded, "surround: no frame is the model's") if motion else first
     else:
-        second = evaluate(SURROUND, surround, **run)
+        for layers in alternatives if rate_kbps is not None else alternatives[:1]:
+            second = evaluate(SURROUND, layers, **run)
+            if rate_kbps is None or second.kbps <= rate_kbps:
+                break
     return choose(first, second, lam, rate_kbps)
 
 

@@ -180,6 +180,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
             choice = None
     surround = whole = None
     if args.surround or auto:
+        from codec.surround import RATE_PERIODS, RATE_SHARE
         from codec.surround.clip import SurroundPlan
 
         drawn = np.ones(len(clip.frames), bool) if choice is None else ~choice.conventional
@@ -187,21 +188,22 @@ def cmd_encode(args: argparse.Namespace) -> int:
                                    period=args.surround_period, codec=args.conventional_codec)
         if args.rate is None:
             surround = plan_around.at(args.quality)
-        else:  # the densest period that leaves a quarter of the rate to the face
+        else:  # the densest period that leaves a quarter of the rate to the face (auto: the densest within it)
             base_kbps = 8.0 * (len(data) - encoded.account.model_bytes) * float(clip.fps) / len(clip.frames) / 1000
-            surround = plan_around.for_rate(args.quality, args.rate, base_kbps)
+            surround = plan_around.for_rate(args.quality, args.rate, base_kbps, share=1.0 if auto else RATE_SHARE)
         from bitstream.layout import SURROUND
 
         if auto:
-            from codec.whole_picture import SURROUND as CHOSE_SURROUND
             from codec.whole_picture import decide
 
+            options = [surround]  # under --rate: from the densest period that may fit to the sparsest
+            if args.rate is not None and args.surround_period is None:
+                options += [plan_around.at(args.quality, p) for p in RATE_PERIODS if p > surround.period]
             whole = decide(wire, values, settings, clip.fps, clip.frames, drawn, motion=motion_candidate,
-                           motion_note=" ".join(motion.notices), surround={SURROUND: surround.items},
+                           motion_note=" ".join(motion.notices), surround=[{SURROUND: o.items} for o in options],
                            quality=args.quality, rate_kbps=args.rate, shot_changes=tracked.shot_change)
             motion_layer = whole.chosen.layers
-            if whole.chosen.name != CHOSE_SURROUND:
-                surround = None
+            surround = next((o for o in options if motion_layer.get(SURROUND) is o.items), None)
             if motion_layer is not motion_candidate:
                 motion = None
         else:

@@ -64,10 +64,11 @@ class SurroundPlan:
                                                        self.frames_per_item, period=period, codec=self.codec)
         return self._coded[knob, period]
 
-    def for_rate(self, quality: float, target_kbps: float, base_kbps: float) -> SurroundLayer:
+    def for_rate(self, quality: float, target_kbps: float, base_kbps: float,
+                 share: float = RATE_SHARE) -> SurroundLayer:
         """The layer at ``quality`` with the densest period (`RATE_PERIODS`) whose bits and the
-        parameter stream's (``base_kbps``) take at most `RATE_SHARE` of ``target_kbps``, else the
-        sparsest; a fixed ``period`` stays."""
+        parameter stream's (``base_kbps``) take at most ``share`` of ``target_kbps`` (by default
+        `RATE_SHARE`, the rest left to the face), else the sparsest; a fixed ``period`` stays."""
         if self.period is not None:
             return self.at(quality)
         n_seconds = len(self.frames) / float(self.fps)
@@ -75,7 +76,7 @@ class SurroundPlan:
         for period in RATE_PERIODS:
             layer = self.at(quality, period)
             kbps = 8.0 * sum(len(item) for item in layer.items.values()) / n_seconds / 1000.0
-            if base_kbps + kbps <= RATE_SHARE * target_kbps:
+            if base_kbps + kbps <= share * target_kbps:
                 return layer
         return layer
 
