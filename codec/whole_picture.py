@@ -68,7 +68,8 @@ class Candidate:
 
 @dataclass
 class Choice:
-    """The candidate kept, the one not kept, and how (``cost`` at ``lam``, or ``rate``)."""
+    """The candidate kept, the one not kept, and how (``cost`` at ``lam``, ``rate``, or ``none``:
+    neither layer could be made, nothing was scored)."""
 
     chosen: Candidate
     other: Candidate
@@ -82,6 +83,8 @@ class Choice:
             text = f"{c.name}: full {c.full_psnr:.2f} dB at {c.kbps:.2f} kbit/s"
             return text + (f", cost {c.cost(self.lam):.4g}" if self.how == "cost" else "") + \
                 (f" ({c.note})" if c.note else "")
+        if self.how == "none":
+            return f"whole picture: none ({self.chosen.note}; coded as without the layers)"
         if self.how == "cost":
             why = f"lower D + lambda*R, lambda {self.lam:.3g} per bit"
         elif self.chosen.kbps <= self.rate_kbps and self.other.kbps <= self.rate_kbps:
@@ -150,13 +153,17 @@ def decide(wire, values: np.ndarray, settings, fps, frames: np.ndarray, drawn: n
     lam = whole_picture_lambda(quality)
     run = dict(wire=wire, values=values, settings=settings, fps=fps, frames=frames, drawn=drawn,
                shot_changes=shot_changes)
-    first = evaluate(CAMERA_MOTION if motion else NONE, motion, note="" if motion else
-                     f"camera motion not estimated: {motion_note}", **run)
     alternatives = surround if isinstance(surround, list) else [surround]
     alternatives = [layers for layers in alternatives if any(layers.values())]
+    no_motion = f"camera motion not estimated ({motion_note or 'nothing matched the plate'})"
+    no_surround = "surround: no frame is the model's"
+    if not motion and not alternatives:  # nothing to choose: the stream as without the layers, not scored
+        nothing = Candidate(NONE, {}, 0.0, 0.0, 0.0, 0.0, note=f"neither layer applies: {no_motion}; {no_surround}")
+        return Choice(nothing, nothing, "none", lam, rate_kbps)
+    first = evaluate(CAMERA_MOTION if motion else NONE, motion, note="" if motion else no_motion, **run)
     if not alternatives:
         second = Candidate(NONE, {}, first.bits_per_frame, first.kbps, first.sse, first.full_psnr, first.data,
-                           first.decoded, "surround: no frame is the model's") if motion else first
+                           first.decoded, no_surround)
     else:
         for layers in alternatives if rate_kbps is not None else alternatives[:1]:
             second = evaluate(SURROUND, layers, **run)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from codec.whole_picture import CAMERA_MOTION, NONE, SURROUND, Candidate, choose, score, whole_picture_lambda
+from codec.whole_picture import CAMERA_MOTION, NONE, SURROUND, Candidate, choose, decide, score, whole_picture_lambda
 
 
 def _candidate(name: str, bits_per_frame: float, sse: float, full_psnr: float, fps: float = 30.0) -> Candidate:
@@ -65,3 +65,14 @@ def test_the_score_is_luma_over_the_model_frames_only():
     assert sse == pytest.approx(expected)
     assert full > 40.0  # frame 0 at a few grey levels, frame 1 capped
     assert score(frames, decoded, np.zeros(3, bool))[0] > sse  # no model frame: every frame counts
+
+
+def test_with_neither_layer_nothing_is_coded_or_scored_and_one_line_says_why():
+    """No camera motion (nothing matched the plate) and no surround picture (no model frame): the
+    choice is made without coding anything (no model or frames are needed) and says so."""
+    choice = decide(None, np.zeros((3, 9)), None, 30, np.zeros((3, 4, 4, 3), np.uint8), np.zeros(3, bool),
+                    motion={}, motion_note="the warning above", surround=[{5: {}}, {5: {}}], quality=55)
+    assert choice.chosen.name == NONE and choice.chosen.layers == {} and choice.how == "none"
+    line = choice.line()
+    assert "\n" not in line and line.startswith("whole picture: none (neither layer applies: camera motion not "
+                                                 "estimated (the warning above); surround: no frame is the model's")

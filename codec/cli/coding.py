@@ -200,8 +200,9 @@ def cmd_encode(args: argparse.Namespace) -> int:
             if args.rate is not None and args.surround_period is None:
                 options += [plan_around.at(args.quality, p) for p in RATE_PERIODS if p > surround.period]
             whole = decide(wire, values, settings, clip.fps, clip.frames, drawn, motion=motion_candidate,
-                           motion_note=" ".join(motion.notices), surround=[{SURROUND: o.items} for o in options],
-                           quality=args.quality, rate_kbps=args.rate, shot_changes=tracked.shot_change)
+                           motion_note="the warning above" if motion.notices else "",
+                           surround=[{SURROUND: o.items} for o in options], quality=args.quality,
+                           rate_kbps=args.rate, shot_changes=tracked.shot_change)
             motion_layer = whole.chosen.layers
             surround = next((o for o in options if motion_layer.get(SURROUND) is o.items), None)
             if motion_layer is not motion_candidate:
