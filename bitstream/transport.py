@@ -5,6 +5,11 @@ sender and receiver sessions on it.
 
 Session, over TCP (one connection, receiver on HOST:PORT)::
 
+    [enrolment, only when the sender has no model yet (`codec.live.enrol_wire`):
+    sender -> receiver   ENROL (frame size, rate, seconds)  (instead of a stream header)
+    receiver -> sender   READY | BUSY | REFUSED
+    sender -> receiver   ENROL_PICTURE* interleaved with ENROL_STATUS*, MODEL_OFFER, MODEL_PART*
+    sender -> receiver   ENROL_DONE (frames so far) | ENROL_FAILED (why)]
     sender -> receiver   stream header                      (exactly the first bytes of a .sadm file)
     receiver -> sender   HAVE_MODEL | NEED_MODEL | BUSY | REFUSED
     sender -> receiver   model chunks                       (only after NEED_MODEL)
@@ -126,6 +131,26 @@ class ControlKind(enum.IntEnum):
     END = 7  # sender -> receiver over the UDP side channel: the end marker's bytes
     BYE = 8  # receiver -> sender: end marker received (body: frames the session gives, as text)
     KEY_PICTURE = 9  # receiver -> sender: a conventional picture was lost; start a new key frame
+    # Enrolment (a sender with no model yet: `codec.live.enrol_wire`), before the stream header:
+    ENROL = 10  # sender -> receiver, instead of a stream header: frame size and rate, enrolment length
+    ENROL_PICTURE = 11  # sender -> receiver: (a piece of) one frame's conventional picture
+    MODEL_OFFER = 12  # sender -> receiver: the trained model's fingerprint and size; MODEL_PART follow
+    MODEL_PART = 13  # sender -> receiver: the model's bytes from an offset
+    ENROL_DONE = 14  # sender -> receiver: the model is sent; the stream header follows (body: frames so far)
+    ENROL_STATUS = 15  # sender -> receiver: what enrolment is doing (text: "training"), also a keep-alive
+    ENROL_FAILED = 16  # sender -> receiver: enrolment cannot finish (text: why); the connection closes
+
+
+ENROL_KINDS = frozenset({ControlKind.ENROL_PICTURE, ControlKind.MODEL_PART})
+"""Kinds whose body may be longer than MAX_CONTROL_BODY (up to MAX_ENROL_BODY): pictures and model
+bytes in the enrolment phase."""
+MAX_ENROL_BODY = 65535
+"""Largest body of an ENROL_KINDS message (bytes: the length field's limit)."""
+
+
+def control_body_limit(kind: int) -> int:
+    """Largest body a control message of ``kind`` may have (bytes)."""
+    return MAX_ENROL_BODY if kind in ENROL_KINDS else MAX_CONTROL_BODY
 
 
 @dataclass(frozen=True)
@@ -144,8 +169,8 @@ def encode_control(kind: ControlKind, body: bytes | str = b"") -> bytes:
     """Serialise a control message (see the module docstring)."""
     if isinstance(body, str):
         body = body.encode("utf-8")[:MAX_CONTROL_BODY]
-    if len(body) > MAX_CONTROL_BODY:
-        raise TransportError(f"control message body of {len(body)} bytes exceeds {MAX_CONTROL_BODY}")
+    if len(body) > control_body_limit(kind):
+        raise TransportError(f"control message body of {len(body)} bytes exceeds {control_body_limit(kind)}")
     data = CONTROL_SYNC + bytes([int(kind)]) + len(body).to_bytes(2, "big") + bytes(body)
     return data + crc16(data).to_bytes(2, "big")
 
@@ -155,13 +180,23 @@ class ControlParser:
 
     Strict: a control channel carries nothing else, so a bad sync, kind, length or CRC raises
     TransportError (the peer is confused or hostile; the session is dropped). The buffer never
-    holds more than one message (<= MAX_CONTROL_BODY + 7 bytes) plus what one feed brought.
+    holds more than one message (<= MAX_ENROL_BODY + 7 bytes) plus what one feed brought.
+
+    ``stop_at``: kinds after which the channel carries something else (ENROL_DONE: the stream
+    header follows); parsing stops there and `rest` gives the bytes after it.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, stop_at: frozenset[ControlKind] = frozenset()) -> None:
         self._buf = bytearray()
         self.queue: list[ControlMessage] = []
         """Messages parsed but not yet taken by ``recv_control``."""
+        self.stop_at = stop_at
+        self.stopped = False
+
+    def rest(self) -> bytes:
+        """The bytes after a ``stop_at`` message (what the channel carries next); empties the buffer."""
+        rest, self._buf = bytes(self._buf), bytearray()
+        return rest
 
     @property
     def buffered(self) -> int:
@@ -171,7 +206,7 @@ class ControlParser:
         """Add received bytes; returns the messages they completed, in order."""
         self._buf += data
         out = []
-        while len(self._buf) >= 5:
+        while len(self._buf) >= 5 and not self.stopped:
             if bytes(self._buf[:2]) != CONTROL_SYNC:
                 got = bytes(self._buf[:4]).hex()
                 raise TransportError(f"control channel: expected a control message, got bytes {got}")
@@ -179,8 +214,8 @@ class ControlParser:
             if kind not in ControlKind._value2member_map_:
                 raise TransportError(f"control channel: unknown message kind {kind}")
             n = int.from_bytes(self._buf[3:5], "big")
-            if n > MAX_CONTROL_BODY:
-                raise TransportError(f"control channel: body length {n} exceeds {MAX_CONTROL_BODY}")
+            if n > control_body_limit(kind):
+                raise TransportError(f"control channel: body length {n} exceeds {control_body_limit(kind)}")
             if len(self._buf) < 5 + n + 2:
                 break
             data = bytes(self._buf[: 5 + n])
@@ -188,6 +223,7 @@ class ControlParser:
                 raise TransportError("control channel: CRC mismatch")
             out.append(ControlMessage(ControlKind(kind), data[5:]))
             del self._buf[: 7 + n]
+            self.stopped = out[-1].kind in self.stop_at
         return out
 
 

@@ -21,6 +21,8 @@ _port = whole_number(0, 65535)
 _positive = whole_number(1, 255)
 _quality = whole_number(0, 100)
 _period = whole_number(1, 65535)
+_enrol_seconds = real_number(0.0, 600.0, include_lo=False)
+_kbps = real_number(1.0, 100000.0)
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -29,6 +31,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     from codec.conventional import CODEC_NAMES, DEFAULT_CODEC
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY
     from codec.live.budget import DEFAULT_MAX_FRAMES
+    from codec.live.enrol_report import DEFAULT_ENROL_S, DEFAULT_MODEL_KBPS
     from codec.live.output import DEFAULT_MAX_OUTPUT_BYTES
     from codec.refine import MAX_ITERATIONS
 
@@ -39,7 +42,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     source = send.add_mutually_exclusive_group(required=True)
     source.add_argument("video", nargs="?", help="clip to send (.mp4, .y4m or a PNG folder)")
     source.add_argument("--camera", type=_count, metavar="N", help="send camera N instead of a clip")
-    send.add_argument("-m", "--model", required=True, help="the sender's model (.npz)")
+    send.add_argument("-m", "--model", help="the sender's model (.npz); without it the call starts with enrolment: "
+                                            "the first --enrol seconds train one while they go as ordinary video")
+    send.add_argument("--enrol", type=_enrol_seconds, metavar="SECONDS",
+                      help=f"without -m: seconds recorded to train the model on (default {DEFAULT_ENROL_S:g}); "
+                           "the model then goes to the receiver in parts and the call switches to it")
+    send.add_argument("--model-rate", type=_kbps, default=DEFAULT_MODEL_KBPS, metavar="KBPS",
+                      help=f"without -m: rate of the model's transfer, kbit/s (default {DEFAULT_MODEL_KBPS:g})")
+    send.add_argument("--save-model", metavar="FILE.npz", help="without -m: also keep the trained model in this file")
     send.add_argument("--to", required=True, metavar="HOST:PORT", help="where the receiver listens")
     send.add_argument("--udp", action="store_true", help="one packet per datagram (handshake over TCP)")
     send.add_argument("--quality", type=_quality, default=DEFAULT_QUALITY,
@@ -156,7 +166,12 @@ def cmd_send(args: argparse.Namespace) -> int:
         raise SadmError(f"--to {args.to}: give the receiver's port")
     if args.drop and not args.udp:
         raise SadmError("--drop needs --udp (TCP does not lose packets)")
-    wire = WireModel.of(FaceModel.load(args.model))
+    if args.model is not None and (args.enrol is not None or args.save_model is not None):
+        flag = "--enrol" if args.enrol is not None else "--save-model"
+        raise SadmError(f"{flag} is for a call that trains its model (without -m); -m {args.model} gives one")
+    if args.save_model is not None and not args.save_model.endswith(".npz"):
+        raise SadmError(f"--save-model {args.save_model}: model files must end in .npz")
+    wire = WireModel.of(FaceModel.load(args.model)) if args.model is not None else None
     source = CameraSource(args.camera, args.frames) if args.camera is not None else ClipSource(args.video, args.frames)
     options = SendOptions(host=host, port=port, udp=args.udp, quality=args.quality, realtime=args.realtime,
                           drop=args.drop, seed=args.seed, frames_per_packet=args.frames_per_packet,
@@ -167,7 +182,15 @@ def cmd_send(args: argparse.Namespace) -> int:
     transport = "udp" if args.udp else "tcp"
     try:
         with StopSignals():
-            report = run_sender(wire, source, options, printer=printer)
+            if wire is None:
+                from codec.live.enrol_report import DEFAULT_ENROL_S
+                from codec.live.enrol_sender import EnrolOptions, run_enrolled
+
+                enrol = EnrolOptions(seconds=DEFAULT_ENROL_S if args.enrol is None else args.enrol,
+                                     model_kbps=args.model_rate, save_model=args.save_model)
+                report = run_enrolled(source, options, enrol, printer=printer)
+            else:
+                report = run_sender(wire, source, options, printer=printer)
     except KeyboardInterrupt as stop:
         report = getattr(stop, "report", None)
         if report is not None:

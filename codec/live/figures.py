@@ -195,6 +195,21 @@ class FigurePrinter:
             self.err.flush()
             self._line_shown = True
 
+    def status(self, text: str) -> None:
+        """A progress line (enrolment): rewritten in place on a terminal, nothing when piped."""
+        if self.live:
+            self.err.write("\r\033[K" + text)
+            self.err.flush()
+            self._line_shown = True
+
+    def progress(self, text: str, record: dict) -> None:
+        """Enrolment's progress: ``record`` as a JSON line with ``json_lines``, else `status` ``text``."""
+        if self.json_lines:
+            self.out.write(json.dumps(record) + "\n")
+            self.out.flush()
+        else:
+            self.status(text)
+
     def notice(self, text: str) -> None:
         self._clear()
         self.err.write(f"sadm: {text}\n")

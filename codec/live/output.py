@@ -41,17 +41,23 @@ class OutputSink:
 
     def refuses(self, header: StreamHeader) -> str | None:
         """Why a stream cannot go into this output (None: it can)."""
-        if self.size is not None and (header.width, header.height) != self.size:
-            return (f"frame size {header.width}x{header.height} differs from the output's "
-                    f"{self.size[0]}x{self.size[1]}")
-        if self.fps is not None and header.frame_rate != self.fps:
-            return f"frame rate {header.frame_rate} differs from the output's {self.fps}"
+        return self.refuses_format(header.width, header.height, header.frame_rate)
+
+    def refuses_format(self, width: int, height: int, fps: Fraction) -> str | None:
+        """Why frames of this size and rate cannot go into this output (None: they can)."""
+        if self.size is not None and (width, height) != self.size:
+            return f"frame size {width}x{height} differs from the output's {self.size[0]}x{self.size[1]}"
+        if self.fps is not None and fps != self.fps:
+            return f"frame rate {fps} differs from the output's {self.fps}"
         return None
 
     def start(self, header: StreamHeader) -> None:
+        self.start_format(header.width, header.height, header.frame_rate)
+
+    def start_format(self, width: int, height: int, fps: Fraction) -> None:
         if self.size is None:
-            self.size = (header.width, header.height)
-            self.fps = header.frame_rate
+            self.size = (width, height)
+            self.fps = Fraction(fps)
 
     def write(self, frame: np.ndarray) -> bool:
         """Append a frame; False (and nothing written) once ``max_bytes`` is reached."""

@@ -21,6 +21,7 @@ from bitstream.format import (
 )
 from bitstream.stream import Event, EventKind, ModelData
 from bitstream.transport import (
+    CONTROL_SYNC,
     MAX_DATAGRAM_BYTES,
     RECV_BYTES,
     ControlKind,
@@ -35,6 +36,8 @@ from bitstream.transport import (
 from codec.errors import SadmError
 from codec.live.clock import _wall
 from codec.live.deadlines import LISTEN_BACKLOG, PhaseClock
+from codec.live.enrol_receiver import Enrolment
+from codec.live.enrol_wire import parse_done, parse_start
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter
 from codec.live.keyed import KeyedInbound
 from codec.live.keys import HELLO_MAGIC, AuthError
@@ -80,6 +83,8 @@ class Receiver:
         self.unauthenticated = 0
         """Connections and datagrams dropped because they did not authenticate (with a key)."""
         self.transport = "udp" if options.udp else "tcp"
+        self.enrolling: Enrolment | None = None
+        """The enrolment in progress (a sender with no model yet), before its session starts."""
 
     # ------------------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -123,12 +128,18 @@ class Receiver:
     def _timeout(self, now: float) -> float | None:
         deadlines = [c.clock.deadline for c in self.conns if c.session is None or not c.session.finishing]
         s = self.session
-        if s is not None:
+        e = self._enrolment()
+        if e is not None and e.queue:
+            deadlines.append(e.queue[0][0])  # its pictures go first
+        elif s is not None:
             if s.show_due() is not None:
                 deadlines.append(s.show_due())
             elif s.finishing:
                 deadlines.append(now)
+        if s is not None:
             deadlines.append(s.next_tick)
+        elif e is not None:
+            deadlines.append(e.next_tick)
         if not deadlines:
             return None  # nothing to do until a socket is readable: block in the kernel
         return max(0.0, min(deadlines) - now)
@@ -195,6 +206,9 @@ class Receiver:
             message = self._answer(conn, kind, reason)
             if message is not None:
                 _send_nowait(conn.sock, message)
+        enrolment = getattr(conn, "enrolment", None)
+        if enrolment is not None and enrolment is self.enrolling:
+            self._end_enrolment(enrolment, reason)
         session = conn.session
         if session is not None and session is self.session:
             session.reason = reason
@@ -235,13 +249,21 @@ class Receiver:
             self._drop(conn, "the sender seals its call (--key) and this receiver has no key: start it with "
                              "the same --key", kind=ControlKind.REFUSED)
             return
+        if (conn.state == "header" and conn.control is None and conn.parser.buffered == 0
+                and conn.parser.header is None and data[:1] == CONTROL_SYNC[:1]):
+            # a control message instead of a stream header: a sender with no model yet (ENROL)
+            conn.state = "enrol-start"
+            conn.control = ControlParser(stop_at=frozenset({ControlKind.ENROL_DONE}))
         try:
             if conn.control is not None:
                 for message in conn.control.feed(data):
                     self._control(conn, message)
                     if conn not in self.conns:
                         return
-            else:
+                data = b""
+                if conn.control is not None and conn.control.stopped:  # ENROL_DONE: the stream header follows
+                    data, conn.control = conn.control.rest(), None
+            if conn.control is None and data:
                 items = conn.parser.feed(data)
                 if conn.session is not None:
                     conn.session.max_buffered = max(conn.session.max_buffered, conn.parser.buffered)
@@ -273,7 +295,10 @@ class Receiver:
         if s is not None and s is self.session and s.finishing:
             self._forget(conn)  # the sender is done; the frames still queued play out on time
             return
-        if conn.state == "header":
+        if conn.state in ("enrol", "enrol-done"):
+            self._drop(conn, "the sender disconnected during enrolment")
+            return
+        if conn.state in ("header", "enrol-start"):
             self._drop(conn, "closed the connection before a stream header" if conn.parser.buffered == 0 and
                        conn.parser.header is None else "closed the connection inside the stream header")
         else:
@@ -312,6 +337,18 @@ class Receiver:
 
     def _header(self, conn: _Conn, header: StreamHeader) -> None:
         name = conn.name
+        enrolled = getattr(conn, "enrolment", None)
+        if self.enrolling is not None and self.enrolling is not enrolled:
+            self._drop(conn, f"busy with another sender ({self.enrolling.peer}, enrolling)", kind=ControlKind.BUSY)
+            return
+        if enrolled is not None:
+            start = enrolled.start
+            if (header.fingerprint != enrolled.fingerprint or (header.width, header.height) != (start.width,
+                                                                                                start.height)
+                    or header.frame_rate != start.fps):
+                self._drop(conn, "the stream after enrolment names another model, frame size or rate than "
+                                 "the enrolment's", kind=ControlKind.REFUSED)
+                return
         if self.session is not None:
             if self.session.finishing:  # the last sender is done, its frames are playing out: wait
                 conn.state, conn.waiting = "waiting", header
@@ -341,7 +378,14 @@ class Receiver:
             s.start(wire, self.options.max_frames)
             self._send(conn, ControlKind.HAVE_MODEL)
             self._streaming(conn)
-            self.printer.notice(f"session from {name}: model {header.fingerprint.hex()[:12]} already held (0 bytes)")
+            if enrolled is not None:
+                s.enrolled(enrolled)
+                self.enrolling = None
+                self.printer.notice(f"session from {name}: switched to the model {header.fingerprint.hex()[:12]} "
+                                    f"after {enrolled.frames} enrolment frames")
+            else:
+                self.printer.notice(f"session from {name}: model {header.fingerprint.hex()[:12]} already held "
+                                    "(0 bytes)")
         else:
             conn.state = "model"
             conn.clock.enter("model", time.monotonic())
@@ -397,6 +441,9 @@ class Receiver:
                 conn.sock.sendall(message)
 
     def _control(self, conn: _Conn, message) -> None:
+        if conn.state in ("enrol-start", "enrol"):
+            self._enrol(conn, message)
+            return
         s = conn.session
         if s is None:
             raise TransportError(f"unexpected {message.kind.name} message")
@@ -417,6 +464,93 @@ class Receiver:
                 self._end(s, None, time.monotonic())
         else:
             raise TransportError(f"unexpected {message.kind.name} message in state {conn.state}")
+
+    # ------------------------------------------------------------------------------ enrolment
+    def _enrolment(self) -> Enrolment | None:
+        """The enrolment whose pictures are (or were last) being shown: in progress, or the session's."""
+        if self.enrolling is not None:
+            return self.enrolling
+        return None if self.session is None else self.session.enrolment
+
+    def _enrol(self, conn: _Conn, message) -> None:
+        """A message of the enrolment phase (`codec.live.enrol_wire`); TransportError drops the sender."""
+        now = time.monotonic()
+        kind = message.kind
+        if conn.state == "enrol-start":
+            if kind != ControlKind.ENROL:
+                raise TransportError(f"expected a stream header or ENROL, got a {kind.name} message")
+            start = parse_start(message.body)
+            if self.session is not None or self.enrolling is not None:
+                other = self.session.conn.name if self.session is not None else self.enrolling.peer
+                self._drop(conn, f"busy with another sender ({other})", kind=ControlKind.BUSY)
+                return
+            reason = self.output.refuses_format(start.width, start.height, start.fps) if self.output else None
+            if reason is not None:
+                self._drop(conn, reason, kind=ControlKind.REFUSED)
+                return
+            conn.enrolment = self.enrolling = Enrolment(conn.name, start, now)
+            conn.state = "enrol"
+            conn.clock.enter("stream", now)
+            if self.output is not None:
+                self.output.start_format(start.width, start.height, start.fps)
+            self._send(conn, ControlKind.READY)
+            self.printer.notice(f"session from {conn.name}: enrolling, {start.frames} frames "
+                                f"({start.frames / float(start.fps):.1f} s) to train on; conventional pictures until "
+                                "the model arrives")
+            return
+        e = conn.enrolment
+        e.wire_bytes += len(message.body) + 7
+        conn.clock.progress(now)
+        if kind == ControlKind.ENROL_PICTURE:
+            e.picture(message.body, now)
+        elif kind == ControlKind.ENROL_STATUS:
+            e.status = message.text[:80]
+        elif kind == ControlKind.MODEL_OFFER:
+            e.offer(message.body, now)
+        elif kind == ControlKind.MODEL_PART:
+            wire = e.part(message.body, now)
+            if wire is not None:
+                self.store.add(wire)
+                self.printer.notice(f"session from {conn.name}: enrolment model {wire.fingerprint.hex()[:12]} "
+                                    f"received ({e.model_size} bytes in {e.model_s:.1f} s)")
+        elif kind == ControlKind.ENROL_DONE:
+            frames = parse_done(message.body)
+            if e.wire is None or frames != e.frames:
+                raise TransportError(f"ENROL_DONE after {e.frames} pictures saying {frames}"
+                                     + ("" if e.wire is not None else ", before the model"))
+            e.done_at = now
+            conn.state = "header"  # the stream header follows, on the parser
+            conn.clock.enter("header", now)
+        elif kind == ControlKind.ENROL_FAILED:
+            self._drop(conn, f"enrolment failed at the sender: {message.text}")
+        else:
+            raise TransportError(f"unexpected {kind.name} message during enrolment")
+
+    def _show_picture(self, e: Enrolment) -> None:
+        """Show the enrolment's next picture: the call's frame ``index``, counted as received."""
+        _, index, picture = e.queue.popleft()
+        e.shown += 1
+        if self.view is not None:
+            self.view.publish(picture)
+        if self.on_frame is not None:
+            self.on_frame(index, picture, True)
+        if self.output is not None and not self.output.write(picture) and not self._stop:
+            self.printer.notice(f"the output reached its limit of {self.output.max_bytes} bytes "
+                                "(--max-output-bytes): stopping")
+            self._stop = True
+
+    def _end_enrolment(self, e: Enrolment, reason: str) -> None:
+        """An enrolment that ends without its session (the sender stopped, failed or broke the
+        protocol): its pictures are shown, the last one stays in the view, and the reason is said."""
+        while e.queue:
+            self._show_picture(e)
+        if self.enrolling is e:
+            self.enrolling = None
+        if self.view is not None:
+            self.view.update_figures({**e.figures(time.monotonic()), "enrolment": f"ended: {reason} "
+                                      "(the last picture stays)"})
+        self.printer.notice(f"{e.peer}: enrolment ended after {e.frames} pictures ({reason}); the last picture "
+                            "stays shown")
 
     # ------------------------------------------------------------------------------ UDP
     def _datagrams(self) -> None:
@@ -500,7 +634,7 @@ class Receiver:
                 return
         s.finishing = True
         s.completed = True
-        self._send(s.conn, ControlKind.BYE, str(len(s.playout.values)))
+        self._send(s.conn, ControlKind.BYE, str(len(s.playout.values) + s.index_offset))
 
     def _bounds(self, s: _Session) -> bool:
         """Tell about resynchronisations (a jump beyond the concealment budget, `codec.live.budget`)
@@ -522,6 +656,11 @@ class Receiver:
 
     def _play(self, now: float) -> None:
         """Show the frame that is due (one per loop turn, so sockets are served between renders)."""
+        e = self._enrolment()
+        if e is not None and e.queue:  # enrolment pictures first: the session's frames come after them
+            if e.queue[0][0] <= now:
+                self._show_picture(e)
+            return
         s = self.session
         if s is None or s.playout is None:
             return
@@ -547,7 +686,7 @@ class Receiver:
         if self.view is not None:
             self.view.publish(frame)
         if self.on_frame is not None:
-            self.on_frame(entry.index, frame, entry.received)
+            self.on_frame(entry.index + s.index_offset, frame, entry.received)
         latency = _wall() - entry.capture if entry.capture is not None else None  # displayed now
         if self.output is not None and not self.output.write(frame) and not self._stop:
             self.printer.notice(f"the output reached its limit of {self.output.max_bytes} bytes "
@@ -559,6 +698,13 @@ class Receiver:
 
     def _tick(self, now: float) -> None:
         s = self.session
+        e = self.enrolling
+        if s is None and e is not None and now >= e.next_tick:
+            e.next_tick = now + FIGURES_PERIOD_S
+            d = e.figures(now)
+            self.printer.progress(e.progress(), d)
+            if self.view is not None:
+                self.view.update_figures(d)
         if s is None or now < s.next_tick:
             return
         s.next_tick = now + FIGURES_PERIOD_S
@@ -591,6 +737,8 @@ class Receiver:
                 self._header(conn, conn.waiting)  # the first becomes the session, the others are busy
 
     def _report(self, s: _Session) -> None:
+        while s.enrolment is not None and s.enrolment.queue:
+            self._show_picture(s.enrolment)
         while s.playout.queue:
             self._show(s, s.playout.queue.popleft())
         if s.completed:
@@ -605,6 +753,8 @@ class Receiver:
     def _shutdown(self) -> None:
         """Finish the session and close everything (also on Ctrl-C): the output stays valid."""
         try:
+            if self.enrolling is not None:
+                self._end_enrolment(self.enrolling, "receiver stopped")
             if self.session is not None:
                 self.session.reason = self.session.reason or "receiver stopped"
                 conn = self.session.conn

@@ -39,6 +39,9 @@ class SessionReport:
     """Times the event loop woke up during the session (sockets, due frames, figures)."""
     conventional: object | None = None
     """The conventional layer's counts (`codec.live.conventional.ConventionalCounts`), None without it."""
+    enrolment: dict | None = None
+    """A call that began with enrolment: its pictures, bytes and model transfer
+    (`codec.live.enrol_receiver.Enrolment.summary`); ``figures`` and ``values`` cover the frames after it."""
 
 
 @dataclass
@@ -56,7 +59,8 @@ def _session_record(r: SessionReport) -> dict:
             "recovery_ms": [1000 * f / r.fps for f in r.recoveries_frames], "events": r.events[:20],
             "cpu_s": r.cpu_s, "render_s": r.cpu_render_s, "render_cpu_s": r.render_cpu_s, "wall_s": r.wall_s,
             "model_cpu_s": r.model_cpu_s, "wakeups": r.wakeups,
-            **({} if r.conventional is None else {"conventional": vars(r.conventional)})}
+            **({} if r.conventional is None else {"conventional": vars(r.conventional)}),
+            **({} if r.enrolment is None else {"enrolment": r.enrolment})}
 
 
 def _session_text(r: SessionReport) -> str:
@@ -78,6 +82,11 @@ def _session_text(r: SessionReport) -> str:
     if c is not None and (c.frames or c.key_requests):
         lines.append(f"  conventional layer: {c.frames} frames ({c.held} held), {c.segments} key frames, "
                      f"{c.key_requests} key pictures asked for, {f.get('layer_bytes', 0)} bytes")
+    e = r.enrolment
+    if e is not None:
+        lines.insert(0, f"enrolment from {r.peer}: {e['frames']} frames as conventional pictures over "
+                        f"{e['seconds']:.1f} s ({e['kbps']:.1f} kbit/s with the model), then the model "
+                        f"({e['model_bytes']} bytes in {e['model_s']:.1f} s); then, from frame {e['frames']}:")
     if r.recoveries_frames:
         ms = [1000 * n / r.fps for n in r.recoveries_frames]
         lines.append(f"  recovery after loss: mean {np.mean(ms):.0f} ms, max {max(ms):.0f} ms over {len(ms)} losses")

@@ -45,7 +45,7 @@ from bitstream.format import (
     parse_header,
     parse_item,
 )
-from bitstream.transport import CONTROL_SYNC, MAX_CONTROL_BODY, ControlMessage, ControlParser, TransportError
+from bitstream.transport import CONTROL_SYNC, ControlMessage, ControlParser, TransportError, control_body_limit
 from codec.live.keys import AuthError
 
 TAG_BYTES = 16
@@ -65,7 +65,7 @@ def _span(data: bytes | bytearray | memoryview, header: StreamHeader | None) -> 
         if len(data) < 5:
             raise IncompleteError(5)
         n = int.from_bytes(data[3:5], "big")
-        if n > MAX_CONTROL_BODY:
+        if n > control_body_limit(data[2]):
             raise AuthError("control body too long")
         if len(data) < 7 + n:
             raise IncompleteError(7 + n)

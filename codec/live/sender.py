@@ -120,6 +120,8 @@ class SendReport:
     #: UDP: layer items sent as fragment datagrams, and datagrams of layer items dropped (--drop).
     items_fragmented: int = 0
     layer_datagrams_dropped: int = 0
+    #: A call without ``-m``: what enrolment did (`codec.live.enrol_sender.EnrolReport`), else None.
+    enrolment: object | None = None
 
 
 UDP_INTRA_FRAMES = 10
@@ -138,13 +140,63 @@ def default_intra_period(options: SendOptions) -> int | None:
     return fpp * -(-UDP_INTRA_FRAMES // fpp)
 
 
+@dataclass
+class Link:
+    """The call's connection to the receiver: TCP (and UDP with ``--udp``), the sealing keys of a
+    keyed call and the parser of the receiver's answers (`connect`)."""
+
+    tcp: socket.socket
+    side: TcpSink
+    control: object
+    udp: socket.socket | None = None
+    keys: object | None = None
+
+    def close(self) -> None:
+        self.tcp.close()
+        if self.udp is not None:
+            self.udp.close()
+
+
+def connect(options: SendOptions) -> Link:
+    """Connect to the receiver (and, with a key, run the keyed hello); SadmError on failure."""
+    where = f"{options.host}:{options.port}"
+    try:
+        tcp = connect_tcp(options.host, options.port, options.timeout)
+    except TransportError as exc:
+        if "refused" in str(exc):
+            raise SadmError(f"nothing listens on {where} (connection refused): start 'sadm stream receive "
+                            f"--listen {where}{' --udp' if options.udp else ''}' there first") from None
+        raise SadmError(str(exc)) from None
+    link = Link(tcp, TcpSink(tcp, options.timeout), ControlParser())
+    try:
+        if options.udp:
+            try:
+                link.udp = connect_udp(options.host, options.port)
+            except TransportError as exc:
+                raise SadmError(str(exc)) from None
+        if options.key is not None:
+            link.keys = sender_handshake(tcp, options.key, options.timeout, f"receiver at {where}")
+            link.side.seal = TcpSealer(link.keys.sender_tcp).seal
+            link.control = SealedControlParser(link.keys.receiver_tcp)
+    except TransportError as exc:
+        link.close()
+        raise SadmError(str(exc)) from None
+    except BaseException:
+        link.close()
+        raise
+    return link
+
+
 def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: SendOptions, *,
                printer: FigurePrinter | None = None, analyser: Callable[[np.ndarray], np.ndarray] | None = None,
-               stop: threading.Event | None = None) -> SendReport:
+               stop: threading.Event | None = None, link: Link | None = None,
+               pace_origin: float | None = None) -> SendReport:
     """Stream ``source`` to a receiver: handshake, then frames until the source ends (or ``stop``
     is set, or Ctrl-C), then the end marker. Raises SadmError on anything the user can fix.
 
-    ``analyser`` (frame -> parameters) replaces the live tracker (tests, benchmarks).
+    ``analyser`` (frame -> parameters) replaces the live tracker (tests, benchmarks). ``link``: a
+    connection already open (after enrolment, `codec.live.enrol_sender`; closed here as well), and
+    ``pace_origin`` the monotonic time of the source's frame 0 (real-time pacing goes on from it).
     """
     printer = printer or FigurePrinter.silent()
     if options.drop and not options.udp:
@@ -169,40 +221,26 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                                        if quality is None else quality, fit=options.conventional_fit,
                                        fit_budget_ms=options.conventional_fit_budget_ms)
         except (VideoCodecError, KeyError) as exc:
+            if link is not None:
+                link.close()
             raise SadmError(f"{exc} (--no-conventional sends without it)") from None
     if analyser is None:
         analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations,
                                  fitter=options.fitter)
     where = f"{options.host}:{options.port}"
-    try:
-        tcp = connect_tcp(options.host, options.port, options.timeout)
-    except TransportError as exc:
-        if "refused" in str(exc):
-            raise SadmError(f"nothing listens on {where} (connection refused): start 'sadm stream receive "
-                            f"--listen {where}{' --udp' if options.udp else ''}' there first") from None
-        raise SadmError(str(exc)) from None
-    udp = None
+    link = link or connect(options)
+    tcp, udp = link.tcp, link.udp
     udp_layer = (0, 0)
     figures = LiveFigures("send", "udp" if options.udp else "tcp", float(fps))
     try:
-        side = TcpSink(tcp, options.timeout)
-        if options.udp:
-            try:
-                udp = connect_udp(options.host, options.port)
-            except TransportError as exc:
-                raise SadmError(str(exc)) from None
-            sink = DatagramSink(udp, side, drop=options.drop, seed=options.seed)
-        else:
-            sink = side
+        side = link.side
+        sink = DatagramSink(udp, side, drop=options.drop, seed=options.seed) if options.udp else side
         held = _HeldSink(sink)  # with the layer: a packet waits for its frames' layer item, then both go
         writer = StreamWriter(held if layer is not None else sink, flush=True, index_every_packet=options.udp)
-        control = ControlParser()
-        if options.key is not None:
-            keys = sender_handshake(tcp, options.key, options.timeout, f"receiver at {where}")
-            side.seal = TcpSealer(keys.sender_tcp).seal
+        control = link.control
+        if link.keys is not None:
             if options.udp:
-                sink.seal = UdpSealer(keys.sender_udp, header).seal
-            control = SealedControlParser(keys.receiver_tcp)
+                sink.seal = UdpSealer(link.keys.sender_udp, header).seal
             figures.seal_bytes = TAG_BYTES
         model_bytes, needed = _handshake(writer, header, wire, tcp, control, options, where)
         if options.udp:
@@ -217,7 +255,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         interrupted = False
         live_layer = None if layer is None else _LiveLayer(layer, writer, held, tcp, control, header, figures)
         try:
-            _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps, live_layer)
+            _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps, live_layer,
+                         pace_origin)
         except KeyboardInterrupt:
             interrupted = True
         except VideoCodecError as exc:
@@ -253,9 +292,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
     except TransportError as exc:
         raise SadmError(f"{exc} (after {figures.frames} frames)") from None
     finally:
-        tcp.close()
-        if udp is not None:
-            udp.close()
+        link.close()
         source.close()
         printer.close()
     track_ms = 1000 * getattr(analyser, "seconds", 0.0) / max(figures.frames, 1)
@@ -378,9 +415,9 @@ class _LiveLayer:
 
 def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, sink, options: SendOptions,
                  printer: FigurePrinter, stop: threading.Event | None, fps: Fraction,
-                 layer: _LiveLayer | None = None) -> None:
+                 layer: _LiveLayer | None = None, pace_origin: float | None = None) -> None:
     period = 1.0 / float(fps)
-    started = time.monotonic()
+    started = time.monotonic() if pace_origin is None else pace_origin
     next_tick = started + FIGURES_PERIOD_S
     pace = options.realtime and not getattr(source, "realtime_capable", False)
     for index, frame in enumerate(source):
@@ -435,6 +472,10 @@ def sender_text(report: SendReport, transport: str) -> str:
                      f"({f.get('kbps_layers', 0.0):.2f} kbit/s); {c.judged} frames with a face judged by the "
                      f"decoder's render; deciding {report.decide_ms_per_frame:.1f} ms/frame, "
                      f"coding {report.conventional_ms_per_frame:.1f} ms/frame")
+    if report.enrolment is not None:
+        from codec.live.enrol_report import enrol_text
+
+        lines.insert(0, enrol_text(report.enrolment).strip() + "; then, with the trained model:")
     return "\n".join(lines)
 
 
@@ -445,4 +486,5 @@ def sender_record(report: SendReport, transport: str) -> dict:
             "interrupted": report.interrupted, **report.figures,
             **({} if report.conventional is None else
                {"conventional": vars(report.conventional), "decide_ms_per_frame": report.decide_ms_per_frame,
-                "conventional_ms_per_frame": report.conventional_ms_per_frame})}
+                "conventional_ms_per_frame": report.conventional_ms_per_frame}),
+            **({} if report.enrolment is None else {"enrolment": vars(report.enrolment)})}

@@ -75,6 +75,7 @@ class _Conn:
         self.state = "header"
         self.session: _Session | None = None
         self.waiting: StreamHeader | None = None  # header held while the last session plays out
+        self.enrolment = None  # `codec.live.enrol_receiver.Enrolment`, when the connection began with ENROL
 
 
 class _Session:
@@ -109,6 +110,15 @@ class _Session:
         self.datagram_offset = 0
         self.conventional = None  # `codec.live.conventional.ConventionalReceiver`, when the header has layers
         self.reassembler = Reassembler()  # layer items split over several datagrams
+        self.enrolment = None  # `codec.live.enrol_receiver.Enrolment`: the pictures before the model, if any
+        self.index_offset = 0  # frames the call showed before the stream's frame 0 (enrolment)
+
+    def enrolled(self, enrolment) -> None:
+        """The session goes on from an enrolment: its frames follow the enrolment's pictures."""
+        self.enrolment = enrolment
+        self.index_offset = enrolment.frames
+        self.model_bytes = enrolment.model_size or 0
+        self.model_held = False
 
     def start(self, wire: WireModel, max_frames: int) -> None:
         self.wire = wire
@@ -169,4 +179,5 @@ class _Session:
             cpu_render_s=self.render_s, render_cpu_s=self.render_cpu_s, cpu_s=time.process_time() - self.cpu_start,
             wall_s=time.monotonic() - self.wall_start, model_cpu_s=self.model_cpu_s, wakeups=self.wakeups,
             conventional=None if self.conventional is None else self.conventional.counts,
+            enrolment=None if self.enrolment is None else self.enrolment.summary(),
         )

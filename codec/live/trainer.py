@@ -1,0 +1,125 @@
+"""Training a model during a call (enrolment, issue 16 part 3) in a background process, so the
+sender's capture and send loop never waits for it.
+
+The child runs what ``sadm train`` runs (`codec.synthesis.track_clip` with dlib, then
+`codec.model.face_model.train` with the default `TrainConfig`) and returns the compact wire bytes
+(`codec.wire.WireModel.of`), so the sender uses exactly the model it sends. A separate process
+(``spawn``: no fork of a process holding sockets and threads) rather than a thread: training is
+numpy/dlib work that holds the GIL for long stretches, and on 2 cores a thread would slow the
+sender's per-frame loop. The process is started, and its imports done, when the call starts
+(`BackgroundTrainer.__init__`), so the training window does not wait for it.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+import os
+import time
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+
+MIN_FACES = 10
+"""Fewest frames with a face enrolment trains on (frames): fewer give a texture model of a handful
+of components that barely moves (`codec.model.face_model.train` itself needs 3)."""
+
+
+@dataclass
+class TrainResult:
+    """What the child did: the model's wire bytes (None on failure, with ``error``), the frames with
+    a face, and its wall and CPU seconds (all its threads)."""
+
+    data: bytes | None
+    faces: int
+    frames: int
+    wall_s: float
+    cpu_s: float
+    error: str = ""
+    saved: str | None = None
+    training: object | None = None  # the model's training parameters: the sender fits its entropy tables on them
+
+
+def _warm() -> bool:
+    """Import what training needs (dlib, OpenCV, scikit-learn) while the window is recorded."""
+    import codec.model.face_model  # noqa: F401
+    import codec.synthesis  # noqa: F401
+    import codec.wire  # noqa: F401
+
+    return True
+
+
+def _train(frames: np.ndarray, fps: Fraction, save: str | None) -> TrainResult:
+    wall, cpu = time.perf_counter(), time.process_time()
+    from codec.errors import SadmError
+    from codec.model.face_model import TrainConfig, train
+    from codec.synthesis import track_clip
+    from codec.wire import WireModel
+
+    def done(data=None, faces=0, error="", saved=None, training=None) -> TrainResult:
+        return TrainResult(data, faces, len(frames), time.perf_counter() - wall, time.process_time() - cpu,
+                           error, saved, training)
+
+    try:
+        tracked = track_clip(frames, float(fps))
+        faces = int(tracked.found.sum())
+        if faces < MIN_FACES:
+            return done(faces=faces, error="no face" if faces == 0 else "too few faces")
+        model, _, _ = train(frames, tracked.landmarks, fps, TrainConfig(),
+                            meta={"source": "enrolment", "frames": f"0:{len(frames)}"})
+        if save is not None:
+            model.save(save)
+        return done(WireModel.of(model).data, faces, saved=save, training=model.training)
+    except SadmError as exc:
+        return done(error=str(exc))
+    except (MemoryError, OSError) as exc:
+        return done(error=f"training failed ({exc})")
+
+
+class BackgroundTrainer:
+    """One training job in a spawned child process: `start`, then poll `done` / take `result`."""
+
+    def __init__(self) -> None:
+        self._pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        self._warm = self._pool.submit(_warm)
+        self._job: concurrent.futures.Future | None = None
+        self.started_at: float | None = None
+
+    def start(self, frames: np.ndarray, fps: Fraction, save: str | None = None) -> None:
+        """Train on ``frames`` (N, H, W, 3) YCrCb uint8; ``save``: also write the .npz there."""
+        self.started_at = time.monotonic()
+        self._job = self._pool.submit(_train, np.ascontiguousarray(frames), Fraction(fps),
+                                      None if save is None else os.path.abspath(save))
+
+    @property
+    def started(self) -> bool:
+        return self._job is not None
+
+    def done(self) -> bool:
+        return self._job is not None and self._job.done()
+
+    def result(self, timeout: float | None = None) -> TrainResult:
+        """The child's result (waits up to ``timeout`` seconds); a crashed child is a failure."""
+        try:
+            return self._job.result(timeout)
+        except concurrent.futures.TimeoutError:
+            raise
+        except Exception as exc:  # BrokenProcessPool: the child died (killed, out of memory)
+            return TrainResult(None, 0, 0, 0.0, 0.0, f"the training process failed ({type(exc).__name__})")
+
+    def release(self) -> None:
+        """Let the child go once its result is taken, without waiting for it to exit."""
+        if self._pool is not None and self.done():
+            self._pool.shutdown(wait=False)
+
+    def close(self) -> None:
+        """Stop the child (a job still running is abandoned) and wait for it; may be called again."""
+        if self._pool is None:
+            return
+        if self._job is not None and not self._job.done():
+            for process in list((getattr(self._pool, "_processes", None) or {}).values()):
+                if process.is_alive():
+                    process.terminate()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = None
