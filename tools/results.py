@@ -110,6 +110,9 @@ BENCHES: tuple[Bench, ...] = (
           "Carphone cut to bikes and bigbuckbunny streamed live: the sender's per-frame cost of the decision and "
           "of the VP9 coder at 176x144 and 640x360, the faceless frames live (TCP, UDP with loss) against the "
           "file encoder at the same codec quality."),
+    Bench("enrol_bench", "tools.enrol_bench", (), "Enrolment in the call (issue 16 part 3)",
+          "A sender with no model, in real time on 127.0.0.1, carphone and single_face standing in for the camera: "
+          "training time, the model's transfer, the enrolment's rate and frames, the switch to the model."),
     Bench("quant_sweep", "tools.quant_sweep", (), "Quantiser sweep: bits/frame and loss against `sadm synth`",
           "Every byte of the stream counted, per quality, on two held-out splits."),
     Bench("bitstream_bench", "tools.bitstream_bench", (), "Bitstream on synthetic data",

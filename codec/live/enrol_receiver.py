@@ -58,6 +58,21 @@ class Enrolment:
         self.done_at: float | None = None
         self.next_tick = now + 1.0
         self.pictures_during_model = 0  # pictures that arrived between the model's offer and its last part
+        self.last_shown_at: float | None = None  # monotonic time the last picture was shown
+        self.gaps = [0, 0.0, 0.0]  # intervals between pictures shown: count, sum, max (seconds)
+        self.switch_gap_s: float | None = None  # last picture shown -> the model's first frame shown
+
+    def shown_now(self, now: float) -> None:
+        """A picture was shown at ``now`` (for the intervals the report gives)."""
+        if self.last_shown_at is not None:
+            gap = now - self.last_shown_at
+            self.gaps = [self.gaps[0] + 1, self.gaps[1] + gap, max(self.gaps[2], gap)]
+        self.last_shown_at = now
+        self.shown += 1
+
+    def first_model_frame(self, now: float) -> None:
+        if self.switch_gap_s is None and self.last_shown_at is not None:
+            self.switch_gap_s = now - self.last_shown_at
 
     # ------------------------------------------------------------------------------ messages
     def picture(self, body: bytes, now: float) -> None:
@@ -166,4 +181,6 @@ class Enrolment:
                 "seconds": seconds, "kbps": 8 * self.wire_bytes / max(seconds, 1e-9) / 1000,
                 "model_bytes": self.model_size or 0, "model_s": self.model_s,
                 "pictures_during_model": self.pictures_during_model,
+                "interval_mean_ms": 1000 * self.gaps[1] / max(self.gaps[0], 1), "interval_max_ms": 1000 * self.gaps[2],
+                "switch_gap_ms": None if self.switch_gap_s is None else 1000 * self.switch_gap_s,
                 "fingerprint": None if self.fingerprint is None else self.fingerprint.hex(), "events": self.events[:20]}

@@ -33,6 +33,9 @@ class EnrolReport:
     kbps: float  # wire_bytes over ``seconds``
     saved: str | None = None
     fingerprint: str = ""  # the trained model's (hex), which the stream header names
+    loop_cpu_ms: float = 0.0  # the sender's loop, CPU ms per enrolment frame (capture, coding, sending)
+    max_gap_ms: float = 0.0  # longest time between two pictures sent, and the frame after it
+    max_gap_frame: int = 0
 
 
 def enrol_record(report: EnrolReport) -> dict:

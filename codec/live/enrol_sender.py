@@ -118,15 +118,18 @@ def run_enrolled(source, options: SendOptions, enrol: EnrolOptions, *, printer: 
     width, height = source.size
     pictures = _Pictures(width, height, fps, codec, codec_quality_for(options.quality, codec))
     trainer = BackgroundTrainer()
+    from codec.model.landmarks import preload
+
+    preload()  # dlib's models for the tracker the stream will use: loading them later would stall a frame
     link: Link | None = None
     handed = False
     try:
         link = connect(options)
         state = _Enrolment(link, options, enrol, source, fps, window, pictures, trainer, printer, stop)
-        wire, analyser, report = state.run()
+        wire, (analyser, header), report = state.run()
         handed = True
         sent = run_sender(wire, _Rest(source, state.frames), options, printer=printer, analyser=analyser, stop=stop,
-                          link=link, pace_origin=state.started + report.frames / float(fps))
+                          link=link, pace_origin=state.started + report.frames / float(fps), header=header)
         sent.enrolment = report
         return sent
     except TransportError as exc:
@@ -138,6 +141,37 @@ def run_enrolled(source, options: SendOptions, enrol: EnrolOptions, *, printer: 
                 link.close()
             source.close()
             printer.close()
+
+
+class _Prepared(threading.Thread):
+    """The stream's analyser (dlib's tracker, the Gauss-Newton fitter's precomputation: 0.4 s at
+    640x360) and header (its entropy tables: 0.2 s), made in a thread while the model's parts go
+    out, so neither stalls a frame at the switch (numpy releases the GIL for most of it)."""
+
+    def __init__(self, wire: WireModel, options: SendOptions, fps: Fraction):
+        super().__init__(daemon=True)
+        self.wire, self.options, self.fps = wire, options, fps
+        self.made = None
+        self.error: BaseException | None = None
+        self.start()
+
+    def run(self) -> None:
+        from codec.live.analyser import FrameAnalyser
+        from codec.live.sender import stream_header
+
+        try:
+            analyser = FrameAnalyser(self.wire.model, float(self.fps), fitter=self.options.fitter,
+                                     refine_iterations=self.options.refine_iterations)
+            self.made = (analyser, stream_header(self.wire, self.options, self.fps))
+        except BaseException as exc:  # noqa: BLE001 - raised in the sender's thread by `result`
+            self.error = exc
+
+    def result(self):
+        """(analyser, header), once made."""
+        self.join()
+        if self.error is not None:
+            raise self.error
+        return self.made
 
 
 class _Enrolment:
@@ -212,18 +246,17 @@ class _Enrolment:
         return self.fail(f"enrolment: {result.error}")
 
     def run(self):
-        """Enrol; returns (the trained wire model, its live analyser, EnrolReport)."""
-        from codec.live.analyser import FrameAnalyser
-
+        """Enrol; returns (the trained wire model, (its live analyser, the stream header), EnrolReport)."""
         self._handshake()
         fps, period = self.fps, 1.0 / float(self.fps)
         self.printer.notice(f"enrolment: recording {self.window / float(fps):.1f} s of {self.source.path} "
                             f"({self.window} frames) to train on; keep your face in view")
         pace = self.options.realtime and not getattr(self.source, "realtime_capable", False)
-        self.started = time.monotonic()
+        self.started, cpu = time.monotonic(), time.thread_time()
         kept: list[np.ndarray] = []
-        data = wire = analyser = result = None
+        data = wire = analyser = result = prepared = None
         offset = parts = index = 0
+        last_sent, max_gap = time.monotonic(), (0.0, 0)
         transfer_started = 0.0
         for frame in self.frames:
             if self.stop is not None and self.stop.is_set():
@@ -238,6 +271,9 @@ class _Enrolment:
                 self._write(message)
             index += 1
             now = time.monotonic()
+            if now - last_sent > max_gap[0] and index > 1:
+                max_gap = (now - last_sent, index - 1)
+            last_sent = now
             if index == self.window:
                 self.trainer.start(np.stack(kept), fps, self.enrol.save_model)
                 kept = []
@@ -250,8 +286,7 @@ class _Enrolment:
                     data = result.data
                     wire = WireModel.from_bytes(data, "the trained model")
                     wire.model.training = result.training  # as `WireModel.of` keeps them (entropy tables)
-                    analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=self.options.refine_iterations,
-                                             fitter=self.options.fitter)
+                    prepared = _Prepared(wire, self.options, fps)
                     self.printer.notice(f"enrolment: model trained on {result.faces} frames with a face in "
                                         f"{result.wall_s:.1f} s ({result.cpu_s:.1f} CPU s), {len(data)} bytes; "
                                         f"sending it at {self.enrol.model_kbps:g} kbit/s")
@@ -262,6 +297,7 @@ class _Enrolment:
                 offset = min(offset + self.per_frame, len(data))
                 parts += 1
                 if offset >= len(data):
+                    analyser = prepared.result()
                     self._write(done_message(index))
                     break
                 self._status(now, f"sending the model, {100 * offset // len(data)} %", offset / len(data))
@@ -283,7 +319,9 @@ class _Enrolment:
                              frames_during_transfer=parts, transfer_s=finished - transfer_started,
                              picture_bytes=self.pictures.bytes, wire_bytes=self.wire_bytes, seconds=seconds,
                              kbps=8 * self.wire_bytes / max(seconds, 1e-9) / 1000, saved=result.saved,
-                             fingerprint=wire.fingerprint.hex())
+                             fingerprint=wire.fingerprint.hex(),
+                             loop_cpu_ms=1000 * (time.thread_time() - cpu) / max(index, 1),
+                             max_gap_ms=1000 * max_gap[0], max_gap_frame=max_gap[1])
         self.printer.notice(f"enrolment: model sent in {parts} parts over {report.transfer_s:.1f} s; switching to "
                             f"the model at frame {index}")
         return wire, analyser, report

@@ -529,7 +529,7 @@ class Receiver:
     def _show_picture(self, e: Enrolment) -> None:
         """Show the enrolment's next picture: the call's frame ``index``, counted as received."""
         _, index, picture = e.queue.popleft()
-        e.shown += 1
+        e.shown_now(time.monotonic())
         if self.view is not None:
             self.view.publish(picture)
         if self.on_frame is not None:
@@ -675,6 +675,8 @@ class Receiver:
 
     def _show(self, s: _Session, entry: _Entry) -> None:
         started, cpu = time.perf_counter(), time.thread_time()
+        if s.enrolment is not None:
+            s.enrolment.first_model_frame(time.monotonic())
         picture = None if s.conventional is None else s.conventional.picture(entry.index)
         if picture is not None:
             frame = picture  # drawn by the conventional layer (or its last picture held): not the model

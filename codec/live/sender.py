@@ -131,6 +131,16 @@ costs ~45 bit/s of payload (0.60 instead of 0.55 kbit/s) and halves the PSNR los
 (tools/loss_bench.py: -0.4 instead of -0.8 dB)."""
 
 
+def _settings(options: SendOptions) -> EncoderSettings:
+    return EncoderSettings(quality=options.quality, intra_period=default_intra_period(options),
+                           frames_per_packet=options.frames_per_packet)
+
+
+def stream_header(wire: WireModel, options: SendOptions, fps: Fraction) -> StreamHeader:
+    """The stream header `run_sender` sends for ``options`` (before the layer flag)."""
+    return make_header(wire, _settings(options), fps)
+
+
 def default_intra_period(options: SendOptions) -> int | None:
     """The intra period (frames) the sender uses: as given; over UDP the smallest multiple of the
     packet size that is >= UDP_INTRA_FRAMES; over TCP None (one second, the codec's default)."""
@@ -190,13 +200,14 @@ def connect(options: SendOptions) -> Link:
 def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: SendOptions, *,
                printer: FigurePrinter | None = None, analyser: Callable[[np.ndarray], np.ndarray] | None = None,
                stop: threading.Event | None = None, link: Link | None = None,
-               pace_origin: float | None = None) -> SendReport:
+               pace_origin: float | None = None, header: StreamHeader | None = None) -> SendReport:
     """Stream ``source`` to a receiver: handshake, then frames until the source ends (or ``stop``
     is set, or Ctrl-C), then the end marker. Raises SadmError on anything the user can fix.
 
     ``analyser`` (frame -> parameters) replaces the live tracker (tests, benchmarks). ``link``: a
     connection already open (after enrolment, `codec.live.enrol_sender`; closed here as well), and
-    ``pace_origin`` the monotonic time of the source's frame 0 (real-time pacing goes on from it).
+    ``pace_origin`` the monotonic time of the source's frame 0 (real-time pacing goes on from it);
+    ``header``: `stream_header` made beforehand (it fits the entropy tables: 0.2 s).
     """
     printer = printer or FigurePrinter.silent()
     if options.drop and not options.udp:
@@ -205,9 +216,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         raise SadmError(f"{source.path}: frames are {source.size[0]}x{source.size[1]}, the model was trained on "
                         f"{wire.model.width}x{wire.model.height}")
     fps = Fraction(source.fps)
-    settings = EncoderSettings(quality=options.quality, intra_period=default_intra_period(options),
-                               frames_per_packet=options.frames_per_packet)
-    header = make_header(wire, settings, fps)
+    settings = _settings(options)
+    header = stream_header(wire, options, fps) if header is None else header
     layer = None
     if options.conventional is not None:
         from codec.conventional.clip import codec_quality_for

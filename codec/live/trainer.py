@@ -13,6 +13,7 @@ sender's per-frame loop. The process is started, and its imports done, when the 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
 import os
 import time
@@ -41,13 +42,31 @@ class TrainResult:
     training: object | None = None  # the model's training parameters: the sender fits its entropy tables on them
 
 
+TRAIN_NICE = 0
+"""How much lower the training process's priority is than the call's (``os.nice`` steps): on a
+loaded machine the capture and send loop must keep its frame rate; training may take longer."""
+
+
 def _warm() -> bool:
-    """Import what training needs (dlib, OpenCV, scikit-learn) while the window is recorded."""
+    """Import what training needs (dlib, OpenCV, scikit-learn) while the window is recorded; one
+    thread for BLAS and OpenCV, at a lower priority, so the child takes at most one core from the
+    call (results do not depend on the thread count: README, figures on other machines)."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+
     import codec.model.face_model  # noqa: F401
     import codec.synthesis  # noqa: F401
     import codec.wire  # noqa: F401
 
+    global _LIMITS
+    _LIMITS = threadpool_limits(1)
+    cv2.setNumThreads(1)
+    with contextlib.suppress(OSError):
+        os.nice(TRAIN_NICE)
     return True
+
+
+_LIMITS = None
 
 
 def _train(frames: np.ndarray, fps: Fraction, save: str | None) -> TrainResult:

@@ -61,7 +61,7 @@ const rows = [["frames", "frames", 0], ["fps", "frames/s", 1], ["kbps_payload", 
   ["kbps_packets", "packets kbit/s", 3], ["kbps_wire", "with IP headers kbit/s", 3],
   ["lost_packets", "packets lost", 0], ["concealed_frames", "frames concealed", 0],
   ["latency_ms", "latency ms", 1], ["grouping_ms", "of which grouping ms", 1],
-  ["beyond_grouping_ms", "beyond grouping ms", 1], ["transport", "transport", -1]];
+  ["beyond_grouping_ms", "beyond grouping ms", 1], ["transport", "transport", -1], ["enrolment", "enrolment", -1]];
 async function refresh() {
   try {
     const d = await (await fetch("/figures.json", {cache: "no-store"})).json();

@@ -161,6 +161,12 @@ def _models():
     return dlib, dlib.get_frontal_face_detector(), predictor
 
 
+def preload() -> None:
+    """Load dlib's detector and predictor now (1 s), not at the first frame tracked: a live sender
+    that will track later (enrolment, `codec.live.enrol_sender`) does it before it starts sending."""
+    _models()
+
+
 # ---------------------------------------------------------------------------------------------
 # results
 
