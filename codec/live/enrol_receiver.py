@@ -30,6 +30,10 @@ from codec.live.enrol_wire import (
 )
 from codec.wire import WireModel
 
+MAX_QUEUED_BYTES = 256 * 1024 * 1024
+"""Most bytes of decoded pictures waiting to be shown (a paced sender keeps about a packet's worth;
+one sending far faster than it could have captured is dropped instead of filling memory)."""
+
 
 class Enrolment:
     """One enrolment in progress (see the module docstring). Bad messages raise TransportError;
@@ -94,6 +98,8 @@ class Enrolment:
         self._last = picture
         due = max(now + self.delay, self._last_due)
         self._last_due = due
+        if (len(self.queue) + 1) * picture.nbytes > MAX_QUEUED_BYTES:
+            raise TransportError(f"enrolment pictures come far faster than they are shown ({len(self.queue)} waiting)")
         self.queue.append((due, index, picture))
         self.frames += 1
         self.pictures_during_model += self.model_size is not None and self.wire is None

@@ -7,8 +7,8 @@ from dataclasses import asdict, dataclass
 
 DEFAULT_ENROL_S = 8.0
 """Default enrolment window (seconds, ``--enrol``): what the model is trained on. 8 s at 30 frames/s
-is 240 frames, enough expressions and head poses for the texture model, and trains in well under
-the issue's 30 s bar at 640x360."""
+is 240 frames, several times the 43 to 72 frames the held-out figures train on, for the expressions
+and head poses a call shows (training them takes about 38 CPU s at 640x360: ``tools.enrol_bench``)."""
 DEFAULT_MODEL_KBPS = 256.0
 """Default rate of the model transfer (kbit/s, ``--model-rate``): a 35 kB model (176x144) in about
 1.1 s, a 64 kB one (the compact budget at any size) in 2 s; a fraction of any broadband link."""
@@ -36,6 +36,7 @@ class EnrolReport:
     loop_cpu_ms: float = 0.0  # the sender's loop, CPU ms per enrolment frame (capture, coding, sending)
     max_gap_ms: float = 0.0  # longest time between two pictures sent, and the frame after it
     max_gap_frame: int = 0
+    track_cpu_s: float = 0.0  # of ``train_cpu_s``, tracking the window's landmarks
 
 
 def enrol_record(report: EnrolReport) -> dict:

@@ -144,13 +144,14 @@ def run_enrolled(source, options: SendOptions, enrol: EnrolOptions, *, printer: 
 
 
 class _Prepared(threading.Thread):
-    """The stream's analyser (dlib's tracker, the Gauss-Newton fitter's precomputation: 0.4 s at
-    640x360) and header (its entropy tables: 0.2 s), made in a thread while the model's parts go
-    out, so neither stalls a frame at the switch (numpy releases the GIL for most of it)."""
+    """The model rebuilt from its bytes (0.1 s at 640x360), the stream's analyser (dlib's tracker,
+    the Gauss-Newton fitter's precomputation: 0.4 s) and header (its entropy tables: 0.2 s), made
+    in a thread while the model's parts go out, so none stalls a frame (numpy releases the GIL for
+    most of it)."""
 
-    def __init__(self, wire: WireModel, options: SendOptions, fps: Fraction):
+    def __init__(self, result: TrainResult, options: SendOptions, fps: Fraction):
         super().__init__(daemon=True)
-        self.wire, self.options, self.fps = wire, options, fps
+        self.result_, self.options, self.fps = result, options, fps
         self.made = None
         self.error: BaseException | None = None
         self.start()
@@ -160,14 +161,16 @@ class _Prepared(threading.Thread):
         from codec.live.sender import stream_header
 
         try:
-            analyser = FrameAnalyser(self.wire.model, float(self.fps), fitter=self.options.fitter,
+            wire = WireModel.from_bytes(self.result_.data, "the trained model")
+            wire.model.training = self.result_.training  # as `WireModel.of` keeps them (entropy tables)
+            analyser = FrameAnalyser(wire.model, float(self.fps), fitter=self.options.fitter,
                                      refine_iterations=self.options.refine_iterations)
-            self.made = (analyser, stream_header(self.wire, self.options, self.fps))
+            self.made = (wire, analyser, stream_header(wire, self.options, self.fps))
         except BaseException as exc:  # noqa: BLE001 - raised in the sender's thread by `result`
             self.error = exc
 
     def result(self):
-        """(analyser, header), once made."""
+        """(wire model, analyser, header), once made."""
         self.join()
         if self.error is not None:
             raise self.error
@@ -247,14 +250,17 @@ class _Enrolment:
 
     def run(self):
         """Enrol; returns (the trained wire model, (its live analyser, the stream header), EnrolReport)."""
+        from bitstream.checksum import model_fingerprint
+
         self._handshake()
         fps, period = self.fps, 1.0 / float(self.fps)
         self.printer.notice(f"enrolment: recording {self.window / float(fps):.1f} s of {self.source.path} "
                             f"({self.window} frames) to train on; keep your face in view")
         pace = self.options.realtime and not getattr(self.source, "realtime_capable", False)
         self.started, cpu = time.monotonic(), time.thread_time()
-        kept: list[np.ndarray] = []
-        data = wire = analyser = result = prepared = None
+        width, height = self.source.size
+        kept = self.trainer.window((self.window, height, width, 3))  # the frames go straight to the trainer
+        data = wire = analyser = header = result = prepared = None
         offset = parts = index = 0
         last_sent, max_gap = time.monotonic(), (0.0, 0)
         transfer_started = 0.0
@@ -266,7 +272,7 @@ class _Enrolment:
                 if wait > 0:
                     time.sleep(wait)
             if index < self.window:
-                kept.append(np.array(frame))
+                kept[index] = frame
             for message in picture_messages(index, self.pictures.code(frame)):
                 self._write(message)
             index += 1
@@ -275,8 +281,8 @@ class _Enrolment:
                 max_gap = (now - last_sent, index - 1)
             last_sent = now
             if index == self.window:
-                self.trainer.start(np.stack(kept), fps, self.enrol.save_model)
-                kept = []
+                self.trainer.start(fps, self.enrol.save_model)
+                kept = None
                 self.printer.notice(f"enrolment: recorded {self.window} frames; training the model in the background")
             if self.trainer.started and data is None:
                 result = self._trained()
@@ -284,20 +290,19 @@ class _Enrolment:
                     if result.data is None:
                         raise self._refuse(result)
                     data = result.data
-                    wire = WireModel.from_bytes(data, "the trained model")
-                    wire.model.training = result.training  # as `WireModel.of` keeps them (entropy tables)
-                    prepared = _Prepared(wire, self.options, fps)
+                    fingerprint = model_fingerprint(data)
+                    prepared = _Prepared(result, self.options, fps)
                     self.printer.notice(f"enrolment: model trained on {result.faces} frames with a face in "
                                         f"{result.wall_s:.1f} s ({result.cpu_s:.1f} CPU s), {len(data)} bytes; "
                                         f"sending it at {self.enrol.model_kbps:g} kbit/s")
-                    self._write(offer_message(len(data), wire.fingerprint))
+                    self._write(offer_message(len(data), fingerprint))
                     transfer_started = time.monotonic()
             if data is not None:
                 self._write(part_message(offset, data[offset:offset + self.per_frame]))
                 offset = min(offset + self.per_frame, len(data))
                 parts += 1
                 if offset >= len(data):
-                    analyser = prepared.result()
+                    wire, analyser, header = prepared.result()
                     self._write(done_message(index))
                     break
                 self._status(now, f"sending the model, {100 * offset // len(data)} %", offset / len(data))
@@ -321,7 +326,7 @@ class _Enrolment:
                              kbps=8 * self.wire_bytes / max(seconds, 1e-9) / 1000, saved=result.saved,
                              fingerprint=wire.fingerprint.hex(),
                              loop_cpu_ms=1000 * (time.thread_time() - cpu) / max(index, 1),
-                             max_gap_ms=1000 * max_gap[0], max_gap_frame=max_gap[1])
+                             max_gap_ms=1000 * max_gap[0], max_gap_frame=max_gap[1], track_cpu_s=result.track_cpu_s)
         self.printer.notice(f"enrolment: model sent in {parts} parts over {report.transfer_s:.1f} s; switching to "
                             f"the model at frame {index}")
-        return wire, analyser, report
+        return wire, (analyser, header), report

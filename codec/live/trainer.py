@@ -16,6 +16,7 @@ import concurrent.futures
 import contextlib
 import multiprocessing
 import os
+import sys
 import time
 from dataclasses import dataclass
 from fractions import Fraction
@@ -40,6 +41,7 @@ class TrainResult:
     error: str = ""
     saved: str | None = None
     training: object | None = None  # the model's training parameters: the sender fits its entropy tables on them
+    track_cpu_s: float = 0.0  # of ``cpu_s``, dlib's landmarks (the rest: `train`, compaction)
 
 
 TRAIN_NICE = 0
@@ -60,6 +62,8 @@ def _warm() -> bool:
 
     global _LIMITS
     _LIMITS = threadpool_limits(1)
+    sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - the child's for its life: the sender shows the progress
+    os.environ["SADM_PROGRESS_SECONDS"] = "0"
     cv2.setNumThreads(1)
     with contextlib.suppress(OSError):
         os.nice(TRAIN_NICE)
@@ -69,19 +73,27 @@ def _warm() -> bool:
 _LIMITS = None
 
 
-def _train(frames: np.ndarray, fps: Fraction, save: str | None) -> TrainResult:
+def _train(name: str, shape: tuple[int, ...], fps: Fraction, save: str | None) -> TrainResult:
     wall, cpu = time.perf_counter(), time.process_time()
+    from multiprocessing import shared_memory
+
+    memory = shared_memory.SharedMemory(name=name)  # the sender's (it unlinks it; the child shares its tracker)
+    frames = np.array(np.ndarray(shape, np.uint8, buffer=memory.buf))
+    memory.close()
     from codec.errors import SadmError
     from codec.model.face_model import TrainConfig, train
     from codec.synthesis import track_clip
     from codec.wire import WireModel
 
+    track_cpu = 0.0
+
     def done(data=None, faces=0, error="", saved=None, training=None) -> TrainResult:
         return TrainResult(data, faces, len(frames), time.perf_counter() - wall, time.process_time() - cpu,
-                           error, saved, training)
+                           error, saved, training, track_cpu)
 
     try:
         tracked = track_clip(frames, float(fps))
+        track_cpu = time.process_time() - cpu
         faces = int(tracked.found.sum())
         if faces < MIN_FACES:
             return done(faces=faces, error="no face" if faces == 0 else "too few faces")
@@ -104,11 +116,23 @@ class BackgroundTrainer:
         self._warm = self._pool.submit(_warm)
         self._job: concurrent.futures.Future | None = None
         self.started_at: float | None = None
+        self._memory = None
+        self._shape: tuple[int, ...] = ()
 
-    def start(self, frames: np.ndarray, fps: Fraction, save: str | None = None) -> None:
-        """Train on ``frames`` (N, H, W, 3) YCrCb uint8; ``save``: also write the .npz there."""
+    def window(self, shape: tuple[int, int, int, int]) -> np.ndarray:
+        """The frames to train on (N, H, W, 3) YCrCb uint8, to be filled before `start`: shared
+        memory the child reads, so handing over a window (166 MB for 8 s of 640x360) copies and
+        pickles nothing in the sender's loop."""
+        from multiprocessing import shared_memory
+
+        self._memory = shared_memory.SharedMemory(create=True, size=int(np.prod(shape)))
+        self._shape = tuple(int(n) for n in shape)
+        return np.ndarray(self._shape, np.uint8, buffer=self._memory.buf)
+
+    def start(self, fps: Fraction, save: str | None = None) -> None:
+        """Train on the `window`'s frames; ``save``: also write the .npz there."""
         self.started_at = time.monotonic()
-        self._job = self._pool.submit(_train, np.ascontiguousarray(frames), Fraction(fps),
+        self._job = self._pool.submit(_train, self._memory.name, self._shape, Fraction(fps),
                                       None if save is None else os.path.abspath(save))
 
     @property
@@ -131,6 +155,15 @@ class BackgroundTrainer:
         """Let the child go once its result is taken, without waiting for it to exit."""
         if self._pool is not None and self.done():
             self._pool.shutdown(wait=False)
+            self._free()
+
+    def _free(self) -> None:
+        if self._memory is not None:
+            with contextlib.suppress(BufferError):  # a view still held (an error in the loop): freed with it
+                self._memory.close()
+            with contextlib.suppress(FileNotFoundError):
+                self._memory.unlink()
+            self._memory = None
 
     def close(self) -> None:
         """Stop the child (a job still running is abandoned) and wait for it; may be called again."""
@@ -142,3 +175,4 @@ class BackgroundTrainer:
                     process.terminate()
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._pool = None
+        self._free()

@@ -73,8 +73,11 @@ def _enrolled_call(frames, fps, enrol_s, tmp_path=None, *, realtime=False, timeo
         order.append(index)
         shown[index] = frame
 
+    from codec.live import OutputSink
+
     save = None if tmp_path is None else str(tmp_path / "enrolled.npz")
-    with receiving(None, on_frame=on_frame, timeout=timeout) as (rx, result, thread):
+    output = None if tmp_path is None else OutputSink(str(tmp_path / "call.y4m"))
+    with receiving(None, on_frame=on_frame, timeout=timeout, output=output) as (rx, result, thread):
         options = SendOptions("127.0.0.1", rx.address[1], realtime=realtime, timeout=timeout, conventional="vp9",
                               conventional_fit_budget_ms=None)
         try:
@@ -84,6 +87,8 @@ def _enrolled_call(frames, fps, enrol_s, tmp_path=None, *, realtime=False, timeo
             rx.stop()
             sent = exc
         report = finish(result, thread)
+    if output is not None:
+        output.close()
     return sent, report, order, shown, rx
 
 
@@ -92,12 +97,12 @@ def enrolled(carphone, tmp_path_factory):
     return _enrolled_call(carphone.frames, carphone.fps, ENROL_S, tmp_path_factory.mktemp("enrol"))
 
 
-def test_enrolment_shows_every_frame_then_switches_to_the_model(carphone, enrolled):
+def test_enrolment_shows_every_frame_then_switches_to_the_model(carphone, enrolled, tmp_path_factory):
     sent, report, order, shown, rx = enrolled
     n = len(carphone.frames)
     assert order == list(range(n))  # every frame once, in order: no gap, no duplicate at the switch
     session = report.sessions[0]
-    assert report.output_frames == 0 and session.completed and len(report.sessions) == 1
+    assert report.output_frames == n and session.completed and len(report.sessions) == 1  # -o: every frame
     e, k = session.enrolment, sent.enrolment.frames
     assert e["frames"] == k and k >= round(ENROL_S * float(carphone.fps)) and sent.receiver_frames == n
     assert sent.frames == session.figures["frames"] == n - k > 0  # the model's frames follow the pictures
@@ -146,3 +151,25 @@ def test_a_clip_shorter_than_the_window_and_a_window_too_short_are_one_line_erro
     with pytest.raises(SadmError, match=r"--enrol 0.1: 3 frames at 29.97 frames/s; at least 10 are needed"):
         run_enrolled(ClipSource.from_frames(carphone.frames, carphone.fps), SendOptions("127.0.0.1", 9),
                      EnrolOptions(seconds=0.1))
+
+
+def test_the_command_line_says_one_line_for_a_faceless_camera_and_for_enrol_with_a_model(tmp_path, carphone):
+    import subprocess
+    import sys
+
+    from codec.video import write_video
+
+    grey = np.full((24, 144, 176, 3), 128, np.uint8)
+    write_video(str(tmp_path / "grey.y4m"), grey, Fraction(30))
+    with receiving(None) as (rx, result, thread):
+        run = subprocess.run([sys.executable, "-m", "codec.cli", "stream", "send", "grey.y4m", "--enrol", "0.5",
+                              "--fast", "--to", f"127.0.0.1:{rx.address[1]}", "--timeout", "5"], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    last = run.stderr.strip().splitlines()[-1]
+    assert last == "sadm: error: enrolment: no face in 0.5 s of grey.y4m (15 frames); keep your face in view", last
+    run = subprocess.run([sys.executable, "-m", "codec.cli", "stream", "send", "grey.y4m", "-m", carphone.model_path,
+                          "--enrol", "4", "--to", "127.0.0.1:9"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 2 and run.stderr.strip().splitlines() == [
+        f"sadm: error: --enrol is for a call that trains its model (without -m); -m {carphone.model_path} gives one"]
