@@ -97,7 +97,7 @@ def enrolled(carphone, tmp_path_factory):
     return _enrolled_call(carphone.frames, carphone.fps, ENROL_S, tmp_path_factory.mktemp("enrol"))
 
 
-def test_enrolment_shows_every_frame_then_switches_to_the_model(carphone, enrolled, tmp_path_factory):
+def test_enrolment_shows_every_frame_then_switches_to_the_model(carphone, enrolled):
     sent, report, order, shown, rx = enrolled
     n = len(carphone.frames)
     assert order == list(range(n))  # every frame once, in order: no gap, no duplicate at the switch
