@@ -20,8 +20,12 @@ import sys
 import time
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from codec.model.face_model import TrainConfig
 
 MIN_FACES = 10
 """Fewest frames with a face enrolment trains on (frames): fewer give a texture model of a handful
@@ -73,6 +77,20 @@ def _warm() -> bool:
 _LIMITS = None
 
 
+def enrolment_config(faces: int) -> TrainConfig:
+    """`sadm train`'s default settings, with the component counts capped at what ``faces``
+    training frames allow (a PCA of m frames has m - 1 components): a user of ``sadm train`` can
+    pass fewer components, an enrolment window of 10-30 frames cannot (it failed with "30
+    components asked, but 30 training frames allow 1 to 29")."""
+    from codec.model.face_model import TrainConfig
+
+    config = TrainConfig()
+    most = max(1, int(faces) - 1)
+    config.shape_components = min(config.shape_components, most)
+    config.texture_components = min(config.texture_components, most)
+    return config
+
+
 def _train(name: str, shape: tuple[int, ...], fps: Fraction, save: str | None) -> TrainResult:
     wall, cpu = time.perf_counter(), time.process_time()
     from multiprocessing import shared_memory
@@ -81,7 +99,7 @@ def _train(name: str, shape: tuple[int, ...], fps: Fraction, save: str | None) -
     frames = np.array(np.ndarray(shape, np.uint8, buffer=memory.buf))
     memory.close()
     from codec.errors import SadmError
-    from codec.model.face_model import TrainConfig, train
+    from codec.model.face_model import train
     from codec.synthesis import track_clip
     from codec.wire import WireModel
 
@@ -97,7 +115,7 @@ def _train(name: str, shape: tuple[int, ...], fps: Fraction, save: str | None) -
         faces = int(tracked.found.sum())
         if faces < MIN_FACES:
             return done(faces=faces, error="no face" if faces == 0 else "too few faces")
-        model, _, _ = train(frames, tracked.landmarks, fps, TrainConfig(),
+        model, _, _ = train(frames, tracked.landmarks, fps, enrolment_config(faces),
                             meta={"source": "enrolment", "frames": f"0:{len(frames)}"})
         if save is not None:
             model.save(save)

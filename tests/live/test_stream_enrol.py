@@ -173,3 +173,19 @@ def test_the_command_line_says_one_line_for_a_faceless_camera_and_for_enrol_with
                          timeout=120)
     assert run.returncode == 2 and run.stderr.strip().splitlines() == [
         f"sadm: error: --enrol is for a call that trains its model (without -m); -m {carphone.model_path} gives one"]
+
+
+def test_a_short_enrolment_window_trains_with_as_many_components_as_its_frames_allow(carphone):
+    """The smallest window enrolment accepts (`MIN_FACES` frames with a face) trains; with the
+    default 30 texture components it failed ("30 training frames allow 1 to 29")."""
+    from codec.live.trainer import MIN_FACES, enrolment_config
+    from codec.model.face_model import TrainConfig, train
+
+    default = TrainConfig()
+    assert enrolment_config(1000).texture_components == default.texture_components
+    assert enrolment_config(1000).shape_components == default.shape_components
+    for faces in (MIN_FACES, 30):
+        config = enrolment_config(faces)
+        assert config.texture_components == min(default.texture_components, faces - 1)
+        model, report, _ = train(carphone.frames[:faces], carphone.tracked.landmarks[:faces], carphone.fps, config)
+        assert report.frames == faces and report.texture_components <= faces - 1
