@@ -93,7 +93,8 @@ class AppearanceReport:
 def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.ndarray,
                     settings: AppearanceSettings, frames_per_item: int,
                     *, digests: bool = False) -> tuple[dict[int, bytes], AppearanceReport]:
-    """The layer's items (first frame of each group of ``frames_per_item`` -> payload) and the report.
+    """The layer's items (first frame of each group of ``frames_per_item`` -> payload; none at all
+    when no frame updates: the setup alone would be wasted) and the report.
 
     ``values`` (T, D): the parameters as the decoder reconstructs them; ``found`` (T,): frames with
     a tracked face (the others send nothing; both ends still walk them). ``digests``: keep the
@@ -135,6 +136,12 @@ def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.nda
         report.bytes_by_part["innovations"] += len(choice.innovation)
         report.bytes_by_part["fields"] += len(entry) - (len(choice.correction) if has_delta else 0) \
             - len(choice.innovation)
+    if len(groups) == 1 and len(groups[0]) == len(setup):
+        # No frame updated: the layer would carry only its setup. The stream goes without the
+        # layer, so SADM-only rates cost nothing more than SADM alone (on carphone under
+        # `--whole-picture auto --rate 4`, the setup alone put the stream 2 % over the target).
+        report.bytes_by_part["setup"] = 0
+        return {}, report
     return {key: bytes(data) for key, data in groups.items()}, report
 
 

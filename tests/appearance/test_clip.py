@@ -147,3 +147,20 @@ def test_bad_appearance_flags_get_one_line(carphone, tmp_path, flags, message):
                  "-o", str(tmp_path / "x.sadm"))
     assert done.returncode != 0 and message in done.stderr
     assert "Traceback" not in done.stderr and not (tmp_path / "x.sadm").exists()
+
+
+def test_a_lambda_at_which_no_frame_updates_leaves_the_layer_out(carphone, wire, values):
+    """At a lambda where nothing pays, the stream carries no appearance item (not even the setup)
+    and decodes to SADM alone's frames: SADM-only rates cost no more than SADM alone."""
+    from codec.encoder import encode_parameters
+
+    test = slice(72, 84)
+    none = encode_with_appearance(wire, values[test], EncoderSettings(), carphone.fps, carphone.frames[test],
+                                  carphone.tracked.found[test], AppearanceSettings(lam=1e9))
+    assert set(none.report.counts()) <= {"none", "nothing"} and none.report.bytes_by_part["setup"] == 0
+    clip = decode_bytes(none.data, wire=wire)
+    assert not clip.has_appearance
+    plain, _, _ = encode_parameters(wire, values[test], EncoderSettings(), carphone.fps)
+    np.testing.assert_array_equal(np.stack(list(iter_frames(clip))),
+                                  np.stack(list(iter_frames(decode_bytes(plain, wire=wire)))))
+    assert len(none.data) <= len(plain) + 4  # the layer flag's header bits, no items

@@ -121,7 +121,9 @@ def test_one_rate_control_moves_both_layers(carphone, tmp_path, capsys):
         kbps = float(re.search(r"= ([0-9.]+) kbit/s without the model", out).group(1))
         assert abs(kbps - target) <= 0.10 * target, (target, kbps)
         by_layer = re.search(r"bits/frame by layer: (.*)", out).group(1)
-        layer_bits[target] = {name: float(re.search(rf"{name} ([0-9.]+)", by_layer).group(1))
+        # A layer absent from the line costs nothing (the appearance layer is left out when no
+        # frame updates: `codec.appearance.coding.code_appearance`).
+        layer_bits[target] = {name: float(m.group(1)) if (m := re.search(rf"{name} ([0-9.]+)", by_layer)) else 0.0
                               for name in ("appearance", "conventional")}
         qualities[target] = float(re.search(r"shared quality ([0-9.]+)", out).group(1))
     assert qualities[10.0] < qualities[30.0]

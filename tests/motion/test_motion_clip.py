@@ -92,8 +92,9 @@ def test_motion_rides_beside_the_appearance_layer(carphone, wire, pan):
 
     frames, _, found, values = (part[:12] for part in pan)
     layers, _ = motion_layers(wire.model, frames, values, EncoderSettings(), carphone.fps)
+    # A lambda at which frames update (a layer with no update is left out of the stream).
     both = encode_with_appearance(wire, values, EncoderSettings(), carphone.fps, frames, found,
-                                  AppearanceSettings(lam=5000.0), extra_layers=layers)
+                                  AppearanceSettings(lam=50.0), extra_layers=layers)
     clip = decode_bytes(both.data, wire=wire)
     assert clip.has_appearance and clip.has_motion
     notices: list[str] = []
