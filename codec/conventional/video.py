@@ -123,6 +123,19 @@ def video_frame(frame: np.ndarray, fmt: SegmentFormat, pts: int):
     return picture
 
 
+def encode_at_once(ctx, frame: np.ndarray, fmt: SegmentFormat, pts: int) -> bytes:
+    """The packet of one YCrCb frame from an open low-delay encoder (`open_encoder`), which must
+    give exactly one packet per frame at once (a live sender cannot wait for the next frame);
+    VideoCodecError otherwise, or when the codec refuses the frame."""
+    try:
+        packets = list(ctx.encode(video_frame(frame, fmt, pts)))
+    except Exception as exc:  # av.error.FFmpegError: the codec refused the frame
+        raise VideoCodecError(f"{ctx.name} could not encode frame {pts} ({exc})") from None
+    if len(packets) != 1:
+        raise VideoCodecError(f"{ctx.name} gave {len(packets)} packets for frame {pts}, not one at once")
+    return bytes(packets[0])
+
+
 def encode_segment(frames: np.ndarray, fmt: SegmentFormat, fps: Fraction) -> list[bytes]:
     """One packet per frame of a run of YCrCb frames (T, H, W, 3): the first a key frame, then
     each predicted from the frames before it only."""

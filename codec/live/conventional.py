@@ -51,7 +51,7 @@ from codec.appearance.wire import AppearanceWireError
 from codec.conventional import CODEC_NAMES
 from codec.conventional.decide import frame_fit, reason_for, texture_residual
 from codec.conventional.layer import declares_stream_size, framed_entry, parse_entry
-from codec.conventional.video import SegmentDecoder, SegmentFormat, VideoCodecError, open_encoder, video_frame
+from codec.conventional.video import SegmentDecoder, SegmentFormat, VideoCodecError, encode_at_once, open_encoder
 
 KEY_REQUEST_INTERVAL_S = 0.25
 """Shortest time between two key-picture requests (seconds): a request and the key frame it brings
@@ -167,13 +167,10 @@ class ConventionalSender:
             self._ctx, self._pts, self._restart = open_encoder(self.fmt, self.fps), 0, False
             self.counts.segments += 1
         try:
-            packets = list(self._ctx.encode(video_frame(frame, self.fmt, self._pts)))
-        except Exception as exc:  # av.error.FFmpegError: the codec refused the frame
-            raise VideoCodecError(f"{self._ctx.name} could not encode frame {index} ({exc})") from None
-        if len(packets) != 1:
-            raise VideoCodecError(f"{self._ctx.name} gave {len(packets)} packets for frame {index}, not one at once")
+            packet = encode_at_once(self._ctx, frame, self.fmt, self._pts)
+        except VideoCodecError as exc:
+            raise VideoCodecError(f"{exc} (call frame {index})") from None
         self._pts += 1
-        packet = bytes(packets[0])
         self._pending[index] = (self.fmt if starts else None, packet)
         self.counts.frames += 1
         self.counts.packet_bytes += len(packet)

@@ -64,15 +64,13 @@ class _Pictures:
     def code(self, frame: np.ndarray) -> bytes:
         """Frame (H, W, 3) YCrCb -> its entry (`codec.conventional.layer.entry_fields` + packet)."""
         from codec.conventional.layer import entry_fields
-        from codec.conventional.video import video_frame
+        from codec.conventional.video import VideoCodecError, encode_at_once
 
         try:
-            packets = list(self.ctx.encode(video_frame(frame, self.fmt, self.pts)))
-        except Exception as exc:  # av.error.FFmpegError: the codec refused the frame
-            raise SadmError(f"enrolment: the conventional codec could not code frame {self.pts} ({exc})") from None
-        if len(packets) != 1:
-            raise SadmError(f"enrolment: the conventional codec gave {len(packets)} packets for frame {self.pts}")
-        entry = entry_fields(self.fmt if self.pts == 0 else None, 1) + bytes(packets[0])
+            packet = encode_at_once(self.ctx, frame, self.fmt, self.pts)
+        except VideoCodecError as exc:
+            raise SadmError(f"enrolment: {exc}") from None
+        entry = entry_fields(self.fmt if self.pts == 0 else None, 1) + packet
         self.pts += 1
         self.bytes += len(entry)
         return entry
