@@ -83,7 +83,12 @@ def _records(text: str, kind: str) -> list[dict]:
 def run_call(model_path: str, clip_path: str, workdir: str, frames: str | None = None) -> dict:
     """One call: receiver, then sender, both to the end; their closing records and the sender's CPU."""
     env = _environment()
-    rx_out = open(os.path.join(workdir, "rx.jsonl"), "w+")
+    with open(os.path.join(workdir, "rx.jsonl"), "w+") as rx_out:
+        return _call(model_path, clip_path, frames, env, rx_out)
+
+
+def _call(model_path: str, clip_path: str, frames: str | None, env: dict[str, str], rx_out) -> dict:
+    """`run_call` with the receiver's output file open."""
     receiver = subprocess.Popen(_sadm("stream", "receive", "--listen", "127.0.0.1:0", "--json"), stdout=rx_out,
                                 stderr=subprocess.PIPE, env=env, text=True)
     try:
