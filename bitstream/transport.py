@@ -139,6 +139,7 @@ class ControlKind(enum.IntEnum):
     ENROL_DONE = 14  # sender -> receiver: the model is sent; the stream header follows (body: frames so far)
     ENROL_STATUS = 15  # sender -> receiver: what enrolment is doing (text: "training"), also a keep-alive
     ENROL_FAILED = 16  # sender -> receiver: enrolment cannot finish (text: why); the connection closes
+    APPEARANCE_RESET = 17  # receiver -> sender: the appearance state was lost; restart it (body: epoch held, text)
 
 
 ENROL_KINDS = frozenset({ControlKind.ENROL_PICTURE, ControlKind.MODEL_PART})

@@ -14,8 +14,9 @@ eyes whatever the camera) once per iteration and compares it there with the mode
   ``exp(s) R(theta) (mean + P_s b_s) + t``; ``I`` is the frame's luma, anti-aliased as the texture
   model samples it, in a box cut once a frame;
 * Jacobian (forward additive): ``dI/dp = grad I(x(p)) . dx/dp``, the frame's gradient (central
-  differences, once a frame) sampled through the warp, ``dx/dp`` from the analytic landmark
-  derivatives through the same fixed sparse matrix, minus ``dT/dp``;
+  differences, sampled at the reference pixels only), ``dx/dp`` from the analytic landmark
+  derivatives through the same fixed map (each pixel's motion per shape component precomputed
+  once a model), minus ``dT/dp``;
 * a Levenberg-Marquardt step on the 4 + n_s parameters (in `codec.refine`'s search units), taken
   only when it lowers the error, so the result is never worse than its start by this error; the
   start is the lowest-error of the tracked values and any others given (the previous frame's fit).
@@ -63,6 +64,14 @@ SADM = "sadm"
 #: tried); the fit stops earlier once a step moves less than `CONVERGED_UNITS`.
 DEFAULT_ITERATIONS = 8
 CONVERGED_UNITS = 0.02
+#: ... or once a step lowers the error by less than this fraction of it, and a Gauss-Newton
+#: iteration tries at most this many dampings before it gives up (each one sample of the frame).
+#: Why: of the 8 iterations, the last few lowered the error by tenths of a percent and the last
+#: one tried up to 10 dampings in vain, some 15 samples and 6.5 Jacobians a frame; with these,
+#: measured on the held-out frames of carphone and single_face (640x360, 1280x720), 7 samples and
+#: 4.5 Jacobians for a face PSNR within 0.01 dB (`tools.speed_bench` prints both).
+MIN_GAIN = 0.003
+MAX_TRIALS = 2
 #: Levenberg-Marquardt damping, relative to the diagonal of J^T J (as `codec.refine`'s search):
 #: divided by 3 after a step that lowers the error, multiplied by 4 after one that does not.
 INITIAL_DAMPING = 1.0
@@ -95,8 +104,13 @@ class CanonicalFitter:
     """Gauss-Newton fit of (pose, b_s) for one model (see the module docstring); built once a model
     (the precomputed pixel set, sparse warp matrix and texture rows), then `fit` per frame."""
 
-    def __init__(self, model: FaceModel, *, stride: int | None = None):
+    def __init__(self, model: FaceModel, *, stride: int | None = None, min_gain: float = MIN_GAIN,
+                 max_trials: int = MAX_TRIALS):
+        """``stride``: every how many reference pixels enter the fit (None: about `TARGET_PIXELS`);
+        ``min_gain``, ``max_trials``: when the fit stops (`MIN_GAIN`, `MAX_TRIALS`; 0 and a large
+        number run the iterations out)."""
         self.model = model
+        self.min_gain, self.max_trials = float(min_gain), int(max_trials)
         self.layout = ParameterLayout.of(model)
         space = model.texture.space
         sampler = space.luma
@@ -127,28 +141,35 @@ class CanonicalFitter:
         self.units = np.concatenate([SEARCH_UNITS, SHAPE_UNIT_SIGMAS * model.shape.pca.sigmas])
         self.span_projector = np.linalg.pinv(self.basis)  # (n_g, P): least-squares b_g of a texture
         self.reference_shape_basis = model.shape.pca.basis.T.reshape(-1, N_LANDMARKS, 2)  # (n_s, 68, 2)
+        # Each reference pixel is an affine combination of the landmarks (the rows of warp @ extend
+        # sum to 1), so a landmark motion moves it by the same combination: per shape component,
+        # the pixels' motion (P, n_s) in x and y, for b_s at unit scale and no rotation.
+        pixel_map = self.warp @ self.extend  # (P, 68)
+        self.pixel_shape_x = pixel_map @ self.reference_shape_basis[..., 0].T
+        self.pixel_shape_y = pixel_map @ self.reference_shape_basis[..., 1].T
 
     # ------------------------------------------------------------------ geometry
     def landmarks(self, values: np.ndarray) -> np.ndarray:
         """The 68 image landmarks (pixels) of a (pose, b_s) vector (b_s clamped)."""
         return self.model.shape.to_image(values[self.layout.pose], values[self.layout.shape])
 
-    def landmark_jacobian(self, values: np.ndarray) -> np.ndarray:
-        """d(landmarks)/d(values) (68, 2, 4 + n_s) in pixels per parameter unit (b_s unclamped)."""
+    def pixel_jacobian(self, values: np.ndarray, points: np.ndarray, along_x: np.ndarray,
+                       along_y: np.ndarray) -> np.ndarray:
+        """(P, 4 + n_s): ``along_x * dx/dp + along_y * dy/dp`` at the reference pixels, where
+        (x, y) are where they fall in the image (``points`` (P, 2), pixels, at ``values``) and
+        ``along_*`` (P,) what a pixel's motion in x and y is worth (an image gradient, say): the
+        chain rule through the pose and the shape basis."""
         pose = values[self.layout.pose]
-        points = self.landmarks(values)
-        rel = points - pose[2:4]
-        jac = np.empty((N_LANDMARKS, 2, len(values)))
-        jac[:, :, 0] = rel  # log scale
-        jac[:, 0, 1], jac[:, 1, 1] = -rel[:, 1], rel[:, 0]  # rotation
-        jac[:, :, 2] = [1.0, 0.0]
-        jac[:, :, 3] = [0.0, 1.0]
+        rel_x, rel_y = points[:, 0] - pose[2], points[:, 1] - pose[3]
         scale = np.exp(pose[0])
         c, s = np.cos(pose[1]) * scale, np.sin(pose[1]) * scale
-        b = self.reference_shape_basis
-        jac[:, 0, POSE_SIZE:] = (c * b[..., 0] - s * b[..., 1]).T
-        jac[:, 1, POSE_SIZE:] = (s * b[..., 0] + c * b[..., 1]).T
-        return jac
+        out = np.empty((len(points), len(values)))
+        out[:, 0] = along_x * rel_x + along_y * rel_y  # log scale
+        out[:, 1] = along_y * rel_x - along_x * rel_y  # rotation
+        out[:, 2], out[:, 3] = along_x, along_y  # translation
+        out[:, POSE_SIZE:] = ((c * along_x + s * along_y)[:, None] * self.pixel_shape_x
+                              + (c * along_y - s * along_x)[:, None] * self.pixel_shape_y)
+        return out
 
     # ------------------------------------------------------------------ the fit
     def fit(self, frame: np.ndarray, values: np.ndarray, *, target: str = SADM,
@@ -161,11 +182,7 @@ class CanonicalFitter:
             raise ValueError(f"fit target {target!r}: {SADM!r} or {SPAN!r}")
         geometry = self.layout.geometry
         candidates = [np.asarray(v, np.float64)[geometry].copy() for v in (values, *starts)]
-        image, offset = self._face_box(frame, candidates[0])
-        region = self.landmarks(candidates[0]) if region is None else np.asarray(region, np.float64)
-        inside = cv2.GaussianBlur(hull_mask(region - offset, image.shape[:2]).astype(np.float32), (0, 0),
-                                  REGION_SIGMA)
-        evaluate = _Evaluation(self, cv2.merge([image, inside, *_gradients(inside)]), offset, target)
+        evaluate = self.evaluation(frame, candidates[0], target, region)
         states = [evaluate(c) for c in candidates]
         best = int(np.argmin([s.cost for s in states]))
         start, state = candidates[best], states[best]
@@ -177,42 +194,55 @@ class CanonicalFitter:
             taken += 1
             jacobian = evaluate.jacobian(start + step * self.units, state) * self.units
             normal, gradient = jacobian.T @ jacobian, jacobian.T @ state.residual
-            moved = None
-            while damping <= MAX_DAMPING:
-                delta = -np.linalg.solve(normal + damping * np.diag(np.diag(normal) + 1e-9), gradient)
+            diagonal = np.diag(np.diag(normal) + 1e-9)
+            moved, gain = None, 0.0
+            for _ in range(self.max_trials):
+                if damping > MAX_DAMPING:
+                    break
+                delta = -np.linalg.solve(normal + damping * diagonal, gradient)
                 trial = evaluate(start + (step + delta) * self.units)
                 if trial.cost < state.cost:
+                    gain = 1.0 - trial.cost / state.cost
                     step, state, moved = step + delta, trial, delta
                     damping = max(damping / 3, 1e-6)
                     break
                 damping *= 4
-            if moved is None or np.abs(moved).max() < CONVERGED_UNITS:
+            if moved is None or np.abs(moved).max() < CONVERGED_UNITS or gain < self.min_gain:
                 break
         best_values = start + step * self.units
         best_values[self.layout.shape] = self.model.shape.pca.clamp(best_values[self.layout.shape])
         return FitResult(values=best_values, start_error=start_cost, error=state.cost, iterations=taken)
 
+    def evaluation(self, frame: np.ndarray, values: np.ndarray, target: str = SADM,
+                   region: np.ndarray | None = None) -> _Evaluation:
+        """The residuals and Jacobians of one frame's fit: the frame's face box around the mesh at
+        ``values`` and the scored region (the hull of ``region``, the landmarks at ``values`` when
+        None), both fixed for the frame."""
+        luma, offset = self._face_box(frame, values)
+        region = self.landmarks(values) if region is None else np.asarray(region, np.float64)
+        inside = cv2.GaussianBlur(hull_mask(region - offset, luma.shape[:2]).astype(np.float32), (0, 0),
+                                  REGION_SIGMA)
+        return _Evaluation(self, cv2.merge([luma, inside]), offset, target)
+
     def _face_box(self, frame: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Luma and its x, y gradients (h, w, 3) float32 of the frame's face box, anti-aliased as
-        `TextureSpace.sample` does, and the box's (x, y) offset in the frame (pixels)."""
+        """Luma (h, w) float32 of the frame's face box, anti-aliased as `TextureSpace.sample` does,
+        and the box's (x, y) offset in the frame (pixels)."""
         mesh = self.model.face_points(values[self.layout.pose], values[self.layout.shape])
         box, offset = self.model.texture.space.prefiltered_box(frame[..., 0], mesh, margin_px=BOX_MARGIN_PX)
-        luma = box.astype(np.float32)
-        return cv2.merge([luma, *_gradients(luma)]), offset
+        return box.astype(np.float32), offset
 
 
-def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Central differences d/dx, d/dy (per pixel) of a float32 image, edges replicated."""
-    dx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=1, scale=0.5, borderType=cv2.BORDER_REPLICATE)
-    dy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=1, scale=0.5, borderType=cv2.BORDER_REPLICATE)
-    return dx, dy
+#: Where the Jacobian samples the box around each reference pixel: one pixel right, left, down and
+#: up (x, y), for central differences.
+_NEIGHBOURS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], np.float32)
 
 
 @dataclass
 class _State:
-    """One evaluation: what the pixels sample, their weights, the residual and its cost."""
+    """One evaluation: where the pixels fall, what they sample, their weights, the residual and its cost."""
 
-    samples: np.ndarray  # (P, 3): luma, d/dx, d/dy
+    points: np.ndarray  # (P, 2) float32, box pixels (x, y)
+    samples: np.ndarray  # (P, 2): luma, inside the region
     weights: np.ndarray  # (P,) square roots of the image pixels each stands for inside the region
     residual: np.ndarray  # (P,) weighted
     cost: float  # mean squared luma error over the region, levels^2
@@ -229,6 +259,11 @@ class _Evaluation:
     area it stands for (its triangle's area in the image over that in the grid). A fixed region in
     the grid instead lets the fit shrink the face onto its smooth inside: on carphone that cost
     0.6 dB of the face PSNR the search gains, from a 2 % smaller face.
+
+    ``image`` (h, w, 2) float32: the box's luma and the region's blurred mask. Their gradients
+    (central differences) are sampled only where the Jacobian needs them, as the
+    difference of bilinear samples one pixel either side: bilinear interpolation is linear in the
+    pixels, so that is the interpolated central difference, without differencing the whole box.
     """
 
     def __init__(self, fitter: CanonicalFitter, image: np.ndarray, offset: np.ndarray, target: str):
@@ -237,41 +272,48 @@ class _Evaluation:
     def __call__(self, values: np.ndarray) -> _State:
         f = self.fitter
         mesh = f.extend @ (f.landmarks(values) - self.offset)
-        samples = remap_points(self.image, f.warp @ mesh)
-        areas = np.abs(triangle_areas(mesh, f.model.texture.space.layout.triangles)) / f.reference_areas
-        weights = f.alpha * np.clip(samples[:, 3], 0.0, 1.0) * np.sqrt(areas[f.pixel_triangles])
+        points = (f.warp @ mesh).astype(np.float32)
+        samples = remap_points(self.image, points)
+        areas = np.sqrt(np.abs(triangle_areas(mesh, f.model.texture.space.layout.triangles)) / f.reference_areas)
+        root_areas = areas[f.pixel_triangles]
+        weights = f.alpha * np.clip(samples[:, 1], 0.0, 1.0) * root_areas
         total = max(float(weights @ weights), 1e-9)
+        luma = samples[:, 0] - f.mean
         if self.target == SPAN:  # the frame's own texture, projected on the span (clamped, as b_g is)
-            texture = f.model.texture.pca.clamp(f.span_projector @ (samples[:, 0] - f.mean))
+            texture = f.model.texture.pca.clamp(f.span_projector @ luma)
         else:
             shape_params = f.model.shape.pca.clamp(values[f.layout.shape])
             texture = f.model.texture_params(shape_params, values[f.layout.pose])
-        error = samples[:, 0] - f.mean - f.basis @ texture
+        error = luma - f.basis @ texture
         residual = weights * error
-        return _State(samples, weights, residual, float(residual @ residual) / total, texture, error,
-                      np.sqrt(areas[f.pixel_triangles]))
+        return _State(points, samples, weights, residual, float(residual @ residual) / total, texture, error,
+                      root_areas)
+
+    def gradients(self, state: _State) -> np.ndarray:
+        """d/dx and d/dy (2, 2, P) of the luma and the region (second axis) at the state's pixels."""
+        n = len(state.points)
+        around = remap_points(self.image, (state.points[None, :, :] + _NEIGHBOURS[:, None, :]).reshape(-1, 2))
+        around = around.reshape(4, n, 2)
+        return 0.5 * np.stack([around[0] - around[1], around[2] - around[3]]).transpose(0, 2, 1)
 
     def jacobian(self, values: np.ndarray, state: _State) -> np.ndarray:
         """d(residual)/d(values) (P, 4 + n_s), per parameter unit (not yet per search unit)."""
         f = self.fitter
-        landmark_jac = f.landmark_jacobian(values)  # (68, 2, D)
-        d = landmark_jac.shape[2]
-        vertex_jac = f.extend @ landmark_jac.reshape(N_LANDMARKS, 2 * d)  # (V, 2D)
-        pixel_jac = f.warp @ vertex_jac
-        dx, dy = pixel_jac[:, :d], pixel_jac[:, d:]
-        image_jac = state.samples[:, 1:2] * dx + state.samples[:, 2:3] * dy
-        weights = state.weights[:, None]
-        if self.target == SPAN:  # project-out: the span absorbs what it can of the change
-            error_jac = weights * (image_jac - f.basis @ (f.span_projector @ image_jac))
-        else:
-            # SADM's texture moves with b_s and the pose: a forward difference of its prediction.
-            steps = SADM_STEP_UNITS * f.units
-            shifted = values[None, :] + np.diag(steps)
-            shape_params = f.model.shape.pca.clamp(shifted[:, f.layout.shape])
-            poses = shifted[:, f.layout.pose] if f.model.sadm.uses_pose else None
-            texture_jac = (f.model.sadm.predict(shape_params, poses) - state.texture).T / steps  # (n_g, D)
-            error_jac = weights * (image_jac - f.basis @ texture_jac)
+        (luma_dx, region_dx), (luma_dy, region_dy) = self.gradients(state)
+        weights = state.weights
         # The region is fixed in the image: as the mesh moves, reference pixels move in and out of it.
-        region_jac = state.samples[:, 4:5] * dx + state.samples[:, 5:6] * dy
-        error_jac += (f.alpha * state.error * state.areas)[:, None] * region_jac
-        return error_jac
+        crossing = f.alpha * state.error * state.areas
+        if self.target == SPAN:  # project-out: the span absorbs what it can of the image's change
+            image_jac = f.pixel_jacobian(values, state.points + self.offset, luma_dx, luma_dy)
+            error_jac = weights[:, None] * (image_jac - f.basis @ (f.span_projector @ image_jac))
+            return error_jac + f.pixel_jacobian(values, state.points + self.offset, crossing * region_dx,
+                                                crossing * region_dy)
+        # SADM's texture moves with b_s and the pose: a forward difference of its prediction.
+        steps = SADM_STEP_UNITS * f.units
+        shifted = values[None, :] + np.diag(steps)
+        shape_params = f.model.shape.pca.clamp(shifted[:, f.layout.shape])
+        poses = shifted[:, f.layout.pose] if f.model.sadm.uses_pose else None
+        texture_jac = (f.model.sadm.predict(shape_params, poses) - state.texture).T / steps  # (n_g, D)
+        geometry_jac = f.pixel_jacobian(values, state.points + self.offset, weights * luma_dx + crossing * region_dx,
+                                        weights * luma_dy + crossing * region_dy)
+        return geometry_jac - weights[:, None] * (f.basis @ texture_jac)

@@ -4,9 +4,10 @@ Why: the camera-motion layer (`codec.motion`, ~0.5 kbit/s) moves the trained pla
 and keeps its full-resolution detail, which is what a still room filmed by a handheld camera needs
 (single_face, held out: 30.7 dB full frame); the surround layer (`codec.surround`, a few kbit/s)
 sends the body, the hair and the scenery as low-rate video, which is what a moving body in front
-of a fixed camera needs (carphone: 22.7 dB against 20.0 with camera motion). Which one pays depends
-on the clip, so the encoder codes the clip both ways, decodes each stream as the receiver will
-(closed loop: `codec.decoder.decode_bytes` + `render_clip`), and keeps the one with the lower cost
+of a fixed camera needs (carphone at the default quality: 24.0 dB against 20.0 with camera
+motion). Which one pays depends on the clip, so the encoder codes the clip both ways, decodes
+each stream as the receiver will (closed loop: `codec.decoder.decode_bytes` + `render_clip`), and
+keeps the one with the lower cost
 
     J = D + lambda * R,   D: full-frame luma squared error per model frame (grey levels^2, summed
                           over the frame's pixels), R: the whole stream's bits per frame (model
@@ -40,9 +41,9 @@ def whole_picture_lambda(quality: float) -> float:
     (`codec.conventional.clip.codec_quality_for` for HEVC: 33 at the default 55, 51 at 0): the
     whole picture is then traded against bits as a conventional codec at the same ``--quality``
     would trade it. Measured against it (`tools.camera_motion_bench`): on carphone the surround's
-    extra 2.5 kbit/s buy about 300 grey levels^2 a pixel, ~95 000 per bit over the frame, far
-    above lambda at any quality (73 at 55, 4 700 at 0); on single_face camera motion is both
-    cheaper and better, so any lambda keeps it."""
+    extra 4.7 kbit/s at the default quality buy about 400 grey levels^2 a pixel, ~65 000 per bit
+    over the frame, far above lambda at any quality (73 at 55, 4 700 at 0); on single_face camera
+    motion is both cheaper and better, so any lambda keeps it."""
     qp = codec_quality_for(quality, "hevc")
     return 0.57 * 2.0 ** ((qp - 12) / 3.0)
 

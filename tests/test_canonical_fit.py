@@ -7,7 +7,7 @@ picks it only for the face sizes where it measured no worse than the search."""
 import numpy as np
 import pytest
 
-from codec.canonical_fit import SADM, CanonicalFitter, _Evaluation
+from codec.canonical_fit import SADM, CanonicalFitter
 from codec.metrics import hull_mask
 from codec.refine import AUTO, GAUSS_NEWTON, SEARCH, SPAN, auto_method, face_error, fit_landmarks, refine_clip
 from tests.synthetic_faces import train_face_model
@@ -38,7 +38,9 @@ def test_the_fit_recovers_the_parameters_a_frame_was_rendered_at_with_sadms_text
     result = fitter.fit(frame, start, target=SADM, region=model.shape.to_image(truth[:4], truth[4:]))
     before = np.abs(start - truth) / fitter.units
     after = np.abs(result.values - truth) / fitter.units
-    assert before.min() >= 1.5 and after.max() < 0.5  # search units: within a quarter of a pixel
+    # The start is at least 1.5 units off (exactly 1.5 for some components: allow the last bits a
+    # BLAS kernel or SIMD level may round differently), the result within a quarter of a pixel.
+    assert before.min() >= 1.5 - 1e-9 and after.max() < 0.5
     assert result.error < 0.05 * result.start_error
 
 
@@ -80,14 +82,7 @@ def test_the_jacobian_is_the_errors(synthetic, target):
     closely, not exactly (least for the small shape components, which move the mesh least)."""
     model, frames, marks, fitter = synthetic
     values = np.concatenate(model.analyse(marks[7]))
-    image, offset = fitter._face_box(frames[7], values)
-    import cv2
-
-    from codec.canonical_fit import REGION_SIGMA, _gradients
-
-    inside = cv2.GaussianBlur(hull_mask(marks[7] - offset, image.shape[:2]).astype(np.float32), (0, 0),
-                              REGION_SIGMA)
-    evaluate = _Evaluation(fitter, cv2.merge([image, inside, *_gradients(inside)]), offset, target)
+    evaluate = fitter.evaluation(frames[7], values, target, marks[7])
     state = evaluate(values)
     jacobian = evaluate.jacobian(values, state)
     for column in range(len(values)):
@@ -174,3 +169,56 @@ def test_a_live_sender_fits_and_refines_with_it_and_sends_what_the_analyser_comp
                            / face_error(wire.model, f, hull_mask(t.landmarks[i], f.shape[:2]), a))
              for i, f, a, b in zip(range(72, 84), frames, rows, tracked, strict=True)]
     assert np.mean(gains) > 0.2  # dB: the fitted and refined values draw a closer face than the tracked
+
+
+def test_the_gradients_sampled_at_the_pixels_are_the_boxs_central_differences(synthetic):
+    """The Jacobian samples the luma and the region one pixel either side of each reference pixel
+    instead of differencing the whole box: bilinear interpolation is linear in the pixels, so that
+    is the interpolated central difference (to float32 rounding)."""
+    import cv2
+
+    from codec.model.mesh import remap_points
+
+    model, frames, marks, fitter = synthetic
+    values = np.concatenate(model.analyse(marks[4]))
+    evaluate = fitter.evaluation(frames[4], values, SADM, marks[4])
+    state = evaluate(values)
+    image = evaluate.image
+    kernels = [cv2.Sobel(image, cv2.CV_32F, dx, dy, ksize=1, scale=0.5, borderType=cv2.BORDER_REPLICATE)
+               for dx, dy in ((1, 0), (0, 1))]
+    expected = np.stack([remap_points(k, state.points).T for k in kernels])  # (x/y, luma/region, P)
+    got = evaluate.gradients(state)
+    assert np.abs(expected).max() > 10  # the face has edges
+    np.testing.assert_allclose(got, expected, atol=2e-3 * np.abs(expected).max())
+
+
+def test_the_early_stop_ends_as_close_as_running_the_iterations_out(synthetic, carphone, values):
+    """`MIN_GAIN` and `MAX_TRIALS` stop the fit once it gains little: on synthetic frames and held-out
+    carphone frames its error stays within 1 % of that of the fit that tries every damping for all
+    its iterations (and is never above its start)."""
+    model, frames, marks, fitter = synthetic
+    thorough = CanonicalFitter(model, min_gain=0.0, max_trials=100)
+    cases = [(fitter, thorough, frames[i], np.concatenate(model.analyse(marks[i])), marks[i]) for i in (1, 6, 11)]
+    wired = carphone.model
+    fast, slow = CanonicalFitter(wired), CanonicalFitter(wired, min_gain=0.0, max_trials=100)
+    t = carphone.tracked
+    cases += [(fast, slow, carphone.frames[i], values[i], t.landmarks[i]) for i in (74, 90, 110) if t.found[i]]
+    for quick, full, frame, start, region in cases:
+        for target in (SADM, SPAN):
+            a, b = (f.fit(frame, start, target=target, region=region) for f in (quick, full))
+            assert a.error <= a.start_error and a.error <= 1.01 * b.error, (target, a.error, b.error)
+            assert a.iterations <= b.iterations
+
+
+def test_one_fitter_fits_frame_after_frame_as_a_fresh_one_does(synthetic):
+    """Nothing of one frame (its box, its region, a Jacobian) is kept for the next: the second of
+    two frames fitted by one fitter comes out exactly as a fresh fitter fits it."""
+    model, frames, marks, fitter = synthetic
+    used = CanonicalFitter(model)
+    first = np.concatenate(model.analyse(marks[2]))
+    used.fit(frames[2], first, target=SADM, region=marks[2])
+    start = np.concatenate(model.analyse(marks[8]))
+    again = used.fit(frames[8], start, target=SADM, region=marks[8])
+    fresh = CanonicalFitter(model).fit(frames[8], start, target=SADM, region=marks[8])
+    np.testing.assert_array_equal(again.values, fresh.values)
+    assert again.error == fresh.error and again.start_error == fresh.start_error

@@ -13,11 +13,12 @@ full-frame luma PSNR (dB, `codec.metrics.clip_scores`), kbit/s of the whole stre
 excluded) and the layer's bits per frame (item framing and payload).
 
 The same frames are also coded with the surround layer (`codec.surround`, ``sadm encode
---surround``) at a picture every `SURROUND_PERIODS` frames: the body, hair and scenery as
-low-rate VP9 at reduced size, with the model's face composited on it. The last row is the stream
-``sadm encode --whole-picture auto`` keeps at the default quality (`codec.whole_picture.decide`:
-camera motion or the surround every `SHOWN_PERIOD` frames, the lower D + lambda*R); its panel is
-marked "(auto)" in the figure and the video.
+--surround``) at the ``--quality`` values `SURROUND_QUALITIES`, one on each rung of its ladder
+(`codec.surround.LADDER`: picture size, VP9 quality and period): the body, hair and scenery as
+low-rate VP9, with the model's face composited on it. The last row is the stream ``sadm encode
+--whole-picture auto`` keeps at the default quality (`codec.whole_picture.decide`: camera motion
+or the surround at `SHOWN_QUALITY`, the lower D + lambda*R); its panel is marked "(auto)" in the
+figure and the video.
 
 Clips (model trained with `sadm train`'s defaults on the first frames, tested on the rest):
 carphone, train 0:72 / test 72:120, and /work/shared/data/single_face.mp4 (handheld), train 0:43 /
@@ -26,8 +27,8 @@ test 43:72 (skipped where absent).
 Run ``python3 -m tools.camera_motion_bench [--frames-png docs/figures/camera_motion.png]
 [--video docs/figures/whole_picture.mp4] [--record FILE]``: it prints one table per clip and
 writes, per clip, one held-out frame as original | without the layers | camera motion | surround
-(every `SHOWN_PERIOD` frames), over the same four as absolute luma error (x4), and the held-out
-frames of each clip as a video of the same four panels, one clip after the other.
+(at `SHOWN_QUALITY` and at `HIGHER_QUALITY`), over the same five as absolute luma error (x4), and the held-out
+frames of each clip as a video of the same five panels, one clip after the other.
 """
 
 from __future__ import annotations
@@ -44,10 +45,12 @@ from tools.appearance_rd import CLIPS, ClipSpec, labelled_row, write_frames
 
 ERROR_GAIN = 4
 """The error panels show |decoded - original| luma times this (grey levels)."""
-SURROUND_PERIODS = (12, 8, 4, 1)
-"""Frames per surround picture of the surround rows."""
-SHOWN_PERIOD = 4
-"""The surround row shown in the panels and the video."""
+SURROUND_QUALITIES = (10, 25, 40, 55, 70, 80, 90, 100)
+"""The ``--quality`` of each surround row: one on each rung of the layer's ladder."""
+SHOWN_QUALITY = 55
+"""The surround row shown in the panels and the video: the default quality's..."""
+HIGHER_QUALITY = 80
+"""... and one higher up the ladder (full size at carphone's, a picture every 4th frame)."""
 VIDEO_WIDTH = 1280
 """The video's panels are shrunk (area) to at most this width in all."""
 
@@ -85,11 +88,11 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
     estimate_ms = 1000.0 * (time.perf_counter() - started) / n
     rows, decoded = [], []
     variants = [("without", None), ("camera motion", layers)]
-    for period in SURROUND_PERIODS:
-        around = surround_layer(frames, np.ones(n, bool), settings.quality, clip.fps, settings.frames_per_packet,
-                                period=period)
-        variants.append((f"surround every {period}", {SURROUND: around.items}))
-    shown_items = variants[2 + SURROUND_PERIODS.index(SHOWN_PERIOD)][1]
+    for quality in SURROUND_QUALITIES:
+        around = surround_layer(frames, np.ones(n, bool), quality, clip.fps, settings.frames_per_packet)
+        variants.append((f"surround q{quality} ({around.fmt.width}x{around.fmt.height} crf {around.fmt.quality} "
+                         f"every {around.period})", {SURROUND: around.items}))
+    shown_items = variants[2 + SURROUND_QUALITIES.index(SHOWN_QUALITY)][1]
     whole = decide(wire, values, settings, clip.fps, frames, np.ones(n, bool), motion=layers,
                    motion_note=" ".join(report.notices), surround=shown_items, quality=settings.quality)
     variants.append((f"whole picture auto: {whole.chosen.name}", whole.chosen.layers))
@@ -111,13 +114,15 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
         if progress:
             progress(f"{spec.label}: {label}: full {rows[-1]['full_psnr']:.2f} dB, face {rows[-1]['face_psnr']:.2f} dB")
     shown = int(np.flatnonzero(found)[-1])  # the last frame: the camera has drifted furthest from training
-    chosen = [decoded[0], decoded[1], decoded[2 + SURROUND_PERIODS.index(SHOWN_PERIOD)]]
+    chosen = [decoded[0], decoded[1], decoded[2 + SURROUND_QUALITIES.index(SHOWN_QUALITY)],
+              decoded[2 + SURROUND_QUALITIES.index(HIGHER_QUALITY)]]
     auto = " (auto)"
     names = ("original", "without", "camera motion" + ("" if whole.chosen.name == CHOSE_SURROUND else auto),
-             f"surround every {SHOWN_PERIOD}" + (auto if whole.chosen.name == CHOSE_SURROUND else ""))
+             f"surround q{SHOWN_QUALITY}" + (auto if whole.chosen.name == CHOSE_SURROUND else ""),
+             f"surround q{HIGHER_QUALITY}")
     panels = [labelled_row([frames[shown]] + [d[shown] for d in chosen], names),
               labelled_row([error_image(frames[shown], d[shown]) for d in (frames, *chosen)],
-                           ("", *[f"|error| x{ERROR_GAIN}"] * 3))]
+                           ("", *[f"|error| x{ERROR_GAIN}"] * 4))]
     video = [labelled_row([frames[t]] + [d[t] for d in chosen], names) for t in range(n)]
     result = {"clip": os.path.basename(path), "train": f"{spec.train.start}:{spec.train.stop}",
               "test": f"{spec.test.start}:{spec.test.stop}", "fps": fps, "frames": n,
@@ -168,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="side-by-side PNG to write (original | without | camera motion | surround, and "
                              "their errors)")
     parser.add_argument("--video", default="docs/figures/whole_picture.mp4",
-                        help="side-by-side video of the held-out frames to write (the same four panels)")
+                        help="side-by-side video of the held-out frames to write (the same five panels)")
     records.add_record_option(parser)
     args = parser.parse_args(argv)
     from codec.errors import SadmError

@@ -67,6 +67,7 @@ BENCHES: tuple[Bench, ...] = (
           "SADM against texture updating, raw texture by JPEG/WebP and x264/x265/SVT-AV1/VP9 at their floors "
           "and above, on the same held-out frames and pixels.",
           (("out/bench/rd_face.png", "docs/figures/rd_face.png"),
+           ("out/bench/rd_full.png", "docs/figures/rd_full.png"),
            ("out/bench/side_by_side.png", "docs/figures/side_by_side.png"))),
     Bench("spread", "tools.spread", (), "How far the demo's figures move with the machine's arithmetic",
           "`sadm demo` under four configurations that differ between machines: this one, OpenCV without its "
@@ -93,8 +94,8 @@ BENCHES: tuple[Bench, ...] = (
     Bench("camera_motion_bench", "tools.camera_motion_bench", (),
           "The whole picture (`sadm encode --camera-motion`, `--surround`)",
           "Full-frame, head and face PSNR and kbit/s without the whole-picture layers, with the background layer "
-          "(the plate moved with the camera) and with the surround layer at four periods, on held-out frames of "
-          "carphone and single_face.",
+          "(the plate moved with the camera) and with the surround layer at each setting of its ladder, on held-out "
+          "frames of carphone and single_face.",
           images=("docs/figures/camera_motion.png", "docs/figures/whole_picture.mp4")),
     Bench("scene_cut_bench", "tools.scene_cut_bench", (), "The conventional layer (`sadm encode`, issue 18)",
           "Carphone cut to bikes and bigbuckbunny, and carphone with a patch over the mouth: frames per layer, "
@@ -140,6 +141,10 @@ BENCHES: tuple[Bench, ...] = (
           "`sadm stream send` and `sadm stream receive` as two processes on 127.0.0.1, 10 s of held-out video in "
           "real time at 176x144, 640x360 and 1280x720 (upscaled): the sender's CPU per frame beyond start-up, the "
           "rate it kept, and the capture-to-display latency beyond the grouping delay."),
+    Bench("live_learn_bench", "tools.live_learn_bench", (), "The model keeps learning during a live call (issue 16)",
+          "The appearance layer in a live call over TCP on 127.0.0.1 with the live tracker, carphone and "
+          "single_face held out and played back and forth: face PSNR without the layer, with `--appearance` and "
+          "under `--rate`, the rate by layer, the learned state's size and the layer's CPU on the sender."),
     Bench("landmark_bench", "tools.landmark_bench", (), "Landmark tracker: speed, jitter, lag",
           "The tracker against detecting every frame, and the optional One-Euro smoothing's jitter and lag."),
     Bench("loss_bench", "tools.loss_bench", (), "Packet loss over UDP",

@@ -33,8 +33,10 @@ scheduler then runs it on whichever core is free):
   encode --camera-motion`), and **decode, camera motion** - decoding that stream with the plate
   moved by the layer;
 * **decode, surround** - decoding the stream with the surround layer at the default quality's
-  period (`codec.surround.period_for_quality`: a picture every 4th frame), each picture the
-  backdrop of the frames after it (its plate inpainted once per picture);
+  setting (`codec.surround.rung_for_quality`: a picture every 6th frame at the reduced size),
+  each picture the backdrop of the frames after it (its plate filled once per picture), and the
+  same at the ladder's top (``--quality`` 100: a picture every 2nd frame at the finer size, the
+  most the layer decodes);
 * **decode, whole picture auto** - decoding the stream `sadm encode --whole-picture auto` keeps
   (`codec.whole_picture.decide`: camera motion or surround, whichever costs less).
 
@@ -72,6 +74,7 @@ BARS: dict[str, dict[str, float]] = {
     "decode": {"176x144": 300.0, "640x360": 60.0},
     "decode_motion": {"176x144": 300.0, "640x360": 60.0},
     "decode_surround": {"176x144": 300.0, "640x360": 60.0},
+    "decode_surround_top": {"176x144": 300.0, "640x360": 60.0},
     "decode_auto": {"176x144": 300.0, "640x360": 60.0},
 }
 #: The stages, in the order printed: record key -> label.
@@ -82,12 +85,14 @@ STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit, search (fit
           "encode": "encoding (encode_parameters)",
           "decode": "decoding + rendering", "motion": "camera-motion estimation (motion_layers)",
           "decode_motion": "decoding + rendering, camera motion",
-          "decode_surround": "decoding + rendering, surround (every 4th frame)",
+          "decode_surround": "decoding + rendering, surround (default quality: half size, every 6th frame)",
+          "decode_surround_top": "decoding + rendering, surround (quality 100: full size, every 2nd frame)",
           "decode_auto": "decoding + rendering, whole picture auto"}
 #: Rounds of the interleaved decoding stages (`timed_together`).
 DECODE_ROUNDS = 6
 #: The decoding stages, timed together: stage -> the stream it decodes.
-DECODE_STAGES = {"decode": "plain", "decode_motion": "motion", "decode_surround": "surround", "decode_auto": "auto"}
+DECODE_STAGES = {"decode": "plain", "decode_motion": "motion", "decode_surround": "surround",
+                 "decode_surround_top": "surround_top", "decode_auto": "auto"}
 #: Held-out frames timed by the search's fit and refinement by default (the slowest stages).
 FIT_FRAMES = 6
 #: The fast fitter's stages and the search's they are compared with.
@@ -158,13 +163,14 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
     decoded = decode_bytes(streams["motion"], wire=wire)
     out["motion_applied"] = bool(decoded.has_motion)
     from bitstream.layout import SURROUND
-    from codec.surround import period_for_quality
     from codec.surround.clip import surround_layer
     from codec.whole_picture import decide
 
     around = surround_layer(frames, np.ones(len(frames), bool), settings.quality, clip.fps,
-                            settings.frames_per_packet, period=period_for_quality(settings.quality))
+                            settings.frames_per_packet)
     encode({SURROUND: around.items}, "surround")
+    top = surround_layer(frames, np.ones(len(frames), bool), 100, clip.fps, settings.frames_per_packet)
+    encode({SURROUND: top.items}, "surround_top")
     whole = decide(wire, values, settings, clip.fps, frames, np.ones(len(frames), bool), motion=layers["motion"],
                    motion_note=" ".join(layers["report"].notices), surround={SURROUND: around.items},
                    quality=settings.quality)
@@ -348,6 +354,8 @@ def markdown(record: dict) -> str:
     lines = ["| frames/s [per CPU second] | " + " | ".join(sizes[s]["clip"] for s in names) + " |",
              "|---" + "|---:" * len(names) + "|"]
     for stage, label in STAGES.items():
+        if any(stage not in sizes[s] for s in names):
+            continue  # a stage added after the record was made
         cells = []
         for size in names:
             t, r = sizes[size][stage], f["ratios"][size][stage]
@@ -377,11 +385,15 @@ def markdown(record: dict) -> str:
               "(issue 16: fit and refinement >= 30 frames/s; issue 17: decoding >= 300 at 176x144, >= 60 at "
               f"640x360) and against {base}, measured in the same process, both from the CPU-second figures."]
     if all("decode_surround" in sizes[s] for s in names):
-        lines.append("Decoding per CPU second against plain decoding in the same rounds: camera motion / surround "
-                     "/ whole picture auto: " + "; ".join(
+        keys = [k for k in ("decode_motion", "decode_surround", "decode_surround_top", "decode_auto")
+                if all(k in sizes[s] for s in names)]
+        what = {"decode_motion": "camera motion", "decode_surround": "surround",
+                "decode_surround_top": "surround's top", "decode_auto": "whole picture auto"}
+        lines.append("Decoding per CPU second against plain decoding in the same rounds: "
+                     + " / ".join(what[k] for k in keys) + ": " + "; ".join(
                          f"{sizes[s]['clip']} " + " / ".join(
                              f"{sizes[s][k]['cpu_fps'] / sizes[s]['decode']['cpu_fps']:.2f}x"
-                             for k in ("decode_motion", "decode_surround", "decode_auto")) for s in names) + ".")
+                             for k in keys) for s in names) + ".")
     chose = [f"{sizes[s]['clip']} {sizes[s]['auto_choice']}" for s in names if "auto_choice" in sizes[s]]
     if chose:
         lines.append("The whole picture auto stream is the one `sadm encode --whole-picture auto` keeps: "

@@ -30,7 +30,7 @@ from codec.appearance.decide import Decider
 from codec.appearance.innovation import DEFAULT_CODEC, DEFAULT_QUALITY, InnovationCodec
 from codec.appearance.layer import DEFAULT_STEP_SIGMAS, AppearanceLayer, FrameUpdate
 from codec.appearance.state import StateLimits
-from codec.appearance.wire import SETUP, AppearanceWireError, Setup, UpdateBytes
+from codec.appearance.wire import RESET, SETUP, AppearanceWireError, Reset, Setup, UpdateBytes
 from codec.errors import SadmError
 from codec.parameters import ParameterLayout
 
@@ -90,6 +90,118 @@ class AppearanceReport:
         return dict(Counter(self.kinds))
 
 
+class AppearanceEncoder:
+    """The encoder's walk one frame at a time (closed loop): what `code_appearance` runs over a
+    clip and the live sender runs as frames come (`codec.live.appearance`).
+
+    `frame` decides and applies frame ``t``'s update on the state and keeps its entry; `item` gives
+    the payload of the parameter packet for frames [first, first + n) (the setup first when one is
+    due) and forgets those entries. `restart` begins a new state from empty (a live receiver that
+    lost an update asked for it): its item then starts with a `Reset` naming the new epoch and the
+    frame it starts at, so the receiver knows where the new state begins. ``lam`` may change
+    between frames (rate control); the receiver never needs it.
+    """
+
+    def __init__(self, model, settings: AppearanceSettings, *, digests: bool = False):
+        self.model = model
+        self.settings = settings
+        self.digests = digests
+        self.shape = ParameterLayout.of(model)
+        self.report = AppearanceReport()
+        self.epoch = 0
+        self.updates = 0
+        """Updates sent over the whole run (all epochs)."""
+        self._entries: dict[int, tuple[bytes, int]] = {}  # frame -> (update bytes, payload bytes in them)
+        self._start(reset_at=None)
+
+    def _start(self, reset_at: int | None) -> None:
+        s = self.settings
+        self.layer = AppearanceLayer(self.model, s.step_sigmas, s.limits)
+        innovation = InnovationCodec(self.model.texture.space, codec=s.codec, quality=s.quality)
+        self.decider = Decider(self.layer, _LevelsCodec(innovation), s.lam)
+        setup = Setup(s.step_sigmas, s.limits, innovation.header).encode()
+        self._setup = setup
+        self._setup_frame = 0 if reset_at is None else reset_at
+        self._reset = reset_at is not None
+
+    @property
+    def lam(self) -> float:
+        return self.decider.lam
+
+    @lam.setter
+    def lam(self, value: float) -> None:
+        self.decider.lam = float(value)
+
+    def restart(self, frame: int) -> None:
+        """From frame ``frame`` on, code against a new empty state (the next epoch); entries of the
+        frames before it that are still waiting for their packet's item stay as they were."""
+        self.epoch += 1
+        self._start(reset_at=int(frame))
+
+    @property
+    def setup_due(self) -> bool:
+        """A setup (or reset) is still to be sent."""
+        return self._setup is not None
+
+    def frame(self, t: int, frame: np.ndarray | None, values: np.ndarray, found: bool) -> str:
+        """Decide and apply frame ``t`` (``values`` (D,) its parameters as the decoder has them;
+        ``frame`` the source frame, unused when ``found`` is False: both ends still walk it).
+        Returns the kind chosen (none / correction / innovation)."""
+        layer, report = self.layer, self.report
+        pose, b_s = values[self.shape.pose], values[self.shape.shape]
+        if not found:
+            layer.apply(t, pose, b_s, None)
+            report.kinds.append("none")
+            if self.digests:
+                report.digests.append(layer.state.digest())
+            return "none"
+        target = self.model.texture.space.sample(frame, self.model.face_points(pose, b_s))
+        version = layer.state.updates
+        width = layer.coded_width
+        choice = self.decider.choose(t, pose, b_s, target)
+        report.kinds.append(choice.kind)
+        report.mse.append(choice.mse)
+        if self.digests:
+            report.digests.append(layer.state.digest())
+        if choice.update is None:
+            return choice.kind
+        has_delta = choice.update.delta is not None
+        update = UpdateBytes(version, width if has_delta else 0, choice.correction if has_delta else b"",
+                             choice.innovation).encode()
+        self._entries[t] = (update, len(update) - (len(choice.correction) if has_delta else 0)
+                            - len(choice.innovation))
+        self.updates += 1
+        report.bytes_by_part["corrections"] += len(choice.correction) if has_delta else 0
+        report.bytes_by_part["innovations"] += len(choice.innovation)
+        return choice.kind
+
+    @property
+    def pending(self) -> list[int]:
+        """Frames whose entries wait for their packet's item, in order."""
+        return sorted(self._entries)
+
+    def item(self, first: int, n_frames: int, *, empty: bool = False) -> bytes | None:
+        """The payload of the item for the packet of frames [first, first + n_frames): the setup (or
+        reset) if due and within reach, then each updating frame's entry (frame offset | length |
+        update). None when there is nothing to send, unless ``empty``: then b"" (an item sent for
+        every packet lets a receiver over UDP tell a lost item from none)."""
+        out = bytearray()
+        if self._setup is not None and self._setup_frame < first + n_frames:
+            if self._reset:
+                out += Reset(self.epoch, max(self._setup_frame - first, 0)).encode()
+            out += self._setup
+            self.report.bytes_by_part["setup"] += len(out)
+            self._setup = None
+        for t in [t for t in sorted(self._entries) if first <= t < first + n_frames]:
+            update, fields = self._entries.pop(t)
+            entry = encode_varint(t - first, 2) + encode_varint(len(update), 3) + update
+            out += entry
+            self.report.bytes_by_part["fields"] += len(entry) - len(update) + fields
+        if not out:
+            return b"" if empty else None
+        return bytes(out)
+
+
 def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.ndarray,
                     settings: AppearanceSettings, frames_per_item: int,
                     *, digests: bool = False) -> tuple[dict[int, bytes], AppearanceReport]:
@@ -100,49 +212,19 @@ def code_appearance(model, frames: np.ndarray, values: np.ndarray, found: np.nda
     a tracked face (the others send nothing; both ends still walk them). ``digests``: keep the
     state's digest after every frame in the report (it hashes the whole state: for tests).
     """
-    layer = AppearanceLayer(model, settings.step_sigmas, settings.limits)
-    innovation = InnovationCodec(model.texture.space, codec=settings.codec, quality=settings.quality)
-    decider = Decider(layer, _LevelsCodec(innovation), settings.lam)
-    setup = Setup(settings.step_sigmas, settings.limits, innovation.header).encode()
-    shape = ParameterLayout.of(model)
-    groups: dict[int, bytearray] = {0: bytearray(setup)}
-    report = AppearanceReport()
-    report.bytes_by_part["setup"] += len(setup)
+    coder = AppearanceEncoder(model, settings, digests=digests)
     for t in range(len(values)):
-        pose, b_s = values[t, shape.pose], values[t, shape.shape]
-        if not found[t]:
-            layer.apply(t, pose, b_s, None)
-            report.kinds.append("none")
-            if digests:
-                report.digests.append(layer.state.digest())
-            continue
-        target = model.texture.space.sample(frames[t], model.face_points(pose, b_s))
-        version = layer.state.updates
-        width = layer.coded_width
-        choice = decider.choose(t, pose, b_s, target)
-        report.kinds.append(choice.kind)
-        report.mse.append(choice.mse)
-        if digests:
-            report.digests.append(layer.state.digest())
-        if choice.update is None:
-            continue
-        has_delta = choice.update.delta is not None
-        update = UpdateBytes(version, width if has_delta else 0, choice.correction if has_delta else b"",
-                             choice.innovation).encode()
-        key = t - t % frames_per_item
-        entry = encode_varint(t - key, 2) + encode_varint(len(update), 3) + update
-        groups.setdefault(key, bytearray()).extend(entry)
-        report.bytes_by_part["corrections"] += len(choice.correction) if has_delta else 0
-        report.bytes_by_part["innovations"] += len(choice.innovation)
-        report.bytes_by_part["fields"] += len(entry) - (len(choice.correction) if has_delta else 0) \
-            - len(choice.innovation)
-    if len(groups) == 1 and len(groups[0]) == len(setup):
+        coder.frame(t, frames[t] if found[t] else None, values[t], bool(found[t]))
+    report = coder.report
+    if not coder.updates:
         # No frame updated: the layer would carry only its setup. The stream goes without the
         # layer, so SADM-only rates cost nothing more than SADM alone (on carphone under
         # `--whole-picture auto --rate 4`, the setup alone put the stream 2 % over the target).
         report.bytes_by_part["setup"] = 0
         return {}, report
-    return {key: bytes(data) for key, data in groups.items()}, report
+    keys = sorted({0} | {t - t % frames_per_item for t in coder.pending})
+    groups = {key: coder.item(key, frames_per_item) for key in keys}
+    return {key: data for key, data in groups.items() if data is not None}, report
 
 
 def split_group(payload: bytes, key: int, where: str, what: str = "appearance") -> dict[int, bytes]:
@@ -190,75 +272,133 @@ def payload_parts(payloads: dict[int, bytes]) -> dict[str, int]:
 
 
 class AppearanceDecoder:
-    """The decoder's walk: `texture(frame, pose, b_s, received)` for every output frame in order."""
+    """The decoder's walk: `texture(frame, pose, b_s, received)` for every output frame in order.
 
-    def __init__(self, model, payloads: dict[int, bytes], *, where: str = "stream", strict: bool = False):
+    A file's items are all given at once (``payloads``); a live receiver gives them with `add` as
+    they arrive, before playout reaches their frames (``live``: a stopped layer then draws SADM's
+    own face, not the state it held, and a `Reset` from the sender starts a new state from empty
+    at its frame, after which updates apply again).
+    """
+
+    def __init__(self, model, payloads: dict[int, bytes] | None = None, *, where: str = "stream",
+                 strict: bool = False, live: bool = False):
         self.model = model
-        self.payloads = payloads
         self.where = where
         self.strict = strict
+        self.live = live
         self.notices: list[str] = []
         self.layer: AppearanceLayer | None = None
         self.codec: _LevelsCodec | None = None
         self.codec_header = b""
         self.stopped = False
+        self.stops = 0
+        """Times the layer stopped (a live call recovers with a reset and may stop again)."""
         self.applied = 0
+        self.epoch = 0
+        self.epoch_start = 0
+        """Frame at which the state in use started (0, or a reset's frame)."""
         self.updates: dict[int, bytes] = {}
         self._damaged: list[tuple[int, str]] = []  # (first frame of a damaged item, why), in order
-        first = payloads.get(0)
-        if first is None:
+        self._resets: dict[int, tuple[int, Setup]] = {}  # frame -> (epoch, setup) of a reset not yet reached
+        if payloads is None:
+            return
+        if payloads.get(0) is None:
             self._stop("the appearance setup (frame 0) is missing")
             return
-        try:
-            setup, rest = split_setup(first, f"{where}: frame 0")
-        except AppearanceWireError as exc:
-            self._stop(str(exc))
-            return
         for key, payload in sorted(payloads.items()):
-            try:
-                self.updates.update(split_group(rest if key == 0 else payload, key, f"{where}: frame {key}"))
-            except AppearanceWireError as exc:
-                self._damaged.append((key, str(exc)))
-        if setup is None:
-            self._stop("frame 0's appearance item carries no setup")
-            return
-        self.layer = AppearanceLayer(model, setup.step_sigmas, setup.limits)
-        self.codec = _LevelsCodec(InnovationCodec(model.texture.space))
+            self.add(key, payload)
+        if self.layer is None:
+            damaged = [why for key, why in self._damaged if key == 0]
+            self._stop(damaged[0] if damaged else "frame 0's appearance item carries no setup")
+
+    def add(self, key: int, payload: bytes) -> None:
+        """One item's payload (``key``: its packet's first frame): its setup or reset, its updates."""
+        where = f"{self.where}: frame {key}"
+        try:
+            rest = payload
+            if payload[:1] == bytes([RESET]):
+                reset, rest = Reset.parse(payload, where)
+                setup, rest = Setup.parse(rest, where)
+                if reset.epoch > self.epoch:
+                    self._resets[key + reset.offset] = (reset.epoch, setup)
+            else:
+                setup, rest = split_setup(payload, where)
+                if setup is not None and key != 0:
+                    raise AppearanceWireError(f"{where}: an appearance setup after frame 0")
+                if setup is not None and self.layer is None and self.epoch == 0:
+                    self._begin(setup)
+            self.updates.update(split_group(rest, key, where))
+        except AppearanceWireError as exc:
+            self._damaged.append((key, str(exc)))
+            self._damaged.sort()
+
+    def _begin(self, setup: Setup) -> None:
+        self.layer = AppearanceLayer(self.model, setup.step_sigmas, setup.limits)
+        self.codec = _LevelsCodec(InnovationCodec(self.model.texture.space))
         self.codec_header = setup.codec_header
+
+    def stop(self, reason: str) -> None:
+        """The state is no longer the encoder's (``reason``): stop applying updates."""
+        self._stop(reason)
 
     def _stop(self, reason: str) -> None:
         if self.strict:
             raise SadmError(f"{self.where}: appearance layer: {reason}")
         if not self.stopped:
-            self.notices.append(f"appearance layer stopped: {reason}; the face is drawn from the state held "
-                                "before it (no later updates)")
+            self.stops += 1
+            shown = ("SADM's own face is drawn until the sender starts a new state" if self.live else
+                     "the face is drawn from the state held before it (no later updates)")
+            self.notices.append(f"appearance layer stopped: {reason}; {shown}")
         self.stopped = True
 
+    def _restart(self, frame: int) -> None:
+        """A reset reaches ``frame``: a new state from empty, updates apply again."""
+        epoch, setup = self._resets.pop(frame)
+        self._resets = {f: r for f, r in self._resets.items() if r[0] > epoch}
+        self.epoch, self.epoch_start, self.stopped = epoch, frame, False
+        self._damaged = [d for d in self._damaged if d[0] >= frame]
+        self._begin(setup)
+
     def texture(self, frame: int, pose: np.ndarray, shape_params: np.ndarray, received: bool) -> np.ndarray | None:
-        """The frame's shape-normalised texture (None: draw SADM's own, the layer never started)."""
+        """The frame's shape-normalised texture (None: draw SADM's own, the layer never started or,
+        live, is stopped)."""
+        if frame in self._resets:
+            self._restart(frame)
         layer = self.layer
         if layer is None:
             return None
         if not received and not self.stopped:
             self._stop(f"frame {frame}'s parameters were concealed")
         if self.stopped:
-            return layer.texture(layer.state.predict(pose, shape_params).codes)
+            return None if self.live else self._held(pose, shape_params)
         update = None
         if self._damaged and frame >= self._damaged[0][0]:
             self._stop(self._damaged[0][1])
-            return layer.texture(layer.state.predict(pose, shape_params).codes)
-        payload = self.updates.get(frame)
+            return None if self.live else self._held(pose, shape_params)
+        payload = self.updates.pop(frame, None)
         if payload is not None:
             try:
                 update = self._update(frame, payload)
-            except SadmError as exc:
-                if self.strict:
+            except (SadmError, ValueError, IndexError) as exc:  # BitstreamError is a ValueError
+                if self.strict and isinstance(exc, SadmError):
                     raise
-                self._stop(str(exc))
-                return self._held(pose, shape_params)
+                self._stop(str(exc) if isinstance(exc, SadmError) else
+                           f"{self.where}: frame {frame}: appearance update does not decode ({exc})")
+                return None if self.live else self._held(pose, shape_params)
         codes = layer.apply(frame, pose, shape_params, update)
         self.applied += update is not None
         return layer.texture(codes)
+
+    def reset_due(self, frame: int) -> bool:
+        """A reset received from the sender starts a new state at ``frame``."""
+        return frame in self._resets
+
+    def forget_before(self, frame: int) -> None:
+        """Drop what concerns frames before ``frame`` (a live receiver's bounded memory)."""
+        for t in [t for t in self.updates if t < frame]:
+            del self.updates[t]
+        for t in [t for t in self._resets if t < frame]:
+            del self._resets[t]
 
     def _held(self, pose: np.ndarray, shape_params: np.ndarray) -> np.ndarray:
         """A frame drawn from the state as held (predicted, nothing applied): after the layer stopped."""

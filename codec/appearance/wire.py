@@ -29,6 +29,9 @@ from codec.appearance.state import StateLimits
 from codec.errors import SadmError
 
 SETUP = 0x80
+RESET = 0x81
+"""First byte of a reset: a live sender's new state from empty (`Reset`), before its setup."""
+MAX_EPOCH = (1 << 21) - 1
 KIND_CORRECTION, KIND_INNOVATION = 1, 2
 MAX_WIDTH = 255
 STEP_UNITS = 256
@@ -80,6 +83,39 @@ class Setup:
             return setup, bytes(data[pos + length:])
         except (BitstreamError, IndexError) as exc:
             raise AppearanceWireError(f"{where}: appearance setup does not parse ({exc})") from None
+
+
+@dataclass(frozen=True)
+class Reset:
+    """A live sender began a new state from empty (a receiver that lost an update asked for it):
+    ``epoch`` counts the states of the call (the first, with the plain `Setup`, is 0), ``offset``
+    the frame, within the item's packet, the new state starts at. A `Setup` follows; the item's
+    entries before ``offset`` still belong to the state before. Only live calls send it::
+
+        RESET | epoch (varint) | offset (varint) | Setup ...
+    """
+
+    epoch: int
+    offset: int = 0
+
+    def encode(self) -> bytes:
+        if not 1 <= self.epoch <= MAX_EPOCH or not 0 <= self.offset < 1 << 14:
+            raise ValueError(f"appearance reset out of range: epoch {self.epoch}, offset {self.offset}")
+        return bytes([RESET]) + encode_varint(self.epoch, 3) + encode_varint(self.offset, 2)
+
+    @classmethod
+    def parse(cls, data: bytes, where: str) -> tuple[Reset, bytes]:
+        """The reset at the start of ``data`` and the bytes after it (its setup, then entries)."""
+        try:
+            if len(data) < 3 or data[0] != RESET:
+                raise BitstreamError("not a reset")
+            epoch, pos = decode_varint(data, 1, max_bytes=3)
+            offset, pos = decode_varint(data, pos, max_bytes=2)
+            if not epoch:
+                raise BitstreamError("epoch 0")
+            return cls(epoch, offset), bytes(data[pos:])
+        except (BitstreamError, IndexError) as exc:
+            raise AppearanceWireError(f"{where}: appearance reset does not parse ({exc})") from None
 
 
 @dataclass(frozen=True)

@@ -18,10 +18,10 @@ REFINED = "sadm-refined"
 APPEARANCE = "appearance"
 #: Its target rates, kbit/s all in (model excluded): from where the layer starts to 32 kbit/s.
 DEFAULT_APPEARANCE_RATES = (2.0, 4.0, 8.0, 16.0, 32.0)
-#: SADM with the surround layer (`sadm encode --surround`), one point per surround period.
+#: SADM with the surround layer (`sadm encode --surround`), one point per setting of its ladder.
 SURROUND = "surround"
-#: Its periods (frames per surround picture), densest first.
-DEFAULT_SURROUND_PERIODS = (1, 2, 4, 8, 12)
+#: Its ``--quality`` values: one on each rung of the layer's ladder (`codec.surround.LADDER`).
+DEFAULT_SURROUND_QUALITIES = (10, 25, 40, 55, 70, 80, 90, 100)
 OURS = ("sadm", REFINED, APPEARANCE, SURROUND, "texture", "pixel-jpeg", "pixel-webp")
 METHODS = OURS + tuple(f"{name}{suffix}" for name in CONVENTIONAL for suffix in ("", "-crop"))
 ALIASES = {

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from codec.bench.methods import REFERENCE_QUALITY, REFINED, STILL_SCALE, display_name
+from codec.bench.methods import APPEARANCE, REFERENCE_QUALITY, REFINED, STILL_SCALE, SURROUND, display_name
 from codec.bench.scoring import Point
 
-_COLOURS = {"sadm": "#d62728", REFINED: "#7b0f10",
+_COLOURS = {"sadm": "#d62728", REFINED: "#7b0f10", APPEARANCE: "#e377c2", SURROUND: "#000000",
             "texture": "#ff7f0e", "pixel-jpeg": "#8c564b", "pixel-webp": "#9467bd",
             "x264": "#1f77b4", "x265": "#2ca02c", "av1": "#17becf", "vp9": "#7f7f7f"}
-_MARKERS = {"sadm": "o", REFINED: "*",
+_MARKERS = {"sadm": "o", REFINED: "*", APPEARANCE: "d", SURROUND: "o",
             "texture": "s", "pixel-jpeg": "^", "pixel-webp": "v", "x264": "D", "x265": "P",
             "av1": "X", "vp9": "h"}
 
@@ -26,7 +26,7 @@ def _style(method: str) -> dict:
                 "linewidth": 1.0}
     style = {"color": _COLOURS.get(base, "k"), "marker": _MARKERS.get(base, "o"), "linewidth": 1.6,
              "linestyle": "--" if method.endswith("-crop") else "-"}
-    if method in ("sadm", REFINED):
+    if method in ("sadm", REFINED, SURROUND):
         style["linewidth"] = 2.4
     return style
 

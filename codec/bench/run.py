@@ -19,7 +19,7 @@ from codec.bench.methods import (
     DEFAULT_IMAGE_QUALITIES,
     DEFAULT_QUALITIES,
     DEFAULT_RATE_STEPS,
-    DEFAULT_SURROUND_PERIODS,
+    DEFAULT_SURROUND_QUALITIES,
     METHODS,
     OURS,
     OVERLAP_LABEL,
@@ -125,7 +125,7 @@ def run_bench(args: argparse.Namespace) -> dict:
     n_ours = (len(args.qualities) * (("sadm" in ours) * (1 + len(args.regressors)) + (REFINED in ours)
                                      + ("texture" in ours))
               + len(args.image_qualities) * sum(m.startswith("pixel-") for m in ours)
-              + len(args.appearance_rates) * (APPEARANCE in ours) + len(args.surround_periods) * (SURROUND in ours))
+              + len(args.appearance_rates) * (APPEARANCE in ours) + len(args.surround_qualities) * (SURROUND in ours))
     progress = Progress(n_ours)
     context = {"frames": test_clip.frames, "bgr": ycc_to_bgr(test_clip.frames), "landmarks": test_tracked.landmarks,
                "found": found, "fps": clip.fps, "box": box, "still_index": still_index}
@@ -193,7 +193,7 @@ def assemble(args, points, skipped, notes, overlap, video, train_range, test_ran
         "face_crop_box": list(box), "still_frame": test_range[0] + still_index, "jobs": jobs,
         "methods": args.methods, "qualities": args.qualities, "image_qualities": args.image_qualities,
         "rate_steps": args.rate_steps, "appearance_rates": args.appearance_rates,
-        "surround_periods": args.surround_periods,
+        "surround_qualities": args.surround_qualities,
         "shape_quality": args.shape_quality, "train_seconds": train_seconds,
         "train_regressor": report.regressor, **info, "call_seconds": CALL_SECONDS,
         "conventional_rate_control": "floor = lowest_reachable_rate; targets = floor x rate steps by crf-search",
@@ -272,7 +272,7 @@ def command_line(args: argparse.Namespace) -> str:
              ("--image-qualities", args.image_qualities, list(DEFAULT_IMAGE_QUALITIES)),
              ("--rate-steps", args.rate_steps, list(DEFAULT_RATE_STEPS)), ("--regressors", args.regressors, []),
              ("--appearance-rates", args.appearance_rates, list(DEFAULT_APPEARANCE_RATES)),
-             ("--surround-periods", args.surround_periods, list(DEFAULT_SURROUND_PERIODS)))
+             ("--surround-qualities", args.surround_qualities, list(DEFAULT_SURROUND_QUALITIES)))
     for flag, value, default in lists:
         if list(value) != default:
             parts += [flag, ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)]

@@ -309,13 +309,13 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
         from codec.surround.clip import surround_layer
 
         sadm_values, analyse_ms = base_values()
-        for period in args.surround_periods:
+        for quality in args.surround_qualities:
             t0 = time.perf_counter()
-            settings = EncoderSettings()
-            layer = surround_layer(frames, np.ones(n, bool), settings.quality, fps, settings.frames_per_packet,
-                                   period=period)
+            settings = EncoderSettings()  # the face at the default quality: the ladder sets the surround alone
+            layer = surround_layer(frames, np.ones(n, bool), quality, fps, settings.frames_per_packet)
+            period = layer.period
             data, encoded, _ = encode_parameters(wire, sadm_values, settings, fps, layers={SURROUND_LAYER: layer.items})
-            name = f"{SURROUND}_every{period}.sadm"
+            name = f"{SURROUND}_q{quality}.sadm"
             _write(os.path.join(streams, name), data)
             encode_ms = track_ms + analyse_ms + 1000.0 * (time.perf_counter() - t0) / n
             t0 = time.perf_counter()
@@ -323,8 +323,9 @@ def run_ours(args, out: str, model_path: str, clip, tracked, track_seconds: floa
                 decoded = render_clip(decode_bytes(handle.read(), wire=wire, where=name))
             decode_ms = 1000.0 * (time.perf_counter() - t0) / n
             account = encoded.account
-            measure(SURROUND, "surround", f"every {period}", {
-                "period": period, "codec_quality": layer.fmt.quality, "coded_size": [layer.fmt.width, layer.fmt.height],
+            measure(SURROUND, "surround", f"q{quality} ({layer.fmt.width}x{layer.fmt.height} every {period})", {
+                "quality": quality, "period": period, "codec_quality": layer.fmt.quality,
+                "coded_size": [layer.fmt.width, layer.fmt.height],
                 "pictures": len(layer.report.pictures), "surround_bytes": layer.report.packet_bytes
                 + layer.report.field_bytes, "stream_bytes": len(data), "model_wire_bytes": len(compact.data)},
                 [f"streams/{name}"], os.path.getsize(os.path.join(streams, name)),

@@ -49,6 +49,21 @@ def real_number(lo: float, hi: float = math.inf, *, include_lo: bool = True, inc
     return convert
 
 
+def rate_kbps(hi: float) -> Callable[[str], float]:
+    """A converter for ``--rate``: kbit/s from 0.1 to ``hi``."""
+
+    def convert(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not 0.1 <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r}: a rate in kbit/s from 0.1 to {hi:g}")
+        return value
+
+    return convert
+
+
 _SIZE_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
 
 

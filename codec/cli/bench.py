@@ -11,7 +11,7 @@ from codec.bench.methods import (
     DEFAULT_IMAGE_QUALITIES,
     DEFAULT_QUALITIES,
     DEFAULT_RATE_STEPS,
-    DEFAULT_SURROUND_PERIODS,
+    DEFAULT_SURROUND_QUALITIES,
     METHODS,
     OVERLAP_LABEL,
 )
@@ -102,9 +102,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--appearance-rates", type=_rates, default=list(DEFAULT_APPEARANCE_RATES),
                         help="target rates (kbit/s, all in, model excluded) of the appearance layer's curve "
                              "(default " + ",".join(f"{v:g}" for v in DEFAULT_APPEARANCE_RATES) + ")")
-    parser.add_argument("--surround-periods", type=_int_list(1, 255), default=list(DEFAULT_SURROUND_PERIODS),
-                        help="frames per picture of the surround layer's curve (default "
-                             + ",".join(str(v) for v in DEFAULT_SURROUND_PERIODS) + ")")
+    parser.add_argument("--surround-qualities", type=_int_list(0, 100), default=list(DEFAULT_SURROUND_QUALITIES),
+                        help="--quality values of the surround layer's curve, each coding at its setting of the "
+                             "layer's ladder (default "
+                             + ",".join(str(v) for v in DEFAULT_SURROUND_QUALITIES) + ")")
     parser.add_argument("--regressor", choices=CHOICES, default=DEFAULT_REGRESSOR,
                         help=f"SADM regressor to train (default {DEFAULT_REGRESSOR})")
     parser.add_argument("--texture-components", type=_jobs, default=None,

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from codec.cli.argtypes import add_fitter_option, byte_size, whole_number
+from codec.cli.argtypes import add_fitter_option, byte_size, rate_kbps, whole_number
 from codec.conventional import CODEC_NAMES, DEFAULT_CODEC
 from codec.errors import SadmError
 
@@ -50,15 +50,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     encode.add_argument("--appearance", action="store_true",
                         help="add the appearance layer: per frame, rate-distortion optimised at --quality, a "
                              "correction of SADM's texture or a coded innovation the model learns (issue 15)")
-    encode.add_argument("--rate", type=_rate, metavar="KBPS",
+    encode.add_argument("--rate", type=rate_kbps(10000), metavar="KBPS",
                         help="meet this rate (kbit/s, all framing in, model excluded) with the appearance layer")
     encode.add_argument("--camera-motion", action="store_true",
                         help="add the background layer: the camera's motion, estimated against the model's plate "
                              "and coded in ~0.5 kbit/s, moves the scenery behind the head (issue 17)")
     encode.add_argument("--surround", action="store_true",
                         help="add the surround layer: the body, hair and scenery as a low-rate video (one picture "
-                             "every --surround-period frames, at reduced size) that the model's face is drawn on "
-                             "(issue 17; not with --camera-motion)")
+                             "every few frames, its size, codec quality and period from --quality or --rate) that "
+                             "the model's face is drawn on (issue 17; not with --camera-motion)")
     encode.add_argument("--whole-picture", choices=WHOLE_PICTURE, metavar="|".join(WHOLE_PICTURE),
                         help="auto: code the clip with the camera motion and with the surround layer, decode both "
                              "and keep the one with the lower full-frame distortion + lambda x rate at --quality "
@@ -66,8 +66,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                              "camera-motion: the same as --surround, --camera-motion")
     encode.add_argument("--surround-period", type=whole_number(1, MAX_PERIOD), default=None, metavar="N",
                         help=f"frames per surround picture (default: from --quality, {DEFAULT_PERIOD} at "
-                             f"{DEFAULT_QUALITY}; with --rate, the densest that leaves a quarter of the rate to "
-                             "the face)")
+                             f"{DEFAULT_QUALITY}; with --rate, the highest setting that leaves a quarter of the "
+                             "rate to the face)")
     encode.add_argument("--no-conventional", action="store_true",
                         help="never switch to the conventional layer (frames without a face repeat the last "
                              "parameters, as before issue 18)")
@@ -180,7 +180,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
             choice = None
     surround = whole = None
     if args.surround or auto:
-        from codec.surround import RATE_PERIODS, RATE_SHARE
+        from codec.surround import RATE_SHARE
         from codec.surround.clip import SurroundPlan
 
         drawn = np.ones(len(clip.frames), bool) if choice is None else ~choice.conventional
@@ -188,7 +188,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
                                    period=args.surround_period, codec=args.conventional_codec)
         if args.rate is None:
             surround = plan_around.at(args.quality)
-        else:  # the densest period that leaves a quarter of the rate to the face (auto: the densest within it)
+        else:  # the highest rung that leaves a quarter of the rate to the face (auto: the highest within it)
             base_kbps = 8.0 * (len(data) - encoded.account.model_bytes) * float(clip.fps) / len(clip.frames) / 1000
             surround = plan_around.for_rate(args.quality, args.rate, base_kbps, share=1.0 if auto else RATE_SHARE)
         from bitstream.layout import SURROUND
@@ -196,9 +196,9 @@ def cmd_encode(args: argparse.Namespace) -> int:
         if auto:
             from codec.whole_picture import decide
 
-            options = [surround]  # under --rate: from the densest period that may fit to the sparsest
-            if args.rate is not None and args.surround_period is None:
-                options += [plan_around.at(args.quality, p) for p in RATE_PERIODS if p > surround.period]
+            options = [surround]  # under --rate: from the highest rung that may fit to the lowest
+            if args.rate is not None:
+                options += plan_around.below(surround)
             whole = decide(wire, values, settings, clip.fps, clip.frames, drawn, motion=motion_candidate,
                            motion_note="the warning above" if motion.notices else "",
                            surround=[{SURROUND: o.items} for o in options], quality=args.quality,
@@ -366,16 +366,6 @@ def _print_scores(frames, local, landmarks, on_model) -> None:
             return
         line += f" over the model's {int(on_model.sum())} frames; "
     print(line + f"full {full.mean():.2f} dB over all {len(frames)} frames (luma PSNR)")
-
-
-def _rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0.1 <= value <= 10000:
-        raise argparse.ArgumentTypeError(f"{text!r}: a rate in kbit/s from 0.1 to 10000")
-    return value
 
 
 def cmd_decode(args: argparse.Namespace) -> int:

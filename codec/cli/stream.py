@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from codec.cli.argtypes import add_fitter_option, real_number, whole_number
+from codec.cli.argtypes import add_fitter_option, rate_kbps, real_number, whole_number
 from codec.errors import SadmError
 
 _drop = real_number(0.0, 1.0, include_hi=False, hint=", e.g. 0.05 for 5 %")
@@ -84,6 +84,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     send.add_argument("--conventional-codec", choices=tuple(CODEC_NAMES), default=DEFAULT_CODEC,
                       help="codec of the conventional layer: frames the model cannot draw (no face, a new "
                            f"scene, another person) go as low-delay video (default {DEFAULT_CODEC})")
+    learn = send.add_mutually_exclusive_group()
+    learn.add_argument("--appearance", action="store_true",
+                       help="run the appearance layer: the model keeps learning during the call, identically at "
+                            "both ends (corrections and innovations, rate-distortion optimised at --quality)")
+    learn.add_argument("--rate", type=rate_kbps(100000), metavar="KBPS",
+                       help="the appearance layer at this rate (kbit/s, everything the call sends, the model "
+                            "excluded): lambda follows a leaky bucket per packet")
     send.add_argument("--json", action="store_true", help="figures and results as JSON lines on stdout")
     send.set_defaults(handler=cmd_send)
 
@@ -116,6 +123,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     keygen = actions.add_parser("keygen", help="make a pre-shared key for --key (a file only its owner can read)")
     keygen.add_argument("-o", "--output", required=True, metavar="FILE", help="where to write the key (mode 0600)")
     keygen.set_defaults(handler=cmd_keygen)
+
+
+def _appearance_budget(realtime: bool) -> float | None:
+    """The appearance layer's time budget per frame: in a real-time call, `BUDGET_MS`; with --fast
+    there is no frame time to keep, so every frame is decided."""
+    from codec.live.appearance import BUDGET_MS
+
+    return BUDGET_MS if realtime else None
 
 
 def _byte_count(text: str) -> int:
@@ -177,7 +192,9 @@ def cmd_send(args: argparse.Namespace) -> int:
                           drop=args.drop, seed=args.seed, frames_per_packet=args.frames_per_packet,
                           intra_period=args.intra_period, timeout=args.timeout,
                           refine_iterations=args.refine_iterations if args.refine else 0, fitter=args.fitter,
-                          key=_key(args.key), conventional=None if args.no_conventional else args.conventional_codec)
+                          key=_key(args.key), conventional=None if args.no_conventional else args.conventional_codec,
+                          appearance=args.appearance, rate_kbps=args.rate,
+                          appearance_budget_ms=_appearance_budget(args.realtime))
     printer = FigurePrinter(args.json)
     transport = "udp" if args.udp else "tcp"
     try:

@@ -19,7 +19,8 @@ class FrameAnalyser:
     ``fitter`` (`codec.refine.auto_method`): with Gauss-Newton (`codec.canonical_fit`), each frame's
     parameters are fitted to the frame for SADM's render (the encoder's refinement, a model fit of
     pose and b_s to the frame), from the tracked values or the previous frame's, whichever the model
-    explains better: 15-20 ms a frame on one core at any frame size. A landmark fit (the span
+    explains better: 9-13 CPU ms a frame at any frame size (`tools.speed_bench`), dlib's tracking
+    about as much again. A landmark fit (the span
     target) before it changed the held-out face PSNR by under 0.01 dB on carphone and single_face
     at 640x360 and 1280x720, for 1.6 times the time, so it is not run. `SEARCH` sends the tracked
     parameters. ``refine_iterations`` > 0 then refines them further by analysis by synthesis

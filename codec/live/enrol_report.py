@@ -37,6 +37,7 @@ class EnrolReport:
     max_gap_ms: float = 0.0  # longest time between two pictures sent, and the frame after it
     max_gap_frame: int = 0
     track_cpu_s: float = 0.0  # of ``train_cpu_s``, tracking the window's landmarks
+    warmed_frames: int = 0  # frames the stream's analyser followed during the transfer (warm at the switch)
 
 
 def enrol_record(report: EnrolReport) -> dict:

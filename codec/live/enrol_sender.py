@@ -31,6 +31,9 @@ from codec.live.sender import Link, SendOptions, SendReport, connect, run_sender
 from codec.live.trainer import MIN_FACES, BackgroundTrainer, TrainResult
 from codec.wire import WireModel
 
+WARM_FRAMES = 3
+"""The stream's analyser analyses the last this many frames before the switch (`_Prepared`)."""
+
 STATUS_PERIOD_S = 1.0
 """How often the sender tells the receiver what it is doing during enrolment (seconds; also what
 keeps the receiver's packet deadline from expiring while ``--fast`` waits for the training)."""
@@ -145,14 +148,35 @@ class _Prepared(threading.Thread):
     """The model rebuilt from its bytes (0.1 s at 640x360), the stream's analyser (dlib's tracker,
     the Gauss-Newton fitter's precomputation: 0.4 s) and header (its entropy tables: 0.2 s), made
     in a thread while the model's parts go out, so none stalls a frame (numpy releases the GIL for
-    most of it)."""
+    most of it).
+
+    Then the analyser is warmed on the call's frames that `offer` hands over (the transfer's first
+    and its last `WARM_FRAMES`; one at a time, a frame that arrives while one is analysed replacing
+    the one waiting). Why: the stream's first packet waits for its frames' analysis, and a cold
+    analyser is slow on them: dlib's detector on the first frame (50-100 ms at 640x360) and the
+    first fits. Warm, the first model frame is tracked from a frame or two before it, as every
+    later one is; the warm-up's frames count in none of the stream's figures. Not every frame of
+    the transfer: this thread's Python holds the GIL, and analysing every frame slowed the
+    enrolment loop's pictures (a 2.4 s transfer took 6.8 s on the loaded 2-core VM).
+    """
 
     def __init__(self, result: TrainResult, options: SendOptions, fps: Fraction):
         super().__init__(daemon=True)
         self.result_, self.options, self.fps = result, options, fps
         self.made = None
         self.error: BaseException | None = None
+        self.warmed = 0
+        """Frames the analyser analysed before the switch."""
+        self._newest: np.ndarray | None = None  # offered, not yet analysed
+        self._last: np.ndarray | None = None  # the last offered
+        self._offered = threading.Event()
+        self._switch = threading.Event()
         self.start()
+
+    def offer(self, frame: np.ndarray) -> None:
+        """The call's newest frame (YCrCb), for the analyser to follow until the switch."""
+        self._newest = self._last = frame
+        self._offered.set()
 
     def run(self) -> None:
         from codec.live.analyser import FrameAnalyser
@@ -163,12 +187,26 @@ class _Prepared(threading.Thread):
             wire.model.training = self.result_.training  # as `WireModel.of` keeps them (entropy tables)
             analyser = FrameAnalyser(wire.model, float(self.fps), fitter=self.options.fitter,
                                      refine_iterations=self.options.refine_iterations)
-            self.made = (wire, analyser, stream_header(wire, self.options, self.fps))
+            header = stream_header(wire, self.options, self.fps)
+            while not self._switch.is_set():
+                if not self._offered.wait(0.02):
+                    continue
+                self._offered.clear()
+                frame, self._newest = self._newest, None
+                if frame is not None and not self._switch.is_set():
+                    analyser(frame)
+                    self.warmed += 1
+            if not self.warmed and self._last is not None:  # a transfer faster than the making (--fast)
+                analyser(self._last)
+                self.warmed = 1
+            analyser.seconds, analyser.faces = 0.0, 0  # the stream's figures count its own frames
+            self.made = (wire, analyser, header)
         except BaseException as exc:  # noqa: BLE001 - raised in the sender's thread by `result`
             self.error = exc
 
     def result(self):
-        """(wire model, analyser, header), once made."""
+        """(wire model, analyser, header), once made (the analyser stops following the call)."""
+        self._switch.set()
         self.join()
         if self.error is not None:
             raise self.error
@@ -296,6 +334,8 @@ class _Enrolment:
                     self._write(offer_message(len(data), fingerprint))
                     transfer_started = time.monotonic()
             if data is not None:
+                if parts == 0 or len(data) - offset <= WARM_FRAMES * self.per_frame:
+                    prepared.offer(frame)
                 self._write(part_message(offset, data[offset:offset + self.per_frame]))
                 offset = min(offset + self.per_frame, len(data))
                 parts += 1
@@ -324,7 +364,8 @@ class _Enrolment:
                              kbps=8 * self.wire_bytes / max(seconds, 1e-9) / 1000, saved=result.saved,
                              fingerprint=wire.fingerprint.hex(),
                              loop_cpu_ms=1000 * (time.thread_time() - cpu) / max(index, 1),
-                             max_gap_ms=1000 * max_gap[0], max_gap_frame=max_gap[1], track_cpu_s=result.track_cpu_s)
+                             max_gap_ms=1000 * max_gap[0], max_gap_frame=max_gap[1], track_cpu_s=result.track_cpu_s,
+                             warmed_frames=prepared.warmed)
         self.printer.notice(f"enrolment: model sent in {parts} parts over {report.transfer_s:.1f} s; switching to "
                             f"the model at frame {index}")
         return wire, (analyser, header), report

@@ -361,6 +361,7 @@ class Receiver:
             self._drop(conn, reason, kind=ControlKind.REFUSED)
             return
         s = _Session(conn, header, self.transport)
+        s.record_appearance = self.options.record_appearance
         if conn.inbound is not None:
             s.udp_opener = UdpOpener(conn.inbound.keys.sender_udp, header)
             s.figures.seal_bytes = TAG_BYTES
@@ -614,6 +615,8 @@ class Receiver:
         s.playout.packet(placed, now)
         if s.conventional is not None:
             s.conventional.packet(placed.first_frame, placed.n_frames)
+        if s.appearance is not None:
+            s.appearance.packet(placed.first_frame, placed.n_frames)
         self._bounds(s)
 
     def _end(self, s: _Session, total_frames: int | None, now: float, n_packets: int | None = None) -> None:
@@ -670,6 +673,9 @@ class Receiver:
             self._show(s, entry)
             if s.conventional is not None and not s.finishing and s.conventional.wants_key(now):
                 self._send(s.conn, ControlKind.KEY_PICTURE)
+            epoch = None if s.appearance is None or s.finishing else s.appearance.wants_reset(now)
+            if epoch is not None:
+                self._send(s.conn, ControlKind.APPEARANCE_RESET, str(epoch))
         if s.finishing and not s.playout.queue:
             self._drop(s.conn, "", completed=True)
 
@@ -677,9 +683,15 @@ class Receiver:
         started, cpu = time.perf_counter(), time.thread_time()
         if s.enrolment is not None:
             s.enrolment.first_model_frame(time.monotonic())
+        texture = None
+        if s.appearance is not None:  # the learned state walks every frame, shown by the model or not
+            texture = s.appearance.texture(entry.index, entry.values, entry.received)
         picture = None if s.conventional is None else s.conventional.picture(entry.index)
         if picture is not None:
             frame = picture  # drawn by the conventional layer (or its last picture held): not the model
+        elif texture is not None:
+            frame = s.render(entry.values, texture)  # the learned texture
+            s.last_frame = None
         elif s.last_frame is not None and np.array_equal(s.last_frame[0], entry.values):
             frame = s.last_frame[1]  # a held frame: same parameters, same picture
         else:

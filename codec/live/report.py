@@ -39,6 +39,9 @@ class SessionReport:
     """Times the event loop woke up during the session (sockets, due frames, figures)."""
     conventional: object | None = None
     """The conventional layer's counts (`codec.live.conventional.ConventionalCounts`), None without it."""
+    appearance: object | None = None
+    """The appearance layer's receiver (`codec.live.appearance.AppearanceReceiver`: counts, notices,
+    digests when recorded), None when the call did not run it."""
     enrolment: dict | None = None
     """A call that began with enrolment: its pictures, bytes and model transfer
     (`codec.live.enrol_receiver.Enrolment.summary`); ``figures`` and ``values`` cover the frames after it."""
@@ -60,6 +63,8 @@ def _session_record(r: SessionReport) -> dict:
             "cpu_s": r.cpu_s, "render_s": r.cpu_render_s, "render_cpu_s": r.render_cpu_s, "wall_s": r.wall_s,
             "model_cpu_s": r.model_cpu_s, "wakeups": r.wakeups,
             **({} if r.conventional is None else {"conventional": vars(r.conventional)}),
+            **({} if r.appearance is None else {"appearance": vars(r.appearance.finish()),
+                                                 "appearance_notices": r.appearance.notices[:10]}),
             **({} if r.enrolment is None else {"enrolment": r.enrolment})}
 
 
@@ -82,6 +87,14 @@ def _session_text(r: SessionReport) -> str:
     if c is not None and (c.frames or c.key_requests):
         lines.append(f"  conventional layer: {c.frames} frames ({c.held} held), {c.segments} key frames, "
                      f"{c.key_requests} key pictures asked for, {f.get('layer_bytes', 0)} bytes")
+    a = r.appearance
+    if a is not None:
+        n = a.finish()
+        lines.append(f"  appearance layer: {n.items} items, {n.updates} updates applied, state {n.slots} learned "
+                     f"slots and {n.entries} expressions ({n.state_bytes} bytes); {n.stops} stops "
+                     f"({n.frames_stopped} frames drawn as SADM's face), {n.reset_requests} resets asked for, "
+                     f"{n.resets} applied")
+        lines.extend(f"  {line}" for line in a.notices[:3])
     e = r.enrolment
     if e is not None:
         lines.insert(0, f"enrolment from {r.peer}: {e['frames']} frames as conventional pictures over "

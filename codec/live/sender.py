@@ -18,7 +18,7 @@ from bitstream.accounting import PacketStats
 from bitstream.format import (
     StreamHeader,
 )
-from bitstream.layout import CONVENTIONAL
+from bitstream.layout import APPEARANCE, CONVENTIONAL
 from bitstream.packetiser import Packetiser
 from bitstream.stream import StreamWriter
 from bitstream.transport import (
@@ -93,6 +93,16 @@ class SendOptions:
     #: Sender time per frame (ms, average) that judgement may take (`codec.live.conventional.FIT_BUDGET_MS`);
     #: None: judge every frame with a face, whatever it costs (reproducible: tests, benchmarks).
     conventional_fit_budget_ms: float | None = FIT_BUDGET_MS
+    #: Run the appearance layer (`codec.live.appearance`): the model keeps learning during the call.
+    appearance: bool = False
+    #: Target rate (kbit/s, everything the call sends per frame; the model excluded): the appearance
+    #: layer's lambda follows a leaky bucket (`codec.live.appearance.RateController`); implies ``appearance``.
+    rate_kbps: float | None = None
+    #: Keep the sender's state digest and texture after every frame (tests; costs memory).
+    appearance_record: bool = False
+    #: Sender time per frame (ms, average) the appearance layer's decisions may take
+    #: (`codec.live.appearance.BUDGET_MS`); None: decide every frame (reproducible: tests, benchmarks).
+    appearance_budget_ms: float | None = None
 
 
 @dataclass
@@ -122,6 +132,9 @@ class SendReport:
     layer_datagrams_dropped: int = 0
     #: A call without ``-m``: what enrolment did (`codec.live.enrol_sender.EnrolReport`), else None.
     enrolment: object | None = None
+    #: The appearance layer's sender (`codec.live.appearance.AppearanceSender`: its counts, and with
+    #: ``appearance_record`` its digests and textures), None without it.
+    appearance: object | None = None
 
 
 UDP_INTRA_FRAMES = 10
@@ -234,6 +247,18 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             if link is not None:
                 link.close()
             raise SadmError(f"{exc} (--no-conventional sends without it)") from None
+    appearance = None
+    if options.appearance or options.rate_kbps is not None:
+        from codec.appearance.coding import AppearanceSettings, lambda_for_quality
+        from codec.live.appearance import AppearanceSender
+
+        if header.texture_present:
+            raise SadmError("the appearance layer predicts the texture itself; it does not combine with --texture")
+        header = replace(header, layers=True)
+        appearance = AppearanceSender(wire.model, AppearanceSettings(lam=lambda_for_quality(options.quality)),
+                                      every_packet=options.udp, fps=float(fps), rate_kbps=options.rate_kbps,
+                                      digests=options.appearance_record, textures=options.appearance_record,
+                                      budget_ms=options.appearance_budget_ms)
     if analyser is None:
         analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations,
                                  fitter=options.fitter)
@@ -246,7 +271,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         side = link.side
         sink = DatagramSink(udp, side, drop=options.drop, seed=options.seed) if options.udp else side
         held = _HeldSink(sink)  # with the layer: a packet waits for its frames' layer item, then both go
-        writer = StreamWriter(held if layer is not None else sink, flush=True, index_every_packet=options.udp)
+        layered = layer is not None or appearance is not None
+        writer = StreamWriter(held if layered else sink, flush=True, index_every_packet=options.udp)
         control = link.control
         if link.keys is not None:
             if options.udp:
@@ -263,7 +289,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         encoder = Packetiser(header, writer, max_packet_bytes=datagram if options.udp else None,
                              origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
         interrupted = False
-        live_layer = None if layer is None else _LiveLayer(layer, writer, held, tcp, control, header, figures)
+        live_layer = (_LiveLayer(layer, writer, held, tcp, control, header, figures, appearance) if layered
+                      else None)
         try:
             _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps, live_layer,
                          pace_origin)
@@ -316,7 +343,10 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                         decide_ms_per_frame=0.0 if layer is None else 1000 * layer.decide_s / max(figures.frames, 1),
                         conventional_ms_per_frame=0.0 if layer is None else
                         1000 * layer.code_s / max(figures.frames, 1),
-                        items_fragmented=udp_layer[0], layer_datagrams_dropped=udp_layer[1])
+                        items_fragmented=udp_layer[0], layer_datagrams_dropped=udp_layer[1],
+                        appearance=appearance)
+    if appearance is not None:
+        appearance.finish()
     if interrupted:
         raise _Interrupted(report)
     return report
@@ -402,29 +432,47 @@ class _HeldSink:
 
 
 class _LiveLayer:
-    """The sender's conventional layer in the loop: per frame the decision and the coding, the
-    layer items after each packet, and the receiver's key-picture requests read off the TCP
-    side channel without blocking (other messages are kept for the end: BYE)."""
+    """The sender's layers in the loop: the conventional layer's decision and coding per frame, the
+    appearance layer's update per frame (`codec.live.appearance`), the layer items before each
+    packet, and the receiver's key-picture and appearance-reset requests read off the TCP side
+    channel without blocking (other messages are kept for the end: BYE)."""
 
     def __init__(self, layer, writer: StreamWriter, held: _HeldSink, tcp: socket.socket, control,
-                 header: StreamHeader, figures: LiveFigures):
+                 header: StreamHeader, figures: LiveFigures, appearance=None):
         self.layer, self.writer, self.held, self.tcp, self.control = layer, writer, held, tcp, control
-        self.header, self.figures = header, figures
+        self.header, self.figures, self.appearance = header, figures, appearance
 
     def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray) -> None:
         found = bool(getattr(analyser, "found", True))
-        reason = self.layer.reason(frame, coded, found, getattr(analyser, "landmarks", None), self.header.n_shape,
-                                   self.header.n_texture, bool(getattr(analyser, "shot_change", False)))
-        self.layer.frame(index, frame, reason)
+        reason = "model" if found else "no face"
+        if self.layer is not None:
+            reason = self.layer.reason(frame, coded, found, getattr(analyser, "landmarks", None),
+                                       self.header.n_shape, self.header.n_texture,
+                                       bool(getattr(analyser, "shot_change", False)))
+            self.layer.frame(index, frame, reason)
+        if self.appearance is not None:  # frames the conventional layer draws walk the state without a target
+            self.appearance.frame(index, frame, coded, found and reason == "model")
 
     def write(self, stats: list[PacketStats]) -> None:
         """The layer items of the packets ``stats`` (held, not yet sent), ahead of those packets."""
         self.held.ahead()
+        item_bytes = 0
         try:
-            for key, payload in self.layer.items(stats):
-                self.figures.layer(self.writer.write_layer(CONVENTIONAL, key, payload))
+            if self.layer is not None:
+                for key, payload in self.layer.items(stats):
+                    written = self.writer.write_layer(CONVENTIONAL, key, payload)
+                    self.figures.layer(written)
+                    item_bytes += written.item_bytes
+            if self.appearance is not None:
+                for key, payload in self.appearance.items(stats):
+                    written = self.writer.write_layer(APPEARANCE, key, payload)
+                    self.figures.layer(written)
+                    item_bytes += written.item_bytes
+                    self.appearance.counts.item_bytes += written.item_bytes
         finally:
             self.held.behind()
+        if self.appearance is not None:
+            self.appearance.sent(stats, item_bytes)
 
     def poll(self) -> None:
         """Read what the receiver sent, if anything (never waits)."""
@@ -436,8 +484,11 @@ class _LiveLayer:
             if not data:
                 return
             for message in self.control.feed(data):
-                if message.kind == ControlKind.KEY_PICTURE:
+                if message.kind == ControlKind.KEY_PICTURE and self.layer is not None:
                     self.layer.request_key()
+                elif message.kind == ControlKind.APPEARANCE_RESET and self.appearance is not None:
+                    text = message.text
+                    self.appearance.request_reset(int(text) if text.isdigit() else 0)
                 else:
                     self.control.queue.append(message)
 
@@ -494,13 +545,26 @@ def sender_text(report: SendReport, transport: str) -> str:
              + (f"+ refinement ({report.refine_iterations} iterations) " if report.refine_iterations else "")
              + f"{report.track_ms_per_frame:.1f} ms/frame"]
     c = report.conventional
+    appearance_bytes = 0 if report.appearance is None else report.appearance.counts.item_bytes
+    conventional_bytes, kbps = f.get("layer_bytes", 0) - appearance_bytes, f.get("kbps_layers", 0.0)
+    per_byte = kbps / max(f.get("layer_bytes", 0), 1)  # kbit/s per byte of layer items
     if c is not None:
         why = ", ".join(f"{n} {reason}" for reason, n in sorted((c.reasons or {}).items()))
         lines.append(f"  conventional layer: {c.frames} of {report.frames} frames ({why}), {c.segments} key frames "
-                     f"({c.key_requests} asked for by the receiver), {f.get('layer_bytes', 0)} bytes "
-                     f"({f.get('kbps_layers', 0.0):.2f} kbit/s); {c.judged} frames with a face judged by the "
+                     f"({c.key_requests} asked for by the receiver), {conventional_bytes} bytes "
+                     f"({per_byte * conventional_bytes:.2f} kbit/s); {c.judged} frames with a face judged by the "
                      f"decoder's render; deciding {report.decide_ms_per_frame:.1f} ms/frame, "
                      f"coding {report.conventional_ms_per_frame:.1f} ms/frame")
+    a = report.appearance
+    if a is not None:
+        n = a.counts
+        lines.append(f"  appearance layer: {n.innovations} innovations, {n.corrections} corrections in {n.items} "
+                     f"items, {n.resets} resets ({n.reset_requests} asked for), state {n.slots} learned slots and "
+                     f"{n.entries} expressions ({n.state_bytes} bytes); {n.decided} frames decided; lambda {n.lam:.3g}"
+                     + ("" if a.rate is None else f" (rate control: {a.rate.kbps:.2f} kbit/s "
+                        f"against {a.rate.rate / 1000:.2f})")
+                     + f"; {n.item_bytes} bytes ({per_byte * n.item_bytes:.2f} kbit/s), "
+                     f"{1000 * a.code_s / max(report.frames, 1):.1f} ms/frame")
     if report.enrolment is not None:
         from codec.live.enrol_report import enrol_text
 
@@ -516,4 +580,7 @@ def sender_record(report: SendReport, transport: str) -> dict:
             **({} if report.conventional is None else
                {"conventional": vars(report.conventional), "decide_ms_per_frame": report.decide_ms_per_frame,
                 "conventional_ms_per_frame": report.conventional_ms_per_frame}),
+            **({} if report.appearance is None else
+               {"appearance": vars(report.appearance.counts),
+                "appearance_ms_per_frame": 1000 * report.appearance.code_s / max(report.frames, 1)}),
             **({} if report.enrolment is None else {"enrolment": vars(report.enrolment)})}

@@ -14,7 +14,7 @@ from bitstream.format import (
     LayerItem,
     StreamHeader,
 )
-from bitstream.layout import CONVENTIONAL
+from bitstream.layout import APPEARANCE, CONVENTIONAL
 from bitstream.stream import PacketParser
 from bitstream.transport import (
     DEFAULT_TIMEOUT_S,
@@ -54,6 +54,8 @@ class ReceiveOptions:
     max_pending: int = MAX_PENDING
     #: Pre-shared key (``--key``): only sealed calls with it get through; None: calls in the clear.
     key: CallKey | None = None
+    #: Keep the appearance state's digest after every frame (tests: both ends' must match).
+    record_appearance: bool = False
 
     @property
     def header_deadline_s(self) -> float:
@@ -109,6 +111,8 @@ class _Session:
         self.max_buffered = 0
         self.datagram_offset = 0
         self.conventional = None  # `codec.live.conventional.ConventionalReceiver`, when the header has layers
+        self.appearance = None  # `codec.live.appearance.AppearanceReceiver`, when the header has layers
+        self.record_appearance = False  # keep the appearance state's digest after every frame (tests)
         self.reassembler = Reassembler()  # layer items split over several datagrams
         self.enrolment = None  # `codec.live.enrol_receiver.Enrolment`: the pictures before the model, if any
         self.index_offset = 0  # frames the call showed before the stream's frame 0 (enrolment)
@@ -128,6 +132,11 @@ class _Session:
             from codec.live.conventional import ConventionalReceiver
 
             self.conventional = ConventionalReceiver(self.header.width, self.header.height, self.conn.name)
+            if not self.header.texture_present:  # the sender may run the appearance layer (`codec.live.appearance`)
+                from codec.live.appearance import AppearanceReceiver
+
+                self.appearance = AppearanceReceiver(wire.model, every_packet=self.transport == "udp",
+                                                     where=self.conn.name, digests=self.record_appearance)
 
     def reassemble(self, data: bytes) -> tuple[bytes | None, int]:
         """A datagram's item and the most bytes it may hold: a fragment (a piece of a layer item too
@@ -141,13 +150,15 @@ class _Session:
         return self.reassembler.add(data), MAX_LAYER_PAYLOAD + MAX_PREFIX_BYTES + TAG_BYTES + 8
 
     def layer(self, item: LayerItem) -> None:
-        """A layer item: counted; the conventional layer's go to its receiver (other layers are not
-        shown in live calls)."""
+        """A layer item: counted; the conventional and appearance layers' go to their receivers
+        (other layers are not shown in live calls)."""
         if not self.header.layers:
             return
         self.figures.layer(item.stats)
         if self.conventional is not None and item.layer == CONVENTIONAL:
             self.conventional.item(item)
+        elif self.appearance is not None and item.layer == APPEARANCE:
+            self.appearance.item(item)
 
     def show_due(self) -> float | None:
         """When the next queued frame is to be shown (monotonic seconds): its due time, or a little
@@ -161,9 +172,12 @@ class _Session:
             return head.due + LAYER_GRACE_S
         return head.due
 
-    def render(self, values: np.ndarray) -> np.ndarray:
-        """The frame (H, W, 3 YCrCb) of one parameter vector, as the sender's model renders it."""
+    def render(self, values: np.ndarray, texture_vector: np.ndarray | None = None) -> np.ndarray:
+        """The frame (H, W, 3 YCrCb) of one parameter vector, as the sender's model renders it
+        (``texture_vector``: the appearance layer's shape-normalised texture, drawn instead of SADM's)."""
         n_s = self.header.n_shape
+        if texture_vector is not None:
+            return self.wire.model.render(values[:4], values[4 : 4 + n_s], texture_vector=texture_vector)
         texture = values[4 + n_s :] if self.header.n_texture else None
         return self.wire.model.render(values[:4], values[4 : 4 + n_s], texture)
 
@@ -179,5 +193,6 @@ class _Session:
             cpu_render_s=self.render_s, render_cpu_s=self.render_cpu_s, cpu_s=time.process_time() - self.cpu_start,
             wall_s=time.monotonic() - self.wall_start, model_cpu_s=self.model_cpu_s, wakeups=self.wakeups,
             conventional=None if self.conventional is None else self.conventional.counts,
+            appearance=None if self.appearance is None or not self.appearance.active else self.appearance,
             enrolment=None if self.enrolment is None else self.enrolment.summary(),
         )

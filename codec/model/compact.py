@@ -9,9 +9,12 @@ canonical frame) and two raw frames. A decoder needs far less precision than tha
   grey levels) and quantised with one uniform step (``texture_step`` grey levels) for all
   components: the step on the unit basis vector is ``texture_step / sigma_i``, so bits go where the
   variance is (reverse water-filling; low-variance components end up mostly zeros); the smallest
-  int type that holds them, lzma. Where the canonical grid is finer than the training faces
-  (carphone: 3x), only every second pixel each way is kept and the receiver interpolates
-  (`codec.model.compact_basis`, ``basis_levels``);
+  int type that holds them, lzma. Under the budget the finest step of a short ladder (1.5 to 3 grey
+  levels) with which the whole model fits is taken: this quantisation is nearly all that
+  compaction costs in face PSNR, so a small face's model (carphone: 43 kB at step 1.5) spends its
+  spare bytes there; a rebuilt model keeps its step (the coarsest on whose grid it lies). Where
+  the canonical grid is finer than the training faces (carphone: 3x), only every second pixel each
+  way is kept and the receiver interpolates (`codec.model.compact_basis`, ``basis_levels``);
 * texture mean -- rounded to ``mean_step`` grey levels, coded in its reference-grid layout with
   the LOCO-I / JPEG-LS median predictor (MED), residuals lzma;
 * background plate -- each YCrCb plane as a greyscale baseline JPEG (no colour conversion), luma

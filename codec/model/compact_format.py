@@ -76,8 +76,17 @@ class CompactConfig:
     #: `tools.compact_bench` on carphone at the camera's scale (5/30, ensemble): 2 cost 39.6 kB and
     #: 0.06 dB of held-out face PSNR, 3 cost 35.5 kB and 0.19 dB. In the canonical frame (64 px
     #: between the eyes) on single_face 640x360, 3 instead of 2.5 saves 6.5 kB for 0.04 dB, which
-    #: keeps the model within 64 kB (`tools.canonical_size`).
+    #: keeps the model within 64 kB (`tools.canonical_size`). This is the coarsest step: under a
+    #: budget, a finer one of `finer_texture_steps` is taken where the model still fits.
     texture_step: float = 3.0
+    #: Finer basis steps (grey levels, finest first) tried while the model stays within
+    #: ``max_bytes`` at the images' resolution the rules give: the basis's quantisation is nearly all
+    #: that compaction costs in face PSNR (on single_face 640x360 step 3 costs 0.20 dB of held-out
+    #: SADM face PSNR against the float model, step 2 0.12), so bytes under the budget go there
+    #: first. A model rebuilt from compact bytes keeps the step it was coded with (the coarsest of
+    #: these and ``texture_step`` on whose grid its basis lies), so compaction stays a projection.
+    #: Ignored without a budget; steps not below ``texture_step`` are ignored too.
+    finer_texture_steps: tuple[float, ...] = (1.5, 2.0, 2.5, 2.75)
     #: Rounding step of the mean texture, grey levels (a power of two): its rounding error (variance
     #: step^2 / 12) is far below SADM's (about 30 grey levels^2); 2 instead of 1 saves 4.4 kB on
     #: single_face for 0.02 dB.
@@ -110,6 +119,8 @@ class CompactConfig:
     def check(self) -> None:
         if not (np.isfinite(self.texture_step) and 0.0 < self.texture_step <= 1024.0):
             raise SadmError(f"compact model: texture step {self.texture_step} must be in (0, 1024]")
+        if any(not (np.isfinite(step) and 0.0 < step <= 1024.0) for step in self.finer_texture_steps):
+            raise SadmError(f"compact model: finer texture steps {self.finer_texture_steps} must be in (0, 1024]")
         mantissa, _ = np.frexp(self.mean_step)
         if not (np.isfinite(self.mean_step) and 2.0**-6 <= self.mean_step <= 16.0 and mantissa == 0.5):
             raise SadmError(f"compact model: mean step {self.mean_step} must be a power of two in [1/64, 16]")
@@ -128,3 +139,9 @@ class CompactConfig:
             raise SadmError(f"compact model: max_bytes {self.max_bytes!r} must be a positive integer or None")
         if not (isinstance(self.image_side, int) and 16 <= self.image_side <= MAX_FRAME_SIDE):
             raise SadmError(f"compact model: image_side {self.image_side!r} must be in 16..{MAX_FRAME_SIDE}")
+
+    def basis_steps(self) -> tuple[float, ...]:
+        """The basis steps the writer may use, coarsest first: ``texture_step`` and the finer ones
+        of ``finer_texture_steps`` (those not below it are ignored)."""
+        finer = {float(step) for step in self.finer_texture_steps if step < self.texture_step}
+        return tuple(sorted({float(self.texture_step), *finer}, reverse=True))

@@ -61,7 +61,6 @@ class CompactWriter:
             "texture_size": int(m.texture.space.size),
             "n_shape": m.shape.n_components,
             "n_texture": m.texture.n_components,
-            "texture_step": float(cfg.texture_step),
             "mean_step": float(cfg.mean_step),
             "jpeg": [cfg.jpeg_luma, cfg.jpeg_chroma],
             "sadm": {"kinds": [member.kind for member in m.sadm.members], "pose": m.sadm.uses_pose,
@@ -77,6 +76,8 @@ class CompactWriter:
         # images first (face PSNR does not see them), down to MIN_IMAGE_SIDE, then the basis.
         basis_free = cfg.basis_levels is None
         self.head["basis_levels"] = max(self._basis_levels(), doubled_basis_levels(m.texture) if basis_free else 0)
+        coded_step = self._coded_step()
+        self.head["texture_step"] = coded_step or float(cfg.texture_step)
         self._arrays("tbasis", self._basis_arrays())
         self.head["image_levels"] = max(image_levels(m.height, m.width, cfg.image_side),
                                         min(doubled_levels(m.neutral_frame), doubled_levels(m.plate)))
@@ -90,7 +91,40 @@ class CompactWriter:
                 self._arrays("tbasis", self._basis_arrays())
             else:
                 break  # as small as it goes: over the budget
+        if cfg.max_bytes is not None and coded_step is None:
+            self._finest_step_within(cfg.max_bytes)  # the bytes under the budget (or the halvings freed)
         return self._pack()
+
+    def _finest_step_within(self, budget: int) -> None:
+        """Take the finest of `CompactConfig.finer_texture_steps` with which the model fits ``budget``
+        bytes (the images at the rules' resolution); none fits: keep ``texture_step``."""
+        coarse, coarse_payload = self.head["texture_step"], self.payloads["tbasis"]
+        coarse_arrays = self.head["arrays"]["tbasis"]
+        if len(self._pack()) > budget:
+            return
+        for step in reversed(self.config.basis_steps()[1:]):
+            self.head["texture_step"] = float(step)
+            self._arrays("tbasis", self._basis_arrays())
+            if len(self._pack()) <= budget:
+                return
+        self.head["texture_step"], self.payloads["tbasis"] = coarse, coarse_payload
+        self.head["arrays"]["tbasis"] = coarse_arrays
+
+    def _coded_step(self) -> float | None:
+        """The step of a basis that is already quantised (a model rebuilt from compact bytes): the
+        coarsest of ``texture_step`` and `CompactConfig.finer_texture_steps` on whose grid every
+        kept sample lies exactly, as the reader builds it (float32 code times float32 step); None
+        for a trained basis. Coarsest first: a grid of step s also holds every multiple of it."""
+        texture = self.model.texture
+        kept = keep(np.asarray(texture.pca.basis, np.float64).T, texture.space, self.head["basis_levels"])
+        eigenvalues = _f4(texture.pca.eigenvalues)
+        for step in self.config.basis_steps():
+            steps = _basis_steps(eigenvalues, step)
+            codes = np.rint(kept / steps.astype(np.float64)[:, None])
+            if np.abs(codes).max(initial=0.0) <= 2**24 and np.array_equal(
+                    codes.astype(np.float32) * steps[:, None], kept.astype(np.float32)):
+                return step
+        return None
 
     def _images(self) -> None:
         m, cfg = self.model, self.config
@@ -241,7 +275,7 @@ class CompactWriter:
 
     def _basis_arrays(self) -> list[tuple[str, np.ndarray]]:
         texture = self.model.texture
-        steps = _basis_steps(_f4(texture.pca.eigenvalues), self.config.texture_step)
+        steps = _basis_steps(_f4(texture.pca.eigenvalues), self.head["texture_step"])
         kept = keep(np.asarray(texture.pca.basis, np.float64).T, texture.space, self.head["basis_levels"])
         q = np.rint(kept / steps.astype(np.float64)[:, None])
         if not np.isfinite(q).all() or np.abs(q).max(initial=0.0) > 2**30:

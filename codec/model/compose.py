@@ -191,12 +191,15 @@ def visible_median(frames: np.ndarray, covered: np.ndarray) -> np.ndarray:
     return plate
 
 
-def band_cover(band: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def band_cover(band: np.ndarray, shape: tuple[int, int], margin: int = PLATE_MARGIN_PX) -> np.ndarray:
     """Bool (H, W): where a frame whose head band is ``band`` (27, 2) pixels may show the person:
-    the band polygon dilated by `PLATE_MARGIN_PX` (ears and hair reach past it)."""
+    the band polygon dilated by ``margin`` pixels (by default `PLATE_MARGIN_PX`: ears and hair
+    reach past it)."""
     covered = np.zeros(shape, np.uint8)
     cv2.fillPoly(covered, [np.round(band * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
-    return cv2.dilate(covered, np.ones((2 * PLATE_MARGIN_PX + 1,) * 2, np.uint8)).astype(bool)
+    if margin <= 0:
+        return covered.astype(bool)
+    return cv2.dilate(covered, np.ones((2 * margin + 1,) * 2, np.uint8)).astype(bool)
 
 
 def refreshed_plate(picture: np.ndarray, bands: list[np.ndarray], plate: np.ndarray) -> np.ndarray:
@@ -219,13 +222,14 @@ def refreshed_plate(picture: np.ndarray, bands: list[np.ndarray], plate: np.ndar
 FILL_SIGMA_PX = 2.0
 
 
-def plate_from_picture(picture: np.ndarray, bands: list[np.ndarray], scale: int = 1) -> np.ndarray:
+def plate_from_picture(picture: np.ndarray, bands: list[np.ndarray], scale: int = 1,
+                       margin: int = PLATE_MARGIN_PX) -> np.ndarray:
     """A person-free plate (H, W, 3) uint8 from a decoded picture alone: the picture, with where
-    its head may be (the union of ``bands``' covers, `band_cover`) filled from around it: each
-    covered pixel takes the nearest uncovered one (an exact Euclidean distance transform), then a
-    Gaussian blur (`FILL_SIGMA_PX`) smooths the fill. With ``scale`` > 1 the fill is computed at
-    1/``scale`` size (a picture coded at that size has no finer detail to carry in; the cost falls
-    with the area) and enlarged back over the covered pixels only.
+    its head may be (the union of ``bands``' covers, `band_cover`, dilated by ``margin`` px)
+    filled from around it: each covered pixel takes the nearest uncovered one (an exact Euclidean
+    distance transform), then a Gaussian blur (`FILL_SIGMA_PX`) smooths the fill. With ``scale``
+    > 1 the fill is computed at 1/``scale`` size (a picture coded at that size has no finer detail
+    to carry in; the cost falls with the area) and enlarged back over the covered pixels only.
 
     Why not the old plate there (`refreshed_plate`): behind a moving head the old plate is the
     training frames' scene, inpainted where they never showed it, and beside a head that moved it
@@ -240,9 +244,9 @@ def plate_from_picture(picture: np.ndarray, bands: list[np.ndarray], scale: int 
     from scipy import ndimage
 
     height, width = picture.shape[:2]
-    covered = band_cover(bands[0], (height, width))
+    covered = band_cover(bands[0], (height, width), margin)
     for band in bands[1:]:
-        covered |= band_cover(band, (height, width))
+        covered |= band_cover(band, (height, width), margin)
     if not covered.any() or covered.all():
         return picture.copy()
     small_size = (max(1, width // scale), max(1, height // scale))

@@ -57,19 +57,47 @@ def warp_affine_u8(image: np.ndarray, matrix: np.ndarray, size: tuple[int, int])
     xs = np.arange(out_w, dtype=np.float64)
     ys = np.arange(out_h, dtype=np.float64)
     # Fixed-point source coordinates; clipped to one pixel outside the image, which the padding
-    # below replicates, so that any coordinate further out takes the edge value.
-    fixed_x = np.clip(np.rint(((ia * xs)[None, :] + ((ib * ys) + ox)[:, None]) * _ONE), -_ONE, w * _ONE - 1)
-    fixed_y = np.clip(np.rint(((ic * xs)[None, :] + ((id_ * ys) + oy)[:, None]) * _ONE), -_ONE, h * _ONE - 1)
-    fixed_x = fixed_x.astype(np.int32)
-    fixed_y = fixed_y.astype(np.int32)
+    # below replicates, so that any coordinate further out takes the edge value. (In place: the
+    # same correctly rounded operations in the same order, without the temporaries.)
+    fixed_x = _fixed(ia * xs, (ib * ys) + ox, w)
+    fixed_y = _fixed(ic * xs, (id_ * ys) + oy, h)
     fx = fixed_x & (_ONE - 1)
     fy = fixed_y & (_ONE - 1)
-    stride = w + 2
-    padded = np.pad(image, 1, mode="edge").astype(np.int32).ravel()
-    base = ((fixed_y >> SUBPIXEL_BITS) + 1) * stride + (fixed_x >> SUBPIXEL_BITS) + 1
-    top = padded[base] * (_ONE - fx) + padded[base + 1] * fx
-    bottom = padded[base + stride] * (_ONE - fx) + padded[base + stride + 1] * fx
+    # Only the source pixels the output reaches (rows and columns of the edge-padded image, whose
+    # index 0 is pixel -1): a face crop of a large frame reads a small part of it.
+    fixed_x >>= SUBPIXEL_BITS
+    fixed_y >>= SUBPIXEL_BITS
+    x0, x1 = int(fixed_x.min()) + 1, int(fixed_x.max()) + 3
+    y0, y1 = int(fixed_y.min()) + 1, int(fixed_y.max()) + 3
+    top, left = max(0, 1 - y0), max(0, 1 - x0)
+    bottom, right = max(0, y1 - 1 - h), max(0, x1 - 1 - w)
+    block = image[y0 - 1 + top:y1 - 1 - bottom, x0 - 1 + left:x1 - 1 - right]
+    if top or bottom or left or right:
+        block = np.pad(block, ((top, bottom), (left, right)), mode="edge")
+    # The four neighbours of every pixel packed in one uint32 (bytes: top-left, top-right,
+    # bottom-left, bottom-right), so that the output gathers once instead of four times.
+    block = block.astype(np.uint32)
+    quad = block[:-1, :-1] | (block[:-1, 1:] << 8) | (block[1:, :-1] << 16) | (block[1:, 1:] << 24)
+    fixed_y += 1 - y0
+    fixed_y *= quad.shape[1]
+    fixed_y += fixed_x
+    fixed_y += 1 - x0
+    packed = quad.ravel()[fixed_y].view(np.int32)  # bytes below 256: the top one's sign bit is the pixel's
+    corners = [packed & 0xFF, (packed >> 8) & 0xFF, (packed >> 16) & 0xFF, (packed >> 24) & 0xFF]
+    inverse = _ONE - fx
+    top = corners[0] * inverse + corners[1] * fx
+    bottom = corners[2] * inverse + corners[3] * fx
     return ((top * (_ONE - fy) + bottom * fy + _ROUND) >> (2 * SUBPIXEL_BITS)).astype(np.uint8)
+
+
+def _fixed(along: np.ndarray, across: np.ndarray, limit: int) -> np.ndarray:
+    """``clip(rint((along[None, :] + across[:, None]) * 32), -32, limit * 32 - 1)`` as int32:
+    (rows, columns) fixed-point source coordinates."""
+    out = np.add(along[None, :], across[:, None])
+    out *= _ONE
+    np.rint(out, out=out)
+    np.clip(out, -_ONE, limit * _ONE - 1, out=out)
+    return out.astype(np.int32)
 
 
 @functools.lru_cache(maxsize=8)

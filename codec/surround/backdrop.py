@@ -64,6 +64,16 @@ class SurroundBackdrops:
 INPAINT_WIDTH_PX = 176
 
 
+#: The plate's hole is the picture's head band itself, not dilated (`codec.model.compose.band_cover`;
+#: the trained plate's 4 px margin, `codec.model.compose.PLATE_MARGIN_PX`, is for a plate of other
+#: frames). The picture's own pixels just outside its band are its scene at that very frame, and
+#: filling them too streaked more of the scene (and of the hair beyond the band) into the hole:
+#: held out, full frame with margin 0 against 4 px: carphone +0.00 (half size every 12th) to
+#: +0.16 dB (full size every 4th: 25.92 against 25.76; every 2nd +0.14), single_face +0.03 to
+#: +0.08 dB; by eye the grey smear beside carphone's head shrinks.
+PLATE_MARGIN_PX = 0
+
+
 def backdrop_of(model, picture: np.ndarray, values: np.ndarray, layout: ParameterLayout | None = None) -> Backdrop:
     """The backdrop a surround ``picture`` gives, its frame's decoded parameters ``values`` (D,)
     placing the head."""
@@ -71,7 +81,8 @@ def backdrop_of(model, picture: np.ndarray, values: np.ndarray, layout: Paramete
     pose, b_s = values[layout.pose], values[layout.shape]
     height, width = picture.shape[:2]
     mesh = FrameMesh.build(model.shape.to_image(pose, b_s), pose, width, height, whole=False)  # layered only
-    plate = plate_from_picture(picture, [model.head_band(pose, b_s)], max(1, width // INPAINT_WIDTH_PX))
+    plate = plate_from_picture(picture, [model.head_band(pose, b_s)], max(1, width // INPAINT_WIDTH_PX),
+                               margin=PLATE_MARGIN_PX)
     return Backdrop(picture, plate, mesh)
 
 

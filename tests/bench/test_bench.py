@@ -67,11 +67,11 @@ def test_bar_check():
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     """One small end-to-end run: five methods (sadm, sadm-refined, the appearance layer, the
-    surround layer, x264), two qualities, two appearance rates, two surround periods."""
+    surround layer, x264), two qualities, two appearance rates, two surround qualities."""
     out = str(tmp_path_factory.mktemp("bench") / "rd")
     code = main(["bench", "carphone", "--train", "0:40", "--test", "40:52", "--out", out, "--methods",
                  "sadm,sadm-refined,appearance,surround,x264", "--qualities", "0,50", "--rate-steps", "2",
-                 "--appearance-rates", "3,24", "--surround-periods", "1,6", *SMALL,
+                 "--appearance-rates", "3,24", "--surround-qualities", "10,80", *SMALL,
                  "--record", os.path.join(os.path.dirname(out), "rd.json")])
     assert code == 0
     with open(os.path.join(out, "results.json")) as handle:
@@ -105,17 +105,20 @@ def test_end_to_end_outputs(bench):
 
 
 def test_the_surround_curve_draws_the_whole_picture_and_is_compared_on_it(bench):
-    """The surround layer's points: one per period, a picture every frame costs more and draws the
-    full frame better than one every 6th, both far above SADM alone's full frame (a margin: about
-    5 dB measured on carphone), the face kept; its BD table is on full-frame PSNR, without the
-    face-crop runs."""
+    """The surround layer's points: one per quality, the higher (full size, a picture every 4th
+    frame) costs more and draws the full frame better than the lower (half size, every 12th),
+    both far above SADM alone's full frame (a margin: about 5 dB measured on carphone), the face
+    kept; its BD table is on full-frame PSNR, without the face-crop runs."""
     _, result = bench
-    around = {p["settings"]["period"]: p["measures"] for p in result["points"] if p["method"] == "surround"}
+    around = {p["settings"]["quality"]: p for p in result["points"] if p["method"] == "surround"}
     sadm = next(p["measures"] for p in result["points"] if p["method"] == "sadm" and p["settings"]["quality"] == 50)
-    assert sorted(around) == [1, 6]
-    assert around[1]["bytes"] > around[6]["bytes"] and around[1]["full_psnr"] > around[6]["full_psnr"]
-    assert around[6]["full_psnr"] > sadm["full_psnr"] + 2.0
-    assert abs(around[6]["face_psnr"] - sadm["face_psnr"]) < 0.5
+    assert sorted(around) == [10, 80]
+    assert [around[q]["settings"]["period"] for q in (10, 80)] == [12, 4]
+    assert around[80]["settings"]["coded_size"][0] == 2 * around[10]["settings"]["coded_size"][0]
+    low, high = around[10]["measures"], around[80]["measures"]
+    assert high["bytes"] > low["bytes"] and high["full_psnr"] > low["full_psnr"]
+    assert low["full_psnr"] > sadm["full_psnr"] + 2.0
+    assert abs(low["face_psnr"] - sadm["face_psnr"]) < 0.5
     rows = result["bd_surround"]
     assert rows and all(r["metric"] == "full_psnr" and not r["method"].endswith("-crop") for r in rows)
 

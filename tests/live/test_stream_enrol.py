@@ -128,6 +128,9 @@ def test_the_receiver_holds_the_model_the_sender_trained_sent_in_parts_while_pic
     assert saved.fingerprint.hex() == r.fingerprint and rx.store.get(saved.fingerprint).data == saved.data
     assert r.model_parts > 1 and e["pictures_during_model"] >= r.model_parts - 1 > 0
     assert r.train_cpu_s > 0 and r.faces == r.window
+    # The stream's analyser was warmed on frames of the transfer (so the switch does not wait for
+    # dlib's detector); the stream's figures count only the stream's own frames.
+    assert 1 <= r.warmed_frames <= r.model_parts and sent.frames == report.sessions[0].figures["frames"]
 
 
 def test_a_faceless_camera_stops_enrolment_with_one_line_and_the_receiver_keeps_the_pictures():

@@ -8,6 +8,7 @@ by every test.
 from __future__ import annotations
 
 import io
+import json
 import struct
 import time
 import zlib
@@ -25,6 +26,7 @@ from codec.model.compact import (
 )
 from codec.model.compact_basis import doubled_basis_levels, keep
 from codec.model.compact_format import VERSION
+from codec.model.compact_reader import split_sections
 from codec.model.face_model import FaceModel, TrainConfig, TrainingData, train
 from codec.model.landmarks import track_frames
 from codec.model.sadm import fit_sadm
@@ -149,6 +151,54 @@ def test_other_settings_are_idempotent_too(model, config):
     assert to_compact_bytes(from_compact_bytes(blob), config) == blob
 
 
+def _coded_step(blob: bytes) -> float:
+    """The basis step (grey levels) the head says the model was coded with."""
+    return json.loads(zlib.decompress(split_sections(blob, "test")["head"]))["texture_step"]
+
+
+def test_bytes_under_the_budget_go_to_a_finer_basis_step(model):
+    """The default budget leaves this small model room for the finest step; a budget between the
+    sizes at two steps takes the finer of them that fits; no budget keeps ``texture_step``."""
+    sizes = {step: len(to_compact_bytes(model, CompactConfig(texture_step=step, max_bytes=None)))
+             for step in (1.5, 2.0, 2.5, 2.75, 3.0)}
+    assert sizes[1.5] > sizes[2.0] > sizes[3.0]  # finer costs bytes: the choice is a real one
+    assert _coded_step(to_compact_bytes(model)) == 1.5
+    assert _coded_step(to_compact_bytes(model, CompactConfig(max_bytes=None))) == 3.0
+    between = to_compact_bytes(model, CompactConfig(max_bytes=sizes[2.0] + 1))
+    assert _coded_step(between) == 2.0 and len(between) == sizes[2.0]
+    # Too tight even for the coarsest: the images are halved, and what that frees goes to the basis.
+    tight = to_compact_bytes(model, CompactConfig(max_bytes=sizes[3.0] - 1))
+    head = json.loads(zlib.decompress(split_sections(tight, "test")["head"]))
+    assert len(tight) <= sizes[3.0] - 1 and head["image_levels"] > 0 and head["texture_step"] < 3.0
+    # The finer step is worth its bytes: the basis is nearer the trained one.
+    full = model.texture.pca.basis
+    errors = {}
+    for step in (1.5, 3.0):
+        coded = from_compact_bytes(to_compact_bytes(model, CompactConfig(texture_step=step, max_bytes=None)))
+        errors[step] = float(((coded.texture.pca.basis - full) ** 2).sum())
+    assert errors[1.5] < 0.5 * errors[3.0]
+
+
+@pytest.mark.parametrize("step", [1.5, 2.0, 2.5, 2.75, 3.0])
+def test_a_model_keeps_the_step_it_was_coded_with(model, step):
+    """Coding a rebuilt model again, with or without a budget, gives the same bytes: the writer
+    finds the step on whose grid the basis lies (coarsest first), not a finer one the budget would
+    allow; a step 3 basis also lies on the step 1.5 grid, which the coarsest-first rule handles."""
+    blob = to_compact_bytes(model, CompactConfig(texture_step=step, max_bytes=None))
+    rebuilt = from_compact_bytes(blob)
+    for config in (CompactConfig(), CompactConfig(max_bytes=None), CompactConfig(max_bytes=len(blob))):
+        again = to_compact_bytes(rebuilt, config)
+        assert _coded_step(again) == step
+        assert again == blob
+
+
+def test_the_step_ladder_is_checked_and_ordered():
+    with pytest.raises(SadmError, match="finer texture steps"):
+        to_compact_bytes(None, CompactConfig(finer_texture_steps=(float("nan"),)))
+    assert CompactConfig().basis_steps() == (3.0, 2.75, 2.5, 2.0, 1.5)
+    assert CompactConfig(texture_step=2.0).basis_steps() == (2.0, 1.5)  # steps not finer are ignored
+
+
 def test_full_resolution_basis_keeps_every_pixel_within_half_a_step(model):
     full = model.texture.pca.basis
     small = from_compact_bytes(to_compact_bytes(model, CompactConfig(basis_levels=0))).texture.pca.basis
@@ -196,7 +246,8 @@ def test_renders_match_the_full_model(model, compact, clip):
 
 
 def test_coarser_settings_give_smaller_models(model, blob):
-    coarse = to_compact_bytes(model, CompactConfig(texture_step=8.0, jpeg_luma=75, jpeg_chroma=60))
+    coarse = to_compact_bytes(model, CompactConfig(texture_step=8.0, finer_texture_steps=(), jpeg_luma=75,
+                                                   jpeg_chroma=60))
     assert len(coarse) < len(blob)
     assert from_compact_bytes(coarse).texture.n_components == 10
     with pytest.raises(SadmError, match="power of two"):

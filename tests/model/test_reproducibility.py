@@ -50,6 +50,38 @@ def test_agrees_with_opencv_to_a_grey_level_almost_everywhere(matrix):
     assert np.mean(np.abs(ours - theirs) > 1) < 0.01
 
 
+def _plain_warp(image: np.ndarray, matrix: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The bilinear warp `warp_affine_u8` computes, written the plain way (whole image padded, four
+    gathers): what its reading of only the pixels reached and its packed gather must equal."""
+    h, w = image.shape
+    m = np.asarray(matrix, np.float64)
+    a, b, tx, c, d, ty = m.ravel()
+    det = a * d - b * c
+    ia, ib, ic, id_ = d / det, -b / det, -c / det, a / det
+    ox, oy = -(ia * tx + ib * ty), -(ic * tx + id_ * ty)
+    xs, ys = np.arange(size[0], dtype=np.float64), np.arange(size[1], dtype=np.float64)
+    fixed_x = np.clip(np.rint(((ia * xs)[None, :] + ((ib * ys) + ox)[:, None]) * 32), -32, w * 32 - 1).astype(int)
+    fixed_y = np.clip(np.rint(((ic * xs)[None, :] + ((id_ * ys) + oy)[:, None]) * 32), -32, h * 32 - 1).astype(int)
+    fx, fy = fixed_x & 31, fixed_y & 31
+    padded = np.pad(image, 1, mode="edge").astype(np.int64)
+    r, q = (fixed_y >> 5) + 1, (fixed_x >> 5) + 1
+    top = padded[r, q] * (32 - fx) + padded[r, q + 1] * fx
+    bottom = padded[r + 1, q] * (32 - fx) + padded[r + 1, q + 1] * fx
+    return ((top * (32 - fy) + bottom * fy + 512) >> 10).astype(np.uint8)
+
+
+def test_the_warp_reads_only_what_it_needs_and_equals_the_plain_formula_exactly():
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        h, w = (int(v) for v in rng.integers(16, 300, 2))
+        image = rng.integers(0, 256, (h, w), dtype=np.uint8)
+        angle, scale = rng.uniform(-0.6, 0.6), rng.uniform(0.2, 3.0)
+        matrix = np.array([[scale * np.cos(angle), -scale * np.sin(angle), rng.uniform(-250, 250)],
+                           [scale * np.sin(angle), scale * np.cos(angle), rng.uniform(-250, 250)]])
+        size = (int(rng.integers(1, 260)), int(rng.integers(1, 260)))  # inside, across the edge, outside
+        np.testing.assert_array_equal(warp_affine_u8(image, matrix, size), _plain_warp(image, matrix, size))
+
+
 @pytest.mark.parametrize("shift", [(0.0, 0.0), (0.5, 0.3), (1.5, -0.7), (-2.2, 1.1), (3.6, 2.4)])
 def test_phase_shift_finds_whole_and_fractional_shifts(shift):
     # Detail at every scale, as a face has (whitening gives noise-only frequencies full weight).

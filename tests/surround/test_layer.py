@@ -67,6 +67,7 @@ def test_period_out_of_range_is_refused():
 
 def test_the_picture_size_follows_the_frame_width():
     assert [surround_scale(w) for w in (64, 176, 640, 1280)] == [1, 2, 4, 8]
+    assert [surround_scale(w, finer=True) for w in (64, 176, 640, 1280)] == [1, 1, 2, 4]
 
 
 def test_the_decoder_draws_the_model_face_on_the_surround_pictures():
@@ -109,6 +110,117 @@ def test_the_decoder_draws_the_model_face_on_the_surround_pictures():
             np.testing.assert_array_equal(decoded[t], expected)
 
 
+def test_a_small_coloured_patch_keeps_its_colour_at_the_finer_size():
+    """A bow-tie-sized red patch (10x6 px) on the body: up the ladder, where the pictures are coded
+    at the frame's own size, the decoded patch keeps most of its redness (Cr above grey; measured
+    74 %), far more than at the reduced size, whose 4:2:0 chroma is 44x36 (measured 30 %)."""
+    from bitstream.layout import SURROUND
+    from codec.decoder import decode_bytes, render_clip
+    from codec.encoder import EncoderSettings, encode_parameters
+    from codec.parameters import neutral_vector, render_parameters
+    from codec.surround.clip import surround_layer
+    from codec.wire import WireModel
+    from tests.tiny_model import train_tiny_model
+
+    model = train_tiny_model()
+    wire = WireModel.exact_of(model)
+    n = 12
+    values = np.tile(neutral_vector(model), (n, 1))
+    values[:, 2] += np.linspace(0, 2, n)
+    frames = render_parameters(model, values, False)
+    scene = np.pad(moving_frames(1)[0], ((48, 48), (56, 56), (0, 0)), mode="edge")[None]
+    outside = np.ones(frames.shape[1:3], bool)
+    outside[40:104, 50:126] = False
+    frames[:, outside] = scene[:, outside]
+    rows, cols = slice(114, 120), slice(30, 40)
+    frames[:, rows, cols] = (80, 200, 110)  # Y, Cr, Cb: red
+    kept = {}
+    for quality in (55, 80):  # the default (88x72) and a finer rung (176x144)
+        layer = surround_layer(frames, np.ones(n, bool), quality, FPS, 3)
+        data, _, _ = encode_parameters(wire, values, EncoderSettings(), FPS, layers={SURROUND: layer.items})
+        decoded = render_clip(decode_bytes(data, wire=wire))
+        kept[layer.fmt.width] = (decoded[:, rows, cols, 1].astype(float).mean() - 128.0) / (200.0 - 128.0)
+    assert kept[176] > 0.6 and kept[176] > kept[88] + 0.25, kept
+
+
+def test_no_scene_colour_streaks_into_the_head_band_between_pictures():
+    """A head moving right 1 px a frame in front of a green scene: on every frame, held ones
+    included, the ring of the head band around the face (hair, ears, neck: drawn from the last
+    picture, moved with the pose) shows the person, not the scene (no pixel of it green;
+    pasting the face on the held picture unmoved measured 1.7-2 % green there)."""
+    import cv2
+
+    from bitstream.layout import SURROUND
+    from codec.decoder import decode_bytes, render_clip
+    from codec.encoder import EncoderSettings, encode_parameters
+    from codec.metrics import hull_mask
+    from codec.model.compose import band_cover
+    from codec.parameters import ParameterLayout, neutral_vector, render_parameters
+    from codec.surround.clip import surround_layer
+    from codec.wire import WireModel
+    from tests.tiny_model import train_tiny_model
+
+    model = train_tiny_model()
+    wire = WireModel.exact_of(model)
+    layout = ParameterLayout.of(model)
+    n = 12
+    values = np.tile(neutral_vector(model), (n, 1))
+    values[:, 2] += np.linspace(0, 12, n)
+    frames = render_parameters(model, values, False)
+    green = (150, 60, 60)  # Y, Cr, Cb
+    for t, row in enumerate(values):
+        frames[t][~band_cover(model.head_band(row[layout.pose], row[layout.shape]), frames.shape[1:3], 0)] = green
+    for quality in (55, 80):  # half size every 6th frame, full size every 4th
+        layer = surround_layer(frames, np.ones(n, bool), quality, FPS, 3)
+        data, _, _ = encode_parameters(wire, values, EncoderSettings(), FPS, layers={SURROUND: layer.items})
+        clip = decode_bytes(data, wire=wire)
+        decoded = render_clip(clip)
+        for t, row in enumerate(clip.values):
+            pose, b_s = row[layout.pose], row[layout.shape]
+            band = band_cover(model.head_band(pose, b_s), frames.shape[1:3], 0).astype(np.uint8)
+            face = hull_mask(model.shape.to_image(pose, b_s), frames.shape[1:3]).astype(np.uint8)
+            ring = cv2.erode(band, np.ones((5, 5), np.uint8)).astype(bool) & ~cv2.dilate(face, np.ones((3, 3),
+                                                                                                   np.uint8)).astype(bool)
+            shown = decoded[t][ring].astype(int)
+            scene = (np.abs(shown[:, 1] - green[1]) < 30) & (np.abs(shown[:, 2] - green[2]) < 30)
+            assert ring.sum() > 100 and scene.mean() < 0.005, (quality, t, scene.mean())
+
+
+def test_a_light_change_reaches_the_decoded_scene_at_the_next_picture():
+    """The scene brightens by 40 grey levels at frame 6 (a light switched on): the frames held on
+    the picture before it still show the old light, and from the next picture on (frame 8, a
+    picture every 4th frame at quality 80) the decoded scene has the new light, within a few grey
+    levels (measured: 1.7 below)."""
+    from bitstream.layout import SURROUND
+    from codec.decoder import decode_bytes, render_clip
+    from codec.encoder import EncoderSettings, encode_parameters
+    from codec.parameters import neutral_vector, render_parameters
+    from codec.surround.clip import surround_layer
+    from codec.wire import WireModel
+    from tests.tiny_model import train_tiny_model
+
+    model = train_tiny_model()
+    wire = WireModel.exact_of(model)
+    n = 12
+    values = np.tile(neutral_vector(model), (n, 1))
+    frames = render_parameters(model, values, False)
+    outside = np.ones(frames.shape[1:3], bool)
+    outside[30:114, 40:136] = False  # well away from the head
+    scene = np.pad(moving_frames(1)[0], ((48, 48), (56, 56), (0, 0)), mode="edge")
+    for t in range(n):
+        lit = scene.astype(int)
+        lit[..., 0] += 40 if t >= 6 else 0
+        frames[t][outside] = np.clip(lit, 0, 255).astype(np.uint8)[outside]
+    layer = surround_layer(frames, np.ones(n, bool), 80, FPS, 3)
+    assert layer.period == 4
+    data, _, _ = encode_parameters(wire, values, EncoderSettings(), FPS, layers={SURROUND: layer.items})
+    decoded = render_clip(decode_bytes(data, wire=wire))
+    offset = [float(decoded[t][outside][:, 0].astype(int).mean() - frames[t][outside][:, 0].astype(int).mean())
+              for t in range(n)]
+    assert all(abs(offset[t]) < 4.0 for t in (*range(6), *range(8, n))), offset
+    assert all(offset[t] < -30.0 for t in (6, 7)), offset  # held on the picture of frame 4
+
+
 def test_a_plate_from_a_picture_changes_only_where_the_head_may_be():
     from codec.model.compose import band_cover, plate_from_picture
     from codec.parameters import ParameterLayout, neutral_vector
@@ -133,17 +245,24 @@ def test_a_plate_from_a_picture_changes_only_where_the_head_may_be():
         assert np.abs(plate_from_picture(flat, [band], scale)[cover].astype(int) - (90, 140, 110)).max() <= 1
 
 
-def test_the_period_follows_the_quality_unless_given_and_each_coding_is_done_once():
-    from codec.surround import DEFAULT_PERIOD, period_for_quality
+def test_the_setting_climbs_with_the_quality_unless_the_period_is_given_and_each_coding_is_done_once():
+    from codec.surround import DEFAULT_PERIOD, RUNG_QUALITIES, RUNGS, period_for_quality, rung_for_quality
     from codec.surround.clip import SurroundPlan
 
     assert period_for_quality(55) == DEFAULT_PERIOD
-    assert [period_for_quality(q) for q in (0, 40, 55, 80, 100)] == [12, 8, 4, 2, 1]
-    frames = moving_frames(8)
+    assert [rung_for_quality(q) for q in RUNG_QUALITIES] == list(RUNGS)  # one quality on each rung
+    # up the ladder nothing gets coarser: the size never shrinks, the codec and the period never coarsen
+    for low, high in zip(RUNGS, RUNGS[1:], strict=False):
+        assert high.finer >= low.finer and (high.finer > low.finer or (high.coarser_by >= low.coarser_by
+                                                                        and high.period <= low.period))
+    frames = moving_frames(8, 176, 144)  # two sizes: 88x72 reduced, 176x144 finer
     plan = SurroundPlan(frames, np.ones(8, bool), FPS, 4)
-    assert plan.at(55).period == 4 and plan.at(100).period == 1
-    assert plan.at(54) is plan.at(55)  # the same codec setting and period: coded once
+    assert plan.at(55).period == DEFAULT_PERIOD and plan.at(100).period == RUNGS[-1].period
+    assert plan.at(100).fmt.width == 2 * plan.at(55).fmt.width
+    assert plan.at(54) is plan.at(55)  # the same rung: coded once
+    assert plan.below(plan.at(55)) == [plan.at(q) for q in (40, 25, 10)]
     fixed = SurroundPlan(frames, np.ones(8, bool), FPS, 4, period=3)
     assert fixed.at(0).period == fixed.at(100).period == 3 == fixed.for_rate(55, 1000.0, 0.0).period
-    assert plan.for_rate(55, 1e6, 0.0).period == 1  # room for a picture every frame
-    assert plan.for_rate(55, 0.1, 0.0).period == 16  # no room: the sparsest
+    assert fixed.below(fixed.at(55)) == []
+    assert plan.for_rate(55, 1e6, 0.0) is plan.at(100)  # room for the top rung
+    assert plan.for_rate(55, 0.1, 0.0) is plan.at(0)  # no room: the lowest

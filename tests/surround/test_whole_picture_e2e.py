@@ -51,7 +51,7 @@ def test_carphone_keeps_the_surround_and_decodes_what_it_scored(carphone, tmp_pa
     assert match["chosen"] == "surround" and match["first"] == "surround", out
     assert match["why"].startswith("lower D + lambda*R")
     assert float(match["first_db"]) > float(match["second_db"]) + 2.0, out  # measured on 72:120: 23.63 vs 19.95
-    assert "surround layer: 6 pictures (every 4 frames" in out and "background layer" not in out
+    assert "surround layer: 4 pictures (every 6 frames" in out and "background layer" not in out
     # closed loop: what the decoder shows is what the choice was scored on
     assert abs(_full(carphone.frames[72:96], decoded) - float(match["first_db"])) < 0.005
 
@@ -71,18 +71,20 @@ def test_single_face_keeps_the_camera_motion(tmp_path, capsys):
     assert abs(_full(read_video(SINGLE_FACE, "43:72").frames, decoded) - float(match["first_db"])) < 0.005
 
 
-def test_under_a_rate_the_choice_is_within_it_and_takes_the_densest_surround_that_fits(carphone, tmp_path, capsys):
-    """Under --rate auto judges by full-frame PSNR, so its surround is the densest whose stream fits
-    the target, not the one that leaves a quarter of it to the face as ``--surround --rate`` does."""
+def test_under_a_rate_the_choice_is_within_it_and_takes_the_highest_surround_that_fits(carphone, tmp_path, capsys):
+    """Under --rate auto judges by full-frame PSNR, so its surround is the highest rung of the
+    ladder whose stream fits the target, not the one that leaves a quarter of it to the face as
+    ``--surround --rate`` does: more surround bytes."""
+    def surround_bytes(text: str) -> int:
+        return int(re.search(r"surround layer: \d+ pictures \(every \d+ frames[^)]*\); (\d+) \+", text).group(1))
+
     match, _, out = _auto(carphone.path, carphone.model_path, "72:96", tmp_path, capsys, "--rate", "8")
     assert match["chosen"] == "surround" and "within --rate 8 kbit/s" in match["why"], out
     assert float(match["first_kbps"]) <= 8.0
-    auto_period = int(re.search(r"surround layer: \d+ pictures \(every (\d+) frames", out).group(1))
     code, plain_out, err = _run(["encode", carphone.path, "-m", carphone.model_path, "--frames", "72:96", "--surround",
                                  "--rate", "8", "-o", str(tmp_path / "s.sadm")], capsys)
     assert code == 0, err
-    period = int(re.search(r"surround layer: \d+ pictures \(every (\d+) frames", plain_out).group(1))
-    assert auto_period < period, (auto_period, period)
+    assert surround_bytes(out) > surround_bytes(plain_out), (out, plain_out)
 
 
 def test_whole_picture_surround_is_the_surround_flag(carphone, tmp_path, capsys):
