@@ -31,7 +31,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     from codec.conventional import CODEC_NAMES, DEFAULT_CODEC
     from codec.encoder import DEFAULT_FRAMES_PER_PACKET, DEFAULT_QUALITY
     from codec.live.budget import DEFAULT_MAX_FRAMES
-    from codec.live.enrol_report import DEFAULT_ENROL_S, DEFAULT_MODEL_KBPS
+    from codec.live.enrol_report import DEFAULT_ENROL_S, DEFAULT_ENROL_TRIES, DEFAULT_MODEL_KBPS
     from codec.live.output import DEFAULT_MAX_OUTPUT_BYTES
     from codec.refine import MAX_ITERATIONS
 
@@ -49,6 +49,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                            "the model then goes to the receiver in parts and the call switches to it")
     send.add_argument("--model-rate", type=_kbps, default=DEFAULT_MODEL_KBPS, metavar="KBPS",
                       help=f"without -m: rate of the model's transfer, kbit/s (default {DEFAULT_MODEL_KBPS:g})")
+    send.add_argument("--enrol-tries", type=_positive, metavar="N",
+                      help=f"without -m: windows to record before giving up when one has too few faces "
+                           f"(default {DEFAULT_ENROL_TRIES})")
     send.add_argument("--save-model", metavar="FILE.npz", help="without -m: also keep the trained model in this file")
     send.add_argument("--to", required=True, metavar="HOST:PORT", help="where the receiver listens")
     send.add_argument("--udp", action="store_true", help="one packet per datagram (handshake over TCP)")
@@ -181,8 +184,10 @@ def cmd_send(args: argparse.Namespace) -> int:
         raise SadmError(f"--to {args.to}: give the receiver's port")
     if args.drop and not args.udp:
         raise SadmError("--drop needs --udp (TCP does not lose packets)")
-    if args.model is not None and (args.enrol is not None or args.save_model is not None):
-        flag = "--enrol" if args.enrol is not None else "--save-model"
+    if args.model is not None and (args.enrol is not None or args.save_model is not None
+                                   or args.enrol_tries is not None):
+        flag = ("--enrol" if args.enrol is not None else "--save-model" if args.save_model is not None
+                else "--enrol-tries")
         raise SadmError(f"{flag} is for a call that trains its model (without -m); -m {args.model} gives one")
     if args.save_model is not None and not args.save_model.endswith(".npz"):
         raise SadmError(f"--save-model {args.save_model}: model files must end in .npz")
@@ -200,11 +205,12 @@ def cmd_send(args: argparse.Namespace) -> int:
     try:
         with StopSignals():
             if wire is None:
-                from codec.live.enrol_report import DEFAULT_ENROL_S
+                from codec.live.enrol_report import DEFAULT_ENROL_S, DEFAULT_ENROL_TRIES
                 from codec.live.enrol_sender import EnrolOptions, run_enrolled
 
                 enrol = EnrolOptions(seconds=DEFAULT_ENROL_S if args.enrol is None else args.enrol,
-                                     model_kbps=args.model_rate, save_model=args.save_model)
+                                     model_kbps=args.model_rate, save_model=args.save_model,
+                                     tries=DEFAULT_ENROL_TRIES if args.enrol_tries is None else args.enrol_tries)
                 report = run_enrolled(source, options, enrol, printer=printer)
             else:
                 report = run_sender(wire, source, options, printer=printer)

@@ -9,6 +9,9 @@ DEFAULT_ENROL_S = 8.0
 """Default enrolment window (seconds, ``--enrol``): what the model is trained on. 8 s at 30 frames/s
 is 240 frames, several times the 43 to 72 frames the held-out figures train on, for the expressions
 and head poses a call shows (training them takes about 38 CPU s at 640x360: ``tools.enrol_bench``)."""
+DEFAULT_ENROL_TRIES = 3
+"""Windows enrolment records before it gives up when one has too few faces (``--enrol-tries``):
+someone who steps away while the call starts gets two more windows to come back."""
 DEFAULT_MODEL_KBPS = 256.0
 """Default rate of the model transfer (kbit/s, ``--model-rate``): a 35 kB model (176x144) in about
 1.1 s, a 64 kB one (the compact budget at any size) in 2 s; a fraction of any broadband link."""
@@ -38,6 +41,8 @@ class EnrolReport:
     max_gap_frame: int = 0
     track_cpu_s: float = 0.0  # of ``train_cpu_s``, tracking the window's landmarks
     warmed_frames: int = 0  # frames the stream's analyser followed during the transfer (warm at the switch)
+    attempts: int = 1  # windows recorded (earlier ones had too few faces)
+    window_start: int = 0  # the call's frame the trained window starts at
 
 
 def enrol_record(report: EnrolReport) -> dict:

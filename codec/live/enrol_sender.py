@@ -24,7 +24,7 @@ import numpy as np
 
 from bitstream.transport import ControlKind, TransportError, encode_control, recv_control
 from codec.errors import SadmError
-from codec.live.enrol_report import DEFAULT_ENROL_S, DEFAULT_MODEL_KBPS, EnrolReport
+from codec.live.enrol_report import DEFAULT_ENROL_S, DEFAULT_ENROL_TRIES, DEFAULT_MODEL_KBPS, EnrolReport
 from codec.live.enrol_wire import EnrolStart, done_message, offer_message, part_message, picture_messages
 from codec.live.figures import FigurePrinter
 from codec.live.sender import Link, SendOptions, SendReport, connect, run_sender
@@ -41,11 +41,13 @@ keeps the receiver's packet deadline from expiring while ``--fast`` waits for th
 
 @dataclass
 class EnrolOptions:
-    """How long to record (seconds), how fast to send the model (kbit/s), where to keep it."""
+    """How long to record (seconds), how fast to send the model (kbit/s), where to keep it, and how
+    many windows to record before giving up when one has too few faces (``tries``)."""
 
     seconds: float = DEFAULT_ENROL_S
     model_kbps: float = DEFAULT_MODEL_KBPS
     save_model: str | None = None
+    tries: int = DEFAULT_ENROL_TRIES
 
 
 class _Pictures:
@@ -227,6 +229,7 @@ class _Enrolment:
         self.started = time.monotonic()
         self.wire_bytes = 0
         self.next_status = 0.0
+        self.last_why = ""  # why the window before the one being recorded was not trained on
 
     def _write(self, data: bytes) -> None:
         self.link.side.write(data)
@@ -271,18 +274,31 @@ class _Enrolment:
             self._status(time.monotonic(), "training the model", None)
             time.sleep(0.05)
         result = self.trainer.result()
-        self.trainer.release()
+        if result.data is not None:
+            self.trainer.release()
         return result
 
-    def _refuse(self, result: TrainResult) -> SadmError:
+    def _why(self, result: TrainResult) -> str:
+        """What went wrong with a window's training, in a few words for the user."""
         seconds, name = self.window / float(self.fps), self.source.path
         if result.error == "no face":
-            return self.fail(f"enrolment: no face in {seconds:.1f} s of {name} ({self.window} frames); keep your "
-                             "face in view")
+            return f"no face in {seconds:.1f} s of {name} ({self.window} frames)"
         if result.error == "too few faces":
-            return self.fail(f"enrolment: a face on only {result.faces} of {self.window} frames of {name} "
-                             f"(at least {MIN_FACES} needed); keep your face in view")
-        return self.fail(f"enrolment: {result.error}")
+            return f"a face on only {result.faces} of {self.window} frames of {name} (at least {MIN_FACES} needed)"
+        return result.error
+
+    def _refuse(self, result: TrainResult, attempt: int) -> SadmError:
+        tries = f" on try {attempt} of {self.enrol.tries}" if attempt > 1 else ""
+        advice = "; keep your face in view" if result.error in ("no face", "too few faces") else ""
+        return self.fail(f"enrolment: {self._why(result)}{tries}{advice}")
+
+    def _again(self, result: TrainResult, attempt: int, now: float) -> None:
+        """Tell both ends that the window had too few faces and the next one is being recorded."""
+        self.last_why = self._why(result)
+        text = f"{self.last_why}; recording again (try {attempt + 1} of {self.enrol.tries})"
+        self.printer.notice(f"enrolment: {text}; keep your face in view")
+        self._write(encode_control(ControlKind.ENROL_STATUS, text))  # now, not at the next status period
+        self.next_status = now + STATUS_PERIOD_S
 
     def run(self):
         """Enrol; returns (the trained wire model, (its live analyser, the stream header), EnrolReport)."""
@@ -298,6 +314,7 @@ class _Enrolment:
         kept = self.trainer.window((self.window, height, width, 3))  # the frames go straight to the trainer
         data = wire = analyser = header = result = prepared = None
         offset = parts = index = 0
+        first, attempt = 0, 1  # the window being recorded starts at frame ``first``; which try it is
         last_sent, max_gap = time.monotonic(), (0.0, 0)
         transfer_started = 0.0
         for frame in self.frames:
@@ -307,8 +324,8 @@ class _Enrolment:
                 wait = self.started + index * period - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
-            if index < self.window:
-                kept[index] = frame
+            if kept is not None and index - first < self.window:
+                kept[index - first] = frame
             for message in picture_messages(index, self.pictures.code(frame)):
                 self._write(message)
             index += 1
@@ -316,15 +333,21 @@ class _Enrolment:
             if now - last_sent > max_gap[0] and index > 1:
                 max_gap = (now - last_sent, index - 1)
             last_sent = now
-            if index == self.window:
-                self.trainer.start(fps, self.enrol.save_model)
+            if kept is not None and index - first == self.window:
+                self.trainer.start(fps, self.enrol.save_model, first=first)
                 kept = None
                 self.printer.notice(f"enrolment: recorded {self.window} frames; training the model in the background")
             if self.trainer.started and data is None:
                 result = self._trained()
-                if result is not None:
-                    if result.data is None:
-                        raise self._refuse(result)
+                if result is not None and result.data is None:
+                    retry = result.error in ("no face", "too few faces") and attempt < self.enrol.tries
+                    if not retry:
+                        raise self._refuse(result, attempt)
+                    self._again(result, attempt, now)
+                    self.trainer.discard()
+                    kept = self.trainer.window((self.window, height, width, 3))
+                    first, attempt, result = index, attempt + 1, None
+                elif result is not None:
                     data = result.data
                     fingerprint = model_fingerprint(data)
                     prepared = _Prepared(result, self.options, fps)
@@ -347,9 +370,15 @@ class _Enrolment:
             elif self.trainer.started:
                 self._status(now, f"training the model ({now - self.trainer.started_at:.0f} s)", None)
             else:
-                self._status(now, f"recording {index / float(fps):.1f} of {self.window / float(fps):.1f} s",
-                             index / self.window)
+                recorded = (index - first) / float(fps)
+                self._status(now, f"recording {recorded:.1f} of {self.window / float(fps):.1f} s"
+                             + (f" (try {attempt} of {self.enrol.tries})" if attempt > 1 else ""),
+                             (index - first) / self.window)
         else:
+            if attempt > 1 and index - first < self.window:
+                raise self.fail(f"enrolment: {self.source.path} ended after {index} frames, {index - first} into "
+                                f"try {attempt} of {self.enrol.tries} (before it: {self.last_why}); keep your "
+                                "face in view, or give -m MODEL")
             if index < self.window:
                 raise self.fail(f"enrolment: {self.source.path} ended after {index} frames; --enrol "
                                 f"{self.enrol.seconds:g} records {self.window} (a shorter --enrol, or -m MODEL)")
@@ -365,7 +394,7 @@ class _Enrolment:
                              fingerprint=wire.fingerprint.hex(),
                              loop_cpu_ms=1000 * (time.thread_time() - cpu) / max(index, 1),
                              max_gap_ms=1000 * max_gap[0], max_gap_frame=max_gap[1], track_cpu_s=result.track_cpu_s,
-                             warmed_frames=prepared.warmed)
+                             warmed_frames=prepared.warmed, attempts=attempt, window_start=first)
         self.printer.notice(f"enrolment: model sent in {parts} parts over {report.transfer_s:.1f} s; switching to "
                             f"the model at frame {index}")
         return wire, (analyser, header), report

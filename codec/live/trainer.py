@@ -91,7 +91,7 @@ def enrolment_config(faces: int) -> TrainConfig:
     return config
 
 
-def _train(name: str, shape: tuple[int, ...], fps: Fraction, save: str | None) -> TrainResult:
+def _train(name: str, shape: tuple[int, ...], fps: Fraction, save: str | None, first: int = 0) -> TrainResult:
     wall, cpu = time.perf_counter(), time.process_time()
     from multiprocessing import shared_memory
 
@@ -116,7 +116,7 @@ def _train(name: str, shape: tuple[int, ...], fps: Fraction, save: str | None) -
         if faces < MIN_FACES:
             return done(faces=faces, error="no face" if faces == 0 else "too few faces")
         model, _, _ = train(frames, tracked.landmarks, fps, enrolment_config(faces),
-                            meta={"source": "enrolment", "frames": f"0:{len(frames)}"})
+                            meta={"source": "enrolment", "frames": f"{first}:{first + len(frames)}"})
         if save is not None:
             model.save(save)
         return done(WireModel.of(model).data, faces, saved=save, training=model.training)
@@ -147,11 +147,20 @@ class BackgroundTrainer:
         self._shape = tuple(int(n) for n in shape)
         return np.ndarray(self._shape, np.uint8, buffer=self._memory.buf)
 
-    def start(self, fps: Fraction, save: str | None = None) -> None:
-        """Train on the `window`'s frames; ``save``: also write the .npz there."""
+    def start(self, fps: Fraction, save: str | None = None, *, first: int = 0) -> None:
+        """Train on the `window`'s frames; ``save``: also write the .npz there; ``first``: the
+        call's frame the window starts at (the model's metadata says which frames it saw)."""
         self.started_at = time.monotonic()
         self._job = self._pool.submit(_train, self._memory.name, self._shape, Fraction(fps),
-                                      None if save is None else os.path.abspath(save))
+                                      None if save is None else os.path.abspath(save), int(first))
+
+    def discard(self) -> None:
+        """Forget a finished job and its window (one with too few faces), keeping the child process
+        and its imports for the next `window` and `start`."""
+        if self._job is not None and not self._job.done():
+            raise RuntimeError("discard: the training job is still running")
+        self._job, self.started_at = None, None
+        self._free()
 
     @property
     def started(self) -> bool:

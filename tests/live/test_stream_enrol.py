@@ -63,7 +63,7 @@ def test_control_parser_stops_at_enrol_done_and_hands_back_the_stream():
 
 
 # ------------------------------------------------------------------------------ calls
-def _enrolled_call(frames, fps, enrol_s, tmp_path=None, *, realtime=False, timeout=5.0):
+def _enrolled_call(frames, fps, enrol_s, tmp_path=None, *, realtime=False, timeout=5.0, tries=1):
     """Stream ``frames`` with no model; returns (sender report or the SadmError, receive report,
     shown frame indices in order, shown frames by index, the receiver)."""
     order: list[int] = []
@@ -82,7 +82,7 @@ def _enrolled_call(frames, fps, enrol_s, tmp_path=None, *, realtime=False, timeo
                               conventional_fit_budget_ms=None)
         try:
             sent = run_enrolled(ClipSource.from_frames(frames, fps), options,
-                                EnrolOptions(seconds=enrol_s, save_model=save))
+                                EnrolOptions(seconds=enrol_s, save_model=save, tries=tries))
         except SadmError as exc:
             rx.stop()
             sent = exc
@@ -147,6 +147,26 @@ def test_a_faceless_camera_stops_enrolment_with_one_line_and_the_receiver_keeps_
     assert order == list(range(15))  # the window's pictures were shown; the sender stopped after it
 
 
+def test_enrolment_records_again_after_a_faceless_window_and_trains_on_the_window_with_the_face(carphone):
+    """Someone out of view as the call starts: the first window has no face, so the sender says so
+    to both ends and records the next one; the call goes on to the model without a gap."""
+    grey = np.full((15, *carphone.frames.shape[1:]), 128, np.uint8)
+    grey[..., 0] = 90
+    frames = np.concatenate([grey, carphone.frames[:75]])
+    sent, report, order, _, _ = _enrolled_call(frames, carphone.fps, 0.5, tries=2)
+    assert not isinstance(sent, SadmError), sent
+    e = sent.enrolment
+    assert e.attempts == 2 and e.window_start == 15 and e.faces >= 10 and e.window == 15
+    assert order == list(range(len(frames)))  # every frame once, in order, across the retry and the switch
+    session = report.sessions[0]
+    assert session.completed and session.enrolment["frames"] == e.frames > 30
+    # two faceless windows in a row with two tries: one line that says it tried twice
+    sent, report, order, _, _ = _enrolled_call(np.concatenate([grey, grey, grey]), carphone.fps, 0.5, tries=2)
+    assert isinstance(sent, SadmError) and "\n" not in str(sent)
+    assert "no face in 0.5 s" in str(sent) and "on try 2 of 2; keep your face in view" in str(sent), sent
+    assert order == list(range(30)) and report.sessions == []
+
+
 def test_a_clip_shorter_than_the_window_and_a_window_too_short_are_one_line_errors(carphone):
     sent, report, order, _, _ = _enrolled_call(carphone.frames[:20], carphone.fps, ENROL_S)
     assert isinstance(sent, SadmError) and "ended after 20 frames" in str(sent) and "--enrol 2 records 60" in str(sent)
@@ -166,16 +186,29 @@ def test_the_command_line_says_one_line_for_a_faceless_camera_and_for_enrol_with
     write_video(str(tmp_path / "grey.y4m"), grey, Fraction(30))
     with receiving(None) as (rx, result, thread):
         run = subprocess.run([sys.executable, "-m", "codec.cli", "stream", "send", "grey.y4m", "--enrol", "0.5",
-                              "--fast", "--to", f"127.0.0.1:{rx.address[1]}", "--timeout", "5"], cwd=tmp_path,
-                             capture_output=True, text=True, timeout=120)
+                              "--enrol-tries", "1", "--fast", "--to", f"127.0.0.1:{rx.address[1]}", "--timeout", "5"],
+                             cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
     last = run.stderr.strip().splitlines()[-1]
     assert last == "sadm: error: enrolment: no face in 0.5 s of grey.y4m (15 frames); keep your face in view", last
+    with receiving(None) as (rx, result, thread):  # by default it records again; the clip ends during the retry
+        run = subprocess.run([sys.executable, "-m", "codec.cli", "stream", "send", "grey.y4m", "--enrol", "0.5",
+                              "--fast", "--to", f"127.0.0.1:{rx.address[1]}", "--timeout", "5"], cwd=tmp_path,
+                             capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert any("no face in 0.5 s of grey.y4m (15 frames); recording again (try 2 of 3)" in line for line in lines)
+    assert lines[-1] == ("sadm: error: enrolment: grey.y4m ended after 24 frames, 9 into try 2 of 3 (before it: no "
+                         "face in 0.5 s of grey.y4m (15 frames)); keep your face in view, or give -m MODEL"), lines[-1]
     run = subprocess.run([sys.executable, "-m", "codec.cli", "stream", "send", "grey.y4m", "-m", carphone.model_path,
                           "--enrol", "4", "--to", "127.0.0.1:9"], cwd=tmp_path, capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 2 and run.stderr.strip().splitlines() == [
         f"sadm: error: --enrol is for a call that trains its model (without -m); -m {carphone.model_path} gives one"]
+    run = subprocess.run([sys.executable, "-m", "codec.cli", "stream", "send", "grey.y4m", "-m", carphone.model_path,
+                          "--enrol-tries", "2", "--to", "127.0.0.1:9"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 2 and run.stderr.strip().splitlines()[-1].startswith("sadm: error: --enrol-tries is for")
 
 
 def test_a_short_enrolment_window_trains_with_as_many_components_as_its_frames_allow(carphone):
