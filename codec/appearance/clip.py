@@ -19,7 +19,7 @@ from threadpoolctl import threadpool_limits
 
 from bitstream.layout import APPEARANCE
 from bitstream.pipeline import EncodedStream, encode_stream
-from codec.appearance.coding import AppearanceReport, AppearanceSettings, code_appearance
+from codec.appearance.coding import NOT_WITH_TEXTURE, AppearanceReport, AppearanceSettings, code_appearance
 from codec.encoder import EncoderSettings, make_header
 from codec.errors import SadmError
 from codec.parameters import neutral_vector
@@ -54,7 +54,7 @@ def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: Encode
     ``digests``: keep the encoder's state digest after every frame in the report (tests).
     ``extra_layers``: other layers' items to carry too (the camera motion, `codec.motion`)."""
     if settings.texture:
-        raise SadmError("the appearance layer predicts the texture itself; it does not combine with --texture")
+        raise SadmError(NOT_WITH_TEXTURE)
     values = np.asarray(values, np.float64)
     header = replace(make_header(wire, settings, fps, clip=values, extra_intra=shot_changes), layers=True)
     origin = neutral_vector(wire.model, header.n_texture)

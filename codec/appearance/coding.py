@@ -34,6 +34,9 @@ from codec.appearance.wire import RESET, SETUP, AppearanceWireError, Reset, Setu
 from codec.errors import SadmError
 from codec.parameters import ParameterLayout
 
+NOT_WITH_TEXTURE = "the appearance layer predicts the texture itself; it does not combine with --texture"
+"""The error for a stream that sends b_g every frame (``--texture``) and asks for the layer too."""
+
 
 @dataclass(frozen=True)
 class AppearanceSettings:

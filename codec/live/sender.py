@@ -249,11 +249,11 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
             raise SadmError(f"{exc} (--no-conventional sends without it)") from None
     appearance = None
     if options.appearance or options.rate_kbps is not None:
-        from codec.appearance.coding import AppearanceSettings, lambda_for_quality
+        from codec.appearance.coding import NOT_WITH_TEXTURE, AppearanceSettings, lambda_for_quality
         from codec.live.appearance import AppearanceSender
 
         if header.texture_present:
-            raise SadmError("the appearance layer predicts the texture itself; it does not combine with --texture")
+            raise SadmError(NOT_WITH_TEXTURE)
         header = replace(header, layers=True)
         appearance = AppearanceSender(wire.model, AppearanceSettings(lam=lambda_for_quality(options.quality)),
                                       every_packet=options.udp, fps=float(fps), rate_kbps=options.rate_kbps,

@@ -44,6 +44,7 @@ class CompactWriter:
         self.config = config
         self.head: dict = {}
         self.payloads: dict[str, bytes] = {}
+        self._kept_at: dict[int, np.ndarray] = {}  # basis levels -> the basis's stored samples (`_kept`)
 
     def encode(self) -> bytes:
         m, cfg = self.model, self.config
@@ -97,18 +98,30 @@ class CompactWriter:
 
     def _finest_step_within(self, budget: int) -> None:
         """Take the finest of `CompactConfig.finer_texture_steps` with which the model fits ``budget``
-        bytes (the images at the rules' resolution); none fits: keep ``texture_step``."""
-        coarse, coarse_payload = self.head["texture_step"], self.payloads["tbasis"]
-        coarse_arrays = self.head["arrays"]["tbasis"]
+        bytes (the images at the rules' resolution); none fits: keep ``texture_step``.
+
+        By bisection over the ladder, finest first, taking a coarser step to code in fewer bytes
+        (lzma of the coarser codes): each trial is one lzma pass over the basis (0.7 s at 640x360),
+        so 2-3 trials instead of up to 4. Measured by hand (``WireModel.of``, 2-core AMD EPYC VM):
+        single_face 0:43 at 640x360 (step 2.75) 2.9 s instead of 4.4; carphone 0:72 (step 1.5, the
+        finest, once found in one trial) 0.52 s instead of 0.35; the same bytes."""
         if len(self._pack()) > budget:
             return
-        for step in reversed(self.config.basis_steps()[1:]):
-            self.head["texture_step"] = float(step)
+        coded = {float(self.head["texture_step"]): (self.payloads["tbasis"], self.head["arrays"]["tbasis"])}
+        ladder = [float(step) for step in reversed(self.config.basis_steps()[1:])]  # finest first
+        lo, hi = 0, len(ladder)  # the answer's index in ladder; len(ladder): none fits, the coarse step
+        while lo < hi:
+            mid = (lo + hi) // 2
+            self.head["texture_step"] = ladder[mid]
             self._arrays("tbasis", self._basis_arrays())
+            coded[ladder[mid]] = (self.payloads["tbasis"], self.head["arrays"]["tbasis"])
             if len(self._pack()) <= budget:
-                return
-        self.head["texture_step"], self.payloads["tbasis"] = coarse, coarse_payload
-        self.head["arrays"]["tbasis"] = coarse_arrays
+                hi = mid
+            else:
+                lo = mid + 1
+        step = ladder[lo] if lo < len(ladder) else next(iter(coded))
+        self.head["texture_step"] = step
+        self.payloads["tbasis"], self.head["arrays"]["tbasis"] = coded[step]
 
     def _coded_step(self) -> float | None:
         """The step of a basis that is already quantised (a model rebuilt from compact bytes): the
@@ -116,7 +129,7 @@ class CompactWriter:
         kept sample lies exactly, as the reader builds it (float32 code times float32 step); None
         for a trained basis. Coarsest first: a grid of step s also holds every multiple of it."""
         texture = self.model.texture
-        kept = keep(np.asarray(texture.pca.basis, np.float64).T, texture.space, self.head["basis_levels"])
+        kept = self._kept(self.head["basis_levels"])
         eigenvalues = _f4(texture.pca.eigenvalues)
         for step in self.config.basis_steps():
             steps = _basis_steps(eigenvalues, step)
@@ -125,6 +138,14 @@ class CompactWriter:
                     codes.astype(np.float32) * steps[:, None], kept.astype(np.float32)):
                 return step
         return None
+
+    def _kept(self, levels: int) -> np.ndarray:
+        """The texture basis's stored samples at ``levels`` halvings (`codec.model.compact_basis.keep`),
+        made once per resolution: the budget's search codes the basis at several steps."""
+        if levels not in self._kept_at:
+            texture = self.model.texture
+            self._kept_at[levels] = keep(np.asarray(texture.pca.basis, np.float64).T, texture.space, levels)
+        return self._kept_at[levels]
 
     def _images(self) -> None:
         m, cfg = self.model, self.config
@@ -276,7 +297,7 @@ class CompactWriter:
     def _basis_arrays(self) -> list[tuple[str, np.ndarray]]:
         texture = self.model.texture
         steps = _basis_steps(_f4(texture.pca.eigenvalues), self.head["texture_step"])
-        kept = keep(np.asarray(texture.pca.basis, np.float64).T, texture.space, self.head["basis_levels"])
+        kept = self._kept(self.head["basis_levels"])
         q = np.rint(kept / steps.astype(np.float64)[:, None])
         if not np.isfinite(q).all() or np.abs(q).max(initial=0.0) > 2**30:
             raise SadmError("compact model: texture basis out of range")
