@@ -48,6 +48,9 @@ class AppearanceSettings:
     limits: StateLimits = field(default_factory=StateLimits)
     codec: str = DEFAULT_CODEC
     quality: int = DEFAULT_QUALITY
+    #: The innovation encoder's own options over its defaults (`codec.appearance.image_codecs`; e.g.
+    #: a faster SVT-AV1 preset for a live call): the decoder needs none of them.
+    innovation_options: dict[str, str] | None = None
 
 
 LAMBDA_AT_DEFAULT_QUALITY = 400.0
@@ -120,7 +123,8 @@ class AppearanceEncoder:
     def _start(self, reset_at: int | None) -> None:
         s = self.settings
         self.layer = AppearanceLayer(self.model, s.step_sigmas, s.limits)
-        innovation = InnovationCodec(self.model.texture.space, codec=s.codec, quality=s.quality)
+        innovation = InnovationCodec(self.model.texture.space, codec=s.codec, quality=s.quality,
+                                     options=s.innovation_options)
         self.decider = Decider(self.layer, _LevelsCodec(innovation), s.lam)
         setup = Setup(s.step_sigmas, s.limits, innovation.header).encode()
         self._setup = setup

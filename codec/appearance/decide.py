@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from codec.appearance.layer import SLOT_ONE, AppearanceLayer, FrameUpdate
+from codec.appearance.state import SLOT_STEP
 
 INNOVATION_HORIZON = 4
 """Frames an innovation is expected to serve: its slot carries over to the next frames (and comes
@@ -70,52 +71,107 @@ class Decider:
         weights[: space.n_luma] = 1.0
         self.weights = weights
         self.samples = float(weights.sum())
+        self._w64 = weights.astype(np.float64)
+        self._basis64 = layer.basis.astype(np.float64)
+        self._gram_basis = self._basis64.T @ (self._w64[:, None] * self._basis64)  # basis' W basis
+        self._slots: dict[int, tuple] = {}  # slot -> `_slot`'s tuple
+        self._pairs: dict[tuple, float] = {}  # (slot, key, slot, key) -> weighted inner product
 
     def _error(self, target: np.ndarray, codes: np.ndarray) -> float:
         diff = target - self.layer.texture(codes)
         return float(np.dot(self.weights, diff * diff)) / self.samples
 
     def _fit_codes(self, target: np.ndarray, prediction: np.ndarray, skip_slot: int | None) -> np.ndarray:
-        """Codes nearest the target texture: least squares on the model's basis and the learned
-        slots in use (``skip_slot`` left out), rounded to the code grid."""
+        """Codes nearest the target texture: weighted least squares on the model's basis and the
+        learned slots in use (``skip_slot`` left out), rounded to the code grid.
+
+        By the normal equations, with the Gram matrix's parts kept between frames (the basis's
+        once; a slot's while its content stays): the least squares on the whole design (texture
+        samples x components, 58 000 x 54 at 640x360) took 40 ms a call, this 2-3 ms. Only the
+        encoder fits codes; the decoder reads them, so this need not be bit-exact anywhere."""
         layer, state = self.layer, self.layer.state
         used = [s for s in range(state.n_slots) if s != skip_slot]
-        columns = [layer.basis]
-        if used:
-            slot_vectors = state.slot_codes[used].astype(np.float32) / state.slot_gain[used, None]
-            columns.append(slot_vectors.T)
-        design = np.hstack(columns) if len(columns) > 1 else columns[0]
-        w = np.sqrt(self.weights)[:, None]
-        solution, *_ = np.linalg.lstsq(design * w, (target - layer.mean) * w[:, 0], rcond=None)
+        residual = (target - layer.mean).astype(np.float64)
+        weighted = self._w64 * residual
+        n_base, k = state.n_base, len(used)
+        gram = np.empty((n_base + k, n_base + k))
+        gram[:n_base, :n_base] = self._gram_basis
+        rhs = np.empty(n_base + k)
+        rhs[:n_base] = self._basis64.T @ weighted
+        slots = [self._slot(s) for s in used]
+        for i, (key_i, vector_i, weighted_i, cross_i) in enumerate(slots):
+            gram[:n_base, n_base + i] = gram[n_base + i, :n_base] = cross_i
+            rhs[n_base + i] = float(vector_i @ weighted)
+            for j in range(i, k):
+                pair = (used[i], key_i, used[j], slots[j][0])
+                if pair not in self._pairs:
+                    self._pairs[pair] = float(weighted_i @ slots[j][1])
+                gram[n_base + i, n_base + j] = gram[n_base + j, n_base + i] = self._pairs[pair]
+        solution = np.linalg.lstsq(gram, rhs, rcond=None)[0]
         codes = prediction.copy()
-        base = np.clip(solution[: state.n_base], -layer.limit, layer.limit)
-        codes[: state.n_base] = np.rint(base / state.base_steps)
-        for k, s in enumerate(used):
-            codes[state.n_base + s] = int(np.rint(solution[state.n_base + k] / (1.0 / SLOT_ONE)))
+        base = np.clip(solution[:n_base], -layer.limit, layer.limit)
+        codes[:n_base] = np.rint(base / state.base_steps)
+        for i, s in enumerate(used):
+            codes[n_base + s] = int(np.rint(solution[n_base + i] / (1.0 / SLOT_ONE)))
         return codes
+
+    def _slot(self, s: int) -> tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]:
+        """Slot ``s``'s (key, vector, weighted vector, its products with the basis) for the normal
+        equations, made again when the slot's content changes (the key: the frame that filled it
+        and its gain)."""
+        state = self.layer.state
+        key = (int(state.slot_born[s]), int(state.slot_gain[s]))
+        kept = self._slots.get(s)
+        if kept is None or kept[0] != key:
+            vector = state.slot_codes[s].astype(np.float64) / float(state.slot_gain[s])
+            weighted = self._w64 * vector
+            kept = (key, vector, weighted, self._basis64.T @ weighted)
+            self._slots[s] = kept
+            self._pairs = {pair: value for pair, value in self._pairs.items() if s not in (pair[0], pair[2])}
+        return kept
 
     def _pruned(self, target: np.ndarray, prediction: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, float]:
         """Rate-distortion thresholding of a correction: each nonzero delta, smallest first, is
-        dropped where that lowers distortion + lambda * bits. Returns the delta and its error."""
+        dropped where that lowers distortion + lambda * bits. Returns the delta and its error.
+
+        Dropping one delta changes the texture along one component (`_column`), so each trial's
+        error comes from the current difference less that column, not from a texture made anew
+        (a render of the whole texture per trial took most of a decision's time at 640x360)."""
         delta = delta.copy()
+        codes = prediction.copy()
+        codes[: len(delta)] += delta
+        diff = target.astype(np.float64) - self.layer.texture(codes)
 
-        def cost(d: np.ndarray) -> tuple[float, float]:
-            codes = prediction.copy()
-            codes[: len(d)] += d
-            mse = self._error(target, codes)
+        def cost(d: np.ndarray, mse: float) -> float:
             bits = self.layer.corrections.bits(d) + ITEM_BITS if np.any(d) else 0.0
-            return mse * self.samples + self.lam * bits, mse
+            return mse * self.samples + self.lam * bits
 
-        best, mse = cost(delta)
+        mse = float(np.dot(self._w64, diff * diff)) / self.samples
+        best = cost(delta, mse)
         for k in np.argsort(np.abs(delta), kind="stable"):
             if delta[k] == 0:
                 continue
             trial = delta.copy()
             trial[k] = 0
-            c, m = cost(trial)
+            change = self._column(int(k), codes[k], codes[k] - delta[k])
+            trial_diff = diff - change
+            m = float(np.dot(self._w64, trial_diff * trial_diff)) / self.samples
+            c = cost(trial, m)
             if c < best:
-                delta, best, mse = trial, c, m
+                codes[k] -= delta[k]
+                delta, best, mse, diff = trial, c, m, trial_diff
         return delta, mse
+
+    def _column(self, k: int, old: float, new: float) -> np.ndarray:
+        """What the texture changes by (grey levels, float64) when code ``k`` goes from ``old`` to
+        ``new``: a model component (clipped as `AppearanceLayer.texture` clips it) or a slot."""
+        layer, state = self.layer, self.layer.state
+        if k < state.n_base:
+            step, limit = float(state.base_steps[k]), float(layer.limit[k])
+            amount = float(np.clip(new * step, -limit, limit) - np.clip(old * step, -limit, limit))
+            return amount * self._basis64[:, k]
+        s = k - state.n_base
+        return ((new - old) * SLOT_STEP) * self._slot(s)[1]  # the slot's vector: its codes / its gain
 
     def choose(self, frame: int, pose: np.ndarray, shape_params: np.ndarray, target: np.ndarray) -> Choice:
         """Evaluate the options for a frame whose own texture is ``target`` (texture space, grey

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -53,6 +53,13 @@ LAMBDA_TAU_S = BUCKET_S / 4
 RATE_START_LAMBDA = 2000.0
 """Rate control: lambda at the start of a call (squared grey levels per bit); the bucket moves it."""
 LAMBDA_LIMITS = (1.0, 1e7)
+LIVE_INNOVATION_OPTIONS = {"preset": "6"}
+"""The live sender's SVT-AV1 options for innovations over the file encoder's (preset 2): measured by
+hand (`AppearanceEncoder` on the held-out frames at --quality 55, the 2-core AMD EPYC VM,
+2026-12-22), preset 6 took half the time a decided frame (carphone 16 against 34 ms, single_face
+640x360 40 against 81 before the decisions' own speed-ups) for the same innovation bytes on carphone
+(3242 against 3263) and 6 % fewer on single_face at 0.12 dB lower texture PSNR; preset 8 and 10
+were no faster and lost more. The decoder needs no option: any preset decodes alike."""
 BUDGET_MS = 10.0
 """Sender time per frame (ms, on average) the layer's decisions may take in a real-time call. A
 decision (sampling the frame's texture, the least squares, an innovation's image coding) costs
@@ -119,6 +126,8 @@ class AppearanceSender:
                  budget_ms: float | None = None):
         """``budget_ms``: average ms per frame decisions may take (`BUDGET_MS`; None: decide every
         frame, whatever it costs: reproducible, for tests and benchmarks)."""
+        if settings.innovation_options is None:
+            settings = replace(settings, innovation_options=dict(LIVE_INNOVATION_OPTIONS))
         self.coder = AppearanceEncoder(model, settings, digests=digests)
         self.budget_s = None if budget_ms is None else float(budget_ms) / 1000.0
         self._credit_s = 0.0

@@ -156,3 +156,48 @@ def test_decision_takes_each_option_where_it_is_cheapest(tiny_model):
     assert choice.kind == "innovation" and choice.mse < 0.1
     costly = Decider(AppearanceLayer(tiny_model), _ExactCodec(), lam=1e6)
     assert costly.choose(0, pose, b_s, beyond).kind == "none"  # bits too dear
+
+
+def test_the_decider_fits_and_prunes_as_the_whole_design_and_the_texture_say(tiny_model):
+    """The fast paths of the decision are the slow ones' numbers: the codes fitted by the normal
+    equations (with the Gram matrix kept between frames) are the rounded weighted least squares on
+    the whole design, after the learned slots change too; each pruning trial's error, from one
+    column, is the error of the texture made anew."""
+    from codec.appearance.decide import Decider
+
+    layer = AppearanceLayer(tiny_model)
+    decider = Decider(layer, _ExactCodec(), lam=1e-3)
+    rng = np.random.default_rng(1)
+    pose = tiny_model.neutral_pose
+
+    def reference_codes(target, prediction):
+        state = layer.state
+        used = list(range(state.n_slots))
+        design = [layer.basis.astype(np.float64)]
+        if used:
+            design.append((state.slot_codes[used].astype(np.float64) / state.slot_gain[used, None]).T)
+        design = np.hstack(design)
+        w = np.sqrt(decider.weights.astype(np.float64))[:, None]
+        solution = np.linalg.lstsq(design * w, (target - layer.mean) * w[:, 0], rcond=None)[0]
+        codes = prediction.copy()
+        n = state.n_base
+        codes[:n] = np.rint(np.clip(solution[:n], -layer.limit, layer.limit) / state.base_steps)
+        for k, s in enumerate(used):
+            codes[n + s] = int(np.rint(solution[n + k] * SLOT_ONE))
+        return codes
+
+    innovations = 0
+    for t in range(8):
+        b_s = rng.normal(0.0, 1.0, tiny_model.shape.n_components)
+        prediction = layer.start(pose, b_s, innovation=False)[0].codes
+        target = (layer.texture(prediction) + rng.normal(0.0, 15.0, layer.mean.shape)).astype(np.float32)
+        codes = decider._fit_codes(target, prediction, None)
+        np.testing.assert_array_equal(codes, reference_codes(target, prediction))
+        width = layer.coded_width
+        delta = (codes - prediction)[:width]
+        pruned, mse = decider._pruned(target, prediction, delta)
+        rebuilt = prediction.copy()
+        rebuilt[:width] += pruned
+        assert mse == pytest.approx(decider._error(target, rebuilt), rel=1e-5)
+        innovations += decider.choose(t, pose, b_s, target).kind == "innovation"
+    assert innovations >= 2 and layer.state.n_slots >= 2  # the slots' part of the Gram matrix was used
