@@ -118,6 +118,8 @@ class AppearanceEncoder:
         self.updates = 0
         """Updates sent over the whole run (all epochs)."""
         self._entries: dict[int, tuple[bytes, int]] = {}  # frame -> (update bytes, payload bytes in them)
+        self.last_update_bytes = 0
+        """The bytes the last `frame` added to the items (its update and the entry's fields; 0: none)."""
         self._start(reset_at=None)
 
     def _start(self, reset_at: int | None) -> None:
@@ -156,6 +158,7 @@ class AppearanceEncoder:
         Returns the kind chosen (none / correction / innovation)."""
         layer, report = self.layer, self.report
         pose, b_s = values[self.shape.pose], values[self.shape.shape]
+        self.last_update_bytes = 0
         if not found:
             layer.apply(t, pose, b_s, None)
             report.kinds.append("none")
@@ -178,6 +181,7 @@ class AppearanceEncoder:
         self._entries[t] = (update, len(update) - (len(choice.correction) if has_delta else 0)
                             - len(choice.innovation))
         self.updates += 1
+        self.last_update_bytes = len(update) + 3  # with its entry's offset and length fields
         report.bytes_by_part["corrections"] += len(choice.correction) if has_delta else 0
         report.bytes_by_part["innovations"] += len(choice.innovation)
         return choice.kind

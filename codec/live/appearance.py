@@ -21,7 +21,8 @@ against the last state the receiver acknowledged so that a loss costs no relearn
 
 Rate (`--rate KBPS`): a leaky bucket over every byte the call sends per packet (parameters, all
 layer items, their framing) against the target; lambda follows the bucket's fullness, updated per
-packet, no look-ahead (`RateController`).
+frame from the update bytes chosen (and the parameters' bytes per frame so far), reconciled with
+the bytes sent per packet, no look-ahead (`RateController`).
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ were no faster and lost more. The decoder needs no option: any preset decodes al
 BUDGET_MS = 10.0
 """Sender time per frame (ms, on average) the layer's decisions may take in a real-time call. A
 decision (sampling the frame's texture, the least squares, an innovation's image coding) costs
-25-65 ms at 176x144 and 170-315 ms at 640x360 on the 2-core AMD EPYC VM (``tools.live_learn_bench``),
+12-17 ms at 176x144 and 29-45 ms at 640x360 on the 2-core AMD EPYC VM (``tools.live_learn_bench``),
 more than a 30 frames/s call has beside tracking; so frames are decided as often as the budget
 allows and the others walk the state with no update (both ends alike: the receiver sees no update)."""
 
@@ -90,7 +91,11 @@ class AppearanceCounts:
 
 class RateController:
     """Lambda from a leaky bucket (see the module docstring): ``target_kbps`` over the whole call's
-    bytes, ``fps`` the frame rate. `packet` is told each packet's frames and the bytes sent with it."""
+    bytes, ``fps`` the frame rate. `packet` is told each packet's frames and the bytes sent with it;
+    `frame`, between packets, each frame's update bytes as the coder chose them, so that lambda
+    follows the spending frame by frame: told only per packet, a packet's ten frames were all coded
+    at the lambda of before them, and a burst of innovations late in a call was not paid back
+    (carphone's 8 s call at --rate 8 spent 9.56 kbit/s)."""
 
     def __init__(self, target_kbps: float, fps: float, start_lambda: float = RATE_START_LAMBDA):
         self.rate = float(target_kbps) * 1000.0  # bits/s
@@ -99,10 +104,14 @@ class RateController:
         self.start = math.log(start_lambda)
         self.bits = 0.0
         self.frames = 0
+        self.pending_bits = 0.0  # the frames' since the last packet: their updates and their parameters' estimate
+        self.pending_frames = 0
+        self.base_bits_per_frame = 0.0  # the parameter packets' bits per frame so far (the estimate)
 
     @property
     def lam(self) -> float:
-        level = self.fullness / (self.rate * LAMBDA_TAU_S)
+        pending = self.pending_bits - self.rate * self.pending_frames / self.fps
+        level = (self.fullness + pending) / (self.rate * LAMBDA_TAU_S)
         return float(np.clip(math.exp(self.start + min(level, 40.0)), *LAMBDA_LIMITS))
 
     @property
@@ -110,11 +119,22 @@ class RateController:
         """The rate spent so far (kbit/s)."""
         return self.bits * self.fps / 1000.0 / max(self.frames, 1)
 
-    def packet(self, n_frames: int, sent_bytes: int) -> None:
+    def frame(self, update_bytes: int) -> None:
+        """One frame coded since the last packet, with ``update_bytes`` of appearance update."""
+        self.pending_bits += 8.0 * update_bytes + self.base_bits_per_frame
+        self.pending_frames += 1
+
+    def packet(self, n_frames: int, sent_bytes: int, packet_bytes: int | None = None) -> None:
+        """Packets of ``n_frames`` frames went, ``sent_bytes`` in all (``packet_bytes`` of them the
+        parameters'): the bucket takes the bytes sent and forgets the frames' estimates."""
         bits = 8.0 * sent_bytes
         self.bits += bits
+        if packet_bytes is not None and n_frames:
+            self.base_bits_per_frame = 8.0 * packet_bytes / n_frames
         self.frames += n_frames
         self.fullness = max(self.fullness + bits - self.rate * n_frames / self.fps, -self.rate * BUCKET_S)
+        self.pending_bits = 0.0
+        self.pending_frames = 0
 
 
 class AppearanceSender:
@@ -169,6 +189,9 @@ class AppearanceSender:
             self._credit_s = min(self._credit_s + self.budget_s, max(self._decide_s, self.budget_s) * 2)
             decide = self._credit_s >= self._decide_s
         kind = self.coder.frame(t, frame if decide else None, values, decide)
+        if self.rate is not None:
+            self.rate.frame(self.coder.last_update_bytes)
+            self.coder.lam = self.rate.lam
         if decide:
             self.counts.decided += 1
             self._decide_s = time.perf_counter() - started
@@ -202,7 +225,8 @@ class AppearanceSender:
         """The packets ``stats`` went with ``item_bytes`` of layer items: rate control's step."""
         if self.rate is None or not stats:
             return
-        self.rate.packet(sum(p.n_frames for p in stats), sum(p.packet_bytes for p in stats) + item_bytes)
+        packet_bytes = sum(p.packet_bytes for p in stats)
+        self.rate.packet(sum(p.n_frames for p in stats), packet_bytes + item_bytes, packet_bytes)
         self.coder.lam = self.rate.lam
 
     def finish(self) -> AppearanceCounts:

@@ -133,18 +133,39 @@ def test_udp_loss_stops_the_layer_and_a_reset_brings_both_ends_to_the_same_state
             assert r.epochs[t] == a.epochs[t] and r.digests[t] == a.coder.report.digests[t], t
 
 
-def test_rate_control_meets_the_target_over_a_call(carphone, wire, values):
-    """--rate 4 over 240 frames (carphone 72:120 forth and back): everything the call sends per frame
-    (packets, layer items, their framing) within +-10 % of the target, with the layer spending."""
+@pytest.mark.parametrize("target", [4.0, 8.0])
+def test_rate_control_meets_the_target_over_a_call(carphone, wire, values, target):
+    """--rate 4 and 8 over 240 frames (carphone 72:120 forth and back): everything the call sends
+    per frame (packets, layer items, their framing) within +-10 % of the target, with the layer
+    spending (with lambda told only per packet, --rate 8 spent 9.56 kbit/s)."""
     idx = np.r_[np.arange(72, 120), np.arange(119, 71, -1)]
     idx = np.r_[idx, idx, idx][:240]
     sent, session, _ = _call(wire, carphone.frames[idx], values[idx], carphone.tracked.found[idx], carphone.fps,
-                             rate=4.0)
+                             rate=target)
     f = sent.figures
     kbps = 8 * (f["packet_bytes"] + f.get("layer_bytes", 0)) * float(carphone.fps) / 1000 / sent.frames
-    assert abs(kbps - 4.0) <= 0.4, kbps
+    assert abs(kbps - target) <= 0.1 * target, kbps
     assert sent.appearance.counts.item_bytes > 0.5 * f.get("layer_bytes", 0) > 0
     assert session.appearance.counts.stops == 0
+
+
+def test_rate_control_raises_lambda_within_a_packet_as_the_frames_spend():
+    """Lambda follows each frame's update bytes before the packet closes, and the packet's real
+    bytes replace the estimates when it does."""
+    from codec.live.appearance import RateController
+
+    rate = RateController(4.0, 30.0)
+    start = rate.lam
+    rate.frame(0)
+    assert rate.lam < start  # a frame with no update: credit
+    rate.frame(400)
+    spent = rate.lam
+    assert spent > start  # a 400-byte innovation: over the budget at once
+    rate.packet(2, 420, 20)
+    told_once = RateController(4.0, 30.0)
+    told_once.packet(2, 420, 20)
+    assert rate.pending_frames == 0 and rate.lam == told_once.lam  # the estimates are gone
+    assert rate.base_bits_per_frame == 80.0  # the parameters' 20 bytes over 2 frames, for the next estimates
 
 
 def test_the_command_line_refuses_a_bad_rate(capsys):
