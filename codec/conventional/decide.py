@@ -29,9 +29,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from codec.metrics import hull_mask, psnr
+from codec.metrics import PSNR_CAP_DB, hull_mask
 
 FACE_PSNR_FLOOR_DB = 21.0
 FULL_PSNR_FLOOR_DB = 13.0
@@ -52,14 +53,33 @@ class FrameFit:
 
 
 def frame_fit(source: np.ndarray, rendered: np.ndarray, points: np.ndarray | None) -> FrameFit:
-    """Luma PSNR (dB) of the model's picture over the face hull and the full frame, one YCrCb frame."""
-    full = psnr(source[..., 0], rendered[..., 0])
+    """Luma PSNR (dB) of the model's picture over the face hull and the full frame, one YCrCb frame.
+
+    The same figures as `codec.metrics.psnr` of the luma planes over the full frame and over
+    `hull_mask` (sums of squared integer differences, exact either way), but with OpenCV's
+    ``norm`` over the planes and the hull drawn in its own box only: at 1280x720 float64 planes and
+    a full-frame mask took 9.8 of the live judgement's 38 ms a frame (`codec.live.conventional`)."""
+    luma, model = cv2.extractChannel(source, 0), cv2.extractChannel(rendered, 0)
+    full = _psnr_of(cv2.norm(luma, model, cv2.NORM_L2SQR), luma.size)
     if points is None or not np.all(np.isfinite(points)):
         return FrameFit(float("nan"), full)
-    face = hull_mask(points, source.shape[:2])
-    if not face.any():
+    h, w = luma.shape
+    x0, y0 = (max(int(v), 0) for v in np.floor(points.min(axis=0)) - 1)
+    x1, y1 = min(int(np.ceil(points[:, 0].max())) + 2, w), min(int(np.ceil(points[:, 1].max())) + 2, h)
+    if x1 <= x0 or y1 <= y0:
         return FrameFit(float("nan"), full)
-    return FrameFit(psnr(source[..., 0], rendered[..., 0], face), full)
+    face = hull_mask(points - (x0, y0), (y1 - y0, x1 - x0)).view(np.uint8)
+    count = cv2.countNonZero(face)
+    if not count:
+        return FrameFit(float("nan"), full)
+    sse = cv2.norm(luma[y0:y1, x0:x1], model[y0:y1, x0:x1], cv2.NORM_L2SQR, face)
+    return FrameFit(_psnr_of(sse, count), full)
+
+
+def _psnr_of(sse: float, count: int) -> float:
+    """`codec.metrics.psnr` from a sum of squared differences over ``count`` samples."""
+    mse = float(round(sse)) / count  # an integer: OpenCV's double sum can be off in its last bits
+    return PSNR_CAP_DB if mse <= 0.0 else float(10.0 * np.log10(255.0**2 / mse))
 
 
 def reason_for(found: bool, fit: FrameFit | None, residual: float = 0.0) -> str:

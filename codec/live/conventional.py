@@ -127,10 +127,15 @@ class ConventionalSender:
             self._marker = True
 
     def reason(self, frame: np.ndarray, values: np.ndarray, found: bool, landmarks: np.ndarray | None,
-               n_shape: int, n_texture: int, shot_change: bool = False) -> str:
+               n_shape: int, n_texture: int, shot_change: bool = False, closes_packet: bool = False) -> str:
         """Why frame ``frame`` (YCrCb) goes where it goes (`REASONS`): ``values`` (D,) the coded
         parameters as the decoder has them, ``landmarks`` (68, 2) the tracked points; a frame with a
-        face is judged by the render within `FIT_BUDGET_MS` (``fit_budget_ms``; None: every frame)."""
+        face is judged by the render within `FIT_BUDGET_MS` (``fit_budget_ms``; None: every frame).
+
+        ``closes_packet``: the frame is its packet's last, which leaves only once its verdict is
+        known; within a budget such a frame keeps the last verdict (its credit goes to the next
+        frame) unless it must be judged (the face back, a shot change), so a judgement never delays
+        a packet: at 1280x720 one took 20-38 ms, which every frame of the packet waited."""
         import time
 
         started = time.perf_counter()
@@ -140,7 +145,8 @@ class ConventionalSender:
         else:
             if self.fit_budget_s is not None:
                 self._credit_s = min(self._credit_s + self.fit_budget_s, max(self._judge_s, self.fit_budget_s) * 2)
-            if self.fit_budget_s is None or not had_face or shot_change or self._credit_s >= self._judge_s:
+            forced = not had_face or shot_change
+            if self.fit_budget_s is None or forced or (self._credit_s >= self._judge_s and not closes_packet):
                 pose, shape = values[:4], values[4:4 + n_shape]
                 rendered = self.model.render(pose, shape, values[4 + n_shape:] if n_texture else None)
                 self._verdict = reason_for(True, frame_fit(frame, rendered, landmarks),

@@ -36,6 +36,7 @@ class _Entry:
     received: bool
     capture: float | None  # wall seconds
     grouping: float  # seconds
+    frame: np.ndarray | None = None  # its picture, when the receiver made it ahead of its time
 
 
 class Playout:

@@ -114,6 +114,7 @@ class Receiver:
                 now = time.monotonic()
                 self._expire(now)
                 self._play(now)
+                self._prepare(time.monotonic())
                 self._tick(now)
         finally:
             self._shutdown()
@@ -680,9 +681,28 @@ class Receiver:
             self._drop(s.conn, "", completed=True)
 
     def _show(self, s: _Session, entry: _Entry) -> None:
-        started, cpu = time.perf_counter(), time.thread_time()
         if s.enrolment is not None:
             s.enrolment.first_model_frame(time.monotonic())
+        frame = entry.frame if entry.frame is not None else self._make(s, entry)  # `_make` counts its time
+        entry.frame = None
+        started, cpu = time.perf_counter(), time.thread_time()
+        if self.view is not None:
+            self.view.publish(frame)
+        if self.on_frame is not None:
+            self.on_frame(entry.index + s.index_offset, frame, entry.received)
+        latency = _wall() - entry.capture if entry.capture is not None else None  # displayed now
+        if self.output is not None and not self.output.write(frame) and not self._stop:
+            self.printer.notice(f"the output reached its limit of {self.output.max_bytes} bytes "
+                                "(--max-output-bytes): stopping")
+            self._stop = True
+        s.render_s += time.perf_counter() - started
+        s.render_cpu_s += time.thread_time() - cpu
+        s.figures.frame(latency, entry.grouping, concealed=not entry.received)
+
+    def _make(self, s: _Session, entry: _Entry) -> np.ndarray:
+        """Frame ``entry``'s picture: the conventional layer's, the learned texture's or the model's
+        render (frames are made in playout order, each once)."""
+        started, cpu = time.perf_counter(), time.thread_time()
         texture = None
         if s.appearance is not None:  # the learned state walks every frame, shown by the model or not
             texture = s.appearance.texture(entry.index, entry.values, entry.received)
@@ -697,18 +717,31 @@ class Receiver:
         else:
             frame = s.render(entry.values)
             s.last_frame = (entry.values, frame)
-        if self.view is not None:
-            self.view.publish(frame)
-        if self.on_frame is not None:
-            self.on_frame(entry.index + s.index_offset, frame, entry.received)
-        latency = _wall() - entry.capture if entry.capture is not None else None  # displayed now
-        if self.output is not None and not self.output.write(frame) and not self._stop:
-            self.printer.notice(f"the output reached its limit of {self.output.max_bytes} bytes "
-                                "(--max-output-bytes): stopping")
-            self._stop = True
         s.render_s += time.perf_counter() - started
         s.render_cpu_s += time.thread_time() - cpu
-        s.figures.frame(latency, entry.grouping, concealed=not entry.received)
+        return frame
+
+    def _prepare(self, now: float) -> None:
+        """Render the next queued frame ahead of its time, while the loop would only wait for it.
+
+        Why: a packet's frames fall due one frame period apart from its arrival, and each was
+        rendered when due, so every frame was shown a render late (at 1280x720 about 20 ms, a third
+        of the latency beyond grouping, `tools.live_bench`); made in the wait before, it is shown
+        on time. Only the next frame, and only once what it shows is settled: its conventional
+        layer status known (`ConventionalReceiver.resolved`) and no appearance layer (whose state
+        walks at display, and whose reset requests follow it)."""
+        e = self._enrolment()
+        if e is not None and e.queue:
+            return
+        s = self.session
+        if s is None or s.playout is None or not s.playout.queue or s.appearance is not None:
+            return
+        head = s.playout.queue[0]
+        if head.frame is not None or head.due <= now:
+            return  # made, or due: `_play` shows it
+        if s.conventional is not None and not s.conventional.resolved(head.index):
+            return
+        head.frame = self._make(s, head)
 
     def _tick(self, now: float) -> None:
         s = self.session

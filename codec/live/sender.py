@@ -442,13 +442,13 @@ class _LiveLayer:
         self.layer, self.writer, self.held, self.tcp, self.control = layer, writer, held, tcp, control
         self.header, self.figures, self.appearance = header, figures, appearance
 
-    def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray) -> None:
+    def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray, closes_packet: bool = False) -> None:
         found = bool(getattr(analyser, "found", True))
         reason = "model" if found else "no face"
         if self.layer is not None:
             reason = self.layer.reason(frame, coded, found, getattr(analyser, "landmarks", None),
                                        self.header.n_shape, self.header.n_texture,
-                                       bool(getattr(analyser, "shot_change", False)))
+                                       bool(getattr(analyser, "shot_change", False)), closes_packet=closes_packet)
             self.layer.frame(index, frame, reason)
         if self.appearance is not None:  # frames the conventional layer draws walk the state without a target
             self.appearance.frame(index, frame, coded, found and reason == "model")
@@ -515,7 +515,7 @@ def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, si
         stats = encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False))
         _count_packets(stats, figures)
         if layer is not None:
-            layer.frame(index, frame, analyser, encoder.reconstruction[-1])
+            layer.frame(index, frame, analyser, encoder.reconstruction[-1], closes_packet=bool(stats))
             layer.write(stats)
             layer.held.release()
         figures.frame()

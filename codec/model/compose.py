@@ -298,31 +298,55 @@ def compose_background(neutral: np.ndarray, plate: np.ndarray, mesh: FrameMesh, 
     head, covered = warp_region(neutral, mesh.neutral_points, target, mesh.head_triangles, box, coverage=True)
     # The feathered edge reaches a little outside the band's triangles: there the head layer has no
     # pixels, so it must not weigh in (it would blend in whatever the map's border value is).
-    beta = (head_layer_alpha(band - (x0, y0), (y1 - y0, x1 - x0)) * covered)[..., None]
-    region = out[y0:y1, x0:x1]
-    out[y0:y1, x0:x1] = (region * (1.0 - beta) + head * beta + 0.5).astype(np.uint8)
+    beta = head_layer_alpha(band - (x0, y0), (y1 - y0, x1 - x0)) * covered
+    blend_into(out[y0:y1, x0:x1], head, beta)
     return out
 
 
 def paste_face(background: np.ndarray, texture_rgba: np.ndarray, reference_points: np.ndarray,
-               face_triangles: np.ndarray, face_points: np.ndarray, seam: str = "feather") -> np.ndarray:
+               face_triangles: np.ndarray, face_points: np.ndarray, seam: str = "feather", *,
+               in_place: bool = False) -> np.ndarray:
     """Warp the reference-grid texture (h, w, 4: YCrCb + alpha, float32) onto ``face_points`` and paste.
 
-    Only the face's bounding box is rasterised; the result is a new uint8 frame.
+    Only the face's bounding box is rasterised; the result is a new uint8 frame, or ``background``
+    itself with ``in_place`` (a caller whose canvas is its own saves a copy of the frame: 0.3 ms at
+    1280x720).
     """
     h, w = background.shape[:2]
     box = bounding_box(face_points, w, h)
     x0, y0, x1, y1 = box
-    out = background.copy()
+    out = background if in_place else background.copy()
     if x1 <= x0 or y1 <= y0:
         return out  # the face lies wholly outside the frame
     warped = warp_region(texture_rgba, reference_points, face_points, face_triangles, box, border_value=0.0)
     if seam == "poisson":
         return _poisson_paste(out, warped, (x0, y0))
-    alpha = warped[..., 3:4]
-    blended = out[y0:y1, x0:x1] * (1.0 - alpha) + warped[..., :3] * alpha
-    out[y0:y1, x0:x1] = (blended + 0.5).astype(np.uint8)
+    blend_into(out[y0:y1, x0:x1], warped[..., :3], warped[..., 3])
     return out
+
+
+def blend_into(region: np.ndarray, layer: np.ndarray, weight: np.ndarray) -> None:
+    """``region`` (h, w, 3) uint8, in place, becomes ``(region * (1 - weight) + layer * weight +
+    0.5)`` cast to uint8, in float32: ``layer`` (h, w, 3) uint8 or float32 laid over it with the
+    float32 ``weight`` (h, w) (an alpha: a feathered edge around a body of ones, zeros outside).
+
+    Why not the formula over the whole box: at 1280x720 the face's box is 170,000 pixels and the
+    head's 205,000, and the formula's float temporaries were 8 of a render's 20 ms; yet only the
+    edge (6-10 % of the box) has a weight other than exactly 0 or 1. Where it is 0 the formula
+    gives ``region`` (``region + 0 + 0.5`` truncated), where it is 1 ``layer + 0.5`` truncated
+    (``region * 0`` adds an exact zero), so those pixels are copied and only the edge is computed,
+    with the same float32 operations in the same order: the same bytes (tested against the whole-box
+    formula)."""
+    whole = weight == 1.0
+    on = layer if layer.dtype == np.uint8 else (layer + np.float32(0.5)).astype(np.uint8)
+    copied = cv2.copyTo(on, whole.view(np.uint8), region)  # a masked copy; numpy's copyto(where=) is 4x slower
+    if not np.shares_memory(copied, region):
+        region[...] = copied
+    edge = np.flatnonzero((weight != 0.0) & ~whole)
+    if len(edge):
+        rows, cols = np.divmod(edge, weight.shape[1])
+        w = weight.ravel()[edge][:, None]
+        region[rows, cols] = (region[rows, cols] * (1.0 - w) + layer[rows, cols] * w + 0.5).astype(np.uint8)
 
 
 def _poisson_paste(background: np.ndarray, warped: np.ndarray, offset: tuple[int, int]) -> np.ndarray:

@@ -158,7 +158,9 @@ class FaceModel:
         target = backdrop.mesh.target_points(face, pose)
         canvas = compose_background(backdrop.neutral, backdrop.plate, backdrop.mesh, target, background, plate_motion)
         layout = self.texture.space.layout
-        return paste_face(canvas, rgba, layout.points, layout.triangles, face, seam=seam)
+        # The canvas is a new frame unless the background is the neutral frame itself (``static``).
+        return paste_face(canvas, rgba, layout.points, layout.triangles, face, seam=seam,
+                          in_place=canvas is not backdrop.neutral)
 
     @property
     def backdrop(self) -> Backdrop:

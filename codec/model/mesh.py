@@ -122,13 +122,26 @@ def sample_maps(ids: np.ndarray, maps: np.ndarray, offset: tuple[int, int] = (0,
     h, w = ids.shape
     xs = np.arange(offset[0], offset[0] + w, dtype=np.float32)[None, :]
     ys = np.arange(offset[1], offset[1] + h, dtype=np.float32)[:, None]
-    table = np.concatenate([maps.reshape(-1, 6), np.array([[0, 0, -1, 0, 0, -1]])]).astype(np.float32)
-    # One gather per coefficient from its own column (ids == -1 picks the last row: coordinates
-    # (-1, -1)): the same float32 values and arithmetic as gathering whole rows, 3x faster.
-    c = [np.take(column, ids) for column in np.ascontiguousarray(table.T)]
-    map_x = c[0] * xs + c[1] * ys + c[2]
-    map_y = c[3] * xs + c[4] * ys + c[5]
-    return map_x, map_y
+    outside = np.array([[0, 0, -1, 0, 0, -1]], np.float32)  # ids == -1: coordinates (-1, -1)
+    if len(maps) < 256:
+        # One lookup table per coefficient, indexed by triangle + 1 as uint8 (0: outside): OpenCV's
+        # LUT gathers float32 four times faster than numpy's take from int32 indices.
+        table = np.zeros((6, 256), np.float32)
+        table[:, : len(maps) + 1] = np.concatenate([outside, maps.reshape(-1, 6).astype(np.float32)]).T
+        index = (ids + 1).astype(np.uint8)
+        c = [cv2.LUT(index, column) for column in table]
+    else:
+        # One gather per coefficient from its own column (ids == -1 picks the last row), 3x faster
+        # than gathering whole rows.
+        table = np.concatenate([maps.reshape(-1, 6).astype(np.float32), outside])
+        c = [np.take(column, ids) for column in np.ascontiguousarray(table.T)]
+    # c0 * x + c1 * y + c2 in float32, in that order, in place (the same values as with temporaries).
+    for a, b, k in ((c[0], c[1], c[2]), (c[3], c[4], c[5])):
+        a *= xs
+        b *= ys
+        a += b
+        a += k
+    return c[0], c[3]
 
 
 class ReferenceSampler:
