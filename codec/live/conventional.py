@@ -62,6 +62,19 @@ a face costs a render of the coded parameters and its scores: about 3 ms at 176x
 640x360 on the 2-core AMD EPYC VM (``tools.live_conventional``), more than a 30 frames/s call has
 beside tracking; so frames are judged as often as the budget allows, always the first one with a
 face after a faceless one or a shot change, and a frame not judged keeps the last verdict."""
+LARGE_FIT_BUDGET_MS = 5.0
+"""The budget for frames larger than `LARGE_FRAME_PIXELS` (ms): there the analysis takes more of the
+frame time (at 1280x720 about 17 CPU ms against 14 at 640x360), and a judgement, made cheaper
+(23 ms instead of 38 at 1280x720), still judges about one frame in five within 5 ms, as many as 8 ms
+judged before."""
+LARGE_FRAME_PIXELS = 640 * 360
+
+
+def fit_budget_ms_of(width: int, height: int) -> float:
+    """The judgement's budget (ms a frame) for frames of ``width`` x ``height`` pixels."""
+    return LARGE_FIT_BUDGET_MS if int(width) * int(height) > LARGE_FRAME_PIXELS else FIT_BUDGET_MS
+
+
 LAYER_GRACE_S = 0.05
 """How long a due frame waits for its packet's layer item (seconds), when one is due (see the module
 docstring), before it is shown as what the receiver knows: the item leaves right before its packet,
@@ -88,10 +101,12 @@ class ConventionalCounts:
 class ConventionalSender:
     """Decides per frame and codes the conventional frames; `items` gives the layer items of the
     packets just written (see the module docstring). ``fit``: also judge frames with a face by the
-    decoder's render (scene cut, poor fit, another person), at a render per frame."""
+    decoder's render (scene cut, poor fit, another person), at a render per frame, within
+    ``fit_budget_ms`` a frame on average ("auto": `fit_budget_ms_of` the frame size; None: every
+    frame)."""
 
     def __init__(self, model, width: int, height: int, fps: Fraction, *, codec: str, quality: int,
-                 scale: int = 1, fit: bool = True, fit_budget_ms: float | None = FIT_BUDGET_MS):
+                 scale: int = 1, fit: bool = True, fit_budget_ms: float | str | None = "auto"):
         self.model = model
         self.fps = Fraction(fps)
         self.fmt = SegmentFormat.for_frame(CODEC_NAMES[codec], int(quality), int(scale), int(width), int(height))
@@ -100,6 +115,8 @@ class ConventionalSender:
         except (VideoCodecError, ValueError) as exc:
             raise VideoCodecError(f"the conventional layer's {codec} encoder cannot start ({exc})") from None
         self.fit = bool(fit)
+        if fit_budget_ms == "auto":
+            fit_budget_ms = fit_budget_ms_of(width, height)
         self.fit_budget_s = None if fit_budget_ms is None else float(fit_budget_ms) / 1000.0
         self._credit_s = 0.0
         self._judge_s = 0.0  # what the last judgement cost

@@ -742,6 +742,7 @@ class Receiver:
         if s.conventional is not None and not s.conventional.resolved(head.index):
             return
         head.frame = self._make(s, head)
+        s.made_ahead += 1
 
     def _tick(self, now: float) -> None:
         s = self.session

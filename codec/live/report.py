@@ -37,6 +37,8 @@ class SessionReport:
     """CPU seconds spent rebuilding a received model."""
     wakeups: int = 0
     """Times the event loop woke up during the session (sockets, due frames, figures)."""
+    made_ahead: int = 0
+    """Frames rendered ahead of their time, in the wait before they fell due (`Receiver._prepare`)."""
     conventional: object | None = None
     """The conventional layer's counts (`codec.live.conventional.ConventionalCounts`), None without it."""
     appearance: object | None = None
@@ -61,7 +63,7 @@ def _session_record(r: SessionReport) -> dict:
             "model_bytes": r.model_bytes, "model_held": r.model_held, **r.figures,
             "recovery_ms": [1000 * f / r.fps for f in r.recoveries_frames], "events": r.events[:20],
             "cpu_s": r.cpu_s, "render_s": r.cpu_render_s, "render_cpu_s": r.render_cpu_s, "wall_s": r.wall_s,
-            "model_cpu_s": r.model_cpu_s, "wakeups": r.wakeups,
+            "model_cpu_s": r.model_cpu_s, "wakeups": r.wakeups, "made_ahead": r.made_ahead,
             **({} if r.conventional is None else {"conventional": vars(r.conventional)}),
             **({} if r.appearance is None else {"appearance": vars(r.appearance.finish()),
                                                  "appearance_notices": r.appearance.notices[:10]}),

@@ -44,7 +44,6 @@ from codec.encoder import (
 from codec.errors import SadmError
 from codec.live.analyser import FrameAnalyser
 from codec.live.clock import _wall_us
-from codec.live.conventional import FIT_BUDGET_MS
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter, LiveFigures
 from codec.live.keyed import sender_handshake
 from codec.live.keys import CallKey
@@ -90,9 +89,10 @@ class SendOptions:
     #: Also judge frames with a face by the decoder's render (scene cut, poor fit, another person);
     #: False: only frames without a face go to the conventional layer (no render per frame).
     conventional_fit: bool = True
-    #: Sender time per frame (ms, average) that judgement may take (`codec.live.conventional.FIT_BUDGET_MS`);
-    #: None: judge every frame with a face, whatever it costs (reproducible: tests, benchmarks).
-    conventional_fit_budget_ms: float | None = FIT_BUDGET_MS
+    #: Sender time per frame (ms, average) that judgement may take; "auto": by the frame size
+    #: (`codec.live.conventional.fit_budget_ms_of`); None: judge every frame with a face, whatever it
+    #: costs (reproducible: tests, benchmarks).
+    conventional_fit_budget_ms: float | str | None = "auto"
     #: Run the appearance layer (`codec.live.appearance`): the model keeps learning during the call.
     appearance: bool = False
     #: Target rate (kbit/s, everything the call sends per frame; the model excluded): the appearance

@@ -106,6 +106,7 @@ class _Session:
         self.render_cpu_s = 0.0
         self.model_cpu_s = 0.0
         self.wakeups = 0
+        self.made_ahead = 0  # frames rendered before they fell due (`Receiver._prepare`)
         self.cpu_start = time.process_time()
         self.wall_start = time.monotonic()
         self.max_buffered = 0
@@ -192,6 +193,7 @@ class _Session:
             fps=float(self.header.frame_rate), events=self.events, max_buffered=self.max_buffered,
             cpu_render_s=self.render_s, render_cpu_s=self.render_cpu_s, cpu_s=time.process_time() - self.cpu_start,
             wall_s=time.monotonic() - self.wall_start, model_cpu_s=self.model_cpu_s, wakeups=self.wakeups,
+            made_ahead=self.made_ahead,
             conventional=None if self.conventional is None else self.conventional.counts,
             appearance=None if self.appearance is None or not self.appearance.active else self.appearance,
             enrolment=None if self.enrolment is None else self.enrolment.summary(),

@@ -167,3 +167,16 @@ def test_a_refining_live_sender_sends_what_the_frame_encoder_refines(carphone, w
     for frame in carphone.frames[72:84]:
         plain.encode(frame)
     assert not np.array_equal(plain.reconstruction, reference.reconstruction)  # refinement changed what was sent
+
+
+def test_frames_rendered_ahead_of_their_time_are_the_frames_rendered_when_due(carphone, wire, values, tmp_path):
+    # In real time a packet's frames fall due a frame period apart: the receiver renders each next
+    # one in the wait before it (`Receiver._prepare`), and what it shows must not change.
+    out = str(tmp_path / "ahead.y4m")
+    with receiving(output=OutputSink(out)) as (rx, result, thread):
+        send(wire, rx, carphone.frames[72:102], carphone.fps, values[72:102], realtime=True)
+        report = finish(result, thread)
+    rx.output.close()
+    session = report.sessions[0]
+    assert session.figures["frames"] == 30 and session.made_ahead >= 20  # all but each packet's first
+    np.testing.assert_array_equal(read_video(out).frames, render_parameters(wire.model, session.values, False))
