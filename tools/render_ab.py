@@ -9,10 +9,10 @@ after a warm-up round (as `tools.live_analysis_ab`): ``FaceModel.render`` with t
 (`codec/model/compose.py`, `codec/model/mesh.py`) of ``--base`` loaded from git and with this
 checkout's, which must give the same bytes (checked on every frame); ``frame_fit``
 (`codec/conventional/decide.py`) of each; and `codec.live.analyser.FrameAnalyser` (the
-Gauss-Newton fitter) with ``cv2.setNumThreads(1)``, as ``sadm stream`` now sets, and with OpenCV's
-default (all cores). Clips as `tools.canonical_size` loads them, models trained on their training
-frames, the held-out frames rendered from their tracked landmarks; one BLAS thread. CPU time is
-the process's (all threads).
+Gauss-Newton fitter) with ``cv2.setNumThreads(1)`` and with OpenCV's default (all cores), which
+``sadm stream`` keeps (the two measured within the run-to-run noise: docs/experiments.md). Clips
+as `tools.canonical_size` loads them, models trained on their training frames, the held-out frames
+rendered from their tracked landmarks; one BLAS thread. CPU time is the process's (all threads).
 
 Run ``python3 -m tools.render_ab [--base COMMIT] [--rounds N] [--sizes WxH ...]`` (about 2
 minutes); it prints CPU ms a frame before and after and their ratio.
@@ -68,7 +68,10 @@ def measure(clip, base_compose, base_decide, rounds: int) -> dict:
     test = [t for t in range(clip.test.start, clip.test.stop) if clip.found[t]]
     params = [model.analyse(clip.landmarks[t]) for t in test]
     ours = {"compose_background": face_model.compose_background, "paste_face": face_model.paste_face}
-    theirs = {"compose_background": base_compose.compose_background, "paste_face": base_compose.paste_face}
+    def base_paste(*args, in_place: bool = False, **kwargs):  # the base copies the canvas itself
+        return base_compose.paste_face(*args, **kwargs)
+
+    theirs = {"compose_background": base_compose.compose_background, "paste_face": base_paste}
 
     def with_compositor(functions):
         def render(item):

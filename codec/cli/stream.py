@@ -170,26 +170,12 @@ def _address(text: str, flag: str) -> tuple[str, int]:
         raise SadmError(str(exc)) from None
 
 
-def _one_opencv_thread() -> None:
-    """A live call's ends run OpenCV on one thread, as its BLAS (`codec.cli.main`).
-
-    Why: issue 16's bar is the sender's frames per CPU second on one core, and OpenCV's thread pool
-    splits every remap, blur and pyramid level of a face box across both cores of the VM, which
-    costs more CPU than it saves wall time and takes the core the other end needs: the analysis at
-    1280x720 took 20.8-23.9 CPU ms a frame with two threads against 18.3-19.1 with one (the same
-    bytes; 2-core AMD EPYC VM, /tmp scripts in docs/experiments.md)."""
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
 def cmd_send(args: argparse.Namespace) -> int:
     from codec.live import CameraSource, ClipSource, FigurePrinter, SendOptions, run_sender, sender_record, sender_text
     from codec.live.signals import Abort, StopSignals
     from codec.model.face_model import FaceModel
     from codec.wire import WireModel
 
-    _one_opencv_thread()
     host, port = _address(args.to, "--to")
     if port == 0:
         raise SadmError(f"--to {args.to}: give the receiver's port")
@@ -241,7 +227,6 @@ def cmd_receive(args: argparse.Namespace) -> int:
     from codec.model.face_model import FaceModel
     from codec.wire import WireModel
 
-    _one_opencv_thread()
     host, port = _address(args.listen, "--listen")
     key = _key(args.key)
     output = OutputSink(args.output, args.max_output_bytes) if args.output else None
