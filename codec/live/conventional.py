@@ -63,10 +63,11 @@ a face costs a render of the coded parameters and its scores: about 3 ms at 176x
 beside tracking; so frames are judged as often as the budget allows, always the first one with a
 face after a faceless one or a shot change, and a frame not judged keeps the last verdict."""
 LARGE_FIT_BUDGET_MS = 5.0
-"""The budget for frames larger than `LARGE_FRAME_PIXELS` (ms): there the analysis takes more of the
-frame time (at 1280x720 about 17 CPU ms against 14 at 640x360), and a judgement, made cheaper
-(23 ms instead of 38 at 1280x720), still judges about one frame in five within 5 ms, as many as 8 ms
-judged before."""
+"""The budget for frames larger than `LARGE_FRAME_PIXELS` (ms). Why smaller: issue 16's bar is the
+sender's CPU a frame (33.3 ms), of which the analysis and the rest left less than 8 ms at 1280x720
+(the sender used 34.2 ms a frame with 8, `tools.live_bench`); and a judgement made cheaper (about 23
+ms instead of 38 at 1280x720: the render and `frame_fit`, `tools.render_ab`) judges within 5 ms
+about as many frames as 8 ms judged before (one in four or five)."""
 LARGE_FRAME_PIXELS = 640 * 360
 
 
