@@ -62,6 +62,20 @@ a face costs a render of the coded parameters and its scores: about 3 ms at 176x
 640x360 on the 2-core AMD EPYC VM (``tools.live_conventional``), more than a 30 frames/s call has
 beside tracking; so frames are judged as often as the budget allows, always the first one with a
 face after a faceless one or a shot change, and a frame not judged keeps the last verdict."""
+LARGE_FIT_BUDGET_MS = 5.0
+"""The budget for frames larger than `LARGE_FRAME_PIXELS` (ms). Why smaller: issue 16's bar is the
+sender's CPU a frame (33.3 ms), of which the analysis and the rest left less than 8 ms at 1280x720
+(the sender used 34.2 ms a frame with 8, `tools.live_bench`); and a judgement made cheaper (about 23
+ms instead of 38 at 1280x720: the render and `frame_fit`, `tools.render_ab`) judges within 5 ms
+about as many frames as 8 ms judged before (one in four or five)."""
+LARGE_FRAME_PIXELS = 640 * 360
+
+
+def fit_budget_ms_of(width: int, height: int) -> float:
+    """The judgement's budget (ms a frame) for frames of ``width`` x ``height`` pixels."""
+    return LARGE_FIT_BUDGET_MS if int(width) * int(height) > LARGE_FRAME_PIXELS else FIT_BUDGET_MS
+
+
 LAYER_GRACE_S = 0.05
 """How long a due frame waits for its packet's layer item (seconds), when one is due (see the module
 docstring), before it is shown as what the receiver knows: the item leaves right before its packet,
@@ -88,10 +102,12 @@ class ConventionalCounts:
 class ConventionalSender:
     """Decides per frame and codes the conventional frames; `items` gives the layer items of the
     packets just written (see the module docstring). ``fit``: also judge frames with a face by the
-    decoder's render (scene cut, poor fit, another person), at a render per frame."""
+    decoder's render (scene cut, poor fit, another person), at a render per frame, within
+    ``fit_budget_ms`` a frame on average ("auto": `fit_budget_ms_of` the frame size; None: every
+    frame)."""
 
     def __init__(self, model, width: int, height: int, fps: Fraction, *, codec: str, quality: int,
-                 scale: int = 1, fit: bool = True, fit_budget_ms: float | None = FIT_BUDGET_MS):
+                 scale: int = 1, fit: bool = True, fit_budget_ms: float | str | None = "auto"):
         self.model = model
         self.fps = Fraction(fps)
         self.fmt = SegmentFormat.for_frame(CODEC_NAMES[codec], int(quality), int(scale), int(width), int(height))
@@ -100,6 +116,8 @@ class ConventionalSender:
         except (VideoCodecError, ValueError) as exc:
             raise VideoCodecError(f"the conventional layer's {codec} encoder cannot start ({exc})") from None
         self.fit = bool(fit)
+        if fit_budget_ms == "auto":
+            fit_budget_ms = fit_budget_ms_of(width, height)
         self.fit_budget_s = None if fit_budget_ms is None else float(fit_budget_ms) / 1000.0
         self._credit_s = 0.0
         self._judge_s = 0.0  # what the last judgement cost
@@ -127,10 +145,15 @@ class ConventionalSender:
             self._marker = True
 
     def reason(self, frame: np.ndarray, values: np.ndarray, found: bool, landmarks: np.ndarray | None,
-               n_shape: int, n_texture: int, shot_change: bool = False) -> str:
+               n_shape: int, n_texture: int, shot_change: bool = False, closes_packet: bool = False) -> str:
         """Why frame ``frame`` (YCrCb) goes where it goes (`REASONS`): ``values`` (D,) the coded
         parameters as the decoder has them, ``landmarks`` (68, 2) the tracked points; a frame with a
-        face is judged by the render within `FIT_BUDGET_MS` (``fit_budget_ms``; None: every frame)."""
+        face is judged by the render within `FIT_BUDGET_MS` (``fit_budget_ms``; None: every frame).
+
+        ``closes_packet``: the frame is its packet's last, which leaves only once its verdict is
+        known; within a budget such a frame keeps the last verdict (its credit goes to the next
+        frame) unless it must be judged (the face back, a shot change), so a judgement never delays
+        a packet: at 1280x720 one took 20-38 ms, which every frame of the packet waited."""
         import time
 
         started = time.perf_counter()
@@ -140,7 +163,8 @@ class ConventionalSender:
         else:
             if self.fit_budget_s is not None:
                 self._credit_s = min(self._credit_s + self.fit_budget_s, max(self._judge_s, self.fit_budget_s) * 2)
-            if self.fit_budget_s is None or not had_face or shot_change or self._credit_s >= self._judge_s:
+            forced = not had_face or shot_change
+            if self.fit_budget_s is None or forced or (self._credit_s >= self._judge_s and not closes_packet):
                 pose, shape = values[:4], values[4:4 + n_shape]
                 rendered = self.model.render(pose, shape, values[4 + n_shape:] if n_texture else None)
                 self._verdict = reason_for(True, frame_fit(frame, rendered, landmarks),

@@ -44,7 +44,6 @@ from codec.encoder import (
 from codec.errors import SadmError
 from codec.live.analyser import FrameAnalyser
 from codec.live.clock import _wall_us
-from codec.live.conventional import FIT_BUDGET_MS
 from codec.live.figures import FIGURES_PERIOD_S, FigurePrinter, LiveFigures
 from codec.live.keyed import sender_handshake
 from codec.live.keys import CallKey
@@ -90,9 +89,10 @@ class SendOptions:
     #: Also judge frames with a face by the decoder's render (scene cut, poor fit, another person);
     #: False: only frames without a face go to the conventional layer (no render per frame).
     conventional_fit: bool = True
-    #: Sender time per frame (ms, average) that judgement may take (`codec.live.conventional.FIT_BUDGET_MS`);
-    #: None: judge every frame with a face, whatever it costs (reproducible: tests, benchmarks).
-    conventional_fit_budget_ms: float | None = FIT_BUDGET_MS
+    #: Sender time per frame (ms, average) that judgement may take; "auto": by the frame size
+    #: (`codec.live.conventional.fit_budget_ms_of`); None: judge every frame with a face, whatever it
+    #: costs (reproducible: tests, benchmarks).
+    conventional_fit_budget_ms: float | str | None = "auto"
     #: Run the appearance layer (`codec.live.appearance`): the model keeps learning during the call.
     appearance: bool = False
     #: Target rate (kbit/s, everything the call sends per frame; the model excluded): the appearance
@@ -442,13 +442,13 @@ class _LiveLayer:
         self.layer, self.writer, self.held, self.tcp, self.control = layer, writer, held, tcp, control
         self.header, self.figures, self.appearance = header, figures, appearance
 
-    def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray) -> None:
+    def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray, closes_packet: bool = False) -> None:
         found = bool(getattr(analyser, "found", True))
         reason = "model" if found else "no face"
         if self.layer is not None:
             reason = self.layer.reason(frame, coded, found, getattr(analyser, "landmarks", None),
                                        self.header.n_shape, self.header.n_texture,
-                                       bool(getattr(analyser, "shot_change", False)))
+                                       bool(getattr(analyser, "shot_change", False)), closes_packet=closes_packet)
             self.layer.frame(index, frame, reason)
         if self.appearance is not None:  # frames the conventional layer draws walk the state without a target
             self.appearance.frame(index, frame, coded, found and reason == "model")
@@ -515,7 +515,7 @@ def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, si
         stats = encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False))
         _count_packets(stats, figures)
         if layer is not None:
-            layer.frame(index, frame, analyser, encoder.reconstruction[-1])
+            layer.frame(index, frame, analyser, encoder.reconstruction[-1], closes_packet=bool(stats))
             layer.write(stats)
             layer.held.release()
         figures.frame()
