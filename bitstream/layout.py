@@ -74,14 +74,15 @@ FLAG_TEXTURE, FLAG_MODEL, FLAG_OFFSETS, FLAG_MOMENTUM, FLAG_TOTAL, FLAG_LAYERS =
 """Header flag bits; FLAG_LAYERS: the stream may carry layer items."""
 KNOWN_FLAGS = FLAG_TEXTURE | FLAG_MODEL | FLAG_OFFSETS | FLAG_MOMENTUM | FLAG_TOTAL | FLAG_LAYERS
 
-APPEARANCE, BACKGROUND, CONVENTIONAL, REGION, SURROUND = 1, 2, 3, 4, 5
+APPEARANCE, BACKGROUND, CONVENTIONAL, REGION, SURROUND, REFRESH = 1, 2, 3, 4, 5, 6
 """Reserved layer ids: the appearance layer (issue 15), the background layer, a conventional
 video layer and its regions (a box of the frame coded conventionally over the model's picture,
-`codec.conventional.region_layer`), and the surround layer (the scene around the face as low-rate
-video, `codec.surround`). Ids 6..255 are free for later layers (0 is invalid): readers pass every
+`codec.conventional.region_layer`), the surround layer (the scene around the face as low-rate
+video, `codec.surround`) and the background refresh (boxes of the scenery the camera motion does
+not explain, `codec.motion.refresh`). Ids 7..255 are free for later layers (0 is invalid): readers pass every
 id on, and a decoder ignores the layers it does not know, so a new layer needs no format change."""
 LAYER_NAMES = {APPEARANCE: "appearance", BACKGROUND: "background", CONVENTIONAL: "conventional", REGION: "region",
-               SURROUND: "surround"}
+               SURROUND: "surround", REFRESH: "refresh"}
 MAX_LAYER_ID = 255
 MAX_LAYER_PAYLOAD = 256 * 1024
 """Most payload bytes in one layer item (256 KiB: room for a frame of a conventional video layer);
@@ -89,7 +90,8 @@ readers refuse a larger length field before they wait for or buffer the payload.
 
 
 def layer_name(layer: int) -> str:
-    """"appearance", "background", "conventional", "region", "surround", or "layer N" for an id without a name."""
+    """"appearance", "background", "conventional", "region", "surround", "refresh", or "layer N" for an
+    id without a name."""
     return LAYER_NAMES.get(int(layer), f"layer {int(layer)}")
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bitstream.errors import BitstreamError
-from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL, REGION, SURROUND
+from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL, REFRESH, REGION, SURROUND
 from bitstream.output_bound import FrameTimeline, OutputLimits
 from bitstream.pipeline import DecodedStream, decode_stream
 from bitstream.stream import EventKind
@@ -31,6 +31,7 @@ from codec.errors import SadmError
 from codec.model.face_model import FaceModel
 from codec.motion.body import PlateMotion, body_weight
 from codec.motion.coding import MotionDecoder
+from codec.motion.refresh import RefreshWalk
 from codec.parameters import iter_rendered, neutral_vector, render_parameters, split_vectors
 from codec.surround.backdrop import SurroundBackdrops
 from codec.surround.layer import SurroundPictures
@@ -103,6 +104,15 @@ class DecodedClip:
                              header.intra_period, model.width, model.height)
 
     @property
+    def has_refresh(self) -> bool:
+        """The stream carries the background refresh (`codec.motion.refresh`)."""
+        return bool(self.stream.header.layers and self.stream.layers.get(REFRESH))
+
+    def refresh_walk(self, where: str = "stream") -> RefreshWalk:
+        """A fresh walk of the refresh layer from the model's plate (call `before`, `after` in order)."""
+        return RefreshWalk(self.stream.layers.get(REFRESH, {}), self.wire.model.plate, where)
+
+    @property
     def capped(self) -> bool:
         """The output stopped at the hard cap (frames or bytes): later frames are missing."""
         return self.timeline is not None and self.timeline.stopped
@@ -144,7 +154,8 @@ def decode_bytes(data: bytes, model_path: str | None = None, where: str = "strea
 
 def render_clip(clip: DecodedClip, *, strict: bool = False, notices: list[str] | None = None) -> np.ndarray:
     """The decoded frames (T, H, W, 3) YCrCb, all in memory (see `iter_frames` for long clips)."""
-    if clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_regions or clip.has_surround:
+    if (clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_regions or clip.has_surround
+            or clip.has_refresh):
         return np.stack(list(iter_frames(clip, strict=strict, notices=notices)))
     return render_parameters(clip.wire.model, clip.values, clip.stream.header.texture_present)
 
@@ -163,11 +174,14 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     background layer, whose motions are relative to the trained plate). With the region layer its
     boxes are composited over the model's picture (`codec.conventional.region_layer`; where a
     region is known but its pixels are not, the last picture shown is held, never the model's face
-    alone). With the surround layer each of its pictures is the backdrop of the model's frames
-    until the next (`codec.surround.backdrop`; the background layer is then not applied).
+    alone). With the refresh layer (`codec.motion.refresh`) the plate the camera motion moves is
+    rewritten where a persistent refresh says, and a transient one is blended over its frame; a
+    lost or refused one leaves the plate as it was. With the surround layer each of its pictures is
+    the backdrop of the model's frames until the next (`codec.surround.backdrop`; the background
+    layer is then not applied).
     """
     if not (clip.has_appearance or clip.has_motion or clip.has_conventional or clip.has_regions
-            or clip.has_surround):
+            or clip.has_surround or clip.has_refresh):
         yield from iter_rendered(clip.wire.model, clip.values, clip.stream.header.texture_present)
         return
     model = clip.wire.model
@@ -179,7 +193,8 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     surround = clip.surround_backdrops(where) if clip.has_surround and not dropped else None
     motion = clip.motion_decoder() if clip.has_motion and not dropped and surround is None else None
     weight = body_weight(model) if motion is not None else None
-    plates = PlateChain(model) if pictures is not None and not clip.has_motion else None
+    refresh = clip.refresh_walk(where) if clip.has_refresh and not dropped and surround is None else None
+    plates = PlateChain(model) if pictures is not None and not (clip.has_motion or clip.has_refresh) else None
     poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)
     for t in range(len(clip.values)):
         pose, b_s = poses[t], shapes[t]
@@ -188,6 +203,8 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
         picture = pictures.picture(t) if pictures is not None and not dropped else None
         patch = regions.patch(t) if regions is not None and not dropped else None
         around, mode = surround.at(t, clip.values[t]) if surround is not None else (None, "layered")
+        if refresh is not None:  # its plate walks every frame, drawn or not
+            refreshed = model.backdrop.with_plate(refresh.before(t, None if motion is None else motion.affine(t)))
         if picture is None and patch is not None and patch.frozen:
             picture = shown if shown is not None else np.full((model.height, model.width, 3), 128, np.uint8)
         if picture is None:  # the model draws this frame (the conventional layer's frames show its pictures)
@@ -195,12 +212,16 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
             backdrop = None if plates is None else plates.follow(pictures.plate_frame, pictures.plate, clip.values, t)
             if around is not None:
                 backdrop = around
+            elif refresh is not None:
+                backdrop = refreshed
             if walk is not None:
                 picture = model.render(pose, b_s, texture_vector=texture, plate_motion=moved, backdrop=backdrop,
                                        background=mode)
             else:
                 picture = model.render(pose, b_s, None if textures is None else textures[t], plate_motion=moved,
                                        backdrop=backdrop, background=mode)
+            if refresh is not None:
+                picture = refresh.after(picture)
             if patch is not None:
                 picture = patch.over(picture)
         shown = picture
@@ -214,6 +235,8 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
             notices.extend(regions.notices)
         if surround is not None:
             notices.extend(surround.pictures.notices)
+        if refresh is not None:
+            notices.extend(refresh.notices)
         if motion is not None:
             notices.extend(motion.notices)
         elif clip.has_motion and surround is not None:

@@ -96,3 +96,36 @@ def motion_layers(model, frames: np.ndarray, values: np.ndarray, settings, fps) 
     from codec.encoder import intra_period_for
 
     return code_motion(model, frames, values, intra_period_for(settings, fps), settings.frames_per_packet)
+
+
+def decoded_motions(model, layers: dict[int, dict[int, bytes]], report: MotionReport) -> list:
+    """Per frame the `PlateMotion` the decoder will apply (None for every frame when ``layers``
+    carries no BACKGROUND items): the decoded corners and body shift of ``report``, through the
+    same functions as `codec.motion.coding.MotionDecoder`."""
+    from codec.motion.body import PlateMotion
+
+    if not layers.get(BACKGROUND):
+        return [None] * len(report.decoded)
+    h, w = model.plate.shape[:2]
+    weight = body_weight(model)
+    return [PlateMotion(displacements_to_affine(row, w, h), row[N_CAMERA:].copy(), weight) for row in report.decoded]
+
+
+def refresh_layers(model, frames: np.ndarray, values: np.ndarray, layers: dict[int, dict[int, bytes]],
+                   report: MotionReport, quality: float, fps, *, codec: str | None = None,
+                   drawn: np.ndarray | None = None, cuts: np.ndarray | None = None):
+    """The background refresh over the camera motion ``layers`` / ``report`` of `code_motion`
+    (`codec.motion.refresh.code_refresh`): ``{REFRESH: items}`` (``{}`` when nothing pays) and its
+    report. The codec is the conventional layer's (``codec``: its name, default VP9) at the knob
+    ``--quality`` gives it, lambda the whole picture's at ``quality``."""
+    from bitstream.layout import REFRESH
+    from codec.conventional import CODEC_NAMES, DEFAULT_CODEC
+    from codec.conventional.clip import codec_quality_for
+    from codec.motion.refresh import code_refresh
+    from codec.whole_picture import whole_picture_lambda
+
+    name = codec or DEFAULT_CODEC
+    items, sent = code_refresh(model, frames, _bands(model, values), decoded_motions(model, layers, report),
+                               codec=CODEC_NAMES[name], quality=codec_quality_for(quality, name),
+                               lam=whole_picture_lambda(quality), fps=fps, drawn=drawn, cuts=cuts)
+    return ({REFRESH: items} if items else {}), sent
