@@ -213,6 +213,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _runs(spans: list) -> str:
+    """Segments and the frames they cover, e.g. "2 (5 frames)"."""
+    return f"{len(spans)} ({sum(b - a for a, b in spans)} frames)"
+
+
 def markdown(record: dict) -> str:
     """The record as one table: per clip, without and with the refresh."""
     f = record["figures"]
@@ -220,8 +225,7 @@ def markdown(record: dict) -> str:
            "|---|---|---|---|---|---|---|"]
     for key, result in f["clips"].items():
         for label, r in result["rows"].items():
-            sent = (f"{len(r['persistent'])} / {len(r['runs'])} ({sum(b - a for a, b in r['runs'])} frames)"
-                    if "persistent" in r else "-")
+            sent = (f"{_runs(r['persistent'])} / {_runs(r['runs'])}" if "persistent" in r else "-")
             out.append(f"| {key} ({result['test']}) | {label} | {r['kbps']:.2f} ({r['refresh_kbps']:.2f}) | "
                        f"{r['face_psnr']:.2f} | {r['head_psnr']:.2f} | {r['full_psnr']:.2f} | {sent} |")
     out.append("")

@@ -12,8 +12,9 @@ The rule (`changed_box`, on luma, in the spirit of `codec.conventional.occlusion
 background pixels (outside the head band dilated by `codec.motion.estimate.HEAD_MARGIN_PX`) whose
 error is over `SEED_GREY` grey levels, opened with a square of about 1/`OPEN_DIVISOR` of the
 frame width (misregistration along edges is a thin line and goes; a changed region is a blob);
-components of at least `MIN_AREA_FRACTION` of the frame are kept, and the box around them is grown
-by `MARGIN_FRACTION` of the frame width.
+components of at least `MIN_AREA_FRACTION` of the frame are kept and grow into the connected
+pixels over `WEAK_GREY` (hysteresis: a change's fainter parts join it), and the box around them is
+grown by `MARGIN_FRACTION` of the frame width.
 
 Two kinds of refresh, chosen per frame by D + lambda R (`code_refresh`):
 
@@ -72,6 +73,8 @@ REFRESH_VERSION = 1
 PERSISTENT, SEGMENT_START = 0x01, 0x02
 #: A background pixel whose luma error (grey levels) is over this seeds a changed region.
 SEED_GREY = 24
+#: ... and the region grows from them into the connected pixels over this (hysteresis).
+WEAK_GREY = 10
 #: The seeds are opened with a square of (frame width / this) pixels, at least 5.
 OPEN_DIVISOR = 48
 #: A seed component must cover this share of the frame.
@@ -200,7 +203,11 @@ def changed_box(source_luma: np.ndarray, drawn_luma: np.ndarray, background: np.
     big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= MIN_AREA_FRACTION * width * height) + 1
     if not len(big):
         return None
-    box = bounding_box(np.isin(labels, big))
+    strong = np.isin(labels, big)
+    weak = ((error > WEAK_GREY) & background) | strong  # hysteresis: the change's fainter parts join it
+    _, labels = cv2.connectedComponents(weak.astype(np.uint8), connectivity=8)
+    touched = np.unique(labels[strong])
+    box = bounding_box(np.isin(labels, touched[touched > 0]))
     return box.grown(max(4, round(MARGIN_FRACTION * width)), width, height)
 
 
@@ -214,13 +221,14 @@ def head_hole(band: np.ndarray, width: int, height: int) -> Box | None:
 
 @dataclass
 class RefreshReport:
-    """What the encoder's pass sent: the frames of persistent refreshes, the (start, stop) of each
-    run of transient pictures, frames where the rule found a change, and payload bytes."""
+    """What the encoder's pass sent: the (start, stop) of each segment of persistent pictures and of
+    each run of transient ones, frames where the rule found a change, and payload bytes."""
 
-    persistent: list[int] = field(default_factory=list)
+    persistent: list[tuple[int, int]] = field(default_factory=list)
     runs: list[tuple[int, int]] = field(default_factory=list)
     detected: int = 0
     bytes: int = 0
+    plate: np.ndarray | None = None  # the plate after the last frame, as the decoder will hold it
 
 
 class RefreshWalk:
@@ -384,7 +392,7 @@ class _Pass:
         luma = np.ascontiguousarray(self.plate[..., 0])
         base = {u: _sse(self.frames[u][..., 0], self.moved(u, luma), masks[u]) for u in range(t, stop)}
         crops = self.crops(t, t + 1, box, hole)
-        affine = None if self.motions[t] is None else self.motions[t].affine
+        affine = self.affine(t)
         best = _Option(0.0)
         for fmt in self.formats(box):
             coded = self.code(crops, fmt, box)
@@ -400,9 +408,11 @@ class _Pass:
                 best = _Option(cost, segment, packets, plate)
         return best
 
-    def transient(self, t: int, box: Box) -> _Option:
-        """The best run of pictures blended over frames t.. (each frame where the rule still finds a
-        change, up to `HORIZON_FRAMES` or a cut), one segment on the run's union box."""
+    def run(self, t: int, box: Box) -> _Option:
+        """The best segment over frames t.. on the union box of the frames where the rule still
+        finds a change (up to `HORIZON_FRAMES` or a cut): its first L pictures (L = 1, 2, 4, ...,
+        all) blended over their frames (transient), or written into the plate one after the other
+        (persistent: the last one lasts to the horizon), whichever costs least at each format."""
         boxes, stop = [box], t + 1
         while stop < min(self.n, t + HORIZON_FRAMES) and self.drawn[stop] and not self.cuts[stop]:
             found = self.detect(stop)
@@ -410,27 +420,54 @@ class _Pass:
                 break
             boxes.append(found)
             stop += 1
+        end = stop  # the persistent pictures' gain is counted to here or the horizon
+        while end < min(self.n, t + HORIZON_FRAMES) and not self.cuts[end]:
+            end += 1
         union = _union(boxes)
         hole = _clip_box(_union([head_hole(self.bands[u], self.width, self.height) for u in range(t, stop)]), union)
         weights = item_weights(union, hole, self.width, self.height)
         crops = self.crops(t, stop, union, hole)
-        drawn = [self.moved(u, np.ascontiguousarray(self.plate[..., 0]))[union.slices] for u in range(t, stop)]
-        sources = [self.frames[u][..., 0][union.slices] for u in range(t, stop)]
-        base = sum(_sse(s, d) for s, d in zip(sources, drawn, strict=True))
+        luma = np.ascontiguousarray(self.plate[..., 0])
+        masks = {u: self.background(u) for u in range(t, end)}
+        base = {u: _sse(self.frames[u][..., 0], self.moved(u, luma), masks[u]) for u in range(t, end)}
         inside = Box(0, 0, union.width, union.height)
+        lengths = sorted({min(2 ** k, stop - t) for k in range(8)})
         best = _Option(0.0)
         for fmt in self.formats(union):
             coded = self.code(crops, fmt, union)
             if coded is None:
                 continue
             packets, pictures = coded
-            segment = RefreshSegment(False, fmt, union, hole, stop - t)
-            after = sum(_sse(s, blend(d, p[..., 0], inside, weights))
-                        for s, d, p in zip(sources, drawn, pictures, strict=True))
-            cost = self.lam * self.bits(segment, packets) - (base - after)
-            if cost < best.cost:
-                best = _Option(cost, segment, packets)
+            # transient: each frame's gain on the union box (the rest of the frame is unchanged)
+            gains = []
+            for i, u in enumerate(range(t, stop)):
+                drawn = self.moved(u, luma)[union.slices]
+                source = self.frames[u][..., 0][union.slices]
+                gains.append(_sse(source, drawn) - _sse(source, blend(drawn, pictures[i][..., 0], inside, weights)))
+            total = np.cumsum(gains)
+            # persistent: the plate after each picture, and the frames' gains on it
+            plates, plate, kept = [], self.plate, []
+            for i, u in enumerate(range(t, stop)):
+                plate = write_plate(plate, pictures[i], union, weights, self.affine(u))
+                plates.append(plate)
+                new = np.ascontiguousarray(plate[..., 0])
+                kept.append(base[u] - _sse(self.frames[u][..., 0], self.moved(u, new), masks[u]))
+            for length in lengths:
+                segment = RefreshSegment(False, fmt, union, hole, length)
+                cost = self.lam * self.bits(segment, packets[:length]) - float(total[length - 1])
+                if cost < best.cost:
+                    best = _Option(cost, segment, packets[:length])
+                new = np.ascontiguousarray(plates[length - 1][..., 0])
+                after = sum(base[u] - _sse(self.frames[u][..., 0], self.moved(u, new), masks[u])
+                            for u in range(t + length, end))
+                segment = RefreshSegment(True, fmt, union, hole, length)
+                cost = self.lam * self.bits(segment, packets[:length]) - (sum(kept[:length]) + after)
+                if cost < best.cost:
+                    best = _Option(cost, segment, packets[:length], plates[length - 1])
         return best
+
+    def affine(self, t: int) -> np.ndarray | None:
+        return None if self.motions[t] is None else self.motions[t].affine
 
 
 def code_refresh(model, frames: np.ndarray, bands: np.ndarray, motions: list, *, codec: int, quality: int,
@@ -466,7 +503,7 @@ def code_refresh(model, frames: np.ndarray, bands: np.ndarray, motions: list, *,
             t += 1
             continue
         report.detected += 1
-        kept = min((walk.persistent(t, box), walk.transient(t, box)), key=lambda option: option.cost)
+        kept = min((walk.persistent(t, box), walk.run(t, box)), key=lambda option: option.cost)
         if kept.segment is None:
             t += 1
             continue
@@ -475,10 +512,11 @@ def code_refresh(model, frames: np.ndarray, bands: np.ndarray, motions: list, *,
             report.bytes += len(items[t + i])
         if kept.segment.persistent:
             walk.plate = kept.plate
-            report.persistent.append(t)
+            report.persistent.append((t, t + kept.segment.length))
         else:
             report.runs.append((t, t + kept.segment.length))
         t += kept.segment.length
+    report.plate = walk.plate
     return items, report
 
 
