@@ -151,7 +151,8 @@ def code_clip(wire, frames: np.ndarray, fps, quality: int) -> tuple[dict, dict]:
                        "full_psnr": float(scores["full_psnr"].mean())}
         decoded[label] = rebuilt
     rows["with refresh"].update({"persistent": sent.persistent, "runs": sent.runs,
-                                 "detected": sent.detected, "ms_per_frame": refresh_ms})
+                                 "detected": sent.detected, "boxes": sent.boxes,
+                                 "ms_per_frame": refresh_ms})
     return rows, decoded
 
 
@@ -197,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
             clips[key] = {"clip": os.path.basename(path), "test": f"{test_range.start}:{test_range.stop}",
                           "rows": rows}
             print(f"{key}: " + "; ".join(f"{k} full {r['full_psnr']:.2f} head {r['head_psnr']:.2f} face "
-                                        f"{r['face_psnr']:.2f} dB {r['kbps']:.2f} kbit/s" for k, r in rows.items()),
+                                        f"{r['face_psnr']:.2f} dB {r['kbps']:.2f} kbit/s" for k, r in rows.items())
+                  + f"; boxes {rows['with refresh']['boxes']}",
                   file=sys.stderr, flush=True)
             if label in SHOWN:
                 t = SHOWN[label] - test_range.start

@@ -54,7 +54,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         help="meet this rate (kbit/s, all framing in, model excluded) with the appearance layer")
     encode.add_argument("--camera-motion", action="store_true",
                         help="add the background layer: the camera's motion, estimated against the model's plate "
-                             "and coded in ~0.5 kbit/s, moves the scenery behind the head (issue 17)")
+                             "and coded in ~0.5 kbit/s, moves the scenery behind the head, and where the scenery "
+                             "changes beyond that motion a refresh of the changed box where it pays (issue 17)")
+    encode.add_argument("--no-refresh", action="store_true",
+                        help="the camera motion without its refresh: the trained plate is moved, never updated")
     encode.add_argument("--surround", action="store_true",
                         help="add the surround layer: the body, hair and scenery as a low-rate video (one picture "
                              "every few frames, its size, codec quality and period from --quality or --rate) that "
@@ -178,6 +181,18 @@ def cmd_encode(args: argparse.Namespace) -> int:
                 values, choice = plan.values, plan.choice
         if not choice.conventional.any() and plan is None:
             choice = None
+    refresh = None
+    if (args.camera_motion or auto) and motion_candidate and not args.no_refresh:
+        from codec.motion.clip import refresh_layers
+
+        drawn = np.ones(len(clip.frames), bool) if choice is None else ~choice.conventional
+        refresh_layer, refresh = refresh_layers(wire.model, clip.frames, values, motion_candidate, motion,
+                                                args.quality, clip.fps, codec=args.conventional_codec, drawn=drawn,
+                                                cuts=tracked.shot_change)
+        motion_candidate.update(refresh_layer)  # the same dict: auto compares it as one candidate
+        if refresh_layer and not auto and choice is None and not (args.appearance or args.rate is not None):
+            data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
+                                                      shot_changes=tracked.shot_change, layers=motion_layer)
     surround = whole = None
     if args.surround or auto:
         from codec.surround import RATE_SHARE
@@ -284,6 +299,10 @@ def cmd_encode(args: argparse.Namespace) -> int:
         print(f"  background layer: camera motion estimated on {motion.estimated} of {motion.frames} frames, the "
               f"body's shift on {motion.body_estimated}; {motion.bytes} bytes of payload"
               + ("" if motion_layer else " (not sent: nothing estimated)"))
+    if motion is not None and refresh is not None:
+        spans = lambda runs: f"{len(runs)} ({sum(b - a for a, b in runs)} frames)"  # noqa: E731
+        print(f"  refresh layer: changes found on {refresh.detected} frames; {spans(refresh.persistent)} persistent "
+              f"segments, {spans(refresh.runs)} transient runs; {refresh.bytes} bytes of payload")
     _print_scores(clip.frames, local, tracked.landmarks, on_model)
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
           " tracking included" + (", refining included" if args.refine else "") + ")")
@@ -450,10 +469,11 @@ def _layer_split(stream) -> dict[str, dict[str, float]]:
     """Bits per frame of each layer by part: the appearance layer's setup, corrections,
     innovations and fields (its payload, read without the model), the conventional layer's codec
     packets and entry fields (and the frames and segments it codes), and every layer's item framing."""
-    from bitstream.layout import APPEARANCE, CONVENTIONAL, REGION, SURROUND, layer_name
+    from bitstream.layout import APPEARANCE, CONVENTIONAL, REFRESH, REGION, SURROUND, layer_name
     from codec.appearance.coding import payload_parts
     from codec.conventional.layer import payload_bytes
     from codec.conventional.region_layer import payload_bytes as region_bytes
+    from codec.motion.refresh import payload_bytes as refresh_bytes
     from codec.surround.layer import payload_bytes as surround_bytes
 
     n = max(stream.account.n_frames, 1)
@@ -462,10 +482,11 @@ def _layer_split(stream) -> dict[str, dict[str, float]]:
         entry = {"framing": bits["framing"], "payload": bits["payload"]}
         if layer == APPEARANCE:
             entry.update({part: 8 * size / n for part, size in payload_parts(stream.layers.get(layer, {})).items()})
-        if layer in (CONVENTIONAL, REGION):
+        if layer in (CONVENTIONAL, REGION, REFRESH):
             header = stream.header
             parts = (payload_bytes(stream.layers.get(layer, {})) if layer == CONVENTIONAL
-                     else region_bytes(stream.layers.get(layer, {}), header.width, header.height))
+                     else (region_bytes if layer == REGION else refresh_bytes)(stream.layers.get(layer, {}),
+                                                                               header.width, header.height))
             entry.update({"frames": parts["frames"], "segments": parts["segments"],
                           "packets": 8 * parts["packets"] / n, "fields": 8 * parts["fields"] / n})
         if layer == SURROUND:

@@ -228,6 +228,7 @@ class RefreshReport:
     runs: list[tuple[int, int]] = field(default_factory=list)
     detected: int = 0
     bytes: int = 0
+    boxes: list[tuple[int, int, int, int]] = field(default_factory=list)  # each segment's (x0, y0, x1, y1)
     plate: np.ndarray | None = None  # the plate after the last frame, as the decoder will hold it
 
 
@@ -362,7 +363,7 @@ class _Pass:
 
     def crops(self, start: int, stop: int, box: Box, hole: Box | None) -> np.ndarray:
         """The source's box over frames start..stop-1, the hole filled with the decoder's background."""
-        out = np.ascontiguousarray(self.frames[start:stop][:, box.slices[0], box.slices[1]])
+        out = np.array(self.frames[start:stop][:, box.slices[0], box.slices[1]], order="C")  # a copy, always
         if hole is not None:
             inner = (slice(hole.y0 - box.y0, hole.y1 - box.y0), slice(hole.x0 - box.x0, hole.x1 - box.x0))
             for i, t in enumerate(range(start, stop)):
@@ -510,6 +511,8 @@ def code_refresh(model, frames: np.ndarray, bands: np.ndarray, motions: list, *,
         for i, packet in enumerate(kept.packets):
             items[t + i] = (kept.segment.start_bytes() if i == 0 else CONTINUATION) + packet
             report.bytes += len(items[t + i])
+        box = kept.segment.box
+        report.boxes.append((box.x0, box.y0, box.x1, box.y1))
         if kept.segment.persistent:
             walk.plate = kept.plate
             report.persistent.append((t, t + kept.segment.length))
@@ -521,4 +524,20 @@ def code_refresh(model, frames: np.ndarray, bands: np.ndarray, motions: list, *,
 
 
 __all__ = ["REFRESH_VERSION", "RefreshReport", "RefreshSegment", "RefreshWalk", "blend", "changed_box",
-           "code_refresh", "item_weights", "parse_item", "write_plate"]
+           "code_refresh", "item_weights", "parse_item", "payload_bytes", "write_plate"]
+
+
+def payload_bytes(payloads: dict[int, bytes], width: int, height: int) -> dict[str, int]:
+    """Bytes of the layer by part (codec packets, item fields), read without decoding (`sadm info`),
+    and the frames and segments it refreshes (an item that does not parse counts as fields)."""
+    parts = {"frames": len(payloads), "segments": 0, "packets": 0, "fields": 0}
+    for t, payload in payloads.items():
+        try:
+            segment, packet = parse_item(payload, f"frame {t}", width, height)
+        except BitstreamError:
+            parts["fields"] += len(payload)
+            continue
+        parts["segments"] += segment is not None
+        parts["packets"] += len(packet)
+        parts["fields"] += len(payload) - len(packet)
+    return parts

@@ -82,7 +82,9 @@ def block_psnr(frames, shown, t):
 @pytest.mark.parametrize("moving", [False, True])
 def test_a_changed_block_is_refreshed_and_stays_right(moving):
     model, frames, bands, motions = clip(change=True, moving=moving)
+    source = frames.copy()
     items, report = code(model, frames, bands, motions)
+    assert np.array_equal(frames, source)  # the encoder's pass leaves the source alone
     assert report.persistent and report.persistent[0][0] == CHANGE and not report.runs  # a plate update
     without, _ = walk(model, {}, motions)
     shown, refresh = walk(model, items, motions)
