@@ -13,8 +13,8 @@ background pixels (outside the head band dilated by `codec.motion.estimate.HEAD_
 error is over `SEED_GREY` grey levels, opened with a square of about 1/`OPEN_DIVISOR` of the
 frame width (misregistration along edges is a thin line and goes; a changed region is a blob);
 components of at least `MIN_AREA_FRACTION` of the frame are kept and grow into the connected
-pixels over `WEAK_GREY` (hysteresis: a change's fainter parts join it), and the box around them is
-grown by `MARGIN_FRACTION` of the frame width.
+pixels over `WEAK_GREY` within twice the margin of their box (hysteresis: a change's fainter parts
+join it), and the box around them is grown by `MARGIN_FRACTION` of the frame width (the margin).
 
 Two kinds of refresh, chosen per frame by D + lambda R (`code_refresh`):
 
@@ -74,7 +74,7 @@ PERSISTENT, SEGMENT_START = 0x01, 0x02
 #: A background pixel whose luma error (grey levels) is over this seeds a changed region.
 SEED_GREY = 24
 #: ... and the region grows from them into the connected pixels over this (hysteresis).
-WEAK_GREY = 10
+WEAK_GREY = 16
 #: The seeds are opened with a square of (frame width / this) pixels, at least 5.
 OPEN_DIVISOR = 48
 #: A seed component must cover this share of the frame.
@@ -204,11 +204,12 @@ def changed_box(source_luma: np.ndarray, drawn_luma: np.ndarray, background: np.
     if not len(big):
         return None
     strong = np.isin(labels, big)
-    weak = ((error > WEAK_GREY) & background) | strong  # hysteresis: the change's fainter parts join it
+    margin = max(4, round(MARGIN_FRACTION * width))
+    near = bounding_box(strong).grown(2 * margin, width, height).mask((height, width))
+    weak = ((error > WEAK_GREY) & background & near) | strong  # hysteresis: the change's fainter parts join it
     _, labels = cv2.connectedComponents(weak.astype(np.uint8), connectivity=8)
     touched = np.unique(labels[strong])
-    box = bounding_box(np.isin(labels, touched[touched > 0]))
-    return box.grown(max(4, round(MARGIN_FRACTION * width)), width, height)
+    return bounding_box(np.isin(labels, touched[touched > 0])).grown(margin, width, height)
 
 
 def head_hole(band: np.ndarray, width: int, height: int) -> Box | None:

@@ -43,8 +43,12 @@ def shift(i: int) -> np.ndarray:
 
 def clip(change: bool, moving: bool):
     """(model with a plate, frames, bands, motions): the scene seen through the camera, its block
-    replaced by another picture's from frame `CHANGE` on when ``change``."""
+    replaced by a checkerboard (8 px squares, luma 30 / 230 blurred, another picture's chroma) from frame
+    `CHANGE` on when ``change``."""
     plate, other = scene(1), scene(2)
+    rows, cols = np.indices(other.shape[:2])
+    board = np.where((rows // 8 + cols // 8) % 2, 230, 30).astype(np.uint8)
+    other[..., 0] = cv2.GaussianBlur(board, (0, 0), 1.5)  # soft edges: a real scene is not aliased
     frames, motions = [], []
     for i in range(T):
         world = plate.copy()
