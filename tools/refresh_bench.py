@@ -160,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python3 -m tools.refresh_bench", description=__doc__.splitlines()[0])
     parser.add_argument("--png", default="docs/figures/refresh.png",
                         help="side-by-side PNG to write (source | without | with the refresh, per made clip)")
-    parser.add_argument("--quality", type=int, default=55)
+    parser.add_argument("--qualities", type=int, nargs="+", default=[55, 10],
+                        help="the --quality of each pair of rows (parameters, refresh knob and lambda alike)")
     records.add_record_option(parser)
     args = parser.parse_args(argv)
     from codec.encoder import analyse_frames
@@ -193,20 +194,25 @@ def main(argv: list[str] | None = None) -> int:
             for label, made in made_clips(clip.frames, wire.model, values, affines).items():
                 tests[label] = made[test_range]
         for label, frames in tests.items():
-            rows, decoded = code_clip(wire, frames, clip.fps, args.quality)
+            rows, shown_rows = {}, {}
+            for quality in args.qualities:
+                coded, decoded = code_clip(wire, frames, clip.fps, quality)
+                rows.update({f"{k} q{quality}": r for k, r in coded.items()})
+                shown_rows.setdefault("decoded", decoded)  # the panels show the first quality
+            decoded = shown_rows["decoded"]
             key = f"{name} {label}"
             clips[key] = {"clip": os.path.basename(path), "test": f"{test_range.start}:{test_range.stop}",
                           "rows": rows}
             print(f"{key}: " + "; ".join(f"{k} full {r['full_psnr']:.2f} head {r['head_psnr']:.2f} face "
                                         f"{r['face_psnr']:.2f} dB {r['kbps']:.2f} kbit/s" for k, r in rows.items())
-                  + f"; boxes {rows['with refresh']['boxes']}",
+                  + "; boxes " + str([r["boxes"] for r in rows.values() if "boxes" in r]),
                   file=sys.stderr, flush=True)
             if label in SHOWN:
                 t = SHOWN[label] - test_range.start
                 panels.append(labelled_row([frames[t], decoded["without"][t], decoded["with refresh"][t]],
                                            (f"{label}: source, frame {SHOWN[label]}", "camera motion",
                                             "camera motion + refresh")))
-    figures = {"clips": clips, "quality": args.quality, "seconds": time.perf_counter() - started}
+    figures = {"clips": clips, "qualities": args.qualities, "seconds": time.perf_counter() - started}
     print(markdown({"figures": figures}), end="")
     if panels:
         write_frames(args.png, panels)
@@ -223,7 +229,7 @@ def _runs(spans: list) -> str:
 def markdown(record: dict) -> str:
     """The record as one table: per clip, without and with the refresh."""
     f = record["figures"]
-    out = ["| clip | refresh | kbit/s (refresh) | face dB | head dB | full dB | persistent / transient runs |",
+    out = ["| clip | coded | kbit/s (refresh) | face dB | head dB | full dB | persistent / transient runs |",
            "|---|---|---|---|---|---|---|"]
     for key, result in f["clips"].items():
         for label, r in result["rows"].items():
@@ -233,7 +239,7 @@ def markdown(record: dict) -> str:
     out.append("")
     out.append(f"Luma PSNR over the face hull, the 1.6x head hull and the full frame (mean over the frames with a "
                f"face); kbit/s of the whole stream without the model, the refresh layer's share in brackets; "
-               f"`--quality {f['quality']}`; {f['seconds']:.0f} s.")
+               f"qN: `sadm encode --camera-motion --quality N` (without: `--no-refresh`); {f['seconds']:.0f} s.")
     return "\n".join(out) + "\n"
 
 

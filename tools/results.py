@@ -97,6 +97,12 @@ BENCHES: tuple[Bench, ...] = (
           "(the plate moved with the camera) and with the surround layer at each setting of its ladder, on held-out "
           "frames of carphone and single_face.",
           images=("docs/figures/camera_motion.png", "docs/figures/whole_picture.mp4")),
+    Bench("refresh_bench", "tools.refresh_bench", ("--png", "docs/figures/refresh.png"),
+          "The background refresh (`sadm encode --camera-motion`, issue 17 part 3)",
+          "Full-frame, head and face PSNR and kbit/s with the camera motion, without and with its refresh, on "
+          "single_face's held-out frames with a walk-by, a light change and an object that appears (made from "
+          "real frames) and on the unmodified held-out frames of single_face and carphone.",
+          images=("docs/figures/refresh.png",)),
     Bench("scene_cut_bench", "tools.scene_cut_bench", (), "The conventional layer (`sadm encode`, issue 18)",
           "Carphone cut to bikes and bigbuckbunny, and carphone with a patch over the mouth: frames per layer, "
           "the conventional frames against the same codec alone at the same rate, the model's frames with and "
