@@ -5,8 +5,10 @@ walk-by, a light change or an object put down outside the head stays wrong for t
 clip. The encoder, in closed loop, compares the background the decoder will draw (its plate moved
 by the decoded motion, `PlateMotion`) with the source outside the head; where a compact region's
 error stays above what motion explains it codes that region's box with the conventional layer's
-codec (`codec.conventional.video`, a one-frame segment: an intra picture, at a reduced scale where
-that is enough) and sends it when the distortion it removes beats lambda times its bits.
+codec (`codec.conventional.video`: a low-delay segment of the box, at a reduced scale where that
+is enough; measured at equal bytes on single_face and carphone crops, VP9's and AV1's key frames
+were 2-3 dB above WebP's and 5-8 above JPEG's, whose headers alone cost about 600 bytes) and sends
+it when the distortion it removes beats lambda times its bits.
 
 The rule (`changed_box`, on luma, in the spirit of `codec.conventional.occlusion`): seeds are
 background pixels (outside the head band dilated by `codec.motion.estimate.HEAD_MARGIN_PX`) whose
@@ -16,33 +18,42 @@ components of at least `MIN_AREA_FRACTION` of the frame are kept and grow into t
 pixels over `WEAK_GREY` within twice the margin of their box (hysteresis: a change's fainter parts
 join it), and the box around them is grown by `MARGIN_FRACTION` of the frame width (the margin).
 
-Two kinds of refresh, chosen per frame by D + lambda R (`code_refresh`):
+A refresh is a *segment*: the box coded over a run of frames as one low-delay segment of the
+conventional layer's codec (key frame first), of one of two kinds:
 
-* **persistent**: the decoded box is written into the plate, in the plate's coordinates (through
-  the inverse of that frame's camera motion), so later frames warp the updated plate (a light
-  change, an object that stays, the scene after a move). Its gain is the distortion it removes
-  over the frames it lasts: this one and up to `HORIZON_FRAMES` after it, with the motion already
-  decoded for them.
-* **transient**: the decoded box is blended over this frame's picture only (something moving, a
-  walk-by: the plate is not touched, so nothing stale stays when it has gone). Its gain is this
-  frame's.
+* **persistent**: each decoded picture is shown on its frame and written into the plate, in the
+  plate's coordinates (through the inverse of that frame's camera motion), so later frames warp
+  the updated plate (a light change, an object that stays, the scene after a move);
+* **transient**: each decoded picture is blended over its frame only (something that moves, a
+  walk-by: the plate is not touched, so nothing stale stays when it has gone).
 
-Neither is sent when its gain is under lambda times its bits (item framing included). The head's
-box (the head band's cover at that frame, dilated) is a *hole*: its pixels are never written or
-blended (the encoder fills it with the decoder's own background before coding, so it costs almost
-no bits), so the person is never painted into the plate.
+The encoder (`code_refresh`) walks the clip greedily, in closed loop on the plate as refreshed so
+far: where the rule finds a change it codes the run of frames where the rule keeps finding one (to
+`HORIZON_FRAMES` or a cut) on their union box, at each format (`SCALES` x three codec knobs), and
+compares, by lambda x bits - distortion removed, the segment's first L pictures (L = 1, 2, 4, ...,
+all) as persistent (counted over the frames to the horizon: the last picture lasts) or as
+transient (counted over the L frames), and a single persistent picture on the first frame's box.
+The lowest is sent if it is below zero (no refresh); a transient one only when it beats every
+persistent one, since a persistent one lasts past the horizon too.
+
+The head's box (the head band's cover at those frames, dilated) is a *hole*: its pixels are never
+written or blended (the encoder fills it with the decoder's own background before coding, so it
+costs almost no bits), so the person is never painted into the plate.
 
 One REFRESH layer item per refreshed frame::
 
-    version (1 byte, `REFRESH_VERSION`) | flags (bit 0: persistent) | codec id | quality | scale
-    (1 byte each) | box x0 | y0 | width | height | hole x0 | y0 | width | height (pixels, varints;
-    hole width 0: none) | the codec's key-frame packet
+    version (1 byte, `REFRESH_VERSION`) | flags (bit 0: persistent, bit 1: segment start)
+    [segment start only] codec id | quality | scale (1 byte each) | box x0 | y0 | width | height |
+    hole x0 | y0 | width | height (pixels, varints; hole width 0: none) | frames (varint)
+    the codec's packet for the frame
 
-Decoder (`RefreshWalk`): in frame order, a persistent item is written into the walk's plate before
-the frame is drawn, a transient one is blended over the drawn frame. A lost item is simply not
-there (the old plate holds); a damaged or refused one (another version, a box outside the frame, a
-scale over `MAX_SCALE`, bytes the codec refuses) is skipped with one notice. Encoder and decoder
-run the same operations on the same decoded pixels, so their pictures are identical.
+Decoder (`RefreshWalk`): a segment is decoded whole at its first frame, up to its first missing or
+damaged item; in frame order a persistent picture is written into the walk's plate before the
+frame is drawn, and every picture is blended over its drawn frame. A lost item ends its segment
+(the frames after it get nothing: the old plate holds); a damaged or refused one (another
+version, a box outside the frame, a scale over `MAX_SCALE`, bytes the codec refuses) likewise,
+with one notice. Encoder and decoder run the same operations on the same decoded pixels, so their
+plates, and so their pictures, are identical.
 """
 
 from __future__ import annotations
@@ -293,8 +304,7 @@ class RefreshWalk:
         if pixels is not None and self._segment.persistent:
             self.plate = write_plate(self.plate, pixels, self._segment.box, self._weights, affine)
             self.written += 1
-        elif pixels is not None:
-            self._pending = pixels
+        self._pending = pixels  # this frame shows its picture as it decoded (a persistent one too)
         return self.plate
 
     def after(self, picture: np.ndarray) -> np.ndarray:
@@ -404,7 +414,10 @@ class _Pass:
             segment = RefreshSegment(True, fmt, box, hole, 1)
             plate = write_plate(self.plate, pictures[0], box, weights, affine)
             new = np.ascontiguousarray(plate[..., 0])
-            gain = sum(base[u] - _sse(self.frames[u][..., 0], self.moved(u, new), masks[u]) for u in range(t, stop))
+            shown = blend(self.moved(t, new), pictures[0][..., 0], box, weights)  # frame t shows its picture
+            gain = base[t] - _sse(self.frames[t][..., 0], shown, masks[t])
+            gain += sum(base[u] - _sse(self.frames[u][..., 0], self.moved(u, new), masks[u])
+                        for u in range(t + 1, stop))
             cost = self.lam * self.bits(segment, packets) - gain
             if cost < best.cost:
                 best = _Option(cost, segment, packets, plate)
@@ -447,18 +460,15 @@ class _Pass:
                 source = self.frames[u][..., 0][union.slices]
                 gains.append(_sse(source, drawn) - _sse(source, blend(drawn, pictures[i][..., 0], inside, weights)))
             total = np.cumsum(gains)
-            # persistent: the plate after each picture, and the frames' gains on it
+            # persistent: the plate after each picture, and the frames' gains on it (each frame of the
+            # segment shows its own picture over the updated plate)
             plates, plate, kept = [], self.plate, []
             for i, u in enumerate(range(t, stop)):
                 plate = write_plate(plate, pictures[i], union, weights, self.affine(u))
                 plates.append(plate)
-                new = np.ascontiguousarray(plate[..., 0])
-                kept.append(base[u] - _sse(self.frames[u][..., 0], self.moved(u, new), masks[u]))
+                shown = blend(self.moved(u, np.ascontiguousarray(plate[..., 0])), pictures[i][..., 0], union, weights)
+                kept.append(base[u] - _sse(self.frames[u][..., 0], shown, masks[u]))
             for length in lengths:
-                segment = RefreshSegment(False, fmt, union, hole, length)
-                cost = self.lam * self.bits(segment, packets[:length]) - float(total[length - 1])
-                if cost < best.cost:
-                    best = _Option(cost, segment, packets[:length])
                 new = np.ascontiguousarray(plates[length - 1][..., 0])
                 after = sum(base[u] - _sse(self.frames[u][..., 0], self.moved(u, new), masks[u])
                             for u in range(t + length, end))
@@ -466,6 +476,11 @@ class _Pass:
                 cost = self.lam * self.bits(segment, packets[:length]) - (sum(kept[:length]) + after)
                 if cost < best.cost:
                     best = _Option(cost, segment, packets[:length], plates[length - 1])
+                # transient: kept only when it beats the persistent one (which lasts past the horizon)
+                segment = RefreshSegment(False, fmt, union, hole, length)
+                cost = self.lam * self.bits(segment, packets[:length]) - float(total[length - 1])
+                if cost < best.cost:
+                    best = _Option(cost, segment, packets[:length])
         return best
 
     def affine(self, t: int) -> np.ndarray | None:
