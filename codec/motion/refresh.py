@@ -6,9 +6,11 @@ clip. The encoder, in closed loop, compares the background the decoder will draw
 by the decoded motion, `PlateMotion`) with the source outside the head; where a compact region's
 error stays above what motion explains it codes that region's box with the conventional layer's
 codec (`codec.conventional.video`: a low-delay segment of the box, at a reduced scale where that
-is enough; measured at equal bytes on single_face and carphone crops, VP9's and AV1's key frames
-were 2-3 dB above WebP's and 5-8 above JPEG's, whose headers alone cost about 600 bytes) and sends
-it when the distortion it removes beats lambda times its bits.
+is enough; on four crops of single_face and carphone, 96x160 to 320x180, measured once with a
+one-off script through OpenCV's encoders and this module's segment coding, VP9's and AV1's key
+frames were 2-4 dB luma PSNR above WebP's at equal bytes, and JPEG's smallest file was 900-2100
+bytes where theirs were 90-1100; VP9 is the conventional layer's codec, so it is the default) and
+sends it when the distortion it removes beats lambda times its bits.
 
 The rule (`changed_box`, on luma, in the spirit of `codec.conventional.occlusion`): seeds are
 background pixels (outside the head band dilated by `codec.motion.estimate.HEAD_MARGIN_PX`) whose
