@@ -315,7 +315,8 @@ RATE_BAR = 0.10
 
 def _whole_picture(args: argparse.Namespace) -> bool:
     """Check the whole-picture flags (one of ``--whole-picture``, ``--surround``,
-    ``--camera-motion``; ``--surround-period`` only with a surround layer) and set ``args.surround``
+    ``--camera-motion``; ``--surround-period`` only with a surround layer, ``--no-refresh`` only with
+    the camera motion) and set ``args.surround``
     / ``args.camera_motion`` from ``--whole-picture``; True when the encoder is to choose."""
     given = [flag for flag, on in (("--whole-picture", args.whole_picture is not None), ("--surround", args.surround),
                                    ("--camera-motion", args.camera_motion)) if on]
@@ -327,6 +328,9 @@ def _whole_picture(args: argparse.Namespace) -> bool:
     auto = args.whole_picture == "auto"
     if args.surround_period is not None and not (args.surround or auto):
         raise SadmError("--surround-period sets the surround layer's period: give it with --surround or "
+                        "--whole-picture auto")
+    if args.no_refresh and not (args.camera_motion or auto):
+        raise SadmError("--no-refresh leaves out the camera motion's refresh: give it with --camera-motion or "
                         "--whole-picture auto")
     return auto
 
