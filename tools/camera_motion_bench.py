@@ -15,9 +15,12 @@ excluded) and the layer's bits per frame (item framing and payload).
 The same frames are also coded with the surround layer (`codec.surround`, ``sadm encode
 --surround``) at the ``--quality`` values `SURROUND_QUALITIES`, one on each rung of its ladder
 (`codec.surround.LADDER`: picture size, VP9 quality and period): the body, hair and scenery as
-low-rate VP9, with the model's face composited on it. The last row is the stream ``sadm encode
---whole-picture auto`` keeps at the default quality (`codec.whole_picture.decide`: camera motion
-or the surround at `SHOWN_QUALITY`, the lower D + lambda*R); its panel is marked "(auto)" in the
+low-rate VP9, with the model's face composited on it. The row after them is the camera motion
+with its refresh (`codec.motion.refresh`: coded boxes where the scene changes beyond the motion),
+as ``sadm encode --camera-motion`` sends it (the "camera motion" row is ``--no-refresh``). The
+last row is the stream ``sadm encode --whole-picture auto`` keeps at the default quality
+(`codec.whole_picture.decide`: the camera motion with its refresh or the surround at
+`SHOWN_QUALITY`, the lower D + lambda*R); its panel is marked "(auto)" in the
 figure and the video.
 
 Clips (model trained with `sadm train`'s defaults on the first frames, tested on the rest):
@@ -58,13 +61,13 @@ VIDEO_WIDTH = 1280
 def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray], list[np.ndarray]]:
     """The clip's rows (without, with the camera motion, with the surround at each period), its
     side-by-side panels and its video's frames (YCrCb)."""
-    from bitstream.layout import BACKGROUND, SURROUND
+    from bitstream.layout import BACKGROUND, REFRESH, SURROUND
     from bitstream.pipeline import decode_stream
     from codec.decoder import decode_bytes, iter_frames
     from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
     from codec.metrics import clip_scores
     from codec.model.face_model import TrainConfig, train
-    from codec.motion.clip import motion_layers
+    from codec.motion.clip import motion_layers, refresh_layers
     from codec.surround.clip import surround_layer
     from codec.synthesis import track_clip
     from codec.video import carphone_path, read_video
@@ -93,7 +96,11 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
         variants.append((f"surround q{quality} ({around.fmt.width}x{around.fmt.height} crf {around.fmt.quality} "
                          f"every {around.period})", {SURROUND: around.items}))
     shown_items = variants[2 + SURROUND_QUALITIES.index(SHOWN_QUALITY)][1]
-    whole = decide(wire, values, settings, clip.fps, frames, np.ones(n, bool), motion=layers,
+    refresh, _ = refresh_layers(wire.model, frames, values, layers, report, settings.quality, clip.fps,
+                                cuts=tracked.shot_change[spec.test])
+    with_refresh = {**layers, **refresh}  # what `sadm encode --camera-motion` sends
+    variants.append(("camera motion + refresh", with_refresh))
+    whole = decide(wire, values, settings, clip.fps, frames, np.ones(n, bool), motion=with_refresh,
                    motion_note=" ".join(report.notices), surround=shown_items, quality=settings.quality)
     variants.append((f"whole picture auto: {whole.chosen.name}", whole.chosen.layers))
     for label, extra in variants:
@@ -104,7 +111,8 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
         scores = clip_scores(frames[found], rebuilt[found], points[found])
         face = scores["face_psnr"]
         by_layer = decode_stream(data).account.layer_bits_per_frame()
-        layer_bits = by_layer.get(BACKGROUND, by_layer.get(SURROUND, {}))
+        layer_bits = {part: sum(by_layer.get(layer, {}).get(part, 0.0) for layer in (BACKGROUND, SURROUND, REFRESH))
+                      for part in ("framing", "payload")}
         rows.append({"row": label, "kbps": 8.0 * (len(data) - encoded.account.model_bytes) * fps / n / 1000.0,
                      "face_psnr": float(face.mean()), "face_p5": float(np.percentile(face, 5.0)),
                      "head_psnr": float(scores["head_psnr"].mean()), "full_psnr": float(scores["full_psnr"].mean()),
