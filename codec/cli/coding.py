@@ -183,12 +183,15 @@ def cmd_encode(args: argparse.Namespace) -> int:
             choice = None
     refresh = None
     if (args.camera_motion or auto) and motion_candidate and not args.no_refresh:
-        from codec.motion.clip import refresh_layers
+        from codec.motion.clip import refresh_for_rate
+        from codec.surround import RATE_SHARE
 
         drawn = np.ones(len(clip.frames), bool) if choice is None else ~choice.conventional
-        refresh_layer, refresh = refresh_layers(wire.model, clip.frames, values, motion_candidate, motion,
-                                                args.quality, clip.fps, codec=args.conventional_codec, drawn=drawn,
-                                                cuts=tracked.shot_change)
+        base_kbps = 8.0 * (len(data) - encoded.account.model_bytes) * float(clip.fps) / len(clip.frames) / 1000
+        share = None if args.rate is None else args.rate * (1.0 if auto else RATE_SHARE)  # as the surround's
+        refresh_layer, refresh, refresh_quality = refresh_for_rate(
+            wire.model, clip.frames, values, motion_candidate, motion, args.quality, clip.fps, rate_kbps=share,
+            base_kbps=base_kbps, codec=args.conventional_codec, drawn=drawn, cuts=tracked.shot_change)
         motion_candidate.update(refresh_layer)  # the same dict: auto compares it as one candidate
         if refresh_layer and not auto and choice is None and not (args.appearance or args.rate is not None):
             data, encoded, header = encode_parameters(wire, values, settings, clip.fps,
@@ -301,8 +304,13 @@ def cmd_encode(args: argparse.Namespace) -> int:
               + ("" if motion_layer else " (not sent: nothing estimated)"))
     if motion is not None and refresh is not None:
         spans = lambda runs: f"{len(runs)} ({sum(b - a for a, b in runs)} frames)"  # noqa: E731
-        print(f"  refresh layer: changes found on {refresh.detected} frames; {spans(refresh.persistent)} persistent "
-              f"segments, {spans(refresh.runs)} transient runs; {refresh.bytes} bytes of payload")
+        if refresh_quality is None:
+            sent = f"none sent: even the cheapest does not fit --rate {args.rate:g}"
+        else:
+            sent = (f"{spans(refresh.persistent)} persistent segments, {spans(refresh.runs)} transient runs; "
+                    f"{refresh.bytes} bytes of payload" + ("" if args.rate is None else
+                                                            f" (at quality {refresh_quality} for --rate)"))
+        print(f"  refresh layer: changes found on {refresh.detected} frames; {sent}")
     _print_scores(clip.frames, local, tracked.landmarks, on_model)
     print(f"  {seconds:.2f} s of video coded in {coded_seconds:.2f} s ({len(clip.frames) / coded_seconds:.0f} frames/s,"
           " tracking included" + (", refining included" if args.refine else "") + ")")

@@ -113,11 +113,11 @@ def decoded_motions(model, layers: dict[int, dict[int, bytes]], report: MotionRe
 
 def refresh_layers(model, frames: np.ndarray, values: np.ndarray, layers: dict[int, dict[int, bytes]],
                    report: MotionReport, quality: float, fps, *, codec: str | None = None,
-                   drawn: np.ndarray | None = None, cuts: np.ndarray | None = None):
+                   drawn: np.ndarray | None = None, cuts: np.ndarray | None = None, lam: float | None = None):
     """The background refresh over the camera motion ``layers`` / ``report`` of `code_motion`
     (`codec.motion.refresh.code_refresh`): ``{REFRESH: items}`` (``{}`` when nothing pays) and its
     report. The codec is the conventional layer's (``codec``: its name, default VP9) at the knob
-    ``--quality`` gives it, lambda the whole picture's at ``quality``."""
+    ``--quality`` gives it, lambda the whole picture's at ``quality`` (or ``lam``)."""
     from bitstream.layout import REFRESH
     from codec.conventional import CODEC_NAMES, DEFAULT_CODEC
     from codec.conventional.clip import codec_quality_for
@@ -127,5 +127,42 @@ def refresh_layers(model, frames: np.ndarray, values: np.ndarray, layers: dict[i
     name = codec or DEFAULT_CODEC
     items, sent = code_refresh(model, frames, _bands(model, values), decoded_motions(model, layers, report),
                                codec=CODEC_NAMES[name], quality=codec_quality_for(quality, name),
-                               lam=whole_picture_lambda(quality), fps=fps, drawn=drawn, cuts=cuts)
+                               lam=whole_picture_lambda(quality) if lam is None else lam, fps=fps, drawn=drawn,
+                               cuts=cuts)
     return ({REFRESH: items} if items else {}), sent
+
+
+#: The ``--quality`` values the refresh steps down under ``--rate`` (from the stream's own), until
+#: its bits fit what the target leaves, ...
+RATE_QUALITIES = (55, 40, 25, 10, 0)
+#: ... then lambda at quality 0 times these (only the cheapest refreshes still pay).
+RATE_LAMBDA_FACTORS = (4.0, 16.0, 64.0)
+
+
+def refresh_kbps(items: dict[int, dict[int, bytes]], n_frames: int, fps) -> float:
+    """kbit/s of a refresh layer (``{REFRESH: items}`` or ``{}``), item framing included."""
+    from codec.motion.refresh import ITEM_FRAMING_BYTES
+
+    sizes = [len(p) + ITEM_FRAMING_BYTES for layer in items.values() for p in layer.values()]
+    return 8.0 * sum(sizes) * float(fps) / max(n_frames, 1) / 1000.0
+
+
+def refresh_for_rate(model, frames: np.ndarray, values: np.ndarray, layers: dict[int, dict[int, bytes]],
+                     report: MotionReport, quality: float, fps, *, rate_kbps: float | None, base_kbps: float = 0.0,
+                     **options):
+    """`refresh_layers` at ``quality``, and the quality it was coded at; under ``rate_kbps`` (the
+    share of the target the refresh may fill, with ``base_kbps`` already spent by the rest of the
+    stream) at the highest of ``quality`` and the `RATE_QUALITIES` below it whose refresh fits, then
+    at quality 0's lambda times `RATE_LAMBDA_FACTORS`, or none (``{}``, quality None) when even the
+    last does not: the rate sets the refresh's lambda, as it does the other layers'."""
+    from codec.whole_picture import whole_picture_lambda
+
+    steps = [(quality, None)]
+    if rate_kbps is not None:
+        steps += [(q, None) for q in RATE_QUALITIES if q < quality]
+        steps += [(0, whole_picture_lambda(0) * factor) for factor in RATE_LAMBDA_FACTORS]
+    for step, lam in steps:
+        items, sent = refresh_layers(model, frames, values, layers, report, step, fps, lam=lam, **options)
+        if rate_kbps is None or base_kbps + refresh_kbps(items, len(frames), fps) <= rate_kbps:
+            return items, sent, (step if lam is None else f"0 with {lam / whole_picture_lambda(0):g}x its lambda")
+    return {}, sent, None

@@ -154,3 +154,24 @@ def test_command_line_refreshes_a_changed_background(carphone, pan, tmp_path):
             assert info["layers"]["refresh"]["segments"] >= 1 and info["layers"]["refresh"]["packets"] > 0
             assert "refresh layer bits/frame" in _sadm("info", stream).stdout
     assert psnrs["--camera-motion"] > psnrs["--no-refresh"] + 5.0, psnrs
+
+
+@pytest.mark.e2e
+def test_under_a_rate_the_refresh_fits_or_is_left_out(carphone, pan, tmp_path):
+    """--rate sets the refresh's lambda: on the same changed clip at a tight target the refresh
+    (at a lower quality or a higher lambda, or none) stays within the share of the target a
+    whole-picture layer may take, and `sadm encode` says how."""
+    from codec.video import write_video
+
+    frames = pan[0][:20].copy()
+    frames[5:, 4:44, 120:172] = carphone.frames[10][60:100, 40:92]
+    video = str(tmp_path / "changed.y4m")
+    write_video(video, list(frames), carphone.fps)
+    stream = str(tmp_path / "rate.sadm")
+    done = _sadm("encode", video, "-m", carphone.model_path, "--camera-motion", "--rate", "6", "-o", stream)
+    assert done.returncode == 0, done.stderr
+    assert "for --rate" in done.stdout or "none sent" in done.stdout, done.stdout
+    info = json.loads(_sadm("info", stream, "--json").stdout)
+    refresh = info["layers"].get("refresh", {"framing": 0.0, "payload": 0.0})
+    assert (refresh["framing"] + refresh["payload"]) * float(carphone.fps) / 1000 <= 0.75 * 6, info["layers"]
+    # measured: 181 bytes, one persistent picture at quality 0's lambda x 64 (76 kbit/s at --quality 55)
