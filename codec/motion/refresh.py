@@ -38,22 +38,26 @@ transient (counted over the L frames), and a single persistent picture on the fi
 The lowest is sent if it is below zero (no refresh); a transient one only when it beats every
 persistent one, since a persistent one lasts past the horizon too.
 
-The head's box (the head band's cover at those frames, dilated) is a *hole*: its pixels are never
-written or blended (the encoder fills it with the decoder's own background before coding, so it
-costs almost no bits), so the person is never painted into the plate.
+The head is a *hole* (`Hole`): the convex hull of the head bands of the segment's frames, dilated
+by `codec.motion.estimate.HEAD_MARGIN_PX`; its pixels are never written or blended (the encoder
+fills them with the decoder's own background before coding, so they cost almost no bits), so the
+person is never painted into the plate. The hull travels in the segment's header, so the decoder
+needs no parameters for it.
 
 One REFRESH layer item per refreshed frame::
 
     version (1 byte, `REFRESH_VERSION`) | flags (bit 0: persistent, bit 1: segment start)
-    [segment start only] codec id | quality | scale (1 byte each) | box x0 | y0 | width | height |
-    hole x0 | y0 | width | height (pixels, varints; hole width 0: none) | frames (varint)
+    [segment start only] codec id | quality | scale (1 byte each) | box x0 | y0 | width | height
+    (pixels, varints) | hole vertices K | hole margin (1 byte each; K = 0: none) | K x (x, y)
+    (pixels, varints) | frames (varint)
     the codec's packet for the frame
 
 Decoder (`RefreshWalk`): a segment is decoded whole at its first frame, up to its first missing or
 damaged item; in frame order a persistent picture is written into the walk's plate before the
 frame is drawn, and every picture is blended over its drawn frame. A lost item ends its segment
 (the frames after it get nothing: the old plate holds); a damaged or refused one (another
-version, a box outside the frame, a scale over `MAX_SCALE`, bytes the codec refuses) likewise,
+version, a box or a hole vertex outside the frame, over `MAX_HOLE_VERTICES` vertices, a scale over
+`MAX_SCALE`, bytes the codec refuses) likewise,
 with one notice. Encoder and decoder run the same operations on the same decoded pixels, so their
 plates, and so their pictures, are identical.
 """
@@ -106,6 +110,47 @@ SCALES = (1, 2, 4)
 ITEM_FRAMING_BYTES = 12
 
 
+#: Largest dilation (pixels) a hole may declare.
+MAX_HOLE_MARGIN_PX = 64
+#: Most vertices a hole's polygon may have (a convex hull of head bands: a few dozen at most).
+MAX_HOLE_VERTICES = 64
+
+
+@dataclass(frozen=True)
+class Hole:
+    """Where the head may be over a segment's frames: a convex polygon (integer frame pixels, the
+    hull of their head bands) dilated by ``margin`` pixels. Both ends rasterise it the same way
+    (integer vertices, `cv2.fillConvexPoly`, a square dilation)."""
+
+    vertices: tuple[tuple[int, int], ...]
+    margin: int
+
+    @staticmethod
+    def around(bands: list[np.ndarray], width: int, height: int) -> Hole | None:
+        """The hole of head bands (each (27, 2) pixels): their convex hull, cut to the frame, dilated
+        by `HEAD_MARGIN_PX` (the background mask's margin), or None when none is in the frame."""
+        points = np.concatenate(bands).astype(np.float32)
+        points = np.clip(np.rint(points), [0, 0], [width - 1, height - 1]).astype(np.int32)
+        hull = cv2.convexHull(points).reshape(-1, 2)
+        if len(hull) > MAX_HOLE_VERTICES:
+            hull = cv2.approxPolyDP(hull.reshape(-1, 1, 2), 1.0, True).reshape(-1, 2)[:MAX_HOLE_VERTICES]
+        return Hole(tuple((int(x), int(y)) for x, y in hull), HEAD_MARGIN_PX) if len(hull) >= 3 else None
+
+    def mask(self, box: Box) -> np.ndarray:
+        """(box height, box width) bool: the hole's pixels inside ``box``."""
+        m = self.margin
+        grown = np.zeros((box.height + 2 * m, box.width + 2 * m), np.uint8)
+        corners = np.array(self.vertices, np.int32) - [box.x0 - m, box.y0 - m]
+        cv2.fillConvexPoly(grown, corners, 1, lineType=cv2.LINE_8)
+        if m:
+            grown = cv2.dilate(grown, np.ones((2 * m + 1, 2 * m + 1), np.uint8))
+        return grown[m:m + box.height, m:m + box.width].astype(bool)
+
+    def to_bytes(self) -> bytes:
+        return (bytes([len(self.vertices), self.margin])
+                + b"".join(encode_varint(v, 3) for vertex in self.vertices for v in vertex))
+
+
 @dataclass(frozen=True)
 class RefreshSegment:
     """What a segment's first item declares: persistent or transient, the codec format, the box
@@ -114,17 +159,17 @@ class RefreshSegment:
     persistent: bool
     fmt: SegmentFormat
     box: Box
-    hole: Box | None
+    hole: Hole | None
     length: int
 
     def start_bytes(self) -> bytes:
         """The item's bytes before the codec's packet at the segment's first frame."""
         fmt, box = self.fmt, self.box
-        hole = self.hole if self.hole is not None else Box(0, 0, 0, 0)
-        numbers = (box.x0, box.y0, box.width, box.height, hole.x0, hole.y0, hole.width, hole.height)
+        numbers = (box.x0, box.y0, box.width, box.height)
         flags = SEGMENT_START | (PERSISTENT if self.persistent else 0)
+        hole = self.hole.to_bytes() if self.hole is not None else bytes([0, 0])
         return (bytes([REFRESH_VERSION, flags, fmt.codec, fmt.quality, fmt.scale])
-                + b"".join(encode_varint(v, 3) for v in numbers) + encode_varint(self.length, 2))
+                + b"".join(encode_varint(v, 3) for v in numbers) + hole + encode_varint(self.length, 2))
 
 
 CONTINUATION = bytes([REFRESH_VERSION, 0])
@@ -147,32 +192,42 @@ def parse_item(payload: bytes, where: str, width: int, height: int) -> tuple[Ref
     if codec not in CODECS or not 1 <= scale <= MAX_SCALE:
         raise BitstreamError(f"{where}: refresh segment names codec {codec}, scale {scale}")
     pos, numbers = 5, []
-    for _ in range(8):
+    for _ in range(4):
         value, pos = decode_varint(payload, pos, 3)
         numbers.append(value)
+    x0, y0, w, h = numbers
+    if len(payload) < pos + 2:
+        raise BitstreamError(f"{where}: refresh segment header cut short")
+    count, margin = payload[pos], payload[pos + 1]
+    pos += 2
+    vertices = []
+    for _ in range(2 * count):
+        value, pos = decode_varint(payload, pos, 3)
+        vertices.append(value)
     length, pos = decode_varint(payload, pos, 2)
-    x0, y0, w, h, hx, hy, hw, hh = numbers
-    if not w or not h or x0 + w > width or y0 + h > height or hx + hw > width or hy + hh > height or not length:
-        raise BitstreamError(f"{where}: refresh box {w}x{h} at ({x0}, {y0}), hole {hw}x{hh} at ({hx}, {hy}) or "
-                             f"{length} frames: not inside the {width}x{height} frame")
+    xs, ys = vertices[0::2], vertices[1::2]
+    if (not w or not h or x0 + w > width or y0 + h > height or not length or count > MAX_HOLE_VERTICES
+            or margin > MAX_HOLE_MARGIN_PX or any(x >= width for x in xs) or any(y >= height for y in ys)):
+        raise BitstreamError(f"{where}: refresh box {w}x{h} at ({x0}, {y0}), a hole of {count} vertices "
+                             f"(margin {margin}) or {length} frames: not inside the {width}x{height} frame")
     box = Box(x0, y0, x0 + w, y0 + h)
-    hole = Box(hx, hy, hx + hw, hy + hh) if hw and hh else None
+    hole = Hole(tuple(zip(xs, ys, strict=True)), margin) if count else None
     fmt = SegmentFormat.for_frame(codec, quality, scale, w, h)
     return RefreshSegment(bool(flags & PERSISTENT), fmt, box, hole, length), payload[pos:]
 
 
-def item_weights(box: Box, hole: Box | None, width: int, height: int) -> np.ndarray:
+def item_weights(box: Box, hole: Hole | None, width: int, height: int) -> np.ndarray:
     """(box height, box width) float32: how much of the refresh's pixels replace what is drawn: 1
     inside, a `FEATHER_PX` ramp at the box's edges (none along the frame's), 0 in the hole with a
     ramp outside it."""
     weights = feather_weights(box, FEATHER_PX, width, height)
     if hole is None:
         return weights
-    xs = np.arange(box.x0, box.x1, dtype=np.float32)
-    ys = np.arange(box.y0, box.y1, dtype=np.float32)
-    dx = np.maximum(np.maximum(hole.x0 - xs, xs - (hole.x1 - 1)), 0.0)
-    dy = np.maximum(np.maximum(hole.y0 - ys, ys - (hole.y1 - 1)), 0.0)
-    away = np.maximum(dx[None, :], dy[:, None])  # Chebyshev distance to the hole, pixels
+    inside = hole.mask(box)
+    if not inside.any():
+        return weights
+    # Chebyshev distance (pixels) to the nearest hole pixel: integer steps, the same at both ends
+    away = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_C, 3)
     return weights * np.clip(away / (FEATHER_PX + 1), 0.0, 1.0)
 
 
@@ -223,14 +278,6 @@ def changed_box(source_luma: np.ndarray, drawn_luma: np.ndarray, background: np.
     _, labels = cv2.connectedComponents(weak.astype(np.uint8), connectivity=8)
     touched = np.unique(labels[strong])
     return bounding_box(np.isin(labels, touched[touched > 0])).grown(margin, width, height)
-
-
-def head_hole(band: np.ndarray, width: int, height: int) -> Box | None:
-    """The head's box at a frame whose head band is ``band`` (27, 2) pixels: its cover dilated by
-    `HEAD_MARGIN_PX` (the background mask's margin), plus the feather."""
-    box = bounding_box(band_cover(band, (height, width), HEAD_MARGIN_PX))
-    return None if box is None else box.grown(FEATHER_PX, width, height)
-
 
 
 @dataclass
@@ -322,14 +369,6 @@ def _sse(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
     return float(np.sum(diff * diff if mask is None else (diff * diff)[mask]))
 
 
-def _clip_box(hole: Box | None, box: Box) -> Box | None:
-    """``hole`` cut to ``box`` (None when they do not meet)."""
-    if hole is None:
-        return None
-    cut = Box(max(hole.x0, box.x0), max(hole.y0, box.y0), min(hole.x1, box.x1), min(hole.y1, box.y1))
-    return cut if cut.width > 0 and cut.height > 0 else None
-
-
 def _union(boxes: list[Box | None]) -> Box | None:
     known = [b for b in boxes if b is not None]
     if not known:
@@ -374,14 +413,17 @@ class _Pass:
                 for knob in self.knobs:
                     yield SegmentFormat.for_frame(self.codec, knob, scale, box.width, box.height)
 
-    def crops(self, start: int, stop: int, box: Box, hole: Box | None) -> np.ndarray:
+    def crops(self, start: int, stop: int, box: Box, hole: Hole | None) -> np.ndarray:
         """The source's box over frames start..stop-1, the hole filled with the decoder's background."""
         out = np.array(self.frames[start:stop][:, box.slices[0], box.slices[1]], order="C")  # a copy, always
-        if hole is not None:
-            inner = (slice(hole.y0 - box.y0, hole.y1 - box.y0), slice(hole.x0 - box.x0, hole.x1 - box.x0))
+        inside = None if hole is None else hole.mask(box)
+        if inside is not None and inside.any():
             for i, t in enumerate(range(start, stop)):
-                out[i][inner] = self.moved(t, self.plate)[hole.slices]
+                out[i][inside] = self.moved(t, self.plate)[box.slices][inside]
         return out
+
+    def hole(self, start: int, stop: int) -> Hole | None:
+        return Hole.around([self.bands[u] for u in range(start, stop)], self.width, self.height)
 
     def code(self, crops: np.ndarray, fmt: SegmentFormat, box: Box) -> tuple[list[bytes], list[np.ndarray]] | None:
         try:
@@ -397,7 +439,7 @@ class _Pass:
     def persistent(self, t: int, box: Box) -> _Option:
         """The best single-frame picture written into the plate at ``t``, by its gain over the
         frames it lasts (to `HORIZON_FRAMES` or the next cut)."""
-        hole = _clip_box(head_hole(self.bands[t], self.width, self.height), box)
+        hole = self.hole(t, t + 1)
         weights = item_weights(box, hole, self.width, self.height)
         stop = t + 1
         while stop < min(self.n, t + HORIZON_FRAMES) and not self.cuts[stop]:
@@ -441,7 +483,7 @@ class _Pass:
         while end < min(self.n, t + HORIZON_FRAMES) and not self.cuts[end]:
             end += 1
         union = _union(boxes)
-        hole = _clip_box(_union([head_hole(self.bands[u], self.width, self.height) for u in range(t, stop)]), union)
+        hole = self.hole(t, stop)
         weights = item_weights(union, hole, self.width, self.height)
         crops = self.crops(t, stop, union, hole)
         luma = np.ascontiguousarray(self.plate[..., 0])

@@ -124,6 +124,27 @@ def test_a_lost_or_damaged_refresh_holds_the_old_plate():
 
 def test_a_refused_header_is_one_line():
     with pytest.raises(BitstreamError, match="not inside"):
-        parse_item(bytes([1, 2, 1, 30, 1]) + bytes([0x80, 0x02, 0, 10, 10]) + bytes(4) + bytes([1]), "s", W, H)
+        parse_item(bytes([1, 2, 1, 30, 1]) + bytes([0x80, 0x02, 0, 10, 10]) + bytes([0, 0, 1]), "s", W, H)
+    with pytest.raises(BitstreamError, match="3 vertices"):  # a hole's vertex past the frame
+        parse_item(bytes([1, 2, 1, 30, 1, 0, 0, 10, 10, 3, 12]) + bytes([1, 1, 0x80, 0x02, 1, 5, 5, 5, 1]), "s", W, H)
     with pytest.raises(BitstreamError, match="version"):
         parse_item(bytes([7, 2]), "s", W, H)
+
+
+def test_the_head_is_never_written_into_the_plate():
+    """The whole scene dims (a light change) with a head in it: the plate is refreshed around the
+    head, and inside the head's hole it keeps the old pixels (the person is never painted in)."""
+    from codec.conventional.occlusion import Box
+    from codec.motion.refresh import Hole
+
+    model, frames, bands, motions = clip(change=False, moving=False)
+    dimmed = frames.copy()
+    dimmed[CHANGE:, ..., 0] = (frames[CHANGE:, ..., 0] * 0.7).astype(np.uint8)
+    dimmed[:, 96:124, 30:50] = 255  # the "person", inside the head band at (40, 110)
+    items, report = code(model, dimmed, bands, motions)
+    assert report.persistent
+    inside = Hole.around(list(bands), W, H).mask(Box(0, 0, W, H))
+    assert np.array_equal(report.plate[inside], model.plate[inside])
+    later = dimmed[-1][..., 0][~inside].astype(float)
+    before, after = (np.abs(p[..., 0][~inside] - later).mean() for p in (model.plate, report.plate))
+    assert after < 0.2 * before, (before, after)
