@@ -174,4 +174,4 @@ def test_under_a_rate_the_refresh_fits_or_is_left_out(carphone, pan, tmp_path):
     info = json.loads(_sadm("info", stream, "--json").stdout)
     refresh = info["layers"].get("refresh", {"framing": 0.0, "payload": 0.0})
     assert (refresh["framing"] + refresh["payload"]) * float(carphone.fps) / 1000 <= 0.75 * 6, info["layers"]
-    # measured: 181 bytes, one persistent picture at quality 0's lambda x 64 (76 kbit/s at --quality 55)
+    # measured: at --rate 6 none pays even at quality 0's lambda x 64 (6362 bytes at --quality 55)
