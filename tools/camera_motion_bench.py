@@ -17,8 +17,9 @@ The same frames are also coded with the surround layer (`codec.surround`, ``sadm
 (`codec.surround.LADDER`: picture size, VP9 quality and period): the body, hair and scenery as
 low-rate VP9, with the model's face composited on it. The row after them is the camera motion
 with its refresh (`codec.motion.refresh`: coded boxes where the scene changes beyond the motion),
-as ``sadm encode --camera-motion`` sends it (the "camera motion" row is ``--no-refresh``). The
-last row is the stream ``sadm encode --whole-picture auto`` keeps at the default quality
+as ``sadm encode --camera-motion --refresh`` sends it (the "camera motion" row is without
+``--refresh``). The last row is the stream ``sadm encode --whole-picture auto --refresh`` keeps at
+the default quality
 (`codec.whole_picture.decide`: the camera motion with its refresh or the surround at
 `SHOWN_QUALITY`, the lower D + lambda*R); its panel is marked "(auto)" in the
 figure and the video.
@@ -98,7 +99,7 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
     shown_items = variants[2 + SURROUND_QUALITIES.index(SHOWN_QUALITY)][1]
     refresh, _ = refresh_layers(wire.model, frames, values, layers, report, settings.quality, clip.fps,
                                 cuts=tracked.shot_change[spec.test])
-    with_refresh = {**layers, **refresh}  # what `sadm encode --camera-motion` sends
+    with_refresh = {**layers, **refresh}  # what `sadm encode --camera-motion --refresh` sends
     variants.append(("camera motion + refresh", with_refresh))
     whole = decide(wire, values, settings, clip.fps, frames, np.ones(n, bool), motion=with_refresh,
                    motion_note=" ".join(report.notices), surround=shown_items, quality=settings.quality)

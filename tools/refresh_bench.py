@@ -1,8 +1,8 @@
 """The background refresh on held-out frames with a real change in the scene: without and with it.
 
 Why: the camera-motion layer (`codec.motion`) warps the trained plate and never refreshes it, so
-what changes in the scenery stays wrong; the refresh (`codec.motion.refresh`, on with
-``--camera-motion``) sends coded boxes of it. Our clips hold no walk-by, so the test clips are
+what changes in the scenery stays wrong; the refresh (`codec.motion.refresh`, ``--camera-motion
+--refresh``) sends coded boxes of it. Our clips hold no walk-by, so the test clips are
 made from real frames: single_face's held-out frames (43:72, the model trained on 0:43) with
 
 * **walk-by**: a real picture (carphone frame 90, its man and car, shrunk to 1/5 of the frame's
@@ -239,7 +239,8 @@ def markdown(record: dict) -> str:
     out.append("")
     out.append(f"Luma PSNR over the face hull, the 1.6x head hull and the full frame (mean over the frames with a "
                f"face); kbit/s of the whole stream without the model, the refresh layer's share in brackets; "
-               f"qN: `sadm encode --camera-motion --quality N` (without: `--no-refresh`); {f['seconds']:.0f} s.")
+               f"qN: `sadm encode --camera-motion --refresh --quality N` (without: no `--refresh`); "
+               f"{f['seconds']:.0f} s.")
     return "\n".join(out) + "\n"
 
 

@@ -54,10 +54,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         help="meet this rate (kbit/s, all framing in, model excluded) with the appearance layer")
     encode.add_argument("--camera-motion", action="store_true",
                         help="add the background layer: the camera's motion, estimated against the model's plate "
-                             "and coded in ~0.5 kbit/s, moves the scenery behind the head, and where the scenery "
-                             "changes beyond that motion a refresh of the changed box where it pays (issue 17)")
-    encode.add_argument("--no-refresh", action="store_true",
-                        help="the camera motion without its refresh: the trained plate is moved, never updated")
+                             "and coded in ~0.5 kbit/s, moves the scenery behind the head (issue 17)")
+    encode.add_argument("--refresh", action="store_true",
+                        help="with the camera motion: where the scenery changes beyond that motion, code the changed "
+                             "box as a refresh where it pays at --quality (or fits --rate); tens of kbit/s when it "
+                             "is sent at the default quality")
     encode.add_argument("--surround", action="store_true",
                         help="add the surround layer: the body, hair and scenery as a low-rate video (one picture "
                              "every few frames, its size, codec quality and period from --quality or --rate) that "
@@ -182,7 +183,7 @@ def cmd_encode(args: argparse.Namespace) -> int:
         if not choice.conventional.any() and plan is None:
             choice = None
     refresh = None
-    if (args.camera_motion or auto) and motion_candidate and not args.no_refresh:
+    if (args.camera_motion or auto) and motion_candidate and args.refresh:
         from codec.motion.clip import refresh_for_rate
         from codec.surround import RATE_SHARE
 
@@ -323,7 +324,7 @@ RATE_BAR = 0.10
 
 def _whole_picture(args: argparse.Namespace) -> bool:
     """Check the whole-picture flags (one of ``--whole-picture``, ``--surround``,
-    ``--camera-motion``; ``--surround-period`` only with a surround layer, ``--no-refresh`` only with
+    ``--camera-motion``; ``--surround-period`` only with a surround layer, ``--refresh`` only with
     the camera motion) and set ``args.surround``
     / ``args.camera_motion`` from ``--whole-picture``; True when the encoder is to choose."""
     given = [flag for flag, on in (("--whole-picture", args.whole_picture is not None), ("--surround", args.surround),
@@ -337,8 +338,8 @@ def _whole_picture(args: argparse.Namespace) -> bool:
     if args.surround_period is not None and not (args.surround or auto):
         raise SadmError("--surround-period sets the surround layer's period: give it with --surround or "
                         "--whole-picture auto")
-    if args.no_refresh and not (args.camera_motion or auto):
-        raise SadmError("--no-refresh leaves out the camera motion's refresh: give it with --camera-motion or "
+    if args.refresh and not (args.camera_motion or auto):
+        raise SadmError("--refresh refreshes the camera motion's plate: give it with --camera-motion or "
                         "--whole-picture auto")
     return auto
 

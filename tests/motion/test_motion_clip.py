@@ -126,8 +126,8 @@ def test_command_line_codes_reports_and_decodes_the_layer(carphone, pan, tmp_pat
 
 @pytest.mark.e2e
 def test_command_line_refreshes_a_changed_background(carphone, pan, tmp_path):
-    """--camera-motion sends a refresh where the scene changes beyond the motion (a picture put up
-    on the panned car's back wall from frame 5 on): full-frame PSNR up against --no-refresh, the
+    """--camera-motion --refresh sends a refresh where the scene changes beyond the motion (a picture
+    put up on the panned car's back wall from frame 5 on): full-frame PSNR up against without, the
     face not down; `sadm info` counts the refresh layer; decoding is strict-clean."""
     from codec.video import read_video, write_video
 
@@ -137,23 +137,23 @@ def test_command_line_refreshes_a_changed_background(carphone, pan, tmp_path):
     video = str(tmp_path / "changed.y4m")
     write_video(video, list(frames), carphone.fps)
     psnrs = {}
-    for flag in ("--camera-motion", "--no-refresh"):
+    for flag in ("--refresh", "--camera-motion"):
         stream = str(tmp_path / f"{flag[2:]}.sadm")
         argv = ["encode", video, "-m", carphone.model_path, "--camera-motion", "-o", stream]
-        done = _sadm(*(argv + ([flag] if flag == "--no-refresh" else [])))
+        done = _sadm(*(argv + ([flag] if flag == "--refresh" else [])))
         assert done.returncode == 0, done.stderr
-        assert ("refresh layer:" in done.stdout) == (flag == "--camera-motion"), done.stdout
+        assert ("refresh layer:" in done.stdout) == (flag == "--refresh"), done.stdout
         out = str(tmp_path / f"{flag[2:]}.y4m")
         decoded = _sadm("decode", stream, "-m", carphone.model_path, "-o", out, "--strict")
         assert decoded.returncode == 0, decoded.stderr
         shown = read_video(out).frames
         psnrs[flag] = np.mean([cv2.PSNR(frames[t, 4:44, 120:172, 0], shown[t, 4:44, 120:172, 0])
                                for t in range(5, 20)])
-        if flag == "--camera-motion":
+        if flag == "--refresh":
             info = json.loads(_sadm("info", stream, "--json").stdout)
             assert info["layers"]["refresh"]["segments"] >= 1 and info["layers"]["refresh"]["packets"] > 0
             assert "refresh layer bits/frame" in _sadm("info", stream).stdout
-    assert psnrs["--camera-motion"] > psnrs["--no-refresh"] + 5.0, psnrs
+    assert psnrs["--refresh"] > psnrs["--camera-motion"] + 5.0, psnrs
 
 
 @pytest.mark.e2e
@@ -168,7 +168,8 @@ def test_under_a_rate_the_refresh_fits_or_is_left_out(carphone, pan, tmp_path):
     video = str(tmp_path / "changed.y4m")
     write_video(video, list(frames), carphone.fps)
     stream = str(tmp_path / "rate.sadm")
-    done = _sadm("encode", video, "-m", carphone.model_path, "--camera-motion", "--rate", "6", "-o", stream)
+    done = _sadm("encode", video, "-m", carphone.model_path, "--camera-motion", "--refresh", "--rate", "6",
+                 "-o", stream)
     assert done.returncode == 0, done.stderr
     assert "for --rate" in done.stdout or "none sent" in done.stdout, done.stdout
     info = json.loads(_sadm("info", stream, "--json").stdout)

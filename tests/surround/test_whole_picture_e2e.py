@@ -106,7 +106,7 @@ def test_whole_picture_surround_is_the_surround_flag(carphone, tmp_path, capsys)
     (["--whole-picture", "auto", "--camera-motion"], "--whole-picture and --camera-motion"),
     (["--surround-period", "3"], "--surround-period"),
     (["--camera-motion", "--surround-period", "3"], "--surround-period"),
-    (["--surround", "--no-refresh"], "--no-refresh"),
+    (["--surround", "--refresh"], "--refresh"),
     (["--whole-picture", "both"], "--whole-picture"),
 ])
 def test_flags_that_do_not_go_together_are_refused(carphone, tmp_path, capsys, flags, says):
