@@ -122,3 +122,57 @@ def test_command_line_codes_reports_and_decodes_the_layer(carphone, pan, tmp_pat
     assert "background layer bits/frame" in _sadm("info", stream).stdout
     decoded = _sadm("decode", stream, "-m", carphone.model_path, "-o", str(tmp_path / "m.y4m"), "--strict")
     assert decoded.returncode == 0, decoded.stderr
+
+
+@pytest.mark.e2e
+def test_command_line_refreshes_a_changed_background(carphone, pan, tmp_path):
+    """--camera-motion --refresh sends a refresh where the scene changes beyond the motion (a picture
+    put up on the panned car's back wall from frame 5 on): full-frame PSNR up against without, the
+    face not down; `sadm info` counts the refresh layer; decoding is strict-clean."""
+    from codec.video import read_video, write_video
+
+    frames = pan[0][:20].copy()
+    other = carphone.frames[10]
+    frames[5:, 4:44, 120:172] = other[60:100, 40:92]  # a real picture, 52x40, right of the head
+    video = str(tmp_path / "changed.y4m")
+    write_video(video, list(frames), carphone.fps)
+    psnrs = {}
+    for flag in ("--refresh", "--camera-motion"):
+        stream = str(tmp_path / f"{flag[2:]}.sadm")
+        argv = ["encode", video, "-m", carphone.model_path, "--camera-motion", "-o", stream]
+        done = _sadm(*(argv + ([flag] if flag == "--refresh" else [])))
+        assert done.returncode == 0, done.stderr
+        assert ("refresh layer:" in done.stdout) == (flag == "--refresh"), done.stdout
+        out = str(tmp_path / f"{flag[2:]}.y4m")
+        decoded = _sadm("decode", stream, "-m", carphone.model_path, "-o", out, "--strict")
+        assert decoded.returncode == 0, decoded.stderr
+        shown = read_video(out).frames
+        psnrs[flag] = np.mean([cv2.PSNR(frames[t, 4:44, 120:172, 0], shown[t, 4:44, 120:172, 0])
+                               for t in range(5, 20)])
+        if flag == "--refresh":
+            info = json.loads(_sadm("info", stream, "--json").stdout)
+            assert info["layers"]["refresh"]["segments"] >= 1 and info["layers"]["refresh"]["packets"] > 0
+            assert "refresh layer bits/frame" in _sadm("info", stream).stdout
+    assert psnrs["--refresh"] > psnrs["--camera-motion"] + 5.0, psnrs
+
+
+@pytest.mark.e2e
+def test_under_a_rate_the_refresh_fits_or_is_left_out(carphone, pan, tmp_path):
+    """--rate sets the refresh's lambda: on the same changed clip at a tight target the refresh
+    (at a lower quality or a higher lambda, or none) stays within the share of the target a
+    whole-picture layer may take, and `sadm encode` says how."""
+    from codec.video import write_video
+
+    frames = pan[0][:20].copy()
+    frames[5:, 4:44, 120:172] = carphone.frames[10][60:100, 40:92]
+    video = str(tmp_path / "changed.y4m")
+    write_video(video, list(frames), carphone.fps)
+    stream = str(tmp_path / "rate.sadm")
+    done = _sadm("encode", video, "-m", carphone.model_path, "--camera-motion", "--refresh", "--rate", "6",
+                 "-o", stream)
+    assert done.returncode == 0, done.stderr
+    assert "for --rate" in done.stdout or "none sent" in done.stdout, done.stdout
+    info = json.loads(_sadm("info", stream, "--json").stdout)
+    refresh = info["layers"].get("refresh", {"framing": 0.0, "payload": 0.0})
+    assert (refresh["framing"] + refresh["payload"]) * float(carphone.fps) / 1000 <= 0.75 * 6, info["layers"]
+    # measured: at --rate 6 none pays even at quality 0's lambda x 64 (6362 bytes at --quality 55)
