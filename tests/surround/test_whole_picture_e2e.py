@@ -50,12 +50,25 @@ def test_carphone_keeps_the_surround_and_decodes_what_it_scored(carphone, tmp_pa
     match, decoded, out = _auto(carphone.path, carphone.model_path, "72:96", tmp_path, capsys)
     assert match["chosen"] == "surround" and match["first"] == "surround", out
     assert match["why"].startswith("lower D + lambda*R")
-    # the camera motion with its refresh (issue 17 part 3) comes near in PSNR at many times the rate: measured
-    # on 72:96 23.69 dB at 9.44 kbit/s against 22.65 at 66.52 (19.95 dB without the refresh, on 72:120)
-    assert float(match["first_db"]) > float(match["second_db"]) - 1.0, out
-    assert float(match["second_kbps"]) > 3 * float(match["first_kbps"]), out
+    # the camera motion without its refresh leaves the body where the plate has it: measured on 72:96 23.69 dB
+    # at 9.44 kbit/s against 19.9 at 1.9
+    assert float(match["first_db"]) > float(match["second_db"]) + 2.0, out
     assert "surround layer: 4 pictures (every 6 frames" in out and "background layer" not in out
+    assert "refresh layer" not in out  # opt-in
     # closed loop: what the decoder shows is what the choice was scored on
+    assert abs(_full(carphone.frames[72:96], decoded) - float(match["first_db"])) < 0.005
+
+
+def test_with_the_refresh_auto_keeps_the_lower_cost_and_decodes_it(carphone, tmp_path, capsys):
+    """--refresh puts the camera motion's refresh into its candidate; the choice is still the lower
+    D + lambda*R, and what decodes is what was scored. (Measured on 72:96: the camera motion with its
+    refresh 24.27 dB at 71.63 kbit/s, cost 6.6e6, against the surround's 23.69 at 9.44, 7.6e6: at the
+    default quality lambda is a conventional codec's, which is why the refresh is opt-in.)"""
+    match, decoded, out = _auto(carphone.path, carphone.model_path, "72:96", tmp_path, capsys, "--refresh")
+    costs = dict(re.findall(r"(camera motion|surround): full [0-9.]+ dB at [0-9.]+ kbit/s, cost ([0-9.e+]+)", out))
+    assert set(costs) == {"camera motion", "surround"}, out
+    assert match["chosen"] == min(costs, key=lambda name: float(costs[name])), out
+    assert ("refresh layer:" in out) == (match["chosen"] == "camera motion"), out
     assert abs(_full(carphone.frames[72:96], decoded) - float(match["first_db"])) < 0.005
 
 
