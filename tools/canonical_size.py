@@ -52,7 +52,7 @@ SIZES: tuple[float | None, ...] = (None, 32.0, 48.0, 64.0, 80.0)
 #: the ``before`` row: the camera's scale coded as the main branch coded it (and no budget).
 BEFORE = CompactConfig(basis_levels=0, texture_step=2.0, mean_step=1.0, image_side=MAX_FRAME_SIDE, max_bytes=None)
 #: The budget the compact model must stay within at every resolution (issue 16), bytes.
-BUDGET_BYTES = 64 * 1024
+BUDGET_BYTES = 64_000
 
 
 @dataclass

@@ -110,11 +110,12 @@ class CompactConfig:
     #: Longest side, in pixels, the neutral frame and the plate are stored at: a larger frame's are
     #: halved until they fit, and doubled back by the receiver (`codec.model.compact_scale`).
     image_side: int = 400
-    #: The compact model's budget, bytes (issue 16: 64 kB whatever the camera): while the model is
+    #: The compact model's budget, bytes (issue 16: 64 kB whatever the camera, read as 64 000 bytes, not
+    #: 65 536, so that it holds however kB is read): while the model is
     #: larger, the images are halved again (down to `MIN_IMAGE_SIDE`), then the basis (when
     #: ``basis_levels`` is None). None: no budget. The budget is a target, not a guarantee: a model
     #: still larger at the coarsest resolutions is written as it is.
-    max_bytes: int | None = 64 * 1024
+    max_bytes: int | None = 64_000
 
     def check(self) -> None:
         if not (np.isfinite(self.texture_step) and 0.0 < self.texture_step <= 1024.0):

@@ -149,7 +149,7 @@ def test_texture_grid_is_bounded_whatever_the_resolution_and_a_small_face_is_not
 
 def test_compact_model_stays_within_budget_at_four_times_the_resolution(upscaled):
     sizes = [len(to_compact_bytes(m)) for m in upscaled]
-    assert max(sizes) <= 64 * 1024, sizes
+    assert max(sizes) <= 64_000, sizes
     # The 4x model renders at 4x from the same canonical texture.
     big = from_compact_bytes(to_compact_bytes(upscaled[1]))
     assert big.render(big.neutral_pose, np.zeros(big.shape.n_components)).shape == (576, 704, 3)
