@@ -38,7 +38,11 @@ scheduler then runs it on whichever core is free):
   same at the ladder's top (``--quality`` 100: a picture every 2nd frame at the finer size, the
   most the layer decodes);
 * **decode, whole picture auto** - decoding the stream `sadm encode --whole-picture auto` keeps
-  (`codec.whole_picture.decide`: camera motion or surround, whichever costs less).
+  (`codec.whole_picture.decide`: camera motion or surround, whichever costs less);
+* **decode, appearance layer** - decoding the stream `sadm encode --appearance` writes at the
+  default quality (`codec.appearance.clip.encode_with_appearance`): the decoder applies each
+  correction and learns each innovation into its texture basis and SADM as it goes, the model
+  growing (issue 15's bar: decoding stays >= 300 frames/s at 176x144 with it).
 
 Each figure is the fastest of ``--repeats`` passes after a warm-up (`tools.synth_bench.timed`), with
 frames per CPU second beside it (the one to trust when other work shares the machine: the process
@@ -76,6 +80,7 @@ BARS: dict[str, dict[str, float]] = {
     "decode_surround": {"176x144": 300.0, "640x360": 60.0},
     "decode_surround_top": {"176x144": 300.0, "640x360": 60.0},
     "decode_auto": {"176x144": 300.0, "640x360": 60.0},
+    "decode_appearance": {"176x144": 300.0},
 }
 #: The stages, in the order printed: record key -> label.
 STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit, search (fit_landmarks)",
@@ -87,12 +92,13 @@ STAGES = {"tracking": "tracking (track_clip)", "fit": "landmark fit, search (fit
           "decode_motion": "decoding + rendering, camera motion",
           "decode_surround": "decoding + rendering, surround (default quality: half size, every 6th frame)",
           "decode_surround_top": "decoding + rendering, surround (quality 100: full size, every 2nd frame)",
-          "decode_auto": "decoding + rendering, whole picture auto"}
+          "decode_auto": "decoding + rendering, whole picture auto",
+          "decode_appearance": "decoding + rendering, appearance layer (--appearance: the model learning)"}
 #: Rounds of the interleaved decoding stages (`timed_together`).
 DECODE_ROUNDS = 6
 #: The decoding stages, timed together: stage -> the stream it decodes.
 DECODE_STAGES = {"decode": "plain", "decode_motion": "motion", "decode_surround": "surround",
-                 "decode_surround_top": "surround_top", "decode_auto": "auto"}
+                 "decode_surround_top": "surround_top", "decode_auto": "auto", "decode_appearance": "appearance"}
 #: Held-out frames timed by the search's fit and refinement by default (the slowest stages).
 FIT_FRAMES = 6
 #: The fast fitter's stages and the search's they are compared with.
@@ -176,6 +182,13 @@ def measure_clip(clip, fit_frames: int, repeats: int) -> dict:
                    quality=settings.quality)
     streams["auto"] = whole.chosen.data
     out["auto_choice"] = whole.chosen.name
+    from codec.appearance.clip import encode_with_appearance
+    from codec.appearance.coding import AppearanceSettings, lambda_for_quality
+
+    learned = encode_with_appearance(wire, values, settings, clip.fps, frames, found,
+                                     AppearanceSettings(lam=lambda_for_quality(settings.quality)))
+    streams["appearance"] = learned.data
+    out["appearance_updates"] = dict(learned.report.counts())
 
     def decoder(data: bytes):
         return lambda: list(iter_frames(decode_bytes(data, wire=wire)))
@@ -385,10 +398,11 @@ def markdown(record: dict) -> str:
               "(issue 16: fit and refinement >= 30 frames/s; issue 17: decoding >= 300 at 176x144, >= 60 at "
               f"640x360) and against {base}, measured in the same process, both from the CPU-second figures."]
     if all("decode_surround" in sizes[s] for s in names):
-        keys = [k for k in ("decode_motion", "decode_surround", "decode_surround_top", "decode_auto")
-                if all(k in sizes[s] for s in names)]
+        keys = [k for k in ("decode_motion", "decode_surround", "decode_surround_top", "decode_auto",
+                            "decode_appearance") if all(k in sizes[s] for s in names)]
         what = {"decode_motion": "camera motion", "decode_surround": "surround",
-                "decode_surround_top": "surround's top", "decode_auto": "whole picture auto"}
+                "decode_surround_top": "surround's top", "decode_auto": "whole picture auto",
+                "decode_appearance": "appearance layer"}
         lines.append("Decoding per CPU second against plain decoding in the same rounds: "
                      + " / ".join(what[k] for k in keys) + ": " + "; ".join(
                          f"{sizes[s]['clip']} " + " / ".join(
@@ -398,6 +412,10 @@ def markdown(record: dict) -> str:
     if chose:
         lines.append("The whole picture auto stream is the one `sadm encode --whole-picture auto` keeps: "
                      + ", ".join(chose) + ".")
+    learned = [f"{sizes[s]['clip']} " + ", ".join(f"{n} {kind}" for kind, n in sizes[s]["appearance_updates"].items())
+               for s in names if "appearance_updates" in sizes[s]]
+    if learned:
+        lines.append("What the appearance layer's stream sends (frames by kind): " + "; ".join(learned) + ".")
     if fell_back:
         lines.append(f"The camera-motion layer fell back (not applied) on: {', '.join(fell_back)}.")
     return "\n".join(lines) + "\n"

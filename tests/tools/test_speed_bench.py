@@ -51,3 +51,13 @@ def test_one_row_per_stage_and_a_cell_per_size():
     assert "| held-out face PSNR (dB), SADM from fitted landmarks, Gauss-Newton | 30.20 | 30.20 | 30.20 |" in lines
     assert "| Gauss-Newton per CPU second against the search: fit / refinement | 10.0x / 1.0x | 10.0x / 1.0x | " \
            "10.0x / 1.0x |" in lines
+
+
+def test_the_appearance_layer_row_says_what_its_stream_sent():
+    sizes = {"176x144": {**_size("carphone 176x144", 1.0),
+                         "appearance_updates": {"innovation": 30, "none": 13, "correction": 5}}}
+    lines = markdown({"figures": {"bars": BARS, "sizes": sizes, "ratios": ratios(sizes), "seconds": 1.0}}).splitlines()
+    row = next(line for line in lines if line.startswith("| " + STAGES["decode_appearance"]))
+    assert "| 100.0 [200.0], **0.67x the bar** (300) |" in row
+    assert ("What the appearance layer's stream sends (frames by kind): carphone 176x144 30 innovation, "
+            "13 none, 5 correction.") in lines
