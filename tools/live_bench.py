@@ -17,7 +17,9 @@ budget). From the sender's record: frames, the rate it kept (frames over the sec
 took) against the clip's frame rate, and the CPU seconds per frame its process used beyond
 start-up (the kernel's account of the reaped child, less that of the same call sending one frame:
 imports, dlib's models and the model's compaction take a few CPU seconds before the first frame),
-tracking and refinement ms/frame; from the receiver's: the capture-to-display latency, the grouping
+tracking and refinement ms/frame, and the capture-to-send delay beyond grouping (from a packet's
+closing frame's capture to the packet leaving: issue 16 part 4); from the receiver's: the
+capture-to-display latency, the grouping
 delay (a frame waits for its packet's last frame), and beyond it the mean, 95th percentile and
 maximum.
 
@@ -152,6 +154,7 @@ def measure(clip, seconds: float, workdir: str) -> dict:
             "sender_cpu_s": call["sender_cpu_s"], "sender_start_up_cpu_s": start_up,
             "track_ms_per_frame": sent["track_ms_per_frame"],
             "decide_ms_per_frame": sent.get("decide_ms_per_frame"), "received": session["frames"],
+            "send_delay_ms": sent.get("send_delay_ms"), "send_delay_p95_ms": sent.get("send_delay_p95_ms"),
             "completed": session["completed"], **{k: session[k] for k in (
                 "latency_ms", "grouping_ms", "beyond_grouping_ms", "beyond_grouping_p95_ms",
                 "beyond_grouping_max_ms", "kbps_wire")}}
@@ -159,11 +162,12 @@ def measure(clip, seconds: float, workdir: str) -> dict:
 
 def report(figures: dict) -> str:
     lines = [f"{'clip':34s} {'frames':>6s} {'kept/clip fps':>14s} {'sender CPU ms/frame':>20s} "
-             f"{'beyond grouping ms: mean p95 max':>33s}"]
+             f"{'beyond grouping ms: mean p95 max':>33s} {'capture to send ms: mean p95':>29s}"]
     for name, r in figures["clips"].items():
         lines.append(f"{name:34s} {r['frames']:6d} {r['kept_fps']:6.1f}/{r['clip_fps']:<6.1f} "
                      f"{r['sender_cpu_ms_per_frame']:20.1f} {r['beyond_grouping_ms']:12.1f} "
-                     f"{r['beyond_grouping_p95_ms']:8.1f} {r['beyond_grouping_max_ms']:8.1f}")
+                     f"{r['beyond_grouping_p95_ms']:8.1f} {r['beyond_grouping_max_ms']:8.1f} "
+                     f"{_send_delay(r):>29s}")
     lines.append(f"bars (issue 16): the sender's CPU per frame <= {1000 / FPS_BAR:.1f} ms ({FPS_BAR:g} frames/s on "
                  f"one core); latency beyond grouping <= {LATENCY_BAR_MS:g} ms")
     return "\n".join(lines)
@@ -204,15 +208,23 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _send_delay(row: dict) -> str:
+    """The sender's capture-to-send delay cell ('-' in records made before the sender measured it)."""
+    if row.get("send_delay_ms") is None:
+        return "-"
+    return f"{row['send_delay_ms']:.1f} / {row['send_delay_p95_ms']:.1f}"
+
+
 def markdown(record: dict) -> str:
     f = record["figures"]
     lines = ["| clip | frames sent | rate kept / clip's (frames/s) | sender CPU ms/frame beyond start-up | "
-             "tracking + refinement ms/frame (wall) | latency ms: grouping + beyond (mean / p95 / max) |",
-             "|---|---:|---:|---:|---:|---|"]
+             "tracking + refinement ms/frame (wall) | capture to send ms beyond grouping (mean / p95) | "
+             "latency ms: grouping + beyond (mean / p95 / max) |",
+             "|---|---:|---:|---:|---:|---:|---|"]
     for name, r in f["clips"].items():
         lines.append(f"| {name} | {r['frames']} | {r['kept_fps']:.1f} / {r['clip_fps']:.1f} | "
                      f"**{r['sender_cpu_ms_per_frame']:.1f}** ({r['sender_fps_per_cpu_s']:.1f} frames per CPU s) | "
-                     f"{r['track_ms_per_frame']:.1f} | "
+                     f"{r['track_ms_per_frame']:.1f} | {_send_delay(r)} | "
                      f"{r['grouping_ms']:.0f} + **{r['beyond_grouping_ms']:.1f}** / {r['beyond_grouping_p95_ms']:.1f} "
                      f"/ {r['beyond_grouping_max_ms']:.1f} |")
     lines += ["", f"Each call sends {f['seconds']:g} s of held-out frames (played back and forth) in real time from "

@@ -47,6 +47,9 @@ class LiveFigures:
     layer_items: int = 0
     latencies: list[float] = field(default_factory=list)
     groupings: list[float] = field(default_factory=list)
+    send_delays: list[float] = field(default_factory=list)
+    """The sender's: seconds from the capture of each packet's closing frame to the packet leaving
+    (analysis, coding, the layers): what the sender adds to the grouping delay."""
     _window: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -75,6 +78,10 @@ class LiveFigures:
             self.groupings.append(grouping_s or 0.0)
             self._window["lat"].append(latency_s)
             self._window["grp"].append(grouping_s or 0.0)
+
+    def sent(self, delay_s: float) -> None:
+        """A packet left ``delay_s`` seconds after its closing frame was captured."""
+        self.send_delays.append(delay_s)
 
     def _wire_bytes(self, account: StreamAccount) -> int:
         return account.packet_bytes + account.n_packets * overhead_bytes(self.transport)
@@ -112,6 +119,10 @@ class LiveFigures:
             out.update(layer_items=self.layer_items, layer_bytes=self.layer_bytes,
                        kbps_layers=8 * self.layer_bytes / max(seconds, 1e-9) / 1000)
         out.update(_latency_fields(self.latencies, self.groupings))
+        if self.send_delays:  # a real-time sender: capture to send, beyond the grouping delay
+            d = np.asarray(self.send_delays) * 1000
+            out.update(send_delay_ms=float(d.mean()), send_delay_p95_ms=float(np.percentile(d, 95)),
+                       send_delay_max_ms=float(d.max()))
         return out
 
 

@@ -508,6 +508,9 @@ def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, si
             if wait > 0:
                 time.sleep(wait)  # blocking sleep: no CPU while waiting for the frame's time
         stamp = _wall_us() if options.realtime else None
+        # When the frame was captured (monotonic s): a paced clip's due time, even when the sender
+        # is behind it; a camera's frame has just been read.
+        captured = started + index * period if pace else time.monotonic()
         values = analyser(frame)
         if layer is not None:
             layer.poll()
@@ -518,6 +521,8 @@ def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, si
             layer.frame(index, frame, analyser, encoder.reconstruction[-1], closes_packet=bool(stats))
             layer.write(stats)
             layer.held.release()
+        if stats and options.realtime:
+            figures.sent(time.monotonic() - captured)
         figures.frame()
         now = time.monotonic()
         if now >= next_tick:
@@ -543,7 +548,10 @@ def sender_text(report: SendReport, transport: str) -> str:
              f"  rate: payload {f['kbps_payload']:.3f} kbit/s, packets {f['kbps_packets']:.3f}, +{over} "
              f"{f['kbps_wire']:.3f} kbit/s; tracking "
              + (f"+ refinement ({report.refine_iterations} iterations) " if report.refine_iterations else "")
-             + f"{report.track_ms_per_frame:.1f} ms/frame"]
+             + f"{report.track_ms_per_frame:.1f} ms/frame"
+             + ("" if f.get("send_delay_ms") is None else
+                f"; capture to send {f['send_delay_ms']:.1f} ms beyond grouping (95th percentile "
+                f"{f['send_delay_p95_ms']:.1f}, max {f['send_delay_max_ms']:.1f})")]
     c = report.conventional
     appearance_bytes = 0 if report.appearance is None else report.appearance.counts.item_bytes
     conventional_bytes, kbps = f.get("layer_bytes", 0) - appearance_bytes, f.get("kbps_layers", 0.0)

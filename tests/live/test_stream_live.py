@@ -90,9 +90,12 @@ def test_udp_loss_is_concealed_and_recovered_at_intra_frames(carphone, wire, val
 def test_realtime_latency_rate_and_json_figures(carphone, wire, values, udp, frames_per_packet):
     out_rx, out_tx = io.StringIO(), io.StringIO()
     with receiving(udp=udp, printer=FigurePrinter(True, out=out_rx)) as (rx, result, thread):
-        send(wire, rx, carphone.frames[72:112], carphone.fps, values[72:112], udp=udp, realtime=True,
-             frames_per_packet=frames_per_packet, printer=FigurePrinter(True, out=out_tx))
+        sent = send(wire, rx, carphone.frames[72:112], carphone.fps, values[72:112], udp=udp, realtime=True,
+                    frames_per_packet=frames_per_packet, printer=FigurePrinter(True, out=out_tx))
         report = finish(result, thread)
+    # The sender's own share: a packet's closing frame's capture to the packet leaving (issue 16 part 4).
+    t = sent.figures
+    assert 0 <= t["send_delay_ms"] <= t["send_delay_p95_ms"] <= t["send_delay_max_ms"] < 1000, t
     f = report.sessions[0].figures
     grouping = (frames_per_packet - 1) / float(carphone.fps) * 1000
     assert f["frames"] == 40 and f["concealed_frames"] == 0

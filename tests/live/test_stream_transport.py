@@ -225,6 +225,12 @@ def test_figure_lines_on_a_terminal_and_as_json():
     d = figures.window(figures.started + 1.0)
     assert d["kbps_payload"] == pytest.approx(0.24) and d["kbps_wire"] == pytest.approx(8 * (42 + 28) / 1000)
     assert d["beyond_grouping_ms"] == pytest.approx(10.0)
+    assert "send_delay_ms" not in figures.totals()  # only a real-time sender measures it
+    for delay in (0.010, 0.020, 0.030, 0.040):
+        figures.sent(delay)
+    totals = figures.totals()
+    assert totals["send_delay_ms"] == pytest.approx(25.0) and totals["send_delay_max_ms"] == pytest.approx(40.0)
+    assert 35.0 < totals["send_delay_p95_ms"] < 40.0
     err = io.StringIO()
     tty = FigurePrinter(False, live=True, err=err, out=io.StringIO())
     tty.figures(d)
