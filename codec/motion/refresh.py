@@ -436,17 +436,30 @@ class _Pass:
         fields = len(segment.start_bytes()) + len(CONTINUATION) * (len(packets) - 1)
         return 8.0 * (fields + sum(map(len, packets)) + ITEM_FRAMING_BYTES * len(packets))
 
+    def horizon(self, start: int, t: int) -> int:
+        """The first frame from ``start`` on that a segment starting at ``t`` no longer reaches:
+        `HORIZON_FRAMES` after ``t``, the clip's end or the next cut."""
+        end = start
+        while end < min(self.n, t + HORIZON_FRAMES) and not self.cuts[end]:
+            end += 1
+        return end
+
+    def baseline(self, t: int, end: int) -> tuple[dict, dict, dict]:
+        """Frames ``t`` .. ``end`` - 1 without a refresh: the luma drawn from the current plate, the
+        background masks and the squared errors there (each frame's plate warped once)."""
+        luma = np.ascontiguousarray(self.plate[..., 0])
+        drawn = {u: self.moved(u, luma) for u in range(t, end)}
+        masks = {u: self.background(u) for u in range(t, end)}
+        base = {u: _sse(self.frames[u][..., 0], drawn[u], masks[u]) for u in range(t, end)}
+        return drawn, masks, base
+
     def persistent(self, t: int, box: Box) -> _Option:
         """The best single-frame picture written into the plate at ``t``, by its gain over the
         frames it lasts (to `HORIZON_FRAMES` or the next cut)."""
         hole = self.hole(t, t + 1)
         weights = item_weights(box, hole, self.width, self.height)
-        stop = t + 1
-        while stop < min(self.n, t + HORIZON_FRAMES) and not self.cuts[stop]:
-            stop += 1
-        masks = {u: self.background(u) for u in range(t, stop)}
-        luma = np.ascontiguousarray(self.plate[..., 0])
-        base = {u: _sse(self.frames[u][..., 0], self.moved(u, luma), masks[u]) for u in range(t, stop)}
+        stop = self.horizon(t + 1, t)
+        _, masks, base = self.baseline(t, stop)
         crops = self.crops(t, t + 1, box, hole)
         affine = self.affine(t)
         best = _Option(0.0)
@@ -479,16 +492,12 @@ class _Pass:
                 break
             boxes.append(found)
             stop += 1
-        end = stop  # the persistent pictures' gain is counted to here or the horizon
-        while end < min(self.n, t + HORIZON_FRAMES) and not self.cuts[end]:
-            end += 1
+        end = self.horizon(stop, t)  # the persistent pictures' gain is counted to here
         union = _union(boxes)
         hole = self.hole(t, stop)
         weights = item_weights(union, hole, self.width, self.height)
         crops = self.crops(t, stop, union, hole)
-        luma = np.ascontiguousarray(self.plate[..., 0])
-        masks = {u: self.background(u) for u in range(t, end)}
-        base = {u: _sse(self.frames[u][..., 0], self.moved(u, luma), masks[u]) for u in range(t, end)}
+        before, masks, base = self.baseline(t, end)
         inside = Box(0, 0, union.width, union.height)
         lengths = sorted({min(2 ** k, stop - t) for k in range(8)})
         best = _Option(0.0)
@@ -500,7 +509,7 @@ class _Pass:
             # transient: each frame's gain on the union box (the rest of the frame is unchanged)
             gains = []
             for i, u in enumerate(range(t, stop)):
-                drawn = self.moved(u, luma)[union.slices]
+                drawn = before[u][union.slices]
                 source = self.frames[u][..., 0][union.slices]
                 gains.append(_sse(source, drawn) - _sse(source, blend(drawn, pictures[i][..., 0], inside, weights)))
             total = np.cumsum(gains)
