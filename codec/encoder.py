@@ -185,3 +185,9 @@ def encode_parameters(wire: WireModel, values: np.ndarray, settings: EncoderSett
                             timestamps_us=timestamps_us, extra_intra=shot_changes, rounding=settings.rounding,
                             layers=layers or None)
     return buffer.getvalue(), replace(encoded, reconstruction=encoded.reconstruction + origin), header
+
+
+def stream_kbps(data: bytes, encoded: EncodedStream, fps: Fraction | float, n_frames: int) -> float:
+    """A coded stream's rate without its embedded model (kbit/s): ``data`` and ``encoded`` as
+    `encode_parameters` (or a layered encoder) returns them, over ``n_frames`` at ``fps``."""
+    return 8.0 * (len(data) - encoded.account.model_bytes) * float(fps) / max(n_frames, 1) / 1000.0

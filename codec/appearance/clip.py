@@ -21,6 +21,7 @@ from bitstream.layout import APPEARANCE
 from bitstream.pipeline import EncodedStream, encode_stream
 from codec.appearance.coding import NOT_WITH_TEXTURE, AppearanceReport, AppearanceSettings, code_appearance
 from codec.encoder import EncoderSettings, make_header
+from codec.encoder import stream_kbps as encoded_kbps
 from codec.errors import SadmError
 from codec.parameters import neutral_vector
 from codec.wire import WireModel
@@ -85,7 +86,7 @@ def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: Encode
 
 def stream_kbps(stream: LayeredStream, fps: float, n_frames: int) -> float:
     """The stream's rate without the embedded model (kbit/s)."""
-    return 8.0 * (len(stream.data) - stream.encoded.account.model_bytes) * fps / max(n_frames, 1) / 1000.0
+    return encoded_kbps(stream.data, stream.encoded, fps, n_frames)
 
 
 def _meet_rate(run, target: float, fps: float, n_frames: int, progress) -> LayeredStream:

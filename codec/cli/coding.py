@@ -119,7 +119,7 @@ def _read_stream(path: str) -> bytes:
 
 def cmd_encode(args: argparse.Namespace) -> int:
     from codec.clip_checks import check_frame_size, warn_missing_faces
-    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters
+    from codec.encoder import EncoderSettings, analyse_frames, encode_parameters, stream_kbps
     from codec.model.face_model import FaceModel
     from codec.parameters import render_parameters
     from codec.refine import refine_clip
@@ -182,13 +182,13 @@ def cmd_encode(args: argparse.Namespace) -> int:
                 values, choice = plan.values, plan.choice
         if not choice.conventional.any() and plan is None:
             choice = None
+    base_kbps = stream_kbps(data, encoded, clip.fps, len(clip.frames))  # the stream so far, for the shares below
     refresh = None
     if (args.camera_motion or auto) and motion_candidate and args.refresh:
         from codec.motion.clip import refresh_for_rate
         from codec.surround import RATE_SHARE
 
         drawn = np.ones(len(clip.frames), bool) if choice is None else ~choice.conventional
-        base_kbps = 8.0 * (len(data) - encoded.account.model_bytes) * float(clip.fps) / len(clip.frames) / 1000
         share = None if args.rate is None else args.rate * (1.0 if auto else RATE_SHARE)  # as the surround's
         refresh_layer, refresh, refresh_quality = refresh_for_rate(
             wire.model, clip.frames, values, motion_candidate, motion, args.quality, clip.fps, rate_kbps=share,
@@ -208,7 +208,6 @@ def cmd_encode(args: argparse.Namespace) -> int:
         if args.rate is None:
             surround = plan_around.at(args.quality)
         else:  # the highest rung that leaves a quarter of the rate to the face (auto: the highest within it)
-            base_kbps = 8.0 * (len(data) - encoded.account.model_bytes) * float(clip.fps) / len(clip.frames) / 1000
             surround = plan_around.for_rate(args.quality, args.rate, base_kbps, share=1.0 if auto else RATE_SHARE)
         from bitstream.layout import SURROUND
 

@@ -38,6 +38,7 @@ from codec.conventional.plate import choose_plates
 from codec.conventional.region_layer import RegionReport, code_regions
 from codec.conventional.video import CODEC_NAMES, DEFAULT_CODEC, QUALITY_RANGE, SegmentFormat
 from codec.encoder import EncoderSettings, make_header
+from codec.encoder import stream_kbps as encoded_kbps
 from codec.parameters import ParameterLayout, neutral_vector
 from codec.wire import WireModel
 
@@ -266,7 +267,7 @@ def _meet_rate_jointly(run, codec: str, target: float, fps: float, n_frames: int
 
 def stream_kbps(stream: ConventionalStream, fps: float, n_frames: int) -> float:
     """The stream's rate without the embedded model (kbit/s)."""
-    return 8.0 * (len(stream.data) - stream.encoded.account.model_bytes) * fps / max(n_frames, 1) / 1000.0
+    return encoded_kbps(stream.data, stream.encoded, fps, n_frames)
 
 
 __all__ = ["REASONS", "ConventionalStream", "FrameChoice", "choose_frames", "codec_quality_for",
