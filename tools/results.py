@@ -98,7 +98,7 @@ BENCHES: tuple[Bench, ...] = (
           "frames of carphone and single_face.",
           images=("docs/figures/camera_motion.png", "docs/figures/whole_picture.mp4")),
     Bench("refresh_bench", "tools.refresh_bench", ("--png", "docs/figures/refresh.png"),
-          "The background refresh (`sadm encode --camera-motion`, issue 17 part 3)",
+          "The background refresh (`sadm encode --camera-motion --refresh`, issue 17 part 3)",
           "Full-frame, head and face PSNR and kbit/s with the camera motion, without and with its refresh, on "
           "single_face's held-out frames with a walk-by, a light change and an object that appears (made from "
           "real frames) and on the unmodified held-out frames of single_face and carphone.",
