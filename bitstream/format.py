@@ -84,8 +84,8 @@ the two varints, 10-12 for most items)::
 
     Writers put a frame's layer items right after the packet carrying the frame
     (``bitstream.layers``). A layer item in a stream whose header lacks bit5 is reported and
-    skipped whole. Format version 4 holds: without the flag a stream is unchanged, and a reader
-    that predates layers refuses the flag as an unknown bit.
+    skipped whole. Adding layers did not change the format version (4 then): without the flag a
+    stream is unchanged, and a reader that predates layers refuses the flag as an unknown bit.
 
 End marker::
 

@@ -13,10 +13,12 @@ from .errors import BitstreamError
 from .varint import BoundedVarInt
 
 MAGIC = b"SADM"
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 """Current format version; readers refuse any other (version 1 had float32/uint16 header fields,
 version 2 float16 steps, a 16-byte fingerprint, intra Gaussians and a CRC-32: 112 bytes; version 3
-one-byte intra scales, explicit frame sizes, no momentum and a packet flag byte of its own).
+one-byte intra scales, explicit frame sizes, no momentum and a packet flag byte of its own; version
+4 the body's motion in the background layer as a translation, two numbers a control where version
+5 codes its affine as six, which a version-4 decoder would misread).
 
 Layer items (FLAG_LAYERS) did not change it: a stream without the flag is byte for byte what it
 was, and a version-4 reader that predates layers refuses a stream with the flag (it refuses every

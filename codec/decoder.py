@@ -29,7 +29,7 @@ from codec.conventional.plate import PlateChain
 from codec.conventional.region_layer import RegionPictures
 from codec.errors import SadmError
 from codec.model.face_model import FaceModel
-from codec.motion.body import PlateMotion, body_weight
+from codec.motion.body import PlateMotion, body_points, body_weight
 from codec.motion.coding import MotionDecoder
 from codec.motion.refresh import RefreshWalk
 from codec.parameters import iter_rendered, neutral_vector, render_parameters, split_vectors
@@ -101,7 +101,7 @@ class DecodedClip:
         """The camera motion of this clip's frames (`affine(frame)`), decoded from its layer items."""
         header, model = self.stream.header, self.wire.model
         return MotionDecoder(self.stream.layers.get(BACKGROUND, {}), len(self.values), header.frames_per_packet,
-                             header.intra_period, model.width, model.height)
+                             header.intra_period, model.width, model.height, body_points(body_weight(model)))
 
     @property
     def has_refresh(self) -> bool:
@@ -208,7 +208,7 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
         if picture is None and patch is not None and patch.frozen:
             picture = shown if shown is not None else np.full((model.height, model.width, 3), 128, np.uint8)
         if picture is None:  # the model draws this frame (the conventional layer's frames show its pictures)
-            moved = None if motion is None else PlateMotion(motion.affine(t), motion.body_shift(t), weight)
+            moved = None if motion is None else PlateMotion(motion.affine(t), motion.body(t), weight)
             backdrop = None if plates is None else plates.follow(pictures.plate_frame, pictures.plate, clip.values, t)
             if around is not None:
                 backdrop = around

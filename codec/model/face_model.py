@@ -138,7 +138,7 @@ class FaceModel:
         frame's head with the pose over the person-free plate; ``warp`` warps the whole neutral
         frame (drags scenery near the head along); ``static`` pastes on the unmoved neutral frame
         (the ghost-head baseline). ``plate_motion``: how the background layer moves the ``layered``
-        plate (`codec.motion.body.PlateMotion`: the camera's affine, the body's shift). ``backdrop``:
+        plate (`codec.motion.body.PlateMotion`: the camera's affine, the body's). ``backdrop``:
         what to draw on instead of the model's own (`backdrop`): a refreshed plate
         (`codec.conventional.plate`), a decoded picture of the person (`codec.surround`).
         """

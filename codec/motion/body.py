@@ -1,19 +1,27 @@
-"""The shoulders follow the person (issue 17 part 2, first step): a coded body translation.
+"""The shoulders follow the person (issue 17 part 2): a coded affine motion of the body region.
 
 The plate holds the person's body where the training frames had it (the median of frames in which
 the head band did not cover it). When the person leans or the car brakes, the shoulders move a few
-pixels, the camera does not, and the plate's shoulders are drawn in the wrong place: in carphone
-the body drifts by up to 9 px over the held-out frames. The body region is a trapezoid below the
-neutral head band (`body_weight`: its top `BODY_TOP` band widths under the chin, so the neck beside
-the head stays with the plate; `BODY_TOP_WIDTH` band widths wide there and `BODY_BOTTOM_WIDTH` at
-the frame's bottom; feathered by `BODY_FEATHER_PX`), known to both ends from the model alone. Per
-frame the encoder fits a translation of that region (ECC, ``MOTION_TRANSLATION``) against the plate
-already moved by the camera, and the layer codes it beside the corners (`codec.motion.coding`).
+pixels and turn a little, the camera does not, and the plate's shoulders are drawn in the wrong
+place: in carphone the body drifts by up to 9 px over the held-out frames. The body region is a
+trapezoid below the neutral head band (`body_weight`: its top `BODY_TOP` band widths under the
+chin, so the neck beside the head stays with the plate; `BODY_TOP_WIDTH` band widths wide there and
+`BODY_BOTTOM_WIDTH` at the frame's bottom; feathered by `BODY_FEATHER_PX`), known to both ends from
+the model alone. Per frame the encoder fits an affine motion of that region (ECC,
+``MOTION_AFFINE``, started from a translation) against the plate already moved by the camera, and
+the layer codes it beside the camera's corners as the displacement of three corners of the
+region's box (`body_points`, `codec.motion.coding`).
 
-Measured on held-out frames (full-frame / head luma PSNR, dB) with a quick prototype of this
-region, half-pixel shifts: carphone 18.36 / 17.97 -> 20.15 / 18.37, single_face (camera motion
-on) 31.07 / 30.19 -> 31.28 / 30.40; the face is untouched. A top at the band's bottom instead
-(0 band widths) moved the neck too: carphone head 17.99 dB.
+How the decoder draws it (`PlateMotion.apply`): each plate pixel is moved by the body's motion
+times the region's weight, one resampling (a displacement field that is the body's motion inside,
+none outside, and a blend of the two across the feather). Why not lay the moved plate over the
+unmoved one with the weight as alpha (the first version): across the feather every edge was drawn
+twice, and carphone's bow tie, which lies there, showed a faded second copy. Measured on held-out
+frames (full-frame / head luma PSNR, dB; `python3 -m tools.camera_motion_bench`): carphone 18.35 /
+17.96 with no body motion, 19.95 / 18.26 with the translation cross-faded, 20.33 / 18.36 with the
+affine resampled, for 0.13 kbit/s more (a translation resampled alone lost 0.17 dB: the rotation
+is what pays for drawing one bow tie; docs/experiments.md); single_face, whose body hardly moves,
+unchanged.
 """
 
 from __future__ import annotations
@@ -30,6 +38,12 @@ BODY_TOP = 0.2
 BODY_TOP_WIDTH = 1.6
 BODY_BOTTOM_WIDTH = 4.0
 BODY_FEATHER_PX = 8.0
+#: The body's motion is applied where the region's weight is over this (the feather's far tail
+#: moves a pixel by less than a thousandth of the motion).
+ALPHA_FLOOR = 1e-3
+#: A body fit is refused when a corner of `body_points` would move by more than this share of the
+#: box's width (ECC on a thin region can turn it wildly to fit a few pixels).
+MAX_BODY_REACH = 0.25
 
 
 def body_weight(model) -> np.ndarray:
@@ -48,6 +62,20 @@ def body_weight(model) -> np.ndarray:
     return cv2.GaussianBlur(weight, (0, 0), BODY_FEATHER_PX)
 
 
+def body_points(weight: np.ndarray) -> np.ndarray:
+    """The three points (3, 2) pixels whose displacements code the body's affine: top-left,
+    top-right and bottom-left of the box of ``weight`` (`body_weight`) over one half, its bottom
+    the frame's (the region reaches past it). Both ends derive them from the model."""
+    rows = np.flatnonzero(weight.max(axis=1) > 0.5)
+    cols = np.flatnonzero(weight.max(axis=0) > 0.5)
+    h, w = weight.shape
+    if not rows.size:
+        return np.array([[0.0, 0.0], [float(w), 0.0], [0.0, float(h)]])
+    x0, x1, y0 = float(cols[0]), float(cols[-1] + 1), float(rows[0])
+    y1 = float(h) if rows[-1] + 1 >= h or h - y0 < 2 else float(rows[-1] + 1)
+    return np.array([[x0, y0], [x1, y0], [x0, y1]])
+
+
 def shift_image(image: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """``image`` translated by ``shift`` (dx, dy) pixels, edges replicated."""
     h, w = image.shape[:2]
@@ -58,47 +86,74 @@ def shift_image(image: np.ndarray, shift: np.ndarray) -> np.ndarray:
 @dataclass
 class PlateMotion:
     """How the decoder moves the plate for one frame: the camera's plate-to-frame ``affine`` (2, 3)
-    or None, then the body region (``weight``, plate pixels) translated by ``body_shift`` (dx, dy)
-    pixels or None."""
+    or None, then the body region (``weight``, plate pixels) moved by ``body`` (2, 3) (an affine
+    in frame pixels, of the plate as the camera moved it) or None."""
 
     affine: np.ndarray | None = None
-    body_shift: np.ndarray | None = None
+    body: np.ndarray | None = None
     weight: np.ndarray | None = None
 
     def apply(self, plate: np.ndarray) -> np.ndarray:
         """The moved plate (H, W, C) uint8."""
         moved = warp_plate(plate, self.affine)
-        if self.body_shift is None or self.weight is None or not np.any(self.body_shift):
+        if self.body is None or self.weight is None or np.array_equal(self.body, np.eye(2, 3)):
             return moved if moved is not plate else plate.copy()
         alpha = warp_plate(self.weight, self.affine)
-        return cv2.blendLinear(moved, shift_image(moved, self.body_shift), 1.0 - alpha, alpha)
+        rows = np.flatnonzero(alpha.max(axis=1) > ALPHA_FLOOR)
+        cols = np.flatnonzero(alpha.max(axis=0) > ALPHA_FLOOR)
+        out = moved if moved is not plate else plate.copy()
+        if not rows.size:
+            return out
+        y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        inverse = cv2.invertAffineTransform(np.asarray(self.body, np.float64))
+        xs = np.arange(x0, x1, dtype=np.float32)[None, :]
+        ys = np.arange(y0, y1, dtype=np.float32)[:, None]
+        weight = alpha[y0:y1, x0:x1]
+        # The plate pixel each output pixel shows: the body's inverse motion, times the weight.
+        map_x = xs + weight * ((inverse[0, 0] - 1.0) * xs + inverse[0, 1] * ys + inverse[0, 2]).astype(np.float32)
+        map_y = ys + weight * (inverse[1, 0] * xs + (inverse[1, 1] - 1.0) * ys + inverse[1, 2]).astype(np.float32)
+        out[y0:y1, x0:x1] = cv2.remap(out, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out
 
 
-def estimate_body_shift(moved_plate_luma: np.ndarray, frame_luma: np.ndarray, region: np.ndarray,
-                        guess: np.ndarray | None = None) -> np.ndarray | None:
-    """The (dx, dy) pixels that bring the body region of the plate (already moved by the camera)
-    onto the frame, or None when the region has no detail, ECC does not converge, or the shift does
-    not lower the region's error (`background_error`). ``region``: uint8 mask of the body outside
-    the head band in frame pixels."""
-    if not has_texture(moved_plate_luma, region, min_share=0.02):
-        return None
-    start = np.eye(2, 3, dtype=np.float32)
-    if guess is not None:
-        start[:, 2] = guess
+def _ecc(template: np.ndarray, image: np.ndarray, start: np.ndarray, kind: int,
+         region: np.ndarray) -> np.ndarray | None:
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
     try:
-        _, matrix = cv2.findTransformECC(moved_plate_luma.astype(np.float32), frame_luma.astype(np.float32), start,
-                                         cv2.MOTION_TRANSLATION, criteria, region, ECC_FILTER_PX)
+        _, matrix = cv2.findTransformECC(template, image, start.astype(np.float32), kind, criteria, region,
+                                         ECC_FILTER_PX)
     except cv2.error:
         return None
-    shift = matrix[:, 2].astype(np.float64)
-    if not np.all(np.isfinite(shift)):
+    matrix = matrix.astype(np.float64)
+    return matrix if np.all(np.isfinite(matrix)) else None
+
+
+def estimate_body_motion(moved_plate_luma: np.ndarray, frame_luma: np.ndarray, region: np.ndarray,
+                         points: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray | None:
+    """The (2, 3) affine (frame pixels) that brings the body region of the plate (already moved by
+    the camera) onto the frame, or None when the region has no detail, ECC does not converge, or no
+    fit lowers the region's error (`background_error`). First a translation (from ``guess``'s),
+    then an affine from it (or from ``guess``); the affine is kept when it lowers the error further
+    and no corner of ``points`` (`body_points`) moves by more than `MAX_BODY_REACH` of the box's
+    width. ``region``: uint8 mask of the body outside the head band in frame pixels."""
+    if not has_texture(moved_plate_luma, region, min_share=0.02):
         return None
-    as_affine = np.array([[1.0, 0.0, shift[0]], [0.0, 1.0, shift[1]]])
-    if background_error(moved_plate_luma, frame_luma, region, as_affine) >= \
-            background_error(moved_plate_luma, frame_luma, region, np.eye(2, 3)):
-        return None
-    return shift
+    template, image = moved_plate_luma.astype(np.float32), frame_luma.astype(np.float32)
+    identity = np.eye(2, 3)
+    start = identity.copy()
+    if guess is not None:
+        start[:, 2] = guess[:, 2]
+    best, best_error = identity, background_error(moved_plate_luma, frame_luma, region, identity)
+    translation = _ecc(template, image, start, cv2.MOTION_TRANSLATION, region)
+    reach = MAX_BODY_REACH * float(points[1, 0] - points[0, 0])
+    for fit in (translation, _ecc(template, image, translation if translation is not None else
+                                  (identity if guess is None else guess), cv2.MOTION_AFFINE, region)):
+        if fit is None or np.abs(points @ fit[:, :2].T + fit[:, 2] - points).max() > max(reach, 1.0):
+            continue
+        error = background_error(moved_plate_luma, frame_luma, region, fit)
+        if error < best_error:
+            best, best_error = fit, error
+    return None if best is identity else best
 
 
 def body_region(weight: np.ndarray, affine: np.ndarray | None, band: np.ndarray) -> np.ndarray:

@@ -3,7 +3,7 @@
 Runs on the frames and the tracked parameters (the head band it masks out needs the pose only to
 a few pixels, so the unquantised pose serves), independently of the parameter packets: its
 payloads join the stream as BACKGROUND layer items (`bitstream.pipeline.encode_stream(layers=...)`).
-The camera is fitted first; the body's translation is then fitted against the plate as the decoder
+The camera is fitted first; the body's motion is then fitted against the plate as the decoder
 will have moved it (the decoded camera motion), so it corrects what the camera leaves.
 """
 
@@ -13,14 +13,17 @@ import numpy as np
 
 from bitstream.layout import BACKGROUND
 from codec.model.shape import apply_pose
-from codec.motion.body import body_region, body_weight, estimate_body_shift
+from codec.motion.body import body_points, body_region, body_weight, estimate_body_motion
 from codec.motion.coding import (
+    N_BODY,
     N_CAMERA,
     N_PARAMS,
     MotionReport,
     affine_to_displacements,
+    affine_to_point_displacements,
     displacements_to_affine,
     encode_layer,
+    point_displacements_to_affine,
 )
 from codec.motion.estimate import background_mask, estimate_motion, warp_plate
 from codec.parameters import ParameterLayout
@@ -48,21 +51,24 @@ def estimate_clip(model, frames: np.ndarray, values: np.ndarray) -> tuple[np.nda
 
 
 def estimate_body(model, frames: np.ndarray, values: np.ndarray, camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame, the body's translation (T, 2) pixels against the plate moved by the decoded
-    ``camera`` corner displacements (T, 6), and whether it was estimated (T,) bool."""
+    """Per frame, the body's motion as the displacements (T, 6) pixels of `body_points` against the
+    plate moved by the decoded ``camera`` corner displacements (T, 6), and whether it was estimated
+    (T,) bool."""
     plate = model.plate[..., 0]
     h, w = plate.shape
     weight = body_weight(model)
-    shifts = np.zeros((len(frames), 2))
+    points = body_points(weight)
+    moves = np.zeros((len(frames), N_BODY))
     valid = np.zeros(len(frames), bool)
     guess = None
     for t, band in enumerate(_bands(model, values)):
         affine = displacements_to_affine(camera[t], w, h) if np.any(camera[t]) else None
-        shift = estimate_body_shift(warp_plate(plate, affine), frames[t][..., 0], body_region(weight, affine, band),
-                                    guess)
-        if shift is not None:
-            guess, valid[t], shifts[t] = shift, True, shift
-    return shifts, valid
+        body = estimate_body_motion(warp_plate(plate, affine), frames[t][..., 0], body_region(weight, affine, band),
+                                    points, guess)
+        if body is not None:
+            guess, valid[t] = body, True
+            moves[t] = affine_to_point_displacements(body, points)
+    return moves, valid
 
 
 def code_motion(model, frames: np.ndarray, values: np.ndarray, intra_period: int,
@@ -108,7 +114,9 @@ def decoded_motions(model, layers: dict[int, dict[int, bytes]], report: MotionRe
         return [None] * len(report.decoded)
     h, w = model.plate.shape[:2]
     weight = body_weight(model)
-    return [PlateMotion(displacements_to_affine(row, w, h), row[N_CAMERA:].copy(), weight) for row in report.decoded]
+    points = body_points(weight)
+    return [PlateMotion(displacements_to_affine(row, w, h), point_displacements_to_affine(row[N_CAMERA:], points),
+                        weight) for row in report.decoded]
 
 
 def refresh_layers(model, frames: np.ndarray, values: np.ndarray, layers: dict[int, dict[int, bytes]],

@@ -3,7 +3,8 @@
 A frame's motion (a plate-to-frame affine) is carried as the displacement of three frame corners,
 top-left (0, 0), top-right (W, 0) and bottom-left (0, H), in steps of `STEP_PX`: six integers,
 which fix the affine and whose error is a displacement the eye can judge; then the body region's
-translation (dx, dy, `codec.motion.body`) in the same steps: eight integers in all. Camera drift is smooth
+affine motion (`codec.motion.body`) as the displacement of three corners of its box
+(`codec.motion.body.body_points`) in the same steps: twelve integers in all. Camera drift is smooth
 over a packet's third of a second, so only every `CONTROL_SPACING`-th frame of an item (and its
 last) is a control frame that carries corners; the frames between are interpolated linearly from
 the controls on either side (the whole item arrives with its packet, so this adds no delay).
@@ -21,7 +22,7 @@ framing, ~260 bit/s at 3 items a second, already costs more).
 The controls of the frames one parameter packet carries go in one BACKGROUND layer item (10-12
 bytes of framing each, too much to pay per frame), keyed by the group's first frame::
 
-    frames in the group (varint) | range-coded (controls, 8) residuals
+    frames in the group (varint) | range-coded (controls, 12) residuals
 
 Decoder (`MotionDecoder`): the same walk. An item that is missing or damaged, or that follows one
 in the same intra period, gives no controls; its frames are interpolated between the controls that
@@ -45,10 +46,11 @@ CONTROL_SPACING = 5
 """Every 5th frame of an item (offsets 4, 9, ...) and its last carries corners."""
 N_CAMERA = 6
 """Coded camera values per control frame: (dx, dy) of three corners."""
-N_PARAMS = N_CAMERA + 2
-"""... and the body's (dx, dy)."""
+N_BODY = 6
+"""... and the body's: (dx, dy) of three corners of its box."""
+N_PARAMS = N_CAMERA + N_BODY
 MOTION_TABLES = ScaleTables(np.full((2, N_PARAMS), [[16 * 16], [0]], np.uint16),
-                            np.array([[16] * N_CAMERA + [32, 32], [0] * N_PARAMS], np.uint16))
+                            np.array([[16] * N_CAMERA + [32] * N_BODY, [0] * N_PARAMS], np.uint16))
 """Laplace scales in 1/16 step: 16 steps (8 px) for any value at an intra control; for the change
 from the previous control 1 step (half a pixel) for a corner (handheld drift over a sixth of a
 second), 2 steps for the body (carphone's shoulders move up to a pixel a frame)."""
@@ -63,17 +65,30 @@ def corners(width: int, height: int) -> np.ndarray:
 
 def affine_to_displacements(affine: np.ndarray, width: int, height: int) -> np.ndarray:
     """(6,) corner displacements (pixels) of a (2, 3) plate-to-frame affine."""
-    points = corners(width, height)
-    affine = np.asarray(affine, np.float64)
-    return (points @ affine[:, :2].T + affine[:, 2] - points).ravel()
+    return affine_to_point_displacements(affine, corners(width, height))
 
 
 def displacements_to_affine(displacements: np.ndarray, width: int, height: int) -> np.ndarray:
     """The (2, 3) affine that moves the three corners by ``displacements`` (6,) pixels."""
-    d = np.asarray(displacements, np.float64)[:N_CAMERA].reshape(3, 2)
-    # x' = x + d0 + (d1 - d0) x / W + (d2 - d0) y / H: exact at the corners, affine in between.
-    linear = np.stack([(d[1] - d[0]) / width, (d[2] - d[0]) / height], axis=1) + np.eye(2)
-    return np.concatenate([linear, d[0][:, None]], axis=1)
+    return point_displacements_to_affine(displacements, corners(width, height))
+
+
+def affine_to_point_displacements(affine: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(6,) displacements (pixels) that the (2, 3) ``affine`` gives the three ``points`` (3, 2):
+    top-left (x0, y0), top-right (x1, y0), bottom-left (x0, y1)."""
+    affine = np.asarray(affine, np.float64)
+    return (points @ affine[:, :2].T + affine[:, 2] - points).ravel()
+
+
+def point_displacements_to_affine(displacements: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The (2, 3) affine that moves the three ``points`` (as `affine_to_point_displacements`) by
+    ``displacements`` (6,) pixels; closed form, so every machine draws the same."""
+    d = np.asarray(displacements, np.float64)[:6].reshape(3, 2)
+    (x0, y0), x1, y1 = points[0], points[1, 0], points[2, 1]
+    # x' = x + d0 + (d1 - d0) (x - x0) / (x1 - x0) + (d2 - d0) (y - y0) / (y1 - y0): exact at the points.
+    gradient = np.stack([(d[1] - d[0]) / (x1 - x0), (d[2] - d[0]) / (y1 - y0)], axis=1)
+    shift = d[0] - gradient @ np.array([x0, y0])
+    return np.concatenate([gradient + np.eye(2), shift[:, None]], axis=1)
 
 
 def control_offsets(n_frames: int) -> np.ndarray:
@@ -95,8 +110,8 @@ def is_intra_item(key: int, frames_per_item: int, intra_period: int) -> bool:
 
 
 def interpolate(frames: np.ndarray, controls: np.ndarray, n_frames: int) -> np.ndarray:
-    """Per-frame values (T, 8) from the controls at ``frames`` (K,) ascending with values
-    (K, 8): linear between controls, held before the first and after the last (zeros when K = 0)."""
+    """Per-frame values (T, 12) from the controls at ``frames`` (K,) ascending with values
+    (K, 12): linear between controls, held before the first and after the last (zeros when K = 0)."""
     out = np.zeros((n_frames, N_PARAMS))
     if len(frames):
         t = np.arange(n_frames)
@@ -116,9 +131,9 @@ def _coder() -> EntropyCoder:
 
 def encode_layer(displacements: np.ndarray, valid: np.ndarray, frames_per_item: int,
                  intra_period: int) -> tuple[dict[int, bytes], np.ndarray]:
-    """The items (first frame of each group -> payload) of a clip's (T, 8) values (corner
-    displacements and body shift, pixels; ``valid`` (T, 8): values estimated, the others hold), and
-    the per-frame values (T, 8) the decoder will draw. Each value's chain is its own, so the
+    """The items (first frame of each group -> payload) of a clip's (T, 12) values (the camera's and
+    the body's corner displacements, pixels; ``valid`` (T, 12): values estimated, the others hold),
+    and the per-frame values (T, 12) the decoder will draw. Each value's chain is its own, so the
     corners decoded do not depend on the body columns."""
     n_total = len(displacements)
     items: dict[int, bytes] = {}
@@ -143,7 +158,7 @@ def encode_layer(displacements: np.ndarray, valid: np.ndarray, frames_per_item: 
 
 
 def decode_item(payload: bytes, intra: bool) -> tuple[int, np.ndarray]:
-    """The frame count and the residual symbols (controls, 8) of one item (BitstreamError when it
+    """The frame count and the residual symbols (controls, 12) of one item (BitstreamError when it
     does not parse)."""
     n, pos = decode_varint(payload, 0, max_bytes=2)
     if not 1 <= n <= MAX_GROUP_FRAMES:
@@ -165,7 +180,7 @@ class MotionReport:
     frames: int = 0
     bytes: int = 0
     decoded: np.ndarray = field(default_factory=lambda: np.zeros((0, N_PARAMS)))
-    """(T, 8) decoded corner displacements and body shifts (pixels)."""
+    """(T, 12) decoded corner displacements of the camera and the body (pixels)."""
     notices: list[str] = field(default_factory=list)
 
 
@@ -175,8 +190,9 @@ class MotionDecoder:
     integers per control: cheap), so frames may be asked for in any order."""
 
     def __init__(self, payloads: dict[int, bytes], n_frames: int, frames_per_item: int, intra_period: int,
-                 width: int, height: int):
+                 width: int, height: int, body_points: np.ndarray | None = None):
         self.width, self.height = width, height
+        self.body_points = body_points
         self.notices: list[str] = []
         previous: np.ndarray | None = None  # the last control's corners (steps), None: chain broken
         expected_key = 0
@@ -216,8 +232,9 @@ class MotionDecoder:
             return None
         return displacements_to_affine(self.displacements[frame], self.width, self.height)
 
-    def body_shift(self, frame: int) -> np.ndarray | None:
-        """The frame's body translation (dx, dy) pixels, or None (as `affine`)."""
-        if not self.active or not 0 <= frame < len(self.displacements):
+    def body(self, frame: int) -> np.ndarray | None:
+        """The frame's body motion (2, 3) in frame pixels (`codec.motion.body.PlateMotion`), or None
+        (as `affine`, or no ``body_points``)."""
+        if not self.active or self.body_points is None or not 0 <= frame < len(self.displacements):
             return None
-        return self.displacements[frame, N_CAMERA:].copy()
+        return point_displacements_to_affine(self.displacements[frame, N_CAMERA:], self.body_points)

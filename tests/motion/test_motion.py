@@ -9,12 +9,15 @@ import pytest
 
 from bitstream.layout import BACKGROUND
 from codec.motion.coding import (
+    N_PARAMS,
     STEP_PX,
     MotionDecoder,
     affine_to_displacements,
+    affine_to_point_displacements,
     control_offsets,
     displacements_to_affine,
     encode_layer,
+    point_displacements_to_affine,
 )
 from codec.motion.estimate import background_mask, estimate_motion, warp_plate
 
@@ -75,21 +78,31 @@ def test_corner_displacements_fix_the_affine():
     assert np.allclose(back, truth, atol=1e-9)
 
 
+def test_body_point_displacements_fix_the_affine():
+    points = np.array([[12.0, 90.0], [160.0, 90.0], [12.0, 144.0]])
+    truth = known_affine(2.0, (1.5, -2.5), 1.02)
+    moved = affine_to_point_displacements(truth, points)
+    assert np.allclose(points + moved.reshape(3, 2), points @ truth[:, :2].T + truth[:, 2])
+    assert np.allclose(point_displacements_to_affine(moved, points), truth, atol=1e-9)
+    assert np.array_equal(point_displacements_to_affine(np.zeros(6), points), np.eye(2, 3))
+
+
 def drift(n: int, seed: int = 2) -> np.ndarray:
-    """A smooth handheld drift (n, 8) of corner displacements and body shift, pixels."""
+    """A smooth handheld drift (n, 12) of the camera's and the body's corner displacements, pixels."""
     rng = np.random.default_rng(seed)
-    return np.cumsum(rng.normal(0, 0.4, (n, 8)), axis=0) + np.array([3, -2, 4, -1, 2, -3, 1, 0])
+    return np.cumsum(rng.normal(0, 0.4, (n, N_PARAMS)), axis=0) + np.array([3, -2, 4, -1, 2, -3, 1, 0, 1, 0, 2, 1])
 
 
 def test_layer_round_trip_matches_the_encoders_reconstruction():
     n, per_item, period = 47, 10, 30
     target = drift(n)
-    valid = np.ones((n, 8), bool)
+    valid = np.ones((n, N_PARAMS), bool)
     valid[17] = False  # an estimate that failed: held
     valid[24, 6:] = False  # a body fit that failed: its shift held, the camera's sent
     items, decoded = encode_layer(target, valid, per_item, period)
     assert sorted(items) == list(range(0, n, per_item))
-    walk = MotionDecoder(items, n, per_item, period, W, H)
+    points = np.array([[10.0, 80.0], [170.0, 80.0], [10.0, 144.0]])
+    walk = MotionDecoder(items, n, per_item, period, W, H, points)
     assert walk.notices == []
     assert np.array_equal(walk.displacements, decoded)
     controls = np.concatenate([key + control_offsets(min(per_item, n - key)) for key in range(0, n, per_item)])
@@ -97,13 +110,15 @@ def test_layer_round_trip_matches_the_encoders_reconstruction():
     assert error.max() <= STEP_PX / 2 + 1e-9
     assert np.array_equal(decoded[24, 6:], decoded[19, 6:]) and not np.array_equal(decoded[24, :6], decoded[19, :6])
     assert np.allclose(walk.affine(5), displacements_to_affine(decoded[5], W, H))
+    assert np.allclose(walk.body(5), point_displacements_to_affine(decoded[5, 6:], points))
+    assert MotionDecoder(items, n, per_item, period, W, H).body(5) is None  # no body points: no body motion
     bits = 8 * sum(len(v) for v in items.values()) / n
-    assert bits < 32, bits  # a few bits a frame (framing apart)
+    assert bits < 48, bits  # a few bits a frame (framing apart)
 
 
 def test_damaged_and_missing_items_fall_back_without_a_crash():
     n, per_item, period = 60, 10, 30
-    items, decoded = encode_layer(drift(n), np.ones((n, 8), bool), per_item, period)
+    items, decoded = encode_layer(drift(n), np.ones((n, N_PARAMS), bool), per_item, period)
     damaged = dict(items)
     damaged[10] = b"\xff\xff\xff"  # does not parse
     del damaged[40]  # lost
@@ -149,21 +164,45 @@ def test_layer_id_is_the_reserved_background_id():
     assert BACKGROUND == 2
 
 
-def test_body_shift_is_recovered_and_moves_only_the_body_region():
-    from codec.motion.body import PlateMotion, estimate_body_shift, shift_image
+def test_body_motion_is_recovered_and_moves_only_the_body_region():
+    from codec.motion.body import PlateMotion, body_points, estimate_body_motion
 
     plate = scene(3)
     weight = np.zeros((H, W), np.float32)
     weight[90:, 40:140] = 1.0  # the "body": bottom middle of the frame
-    truth = np.array([2.5, -1.5])
+    points = body_points(weight)
+    assert np.array_equal(points, [[40, 90], [140, 90], [40, H]])
+    truth = cv2.getRotationMatrix2D((90.0, 120.0), 1.5, 1.0) + np.array([[0, 0, 2.5], [0, 0, -1.5]])
     frame = plate.copy()
-    frame[90:, 40:140] = shift_image(plate, truth)[90:, 40:140]
+    frame[90:, 40:140] = warp_plate(plate, truth)[90:, 40:140]
     region = np.zeros((H, W), np.uint8)
     region[100:, 50:130] = 255  # well inside the moved part
-    shift = estimate_body_shift(plate, frame, region)
-    assert shift is not None and np.abs(shift - truth).max() < 0.2, shift
-    moved = PlateMotion(None, truth, weight).apply(np.dstack([plate] * 3))[..., 0]
+    body = estimate_body_motion(plate, frame, region, points)
+    assert body is not None
+    error = affine_to_point_displacements(body, points) - affine_to_point_displacements(truth, points)
+    assert np.abs(error).max() < 0.3, error  # the rotation too, not only the shift
+    moved = PlateMotion(None, body, weight).apply(np.dstack([plate] * 3))[..., 0]
     assert np.abs(moved[100:, 50:130].astype(int) - frame[100:, 50:130]).mean() < 2.0
     assert np.array_equal(moved[:80], plate[:80])  # away from the body: the plate as it was
     flat = np.full((H, W), 90, np.uint8)
-    assert estimate_body_shift(flat, flat, region) is None
+    assert estimate_body_motion(flat, flat, region, points) is None
+
+
+def test_body_motion_draws_an_edge_across_the_feather_once():
+    """Across the region's feathered edge the body's motion fades out as a displacement: an edge
+    there is drawn once, moved part of the way, not as two faded copies (a cross-fade of the moved
+    and the unmoved plate shows two half-height steps)."""
+    from codec.motion.body import PlateMotion
+
+    plate = np.full((H, W), 40, np.uint8)
+    plate[:, 88:] = 200  # one vertical edge through the whole frame
+    weight = np.zeros((H, W), np.float32)
+    weight[80:, :] = 1.0
+    weight = cv2.GaussianBlur(weight, (0, 0), 8.0)
+    shift = np.array([[1.0, 0.0, 8.0], [0.0, 1.0, 0.0]])
+    moved = PlateMotion(None, shift, weight).apply(np.dstack([plate] * 3))[..., 0].astype(int)
+    between = ((moved > 60) & (moved < 180)).sum(axis=1)  # pixels of each row between the two levels
+    assert between.max() <= 1, between
+    edge = np.argmax(moved > 120, axis=1)
+    assert edge[10] == 88 and edge[-1] == 96  # unmoved far above the body, moved by 8 px inside it
+    assert np.all(np.diff(edge) >= 0)  # and in between a single edge moving smoothly
