@@ -136,7 +136,7 @@ def measure_clip(spec: ClipSpec, progress=None) -> tuple[dict, list[np.ndarray],
     result = {"clip": os.path.basename(path), "train": f"{spec.train.start}:{spec.train.stop}",
               "test": f"{spec.test.start}:{spec.test.stop}", "fps": fps, "frames": n,
               "frames_with_face": int(np.count_nonzero(found)), "estimated": report.estimated,
-              "body_estimated": report.body_estimated,
+              "body_estimated": report.body_estimated, "controls": report.controls,
               "estimate_ms_per_frame": estimate_ms, "side_frame": spec.test.start + shown, "rows": rows,
               "notices": report.notices,
               "auto": {"chosen": whole.chosen.name, "lambda": whole.lam, "line": whole.line()}}
@@ -223,8 +223,9 @@ def markdown(record: dict) -> str:
     out = []
     for label, result in f["clips"].items():
         out.append(f"### {label} ({result['clip']}): train {result['train']}, test {result['test']} "
-                   f"({result['frames']} frames; camera motion estimated on {result['estimated']}, the body's "
-                   f"shift on {result.get('body_estimated', 0)}, {result['estimate_ms_per_frame']:.0f} ms a frame)")
+                   f"({result['frames']} frames; camera motion estimated on {result['estimated']} of "
+                   f"{result.get('controls', result['frames'])} control frames, the body's motion on "
+                   f"{result.get('body_estimated', 0)}, {result['estimate_ms_per_frame']:.0f} ms a frame of the clip)")
         out.append("")
         out.extend(HEADER)
         for r in result["rows"]:

@@ -299,8 +299,9 @@ def cmd_encode(args: argparse.Namespace) -> int:
               f"quality {fmt.quality} at {fmt.width}x{fmt.height}, {len(surround.report.segments)} segments); "
               f"{surround.report.packet_bytes} + {surround.report.field_bytes} bytes")
     if motion is not None:
-        print(f"  background layer: camera motion estimated on {motion.estimated} of {motion.frames} frames, the "
-              f"body's shift on {motion.body_estimated}; {motion.bytes} bytes of payload"
+        print(f"  background layer: camera motion estimated on {motion.estimated} of the {motion.controls} control "
+              f"frames of {motion.frames} (the rest interpolated), the body's motion on {motion.body_estimated}; "
+              f"{motion.bytes} bytes of payload"
               + ("" if motion_layer else " (not sent: nothing estimated)"))
     if motion is not None and refresh is not None:
         spans = lambda runs: f"{len(runs)} ({sum(b - a for a, b in runs)} frames)"  # noqa: E731

@@ -21,6 +21,7 @@ from codec.motion.coding import (
     MotionReport,
     affine_to_displacements,
     affine_to_point_displacements,
+    control_offsets,
     displacements_to_affine,
     encode_layer,
     point_displacements_to_affine,
@@ -34,26 +35,37 @@ def _bands(model, values: np.ndarray) -> np.ndarray:
     return np.stack([apply_pose(model.frame_mesh.band_reference, pose) for pose in values[:, layout.pose]])
 
 
-def estimate_clip(model, frames: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def control_frames(n_frames: int, frames_per_item: int) -> np.ndarray:
+    """The frames (ascending) whose motion the layer codes (`codec.motion.coding.control_offsets`
+    of each item): the only ones worth estimating, as the decoder interpolates the rest."""
+    return np.concatenate([key + control_offsets(min(frames_per_item, n_frames - key))
+                           for key in range(0, n_frames, frames_per_item)]) if n_frames else np.zeros(0, int)
+
+
+def estimate_clip(model, frames: np.ndarray, values: np.ndarray,
+                  at: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, the corner displacements (T, 6) pixels of the plate-to-frame motion and whether
-    it was estimated (T,) bool (the others hold the previous motion)."""
+    it was estimated (T,) bool (the others hold the previous motion). ``at``: the frames to
+    estimate (`control_frames`; None: every frame), each fit started from the last one's."""
     plate = model.plate[..., 0]
     h, w = plate.shape
     displacements = np.zeros((len(frames), N_CAMERA))
     valid = np.zeros(len(frames), bool)
     guess = None
-    for t, band in enumerate(_bands(model, values)):
-        affine = estimate_motion(plate, frames[t][..., 0], background_mask((h, w), band), guess)
+    bands = _bands(model, values)
+    for t in range(len(frames)) if at is None else at:
+        affine = estimate_motion(plate, frames[t][..., 0], background_mask((h, w), bands[t]), guess)
         if affine is not None:
             guess, valid[t] = affine, True
             displacements[t] = affine_to_displacements(affine, w, h)
     return displacements, valid
 
 
-def estimate_body(model, frames: np.ndarray, values: np.ndarray, camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def estimate_body(model, frames: np.ndarray, values: np.ndarray, camera: np.ndarray,
+                  at: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, the body's motion as the displacements (T, 6) pixels of `body_points` against the
     plate moved by the decoded ``camera`` corner displacements (T, 6), and whether it was estimated
-    (T,) bool."""
+    (T,) bool; ``at`` as in `estimate_clip`."""
     plate = model.plate[..., 0]
     h, w = plate.shape
     weight = body_weight(model)
@@ -61,10 +73,11 @@ def estimate_body(model, frames: np.ndarray, values: np.ndarray, camera: np.ndar
     moves = np.zeros((len(frames), N_BODY))
     valid = np.zeros(len(frames), bool)
     guess = None
-    for t, band in enumerate(_bands(model, values)):
+    bands = _bands(model, values)
+    for t in range(len(frames)) if at is None else at:
         affine = displacements_to_affine(camera[t], w, h) if np.any(camera[t]) else None
-        body = estimate_body_motion(warp_plate(plate, affine), frames[t][..., 0], body_region(weight, affine, band),
-                                    points, guess)
+        body = estimate_body_motion(warp_plate(plate, affine), frames[t][..., 0],
+                                    body_region(weight, affine, bands[t]), points, guess)
         if body is not None:
             guess, valid[t] = body, True
             moves[t] = affine_to_point_displacements(body, points)
@@ -77,13 +90,15 @@ def code_motion(model, frames: np.ndarray, values: np.ndarray, intra_period: int
     could be estimated on any frame, with a notice in the report) and what it sent. ``values``
     (T, D): the frames' parameters."""
     n = len(frames)
+    at = control_frames(n, frames_per_item)  # the decoder interpolates the frames between
     targets, valid = np.zeros((n, N_PARAMS)), np.zeros((n, N_PARAMS), bool)
-    targets[:, :N_CAMERA], camera_valid = estimate_clip(model, frames, values)
+    targets[:, :N_CAMERA], camera_valid = estimate_clip(model, frames, values, at)
     valid[:, :N_CAMERA] = camera_valid[:, None]
     _, decoded = encode_layer(targets, valid, frames_per_item, intra_period)  # the camera as decoded
-    targets[:, N_CAMERA:], body_valid = estimate_body(model, frames, values, decoded[:, :N_CAMERA])
+    targets[:, N_CAMERA:], body_valid = estimate_body(model, frames, values, decoded[:, :N_CAMERA], at)
     valid[:, N_CAMERA:] = body_valid[:, None]
-    report = MotionReport(estimated=int(camera_valid.sum()), body_estimated=int(body_valid.sum()), frames=n)
+    report = MotionReport(estimated=int(camera_valid.sum()), body_estimated=int(body_valid.sum()), frames=n,
+                          controls=len(at))
     if not valid.any():
         report.notices.append("camera motion: no frame's background or body could be matched to the plate better "
                               "than with no motion (too little of it shows, it has no detail, or nothing moved); "

@@ -174,10 +174,12 @@ class MotionReport:
     """What the encoder's pass found and sent: frames with an estimate, bytes, the decoded motion."""
 
     estimated: int = 0
-    """Frames with a camera fit."""
+    """Control frames with a camera fit."""
     body_estimated: int = 0
-    """Frames with a body fit."""
+    """Control frames with a body fit."""
     frames: int = 0
+    controls: int = 0
+    """Control frames (`control_offsets` of each item): the frames estimated."""
     bytes: int = 0
     decoded: np.ndarray = field(default_factory=lambda: np.zeros((0, N_PARAMS)))
     """(T, 12) decoded corner displacements of the camera and the body (pixels)."""

@@ -206,3 +206,18 @@ def test_body_motion_draws_an_edge_across_the_feather_once():
     edge = np.argmax(moved > 120, axis=1)
     assert edge[10] == 88 and edge[-1] == 96  # unmoved far above the body, moved by 8 px inside it
     assert np.all(np.diff(edge) >= 0)  # and in between a single edge moving smoothly
+
+
+def test_code_motion_estimates_the_control_frames_only(wire_free_model, monkeypatch):
+    """The decoder interpolates the frames between controls, so only the controls are fitted."""
+    import codec.motion.clip as clip
+    from codec.motion.clip import code_motion, control_frames
+
+    assert control_frames(23, 10).tolist() == [4, 9, 14, 19, 22]
+    calls = []
+    real = clip.estimate_motion
+    monkeypatch.setattr(clip, "estimate_motion", lambda *args: calls.append(1) or real(*args))
+    model, frames, values = wire_free_model
+    frames, values = np.repeat(frames, 6, axis=0), np.repeat(values, 6, axis=0)  # 24 frames
+    _, report = code_motion(model, frames, values, 30, 10)
+    assert len(calls) == report.controls == len(control_frames(24, 10)) == 5  # 4, 9, 14, 19, 23

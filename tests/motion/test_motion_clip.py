@@ -55,7 +55,7 @@ def test_a_panning_camera_is_followed(carphone, wire, pan):
     frames, points, found, values = pan
     settings = EncoderSettings()
     layers, report = motion_layers(wire.model, frames, values, settings, carphone.fps)
-    assert report.estimated >= 0.5 * len(frames) and set(layers) == {BACKGROUND}
+    assert report.estimated >= 0.5 * report.controls and set(layers) == {BACKGROUND}
     plain, _, _ = encode_parameters(wire, values, settings, carphone.fps)
     moving, _, _ = encode_parameters(wire, values, settings, carphone.fps, layers=layers)
     assert encode_parameters(wire, values, settings, carphone.fps, layers={})[0] == plain  # no layer: same bytes
@@ -75,8 +75,8 @@ def test_a_camera_fixed_to_the_scene_moves_only_the_body(carphone, wire, values)
     frames, points, found = carphone.frames[test], carphone.tracked.landmarks[test], carphone.tracked.found[test]
     settings = EncoderSettings()
     layers, report = motion_layers(wire.model, frames, values[test], settings, carphone.fps)
-    assert report.estimated <= 0.2 * len(frames)  # measured: 0 of 48
-    assert report.body_estimated >= 0.5 * len(frames)
+    assert report.estimated <= 0.2 * report.controls  # measured: 0 of 10
+    assert report.body_estimated >= 0.5 * report.controls
     plain, _, _ = encode_parameters(wire, values[test], settings, carphone.fps)
     moving, _, _ = encode_parameters(wire, values[test], settings, carphone.fps, layers=layers)
     full_plain, face_plain = scores(plain, wire, frames, points, found)
