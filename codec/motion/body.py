@@ -18,7 +18,7 @@ none outside, and a blend of the two across the feather). Why not lay the moved 
 unmoved one with the weight as alpha (the first version): across the feather every edge was drawn
 twice, and carphone's bow tie, which lies there, showed a faded second copy. Measured on held-out
 frames (full-frame / head luma PSNR, dB; `python3 -m tools.camera_motion_bench`): carphone 18.35 /
-17.96 with no body motion, 19.95 / 18.26 with the translation cross-faded, 20.33 / 18.36 with the
+17.96 with no body motion, 19.95 / 18.26 with the translation cross-faded, 20.32 / 18.36 with the
 affine resampled, for 0.13 kbit/s more (a translation resampled alone lost 0.17 dB: the rotation
 is what pays for drawing one bow tie; docs/experiments.md); single_face, whose body hardly moves,
 unchanged.

@@ -81,7 +81,7 @@ def test_a_camera_fixed_to_the_scene_moves_only_the_body(carphone, wire, values)
     moving, _, _ = encode_parameters(wire, values[test], settings, carphone.fps, layers=layers)
     full_plain, face_plain = scores(plain, wire, frames, points, found)
     full_moving, face_moving = scores(moving, wire, frames, points, found)
-    assert full_moving > full_plain + 0.6, (full_plain, full_moving)  # measured: 18.35 -> 20.33 dB
+    assert full_moving > full_plain + 0.6, (full_plain, full_moving)  # measured: 18.35 -> 20.32 dB
     assert face_moving > face_plain - 0.2, (face_plain, face_moving)
 
 
