@@ -32,7 +32,16 @@ import cv2
 import numpy as np
 
 from codec.model.shape import apply_pose
-from codec.motion.estimate import ECC_FILTER_PX, background_error, background_mask, has_texture, warp_plate
+from codec.motion.estimate import (
+    ECC_FILTER_PX,
+    background_error,
+    background_mask,
+    fit_factor,
+    has_texture,
+    reduce,
+    rescale_affine,
+    warp_plate,
+)
 
 BODY_TOP = 0.2
 BODY_TOP_WIDTH = 1.6
@@ -116,15 +125,17 @@ class PlateMotion:
         return out
 
 
-def _ecc(template: np.ndarray, image: np.ndarray, start: np.ndarray, kind: int,
-         region: np.ndarray) -> np.ndarray | None:
+def _ecc(template: np.ndarray, image: np.ndarray, start: np.ndarray, kind: int, region: np.ndarray,
+         factor: int) -> np.ndarray | None:
+    """ECC on images reduced ``factor`` times (`codec.motion.estimate.reduce`), started from
+    ``start`` in their pixels; the fit in full-size pixels, or None."""
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
     try:
         _, matrix = cv2.findTransformECC(template, image, start.astype(np.float32), kind, criteria, region,
-                                         ECC_FILTER_PX)
+                                         ECC_FILTER_PX if factor == 1 else 3)
     except cv2.error:
         return None
-    matrix = matrix.astype(np.float64)
+    matrix = rescale_affine(matrix.astype(np.float64), factor)
     return matrix if np.all(np.isfinite(matrix)) else None
 
 
@@ -138,16 +149,21 @@ def estimate_body_motion(moved_plate_luma: np.ndarray, frame_luma: np.ndarray, r
     width. ``region``: uint8 mask of the body outside the head band in frame pixels."""
     if not has_texture(moved_plate_luma, region, min_share=0.02):
         return None
-    template, image = moved_plate_luma.astype(np.float32), frame_luma.astype(np.float32)
+    factor = fit_factor(moved_plate_luma.shape[1])
+    template = reduce(moved_plate_luma, factor).astype(np.float32)
+    image = reduce(frame_luma, factor).astype(np.float32)
+    small_region = reduce(region, factor, mask=True)
     identity = np.eye(2, 3)
     start = identity.copy()
     if guess is not None:
         start[:, 2] = guess[:, 2]
     best, best_error = identity, background_error(moved_plate_luma, frame_luma, region, identity)
-    translation = _ecc(template, image, start, cv2.MOTION_TRANSLATION, region)
+    translation = _ecc(template, image, rescale_affine(start, 1.0 / factor), cv2.MOTION_TRANSLATION, small_region,
+                       factor)
     reach = MAX_BODY_REACH * float(points[1, 0] - points[0, 0])
-    for fit in (translation, _ecc(template, image, translation if translation is not None else
-                                  (identity if guess is None else guess), cv2.MOTION_AFFINE, region)):
+    affine_start = translation if translation is not None else (identity if guess is None else guess)
+    for fit in (translation, _ecc(template, image, rescale_affine(affine_start, 1.0 / factor), cv2.MOTION_AFFINE,
+                                  small_region, factor)):
         if fit is None or np.abs(points @ fit[:, :2].T + fit[:, 2] - points).max() > max(reach, 1.0):
             continue
         error = background_error(moved_plate_luma, frame_luma, region, fit)

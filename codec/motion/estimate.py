@@ -41,6 +41,47 @@ GUARD_PERCENTILE = 75.0
 ECC_ITERATIONS = 50
 ECC_EPSILON = 1e-5
 ECC_FILTER_PX = 5
+#: Fits run on the frame reduced by a power of two until it is at most this wide (pixels): at
+#: 640x360 a fit on every control frame cost 60 ms at full size; the motion is smooth and the
+#: layer codes it in half-pixel steps, which a quarter-size fit still resolves (the guard is
+#: judged at full size).
+FIT_MAX_WIDTH = 320
+
+
+def fit_factor(width: int) -> int:
+    """The reduction (1, 2, 4, ...) at which a frame ``width`` pixels wide is fitted."""
+    factor = 1
+    while width / factor > FIT_MAX_WIDTH:
+        factor *= 2
+    return factor
+
+
+def reduce(image: np.ndarray, factor: int, *, mask: bool = False) -> np.ndarray:
+    """``image`` shrunk ``factor`` times (area average); a ``mask`` keeps only the pixels wholly
+    inside it (255 where every pixel it averages was 255)."""
+    if factor == 1:
+        return image
+    h, w = image.shape[:2]
+    small = cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+    return np.where(small >= 255, 255, 0).astype(np.uint8) if mask else small
+
+
+def rescale_affine(affine: np.ndarray, factor: float) -> np.ndarray:
+    """The (2, 3) ``affine`` in pixels of an image ``factor`` times larger (``1 / factor``:
+    smaller), with the pixel centres of `reduce` (pixel i of the small image is centred on
+    factor * i + (factor - 1) / 2 of the large one)."""
+    affine = np.asarray(affine, np.float64)
+    if factor == 1:
+        return affine.copy()
+    # Large x = f * small x + c, c = (f - 1) / 2: t_large = f t_small + (I - L) c, for either way.
+    f = float(factor)
+    c = (f - 1.0) / 2.0 if f > 1 else (1.0 / f - 1.0) / 2.0
+    linear = affine[:, :2]
+    if f > 1:
+        shift = f * affine[:, 2] + (np.eye(2) - linear) @ np.array([c, c])
+    else:
+        shift = (affine[:, 2] - (np.eye(2) - linear) @ np.array([c, c])) * f
+    return np.concatenate([linear, shift[:, None]], axis=1)
 
 
 def background_mask(shape: tuple[int, int], band: np.ndarray | None, margin_px: int = HEAD_MARGIN_PX) -> np.ndarray:
@@ -86,18 +127,22 @@ def estimate_motion(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.nda
     start (the previous frame's motion; identity when None)."""
     if not has_texture(plate_luma, mask):
         return None
+    factor = fit_factor(plate_luma.shape[1])
     identity = np.eye(2, 3, dtype=np.float32)
-    start = identity if guess is None else np.asarray(guess, np.float32)
+    start = identity if guess is None else rescale_affine(guess, 1.0 / factor).astype(np.float32)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ECC_ITERATIONS, ECC_EPSILON)
-    template, image = plate_luma.astype(np.float32), frame_luma.astype(np.float32)
+    template = reduce(plate_luma, factor).astype(np.float32)
+    image = reduce(frame_luma, factor).astype(np.float32)
+    small_mask = reduce(mask, factor, mask=True)
     for init in ((start, identity) if guess is not None else (identity,)):
         try:
-            _, affine = cv2.findTransformECC(template, image, init.copy(), cv2.MOTION_AFFINE, criteria, mask,
-                                             ECC_FILTER_PX)
+            _, affine = cv2.findTransformECC(template, image, init.copy(), cv2.MOTION_AFFINE, criteria, small_mask,
+                                             ECC_FILTER_PX if factor == 1 else 3)
         except cv2.error:  # did not converge, or the correlation is degenerate
             continue
+        affine = rescale_affine(affine, factor)
         if np.all(np.isfinite(affine)) and \
                 background_error(plate_luma, frame_luma, mask, affine) < background_error(plate_luma, frame_luma,
                                                                                           mask, identity):
-            return affine.astype(np.float64)
+            return affine
     return None

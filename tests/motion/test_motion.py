@@ -221,3 +221,23 @@ def test_code_motion_estimates_the_control_frames_only(wire_free_model, monkeypa
     frames, values = np.repeat(frames, 6, axis=0), np.repeat(values, 6, axis=0)  # 24 frames
     _, report = code_motion(model, frames, values, 30, 10)
     assert len(calls) == report.controls == len(control_frames(24, 10)) == 5  # 4, 9, 14, 19, 23
+
+
+def test_a_large_frame_is_fitted_reduced_and_its_motion_given_at_full_size():
+    """640x360 frames are fitted at half size (`fit_factor`); the affine comes back in full-size
+    pixels, corners within half a pixel (the layer's step) of the truth."""
+    from codec.motion.estimate import fit_factor, rescale_affine
+
+    assert (fit_factor(176), fit_factor(320), fit_factor(640), fit_factor(1280)) == (1, 1, 2, 4)
+    truth = known_affine(0.6, (3.3, -2.2), 1.008)
+    assert np.allclose(rescale_affine(rescale_affine(truth, 0.5), 2), truth)
+    w, h = 640, 360
+    plate = cv2.resize(scene(5), (w, h), interpolation=cv2.INTER_CUBIC)
+    truth = cv2.getRotationMatrix2D((w / 2, h / 2), 0.6, 1.008) + np.array([[0, 0, 3.3], [0, 0, -2.2]])
+    frame = warp_plate(plate, truth).copy()
+    band = head() * [w / W, h / H]
+    cv2.fillPoly(frame, [np.round(band).astype(np.int32)], 128)
+    estimate = estimate_motion(plate, frame, background_mask((h, w), band))
+    assert estimate is not None
+    error = affine_to_displacements(estimate, w, h) - affine_to_displacements(truth, w, h)
+    assert np.abs(error).max() < 0.5, error
