@@ -5,6 +5,15 @@ layer's pass then runs on what the decoder will reconstruct, and its payloads ar
 layer items (`bitstream.pipeline.encode_stream(layers=...)`). Rate control (`--rate`) searches
 lambda by bisection on its logarithm until the whole stream (header, packets, layer items, end
 marker; the model excluded) is within `RATE_TOLERANCE` of the target, keeping the closest pass.
+
+Why a second knob: the rate moves with lambda in steps, and an innovation is a big one (on
+carphone's 48 held-out frames one costs about 270 bytes, 1.4 kbit/s), so at some targets no
+lambda lands within `RATE_BAR` of it (carphone at 2 kbit/s: one innovation makes 2.86, none 1.07;
+at 4: two make 4.41). When the first search misses the bar, it is run again with cheaper
+innovations (the innovation codec's quality stepped towards its worst, `FALLBACK_STEPS`) and with
+corrections only, and of the streams within the bar the one whose texture the encoder measured
+closest to the frames' is kept (none within: the closest rate). A target the first search meets
+costs no more passes than before.
 """
 
 from __future__ import annotations
@@ -29,8 +38,19 @@ from codec.wire import WireModel
 RATE_TOLERANCE = 0.05
 """Rate control stops within +-5 % of the target (the bar is +-10 %)."""
 MAX_RATE_PASSES = 12
+RATE_BAR = 0.10
+"""A stream further than this from the target (+-10 %, the issue's bar) sends the search on to the
+fallbacks."""
+FALLBACK_BRACKET = 16.0
+"""A fallback's search spans the first search's lambda divided and multiplied by this (their
+lambdas were within 4x of it on carphone and single_face)."""
+FALLBACK_STEPS = (0.25, 0.5, 1.0)
+"""The fallbacks' innovation quality: this share of the way from the settings' quality to the
+codec's worst (AV1 CRF 56 -> 58, 60, 63)."""
 LAMBDA_RANGE = (1.0, 1e6)
 """Lambdas the search may use (squared grey levels per bit)."""
+LAMBDA_RESOLUTION = 1.05
+"""The search stops once its bracket spans less than this ratio of lambdas."""
 
 
 @dataclass
@@ -43,6 +63,10 @@ class LayeredStream:
     report: AppearanceReport
     lam: float
     passes: int = 1
+    settings: AppearanceSettings | None = None
+    """The settings it was coded with (under ``--rate``, maybe a fallback's: `fallbacks`)."""
+    fallback: bool = False
+    """Under ``--rate``: kept from a fallback search (the first missed `RATE_BAR`)."""
 
 
 def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: EncoderSettings, fps: Fraction | float,
@@ -70,18 +94,34 @@ def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: Encode
     _, base = write(None)
     reconstruction = base.reconstruction
 
-    def run(lam: float) -> LayeredStream:
-        payloads, report = code_appearance(wire.model, frames, reconstruction, found, replace(appearance, lam=lam),
-                                           header.frames_per_packet, digests=digests)
-        data, encoded = write({**(extra_layers or {}), APPEARANCE: payloads})
-        return LayeredStream(data, encoded, report, lam)
+    def runner(chosen: AppearanceSettings):
+        def run(lam: float) -> LayeredStream:
+            payloads, report = code_appearance(wire.model, frames, reconstruction, found, replace(chosen, lam=lam),
+                                               header.frames_per_packet, digests=digests)
+            data, encoded = write({**(extra_layers or {}), APPEARANCE: payloads})
+            return LayeredStream(data, encoded, report, lam, settings=chosen)
+        return run
 
     # One BLAS thread: the decisions' least squares are small, and OpenBLAS's spinning workers made
     # them 8x slower on a loaded 2-core machine (see `codec.cli.main`).
     with threadpool_limits(limits=1, user_api="blas"):
         if rate_kbps is None:
-            return run(appearance.lam)
-        return _meet_rate(run, rate_kbps, float(fps), len(values), progress)
+            return runner(appearance)(appearance.lam)
+        fps_f, n = float(fps), len(values)
+        first = _meet_rate(runner(appearance), rate_kbps, fps_f, n, progress)
+        if abs(stream_kbps(first, fps_f, n) - rate_kbps) <= RATE_BAR * rate_kbps:
+            return first
+        tried = [first]
+        near = (max(first.lam / FALLBACK_BRACKET, LAMBDA_RANGE[0]), min(first.lam * FALLBACK_BRACKET, LAMBDA_RANGE[1]))
+        for fallback in fallbacks(appearance):
+            if progress is not None:
+                progress(f"rate control: the default settings came to {stream_kbps(first, fps_f, n):.2f} kbit/s, "
+                         f"over {RATE_BAR:.0%} off the target; trying {describe(fallback)}")
+            tried.append(_meet_rate(runner(fallback), rate_kbps, fps_f, n, progress, RATE_BAR, near))
+        best = _best_within_bar(tried, rate_kbps, fps_f, n)
+        best.passes = sum(s.passes for s in tried)
+        best.fallback = best is not first
+        return best
 
 
 def stream_kbps(stream: LayeredStream, fps: float, n_frames: int) -> float:
@@ -89,9 +129,48 @@ def stream_kbps(stream: LayeredStream, fps: float, n_frames: int) -> float:
     return encoded_kbps(stream.data, stream.encoded, fps, n_frames)
 
 
-def _meet_rate(run, target: float, fps: float, n_frames: int, progress) -> LayeredStream:
-    """Bisection on log(lambda): rate falls as lambda grows."""
-    low, high = math.log(LAMBDA_RANGE[0]), math.log(LAMBDA_RANGE[1])
+def fallbacks(appearance: AppearanceSettings) -> list[AppearanceSettings]:
+    """The settings the rate search tries after ``appearance`` misses its target: cheaper
+    innovations (`FALLBACK_STEPS`), then corrections only."""
+    from codec.appearance.image_codecs import codec_named
+
+    worst = codec_named(appearance.codec).worst
+    qualities = []
+    for step in FALLBACK_STEPS:
+        quality = int(round(appearance.quality + step * (worst - appearance.quality)))
+        if quality != appearance.quality and quality not in qualities:
+            qualities.append(quality)
+    return [replace(appearance, quality=q) for q in qualities] + [replace(appearance, innovations=False)]
+
+
+def describe(appearance: AppearanceSettings) -> str:
+    """How a fallback differs, for the progress line."""
+    if not appearance.innovations:
+        return "corrections only"
+    return f"innovations at {appearance.codec} quality {appearance.quality}"
+
+
+def texture_error(stream: LayeredStream) -> float:
+    """The mean texture error the encoder measured over the frames it coded (grey levels^2 per
+    weighted sample; `codec.appearance.decide`): what the streams within the bar are judged by."""
+    return float(np.mean(stream.report.mse)) if stream.report.mse else math.inf
+
+
+def _best_within_bar(tried: list[LayeredStream], target: float, fps: float, n_frames: int) -> LayeredStream:
+    """Of ``tried``, the lowest texture error within `RATE_BAR` of ``target``, else the closest rate."""
+    within = [s for s in tried if abs(stream_kbps(s, fps, n_frames) - target) <= RATE_BAR * target]
+    if within:
+        return min(within, key=texture_error)
+    return min(tried, key=lambda s: abs(stream_kbps(s, fps, n_frames) - target))
+
+
+def _meet_rate(run, target: float, fps: float, n_frames: int, progress,
+               tolerance: float = RATE_TOLERANCE, bracket: tuple[float, float] = LAMBDA_RANGE) -> LayeredStream:
+    """Bisection on log(lambda): rate falls as lambda grows. Stops within ``tolerance`` of the
+    target, after `MAX_RATE_PASSES`, or once the bracket is narrower than `LAMBDA_RESOLUTION`
+    (the rate jumps across the target there: no lambda between meets it). ``bracket``: the
+    lambdas searched."""
+    low, high = math.log(bracket[0]), math.log(bracket[1])
     best: LayeredStream | None = None
     for passes in range(1, MAX_RATE_PASSES + 1):
         mid = 0.5 * (low + high)
@@ -102,11 +181,13 @@ def _meet_rate(run, target: float, fps: float, n_frames: int, progress) -> Layer
         trial.passes = passes
         if best is None or abs(rate - target) < abs(stream_kbps(best, fps, n_frames) - target):
             best = trial
-        if abs(rate - target) <= RATE_TOLERANCE * target:
+        if abs(rate - target) <= tolerance * target:
             break
         if rate > target:
             low = mid
         else:
             high = mid
+        if high - low < math.log(LAMBDA_RESOLUTION):
+            break
     best.passes = passes
     return best

@@ -51,6 +51,8 @@ class AppearanceSettings:
     #: The innovation encoder's own options over its defaults (`codec.appearance.image_codecs`; e.g.
     #: a faster SVT-AV1 preset for a live call): the decoder needs none of them.
     innovation_options: dict[str, str] | None = None
+    #: False: corrections only, never an innovation (a target rate too low for the smallest one).
+    innovations: bool = True
 
 
 LAMBDA_AT_DEFAULT_QUALITY = 400.0
@@ -127,7 +129,7 @@ class AppearanceEncoder:
         self.layer = AppearanceLayer(self.model, s.step_sigmas, s.limits)
         innovation = InnovationCodec(self.model.texture.space, codec=s.codec, quality=s.quality,
                                      options=s.innovation_options)
-        self.decider = Decider(self.layer, _LevelsCodec(innovation), s.lam)
+        self.decider = Decider(self.layer, _LevelsCodec(innovation), s.lam, allow_innovation=s.innovations)
         setup = Setup(s.step_sigmas, s.limits, innovation.header).encode()
         self._setup = setup
         self._setup_frame = 0 if reset_at is None else reset_at

@@ -285,7 +285,12 @@ def cmd_encode(args: argparse.Namespace) -> int:
     if choice is not None:
         _print_layers(choice, conventional, account, len(clip.frames), args.rate)
     if layered is not None:
-        _print_appearance(layered.report, layered.lam, f", {layered.passes} rate passes" if args.rate else "")
+        how = f", {layered.passes} rate passes" if args.rate else ""
+        if layered.fallback:
+            from codec.appearance.clip import describe
+
+            how += f"; {describe(layered.settings)}, as the default settings missed the rate by over 10 %"
+        _print_appearance(layered.report, layered.lam, how)
     elif conventional is not None and conventional.appearance is not None:
         shared = conventional.shared_quality
         _print_appearance(conventional.appearance, appearance.lam if shared is None else lambda_for_quality(shared),

@@ -84,8 +84,10 @@ def test_frames_are_identical_under_another_blas_kernel_and_thread_count(layered
 
 
 def test_rate_control_meets_its_target_within_ten_percent(carphone, wire, values):
+    """At 2 kbit/s no lambda does it with the default settings (one innovation makes 2.86 kbit/s,
+    none 1.07): the search goes on to its fallbacks (`codec.appearance.clip.fallbacks`)."""
     test = carphone.TEST
-    for target in (3.0, 6.0):
+    for target in (2.0, 6.0):
         coded = encode_with_appearance(wire, values[test], EncoderSettings(), carphone.fps, carphone.frames[test],
                                        carphone.tracked.found[test], AppearanceSettings(lam=1.0), rate_kbps=target)
         rate = stream_kbps(coded, float(carphone.fps), len(values[test]))
