@@ -38,7 +38,11 @@ from codec.synthesis import synthesise, track_clip
 from codec.video import carphone_path, read_video
 
 TRAIN, TEST = slice(0, 72), slice(72, 120)
-TARGET_BYTES, TARGET_DB = 40_000, 0.1
+TARGET_BYTES = CompactConfig().max_bytes
+"""The compact model's budget (`codec.model.compact_format.CompactConfig.max_bytes`, issue 16's 64 kB):
+the size the model must come within. (This tool's own target was 40 000 bytes at 176x144 before the
+budget existed.)"""
+TARGET_DB = 0.1
 SWEEP_STEPS = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
 SWEEP_JPEG = ((95, 90), (90, 80), (85, 70), (75, 60))
 SWEEP_MANTISSA = (10, 6, 4)

@@ -10,10 +10,13 @@ Why a second knob: the rate moves with lambda in steps, and an innovation is a b
 carphone's 48 held-out frames one costs about 270 bytes, 1.4 kbit/s), so at some targets no
 lambda lands within `RATE_BAR` of it (carphone at 2 kbit/s: one innovation makes 2.86, none 1.07;
 at 4: two make 4.41). When the first search misses the bar, it is run again with cheaper
-innovations (the innovation codec's quality stepped towards its worst, `FALLBACK_STEPS`) and with
-corrections only, and of the streams within the bar the one whose texture the encoder measured
-closest to the frames' is kept (none within: the closest rate). A target the first search meets
-costs no more passes than before.
+innovations (the innovation codec's quality stepped towards its worst, `FALLBACK_STEPS`), then
+with corrections only, and the first stream within the bar is kept (none: the closest rate). Why
+the first and not the best: the defaults were chosen by measured rate-distortion, so the smallest
+departure from them that meets the rate is the one to keep; and the encoder's own texture error
+did not rank them as face PSNR does (carphone at 4 kbit/s: AV1 CRF 63 left less texture error
+than CRF 58 yet gave 27.08 dB face against 27.64). A target the first search meets costs no more
+passes than before.
 """
 
 from __future__ import annotations
@@ -115,10 +118,12 @@ def encode_with_appearance(wire: WireModel, values: np.ndarray, settings: Encode
         near = (max(first.lam / FALLBACK_BRACKET, LAMBDA_RANGE[0]), min(first.lam * FALLBACK_BRACKET, LAMBDA_RANGE[1]))
         for fallback in fallbacks(appearance):
             if progress is not None:
-                progress(f"rate control: the default settings came to {stream_kbps(first, fps_f, n):.2f} kbit/s, "
-                         f"over {RATE_BAR:.0%} off the target; trying {describe(fallback)}")
+                progress(f"rate control: {stream_kbps(tried[-1], fps_f, n):.2f} kbit/s is over {RATE_BAR:.0%} off the "
+                         f"target; trying {describe(fallback)}")
             tried.append(_meet_rate(runner(fallback), rate_kbps, fps_f, n, progress, RATE_BAR, near))
-        best = _best_within_bar(tried, rate_kbps, fps_f, n)
+            if abs(stream_kbps(tried[-1], fps_f, n) - rate_kbps) <= RATE_BAR * rate_kbps:
+                break
+        best = min(tried, key=lambda s: abs(stream_kbps(s, fps_f, n) - rate_kbps))
         best.passes = sum(s.passes for s in tried)
         best.fallback = best is not first
         return best
@@ -148,20 +153,6 @@ def describe(appearance: AppearanceSettings) -> str:
     if not appearance.innovations:
         return "corrections only"
     return f"innovations at {appearance.codec} quality {appearance.quality}"
-
-
-def texture_error(stream: LayeredStream) -> float:
-    """The mean texture error the encoder measured over the frames it coded (grey levels^2 per
-    weighted sample; `codec.appearance.decide`): what the streams within the bar are judged by."""
-    return float(np.mean(stream.report.mse)) if stream.report.mse else math.inf
-
-
-def _best_within_bar(tried: list[LayeredStream], target: float, fps: float, n_frames: int) -> LayeredStream:
-    """Of ``tried``, the lowest texture error within `RATE_BAR` of ``target``, else the closest rate."""
-    within = [s for s in tried if abs(stream_kbps(s, fps, n_frames) - target) <= RATE_BAR * target]
-    if within:
-        return min(within, key=texture_error)
-    return min(tried, key=lambda s: abs(stream_kbps(s, fps, n_frames) - target))
 
 
 def _meet_rate(run, target: float, fps: float, n_frames: int, progress,
