@@ -73,8 +73,8 @@ def body_weight(model) -> np.ndarray:
 
 def body_points(weight: np.ndarray) -> np.ndarray:
     """The three points (3, 2) pixels whose displacements code the body's affine: top-left,
-    top-right and bottom-left of the box of ``weight`` (`body_weight`) over one half, its bottom
-    the frame's (the region reaches past it). Both ends derive them from the model."""
+    top-right and bottom-left of the box where ``weight`` (`body_weight`) is over one half, its
+    bottom the frame's (the region reaches past it). Both ends derive them from the model."""
     rows = np.flatnonzero(weight.max(axis=1) > 0.5)
     cols = np.flatnonzero(weight.max(axis=0) > 0.5)
     h, w = weight.shape

@@ -42,9 +42,9 @@ ECC_ITERATIONS = 50
 ECC_EPSILON = 1e-5
 ECC_FILTER_PX = 5
 #: Fits run on the frame reduced by a power of two until it is at most this wide (pixels): at
-#: 640x360 a fit on every control frame cost 60 ms at full size; the motion is smooth and the
-#: layer codes it in half-pixel steps, which a quarter-size fit still resolves (the guard is
-#: judged at full size).
+#: 640x360 the camera's and the body's fits of one control frame took about 60 ms at full size;
+#: the layer codes the motion in half-pixel steps, which a fit at half size (a quarter at
+#: 1280x720) still resolves (the guard is judged at full size).
 FIT_MAX_WIDTH = 320
 
 
@@ -62,7 +62,10 @@ def reduce(image: np.ndarray, factor: int, *, mask: bool = False) -> np.ndarray:
     if factor == 1:
         return image
     h, w = image.shape[:2]
-    small = cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+    # Whole blocks only (a ragged last row or column is left out), so that `rescale_affine`'s
+    # pixel centres hold exactly.
+    h, w = h // factor * factor, w // factor * factor
+    small = cv2.resize(image[:h, :w], (w // factor, h // factor), interpolation=cv2.INTER_AREA)
     return np.where(small >= 255, 255, 0).astype(np.uint8) if mask else small
 
 
