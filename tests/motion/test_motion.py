@@ -231,7 +231,25 @@ def test_a_large_frame_is_fitted_reduced_and_its_motion_given_at_full_size():
     assert (fit_factor(176), fit_factor(320), fit_factor(640), fit_factor(1280)) == (1, 1, 2, 4)
     truth = known_affine(0.6, (3.3, -2.2), 1.008)
     assert np.allclose(rescale_affine(rescale_affine(truth, 0.5), 2), truth)
-    w, h = 640, 360
+    for w, h in ((640, 360), (639, 361)):  # the second not a multiple of the factor: whole blocks only
+        _assert_recovers_at(w, h)
+
+
+def test_a_reduced_frame_keeps_the_pixel_centres_the_affines_assume():
+    """Pixel i of a frame reduced f times is centred on f * i + (f - 1) / 2 of the full frame (what
+    `rescale_affine` converts with), also for a width that is not a multiple of f."""
+    from codec.motion.estimate import reduce
+
+    for width in (640, 639):
+        ramp = np.tile(np.arange(width, dtype=np.float32), (7, 1))  # each pixel's value: its x
+        small = reduce(ramp, 2)
+        assert np.allclose(small[1], 2 * np.arange(small.shape[1]) + 0.5, atol=1e-3), width
+
+
+def _assert_recovers_at(w: int, h: int) -> None:
+    from codec.motion.estimate import fit_factor
+
+    assert fit_factor(w) == 2
     plate = cv2.resize(scene(5), (w, h), interpolation=cv2.INTER_CUBIC)
     truth = cv2.getRotationMatrix2D((w / 2, h / 2), 0.6, 1.008) + np.array([[0, 0, 3.3], [0, 0, -2.2]])
     frame = warp_plate(plate, truth).copy()
