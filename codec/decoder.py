@@ -97,11 +97,13 @@ class DecodedClip:
         """The stream carries the camera-motion (background) layer (`codec.motion`)."""
         return bool(self.stream.header.layers and self.stream.layers.get(BACKGROUND))
 
-    def motion_decoder(self) -> MotionDecoder:
-        """The camera motion of this clip's frames (`affine(frame)`), decoded from its layer items."""
+    def motion_decoder(self, weight: np.ndarray | None = None) -> MotionDecoder:
+        """The camera's and the body's motion of this clip's frames (`affine(frame)`, `body(frame)`),
+        decoded from its layer items; ``weight``: the model's `body_weight`, when the caller has it."""
         header, model = self.stream.header, self.wire.model
+        points = body_points(body_weight(model) if weight is None else weight)
         return MotionDecoder(self.stream.layers.get(BACKGROUND, {}), len(self.values), header.frames_per_packet,
-                             header.intra_period, model.width, model.height, body_points(body_weight(model)))
+                             header.intra_period, model.width, model.height, points)
 
     @property
     def has_refresh(self) -> bool:
@@ -191,8 +193,8 @@ def iter_frames(clip: DecodedClip, *, strict: bool = False, notices: list[str] |
     shown = None  # the last frame output (held where a region's pixels are missing)
     dropped = clip.timeline is not None and clip.timeline.dropped
     surround = clip.surround_backdrops(where) if clip.has_surround and not dropped else None
-    motion = clip.motion_decoder() if clip.has_motion and not dropped and surround is None else None
-    weight = body_weight(model) if motion is not None else None
+    weight = body_weight(model) if clip.has_motion and not dropped and surround is None else None
+    motion = clip.motion_decoder(weight) if weight is not None else None
     refresh = clip.refresh_walk(where) if clip.has_refresh and not dropped and surround is None else None
     plates = PlateChain(model) if pictures is not None and not (clip.has_motion or clip.has_refresh) else None
     poses, shapes, textures = split_vectors(model, clip.values, clip.stream.header.texture_present)

@@ -32,16 +32,8 @@ import cv2
 import numpy as np
 
 from codec.model.shape import apply_pose
-from codec.motion.estimate import (
-    ECC_FILTER_PX,
-    background_error,
-    background_mask,
-    fit_factor,
-    has_texture,
-    reduce,
-    rescale_affine,
-    warp_plate,
-)
+from codec.motion.coding import affine_to_point_displacements
+from codec.motion.estimate import background_error, background_mask, ecc_fit, has_texture, reduced_inputs, warp_plate
 
 BODY_TOP = 0.2
 BODY_TOP_WIDTH = 1.6
@@ -53,6 +45,8 @@ ALPHA_FLOOR = 1e-3
 #: A body fit is refused when a corner of `body_points` would move by more than this share of the
 #: box's width (ECC on a thin region can turn it wildly to fit a few pixels).
 MAX_BODY_REACH = 0.25
+#: ECC's iterations and convergence for the body's fits.
+BODY_ECC_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 
 
 def body_weight(model) -> np.ndarray:
@@ -85,13 +79,6 @@ def body_points(weight: np.ndarray) -> np.ndarray:
     return np.array([[x0, y0], [x1, y0], [x0, y1]])
 
 
-def shift_image(image: np.ndarray, shift: np.ndarray) -> np.ndarray:
-    """``image`` translated by ``shift`` (dx, dy) pixels, edges replicated."""
-    h, w = image.shape[:2]
-    matrix = np.array([[1.0, 0.0, float(shift[0])], [0.0, 1.0, float(shift[1])]])
-    return cv2.warpAffine(image, matrix, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
 @dataclass
 class PlateMotion:
     """How the decoder moves the plate for one frame: the camera's plate-to-frame ``affine`` (2, 3)
@@ -103,14 +90,14 @@ class PlateMotion:
     weight: np.ndarray | None = None
 
     def apply(self, plate: np.ndarray) -> np.ndarray:
-        """The moved plate (H, W, C) uint8."""
+        """The moved plate (H, W, C) uint8, a new array."""
         moved = warp_plate(plate, self.affine)
+        out = moved if moved is not plate else plate.copy()
         if self.body is None or self.weight is None or np.array_equal(self.body, np.eye(2, 3)):
-            return moved if moved is not plate else plate.copy()
+            return out
         alpha = warp_plate(self.weight, self.affine)
         rows = np.flatnonzero(alpha.max(axis=1) > ALPHA_FLOOR)
         cols = np.flatnonzero(alpha.max(axis=0) > ALPHA_FLOOR)
-        out = moved if moved is not plate else plate.copy()
         if not rows.size:
             return out
         y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
@@ -125,20 +112,6 @@ class PlateMotion:
         return out
 
 
-def _ecc(template: np.ndarray, image: np.ndarray, start: np.ndarray, kind: int, region: np.ndarray,
-         factor: int) -> np.ndarray | None:
-    """ECC on images reduced ``factor`` times (`codec.motion.estimate.reduce`), started from
-    ``start`` in their pixels; the fit in full-size pixels, or None."""
-    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
-    try:
-        _, matrix = cv2.findTransformECC(template, image, start.astype(np.float32), kind, criteria, region,
-                                         ECC_FILTER_PX if factor == 1 else 3)
-    except cv2.error:
-        return None
-    matrix = rescale_affine(matrix.astype(np.float64), factor)
-    return matrix if np.all(np.isfinite(matrix)) else None
-
-
 def estimate_body_motion(moved_plate_luma: np.ndarray, frame_luma: np.ndarray, region: np.ndarray,
                          points: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray | None:
     """The (2, 3) affine (frame pixels) that brings the body region of the plate (already moved by
@@ -149,22 +122,17 @@ def estimate_body_motion(moved_plate_luma: np.ndarray, frame_luma: np.ndarray, r
     width. ``region``: uint8 mask of the body outside the head band in frame pixels."""
     if not has_texture(moved_plate_luma, region, min_share=0.02):
         return None
-    factor = fit_factor(moved_plate_luma.shape[1])
-    template = reduce(moved_plate_luma, factor).astype(np.float32)
-    image = reduce(frame_luma, factor).astype(np.float32)
-    small_region = reduce(region, factor, mask=True)
+    inputs = reduced_inputs(moved_plate_luma, frame_luma, region)
     identity = np.eye(2, 3)
     start = identity.copy()
     if guess is not None:
         start[:, 2] = guess[:, 2]
     best, best_error = identity, background_error(moved_plate_luma, frame_luma, region, identity)
-    translation = _ecc(template, image, rescale_affine(start, 1.0 / factor), cv2.MOTION_TRANSLATION, small_region,
-                       factor)
+    translation = ecc_fit(inputs, start, cv2.MOTION_TRANSLATION, BODY_ECC_CRITERIA)
     reach = MAX_BODY_REACH * float(points[1, 0] - points[0, 0])
     affine_start = translation if translation is not None else (identity if guess is None else guess)
-    for fit in (translation, _ecc(template, image, rescale_affine(affine_start, 1.0 / factor), cv2.MOTION_AFFINE,
-                                  small_region, factor)):
-        if fit is None or np.abs(points @ fit[:, :2].T + fit[:, 2] - points).max() > max(reach, 1.0):
+    for fit in (translation, ecc_fit(inputs, affine_start, cv2.MOTION_AFFINE, BODY_ECC_CRITERIA)):
+        if fit is None or np.abs(affine_to_point_displacements(fit, points)).max() > max(reach, 1.0):
             continue
         error = background_error(moved_plate_luma, frame_luma, region, fit)
         if error < best_error:
@@ -173,7 +141,7 @@ def estimate_body_motion(moved_plate_luma: np.ndarray, frame_luma: np.ndarray, r
 
 
 def body_region(weight: np.ndarray, affine: np.ndarray | None, band: np.ndarray) -> np.ndarray:
-    """uint8 mask in frame pixels where the body shift is fitted: the body region moved by the
+    """uint8 mask in frame pixels where the body's motion is fitted: the body region moved by the
     camera, outside the frame's head band."""
     inside = warp_plate(weight, affine) > 0.5
     return (inside & (background_mask(weight.shape, band, 4) > 0)).astype(np.uint8) * 255

@@ -41,6 +41,8 @@ GUARD_PERCENTILE = 75.0
 ECC_ITERATIONS = 50
 ECC_EPSILON = 1e-5
 ECC_FILTER_PX = 5
+#: ... and the pre-filter of a fit at reduced size (`fit_factor` > 1).
+REDUCED_FILTER_PX = 3
 #: Fits run on the frame reduced by a power of two until it is at most this wide (pixels): at
 #: 640x360 the camera's and the body's fits of one control frame took about 60 ms at full size;
 #: the layer codes the motion in half-pixel steps, which a fit at half size (a quarter at
@@ -123,6 +125,31 @@ def has_texture(plate_luma: np.ndarray, mask: np.ndarray, min_share: float = MIN
     return float(np.mean((np.abs(gx) + np.abs(gy))[mask > 0])) / 8.0 >= MIN_GRADIENT
 
 
+def reduced_inputs(template_luma: np.ndarray, image_luma: np.ndarray,
+                   mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """What `ecc_fit` fits on: the template and the image as float32 and the uint8 mask, all
+    reduced by `fit_factor` of the frame's width, and that factor. Made once per frame, shared by
+    every fit of it."""
+    factor = fit_factor(template_luma.shape[1])
+    return (reduce(template_luma, factor).astype(np.float32), reduce(image_luma, factor).astype(np.float32),
+            reduce(mask, factor, mask=True), factor)
+
+
+def ecc_fit(inputs: tuple[np.ndarray, np.ndarray, np.ndarray, int], start: np.ndarray, kind: int,
+            criteria: tuple) -> np.ndarray | None:
+    """OpenCV's ECC (``kind``: ``cv2.MOTION_*``) on `reduced_inputs`, started from ``start`` (2, 3)
+    in full-size pixels: the fit (2, 3) in full-size pixels, or None when ECC does not converge or
+    its warp is not finite."""
+    template, image, mask, factor = inputs
+    try:
+        _, matrix = cv2.findTransformECC(template, image, rescale_affine(start, 1.0 / factor).astype(np.float32), kind,
+                                         criteria, mask, ECC_FILTER_PX if factor == 1 else REDUCED_FILTER_PX)
+    except cv2.error:  # did not converge, or the correlation is degenerate
+        return None
+    matrix = rescale_affine(matrix, factor)
+    return matrix if np.all(np.isfinite(matrix)) else None
+
+
 def estimate_motion(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.ndarray,
                     guess: np.ndarray | None = None) -> np.ndarray | None:
     """The (2, 3) affine mapping plate pixels to frame pixels (luma uint8 (H, W) both), or None when
@@ -130,22 +157,12 @@ def estimate_motion(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.nda
     start (the previous frame's motion; identity when None)."""
     if not has_texture(plate_luma, mask):
         return None
-    factor = fit_factor(plate_luma.shape[1])
-    identity = np.eye(2, 3, dtype=np.float32)
-    start = identity if guess is None else rescale_affine(guess, 1.0 / factor).astype(np.float32)
+    identity = np.eye(2, 3)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, ECC_ITERATIONS, ECC_EPSILON)
-    template = reduce(plate_luma, factor).astype(np.float32)
-    image = reduce(frame_luma, factor).astype(np.float32)
-    small_mask = reduce(mask, factor, mask=True)
-    for init in ((start, identity) if guess is not None else (identity,)):
-        try:
-            _, affine = cv2.findTransformECC(template, image, init.copy(), cv2.MOTION_AFFINE, criteria, small_mask,
-                                             ECC_FILTER_PX if factor == 1 else 3)
-        except cv2.error:  # did not converge, or the correlation is degenerate
-            continue
-        affine = rescale_affine(affine, factor)
-        if np.all(np.isfinite(affine)) and \
-                background_error(plate_luma, frame_luma, mask, affine) < background_error(plate_luma, frame_luma,
-                                                                                          mask, identity):
+    inputs = reduced_inputs(plate_luma, frame_luma, mask)
+    unmoved = background_error(plate_luma, frame_luma, mask, identity)
+    for start in ((guess, identity) if guess is not None else (identity,)):
+        affine = ecc_fit(inputs, start, cv2.MOTION_AFFINE, criteria)
+        if affine is not None and background_error(plate_luma, frame_luma, mask, affine) < unmoved:
             return affine
     return None
