@@ -82,14 +82,17 @@ def _records(text: str, kind: str) -> list[dict]:
     return out
 
 
-def run_call(model_path: str, clip_path: str, workdir: str, frames: str | None = None) -> dict:
-    """One call: receiver, then sender, both to the end; their closing records and the sender's CPU."""
+def run_call(model_path: str, clip_path: str, workdir: str, frames: str | None = None,
+             flags: tuple[str, ...] = ()) -> dict:
+    """One call: receiver, then sender (with ``flags`` beyond the defaults), both to the end; their
+    closing records and the sender's CPU."""
     env = _environment()
     with open(os.path.join(workdir, "rx.jsonl"), "w+") as rx_out:
-        return _call(model_path, clip_path, frames, env, rx_out)
+        return _call(model_path, clip_path, frames, env, rx_out, flags)
 
 
-def _call(model_path: str, clip_path: str, frames: str | None, env: dict[str, str], rx_out) -> dict:
+def _call(model_path: str, clip_path: str, frames: str | None, env: dict[str, str], rx_out,
+          flags: tuple[str, ...] = ()) -> dict:
     """`run_call` with the receiver's output file open."""
     receiver = subprocess.Popen(_sadm("stream", "receive", "--listen", "127.0.0.1:0", "--json"), stdout=rx_out,
                                 stderr=subprocess.PIPE, env=env, text=True)
@@ -103,7 +106,8 @@ def _call(model_path: str, clip_path: str, frames: str | None, env: dict[str, st
             rx_out.seek(0)
             listening = _records(rx_out.read(), "listening")
             port = listening[0]["port"] if listening else None
-        command = _sadm("stream", "send", clip_path, "-m", model_path, "--to", f"127.0.0.1:{port}", "--json")
+        command = _sadm("stream", "send", clip_path, "-m", model_path, "--to", f"127.0.0.1:{port}", "--json",
+                        *flags)
         if frames is not None:
             command += ["--frames", frames]
         sender = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
@@ -131,8 +135,9 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def measure(clip, seconds: float, workdir: str) -> dict:
-    """Train, write the camera clip, run the call; the figures of one clip."""
+def measure(clip, seconds: float, workdir: str, variants: tuple[tuple[str, ...], ...] = ((),)) -> dict[tuple, dict]:
+    """Train, write the camera clip, run the call with each of ``variants`` (the sender's extra
+    flags); per variant the figures of the call."""
     from codec.model.face_model import TrainConfig, train
     from codec.video import write_video
 
@@ -144,11 +149,17 @@ def measure(clip, seconds: float, workdir: str) -> dict:
     clip_path = os.path.join(workdir, "camera.y4m")
     write_video(clip_path, camera, clip.fps)
     print(f"{clip.name}: {len(camera)} frames ({len(camera) / fps:.1f} s) ...", flush=True)
-    call = run_call(model_path, clip_path, workdir)
-    start_up = run_call(model_path, clip_path, workdir, frames="0:1")["sender_cpu_s"]
+    return {flags: _figures(run_call(model_path, clip_path, workdir, flags=flags),
+                            run_call(model_path, clip_path, workdir, frames="0:1", flags=flags)["sender_cpu_s"], fps)
+            for flags in variants}
+
+
+def _figures(call: dict, start_up: float, fps: float) -> dict:
+    """One call's figures (``start_up``: CPU seconds of the same call sending one frame)."""
     sent, session = call["sent"], call["session"]
     frames = int(sent["frames"])
     per_frame = 1000 * (call["sender_cpu_s"] - start_up) / max(frames - 1, 1)
+    motion = sent.get("motion")
     return {"frames": frames, "clip_fps": fps, "kept_fps": frames / max(sent["seconds"], 1e-9),
             "sender_cpu_ms_per_frame": per_frame, "sender_fps_per_cpu_s": 1000 / max(per_frame, 1e-9),
             "sender_cpu_s": call["sender_cpu_s"], "sender_start_up_cpu_s": start_up,
@@ -157,7 +168,10 @@ def measure(clip, seconds: float, workdir: str) -> dict:
             "send_delay_ms": sent.get("send_delay_ms"), "send_delay_p95_ms": sent.get("send_delay_p95_ms"),
             "completed": session["completed"], **{k: session[k] for k in (
                 "latency_ms", "grouping_ms", "beyond_grouping_ms", "beyond_grouping_p95_ms",
-                "beyond_grouping_max_ms", "kbps_wire")}}
+                "beyond_grouping_max_ms", "kbps_wire")},
+            **({} if motion is None else {"motion_wait_ms_per_frame": 1000 * motion["wait_s"] / max(frames, 1),
+                                          "motion_items_decoded": session.get("motion_decoded", 0),
+                                          "motion_items": motion["items"]})}
 
 
 def report(figures: dict) -> str:
@@ -170,7 +184,23 @@ def report(figures: dict) -> str:
                      f"{_send_delay(r):>29s}")
     lines.append(f"bars (issue 16): the sender's CPU per frame <= {1000 / FPS_BAR:.1f} ms ({FPS_BAR:g} frames/s on "
                  f"one core); latency beyond grouping <= {LATENCY_BAR_MS:g} ms")
+    lines.extend(_motion_lines(figures["clips"]))
     return "\n".join(lines)
+
+
+def _motion_lines(clips: dict) -> list[str]:
+    """Per clip run with --camera-motion: its cost against the same call without, and its rate."""
+    out = []
+    for name, r in clips.items():
+        base = clips.get(name.removesuffix(" --camera-motion"))
+        if "motion_items" not in r or base is None or base is r:
+            continue
+        ratio = r["sender_cpu_ms_per_frame"] / max(base["sender_cpu_ms_per_frame"], 1e-9)
+        out.append(f"{name}: sender CPU {ratio:.2f}x "
+                   f"the call without it, {r['kbps_wire'] - base['kbps_wire']:+.2f} kbit/s on the wire, "
+                   f"{r['motion_items_decoded']} of {r['motion_items']} items decoded, waiting for the fits "
+                   f"{r['motion_wait_ms_per_frame']:.1f} ms/frame")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -178,6 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=DEFAULT_SECONDS,
                         help=f"seconds of video each call sends (default {DEFAULT_SECONDS:g})")
     parser.add_argument("--sizes", nargs="+", metavar="WxH", help="only these frame sizes (default: all three)")
+    parser.add_argument("--camera-motion", action="store_true",
+                        help="each call also with --camera-motion (the camera-motion layer in the call, issue 17), "
+                             "beside the same call without it")
     records.add_record_option(parser)
     args = parser.parse_args(argv)
     if args.seconds <= 0:
@@ -194,8 +227,10 @@ def main(argv: list[str] | None = None) -> int:
             size = f"{clip.frames.shape[2]}x{clip.frames.shape[1]}"
             if args.sizes and size not in args.sizes:
                 continue
+            variants = ((), ("--camera-motion",)) if args.camera_motion else ((),)
             try:
-                clips[clip.name] = {"size": size, **measure(clip, args.seconds, workdir)}
+                for flags, row in measure(clip, args.seconds, workdir, variants).items():
+                    clips[" ".join((clip.name, *flags))] = {"size": size, **row}
             except (RuntimeError, subprocess.TimeoutExpired) as exc:
                 sys.stderr.write(f"live_bench: {clip.name}: {exc}\n")
                 return 1
@@ -227,6 +262,8 @@ def markdown(record: dict) -> str:
                      f"{r['track_ms_per_frame']:.1f} | {_send_delay(r)} | "
                      f"{r['grouping_ms']:.0f} + **{r['beyond_grouping_ms']:.1f}** / {r['beyond_grouping_p95_ms']:.1f} "
                      f"/ {r['beyond_grouping_max_ms']:.1f} |")
+    motion = _motion_lines(f["clips"])
+    lines += [""] + [f"* {line}" for line in motion] if motion else []
     lines += ["", f"Each call sends {f['seconds']:g} s of held-out frames (played back and forth) in real time from "
               "`sadm stream send` to `sadm stream receive` on 127.0.0.1, both processes with today's defaults. "
               f"Bars (issue 16): {f['fps_bar']:g} frames/s on one core, i.e. the sender's CPU per frame at most "

@@ -147,6 +147,10 @@ BENCHES: tuple[Bench, ...] = (
           "`sadm stream send` and `sadm stream receive` as two processes on 127.0.0.1, 10 s of held-out video in "
           "real time at 176x144, 640x360 and 1280x720 (upscaled): the sender's CPU per frame beyond start-up, the "
           "rate it kept, and the capture-to-display latency beyond the grouping delay."),
+    Bench("live_bench_motion", "tools.live_bench", ("--camera-motion",),
+          "The camera-motion layer in live calls (issue 17)",
+          "`tools.live_bench` with each call run twice, without and with `sadm stream send --camera-motion`: what "
+          "the layer's fits (on a worker thread) cost the sender's CPU and latency, and its rate on the wire."),
     Bench("live_learn_bench", "tools.live_learn_bench", (), "The model keeps learning during a live call (issue 16)",
           "The appearance layer in a live call over TCP on 127.0.0.1 with the live tracker, carphone and "
           "single_face held out and played back and forth: face PSNR without the layer, with `--appearance` and "

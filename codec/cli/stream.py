@@ -87,6 +87,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     send.add_argument("--conventional-codec", choices=tuple(CODEC_NAMES), default=DEFAULT_CODEC,
                       help="codec of the conventional layer: frames the model cannot draw (no face, a new "
                            f"scene, another person) go as low-delay video (default {DEFAULT_CODEC})")
+    send.add_argument("--camera-motion", action="store_true",
+                      help="send the camera-motion layer: the receiver moves the background with the camera and "
+                           "the shoulders with the person (a few hundred bit/s; as sadm encode --camera-motion)")
     learn = send.add_mutually_exclusive_group()
     learn.add_argument("--appearance", action="store_true",
                        help="run the appearance layer: the model keeps learning during the call, identically at "
@@ -199,7 +202,7 @@ def cmd_send(args: argparse.Namespace) -> int:
                           refine_iterations=args.refine_iterations if args.refine else 0, fitter=args.fitter,
                           key=_key(args.key), conventional=None if args.no_conventional else args.conventional_codec,
                           appearance=args.appearance, rate_kbps=args.rate,
-                          appearance_budget_ms=_appearance_budget(args.realtime))
+                          appearance_budget_ms=_appearance_budget(args.realtime), camera_motion=args.camera_motion)
     printer = FigurePrinter(args.json)
     transport = "udp" if args.udp else "tcp"
     try:

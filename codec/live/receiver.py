@@ -710,12 +710,12 @@ class Receiver:
         if picture is not None:
             frame = picture  # drawn by the conventional layer (or its last picture held): not the model
         elif texture is not None:
-            frame = s.render(entry.values, texture)  # the learned texture
+            frame = s.render(entry.values, texture, entry.index)  # the learned texture
             s.last_frame = None
-        elif s.last_frame is not None and np.array_equal(s.last_frame[0], entry.values):
-            frame = s.last_frame[1]  # a held frame: same parameters, same picture
+        elif s.motion is None and s.last_frame is not None and np.array_equal(s.last_frame[0], entry.values):
+            frame = s.last_frame[1]  # a held frame: same parameters, same picture (the plate does not move)
         else:
-            frame = s.render(entry.values)
+            frame = s.render(entry.values, index=entry.index)
             s.last_frame = (entry.values, frame)
         s.render_s += time.perf_counter() - started
         s.render_cpu_s += time.thread_time() - cpu

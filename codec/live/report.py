@@ -44,6 +44,9 @@ class SessionReport:
     appearance: object | None = None
     """The appearance layer's receiver (`codec.live.appearance.AppearanceReceiver`: counts, notices,
     digests when recorded), None when the call did not run it."""
+    motion: object | None = None
+    """The camera-motion layer's receiver (`codec.live.motion.MotionReceiver`: items, the groups
+    whose controls decoded), None when the call did not send it."""
     enrolment: dict | None = None
     """A call that began with enrolment: its pictures, bytes and model transfer
     (`codec.live.enrol_receiver.Enrolment.summary`); ``figures`` and ``values`` cover the frames after it."""
@@ -65,6 +68,7 @@ def _session_record(r: SessionReport) -> dict:
             "cpu_s": r.cpu_s, "render_s": r.cpu_render_s, "render_cpu_s": r.render_cpu_s, "wall_s": r.wall_s,
             "model_cpu_s": r.model_cpu_s, "wakeups": r.wakeups, "made_ahead": r.made_ahead,
             **({} if r.conventional is None else {"conventional": vars(r.conventional)}),
+            **({} if r.motion is None else {"motion_items": r.motion.items, "motion_decoded": len(r.motion.keys)}),
             **({} if r.appearance is None else {"appearance": vars(r.appearance.finish()),
                                                  "appearance_notices": r.appearance.notices[:10]}),
             **({} if r.enrolment is None else {"enrolment": r.enrolment})}
@@ -89,6 +93,11 @@ def _session_text(r: SessionReport) -> str:
     if c is not None and (c.frames or c.key_requests):
         lines.append(f"  conventional layer: {c.frames} frames ({c.held} held), {c.segments} key frames, "
                      f"{c.key_requests} key pictures asked for, {f.get('layer_bytes', 0)} bytes")
+    m = r.motion
+    if m is not None:
+        lines.append(f"  camera motion: {m.items} items, {len(m.keys)} decoded (the plate moved with the camera and "
+                     "the body)" + ("" if not m.walk.problems else f"; {len(m.walk.problems)} problems, the first: "
+                                                                   f"{m.walk.problems[0]}"))
     a = r.appearance
     if a is not None:
         n = a.finish()

@@ -18,7 +18,7 @@ from bitstream.accounting import PacketStats
 from bitstream.format import (
     StreamHeader,
 )
-from bitstream.layout import APPEARANCE, CONVENTIONAL
+from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL
 from bitstream.packetiser import Packetiser
 from bitstream.stream import StreamWriter
 from bitstream.transport import (
@@ -103,6 +103,9 @@ class SendOptions:
     #: Sender time per frame (ms, average) the appearance layer's decisions may take
     #: (`codec.live.appearance.BUDGET_MS`); None: decide every frame (reproducible: tests, benchmarks).
     appearance_budget_ms: float | None = None
+    #: Send the camera-motion layer (`codec.live.motion`): the receiver moves the plate with the
+    #: camera and the shoulders with the person, as ``sadm encode --camera-motion`` does.
+    camera_motion: bool = False
 
 
 @dataclass
@@ -135,6 +138,8 @@ class SendReport:
     #: The appearance layer's sender (`codec.live.appearance.AppearanceSender`: its counts, and with
     #: ``appearance_record`` its digests and textures), None without it.
     appearance: object | None = None
+    #: The camera-motion layer's counts (`codec.live.motion.MotionCounts`), None without it.
+    motion: object | None = None
 
 
 UDP_INTRA_FRAMES = 10
@@ -259,6 +264,12 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                                       every_packet=options.udp, fps=float(fps), rate_kbps=options.rate_kbps,
                                       digests=options.appearance_record, textures=options.appearance_record,
                                       budget_ms=options.appearance_budget_ms)
+    motion = None
+    if options.camera_motion:
+        from codec.live.motion import MotionSender
+
+        header = replace(header, layers=True)
+        motion = MotionSender(wire.model, header.frames_per_packet, header.intra_period)
     if analyser is None:
         analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations,
                                  fitter=options.fitter)
@@ -271,7 +282,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         side = link.side
         sink = DatagramSink(udp, side, drop=options.drop, seed=options.seed) if options.udp else side
         held = _HeldSink(sink)  # with the layer: a packet waits for its frames' layer item, then both go
-        layered = layer is not None or appearance is not None
+        layered = layer is not None or appearance is not None or motion is not None
         writer = StreamWriter(held if layered else sink, flush=True, index_every_packet=options.udp)
         control = link.control
         if link.keys is not None:
@@ -289,8 +300,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         encoder = Packetiser(header, writer, max_packet_bytes=datagram if options.udp else None,
                              origin=neutral_vector(wire.model, header.n_texture), rounding=settings.rounding)
         interrupted = False
-        live_layer = (_LiveLayer(layer, writer, held, tcp, control, header, figures, appearance) if layered
-                      else None)
+        live_layer = (_LiveLayer(layer, writer, held, tcp, control, header, figures, appearance, motion)
+                      if layered else None)
         try:
             _send_frames(source, analyser, encoder, figures, sink, options, printer, stop, fps, live_layer,
                          pace_origin)
@@ -302,6 +313,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         try:
             if live_layer is not None:
                 held.hold()
+            if motion is not None:
+                motion.finish()
             flushed = encoder.flush()
             _count_packets(flushed, figures)
             if live_layer is not None:
@@ -332,6 +345,8 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         link.close()
         source.close()
         printer.close()
+        if motion is not None:
+            motion.close()
     track_ms = 1000 * getattr(analyser, "seconds", 0.0) / max(figures.frames, 1)
     report = SendReport(frames=figures.frames, header_bytes=writer.account.header_bytes, model_bytes=model_bytes,
                         model_needed=needed, figures=figures.totals(), receiver_frames=receiver_frames,
@@ -344,7 +359,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
                         conventional_ms_per_frame=0.0 if layer is None else
                         1000 * layer.code_s / max(figures.frames, 1),
                         items_fragmented=udp_layer[0], layer_datagrams_dropped=udp_layer[1],
-                        appearance=appearance)
+                        appearance=appearance, motion=None if motion is None else motion.counts)
     if appearance is not None:
         appearance.finish()
     if interrupted:
@@ -433,16 +448,22 @@ class _HeldSink:
 
 class _LiveLayer:
     """The sender's layers in the loop: the conventional layer's decision and coding per frame, the
-    appearance layer's update per frame (`codec.live.appearance`), the layer items before each
-    packet, and the receiver's key-picture and appearance-reset requests read off the TCP side
+    appearance layer's update per frame (`codec.live.appearance`), the camera motion's fits
+    (`codec.live.motion`), the layer items before each packet, and the receiver's key-picture and
+    appearance-reset requests read off the TCP side
     channel without blocking (other messages are kept for the end: BYE)."""
 
     def __init__(self, layer, writer: StreamWriter, held: _HeldSink, tcp: socket.socket, control,
-                 header: StreamHeader, figures: LiveFigures, appearance=None):
+                 header: StreamHeader, figures: LiveFigures, appearance=None, motion=None):
         self.layer, self.writer, self.held, self.tcp, self.control = layer, writer, held, tcp, control
-        self.header, self.figures, self.appearance = header, figures, appearance
+        self.header, self.figures, self.appearance, self.motion = header, figures, appearance, motion
 
-    def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray, closes_packet: bool = False) -> None:
+    def frame(self, index: int, frame: np.ndarray, analyser, coded: np.ndarray, closes_packet: bool = False,
+              values: np.ndarray | None = None) -> None:
+        """Frame ``index`` through the layers: ``coded`` its parameters as the receiver decodes
+        them, ``values`` as tracked (the camera motion's head band: `codec.motion.clip`)."""
+        if self.motion is not None:
+            self.motion.frame(index, frame, coded if values is None else values)
         found = bool(getattr(analyser, "found", True))
         reason = "model" if found else "no face"
         if self.layer is not None:
@@ -458,6 +479,11 @@ class _LiveLayer:
         self.held.ahead()
         item_bytes = 0
         try:
+            if self.motion is not None:
+                for key, payload in self.motion.items():
+                    written = self.writer.write_layer(BACKGROUND, key, payload)
+                    self.figures.layer(written)
+                    self.motion.counts.item_bytes += written.item_bytes
             if self.layer is not None:
                 for key, payload in self.layer.items(stats):
                     written = self.writer.write_layer(CONVENTIONAL, key, payload)
@@ -518,7 +544,7 @@ def _send_frames(source, analyser, encoder: Packetiser, figures: LiveFigures, si
         stats = encoder.push(values, stamp, shot_change=getattr(analyser, "shot_change", False))
         _count_packets(stats, figures)
         if layer is not None:
-            layer.frame(index, frame, analyser, encoder.reconstruction[-1], closes_packet=bool(stats))
+            layer.frame(index, frame, analyser, encoder.reconstruction[-1], closes_packet=bool(stats), values=values)
             layer.write(stats)
             layer.held.release()
         if stats and options.realtime:
@@ -554,7 +580,9 @@ def sender_text(report: SendReport, transport: str) -> str:
                 f"{f['send_delay_p95_ms']:.1f}, max {f['send_delay_max_ms']:.1f})")]
     c = report.conventional
     appearance_bytes = 0 if report.appearance is None else report.appearance.counts.item_bytes
-    conventional_bytes, kbps = f.get("layer_bytes", 0) - appearance_bytes, f.get("kbps_layers", 0.0)
+    motion_bytes = 0 if report.motion is None else report.motion.item_bytes
+    conventional_bytes = f.get("layer_bytes", 0) - appearance_bytes - motion_bytes
+    kbps = f.get("kbps_layers", 0.0)
     per_byte = kbps / max(f.get("layer_bytes", 0), 1)  # kbit/s per byte of layer items
     if c is not None:
         why = ", ".join(f"{n} {reason}" for reason, n in sorted((c.reasons or {}).items()))
@@ -573,6 +601,12 @@ def sender_text(report: SendReport, transport: str) -> str:
                         f"against {a.rate.rate / 1000:.2f})")
                      + f"; {n.item_bytes} bytes ({per_byte * n.item_bytes:.2f} kbit/s), "
                      f"{1000 * a.code_s / max(report.frames, 1):.1f} ms/frame")
+    m = report.motion
+    if m is not None:
+        lines.append(f"  camera motion: {m.controls} control frames fitted, {m.estimated} with the camera's motion and "
+                     f"{m.body_estimated} with the body's; {m.items} items, {m.item_bytes} bytes "
+                     f"({per_byte * m.item_bytes:.2f} kbit/s); waiting for the fits "
+                     f"{1000 * m.wait_s / max(report.frames, 1):.1f} ms/frame")
     if report.enrolment is not None:
         from codec.live.enrol_report import enrol_text
 
@@ -591,4 +625,5 @@ def sender_record(report: SendReport, transport: str) -> dict:
             **({} if report.appearance is None else
                {"appearance": vars(report.appearance.counts),
                 "appearance_ms_per_frame": 1000 * report.appearance.code_s / max(report.frames, 1)}),
+            **({} if report.motion is None else {"motion": vars(report.motion)}),
             **({} if report.enrolment is None else {"enrolment": vars(report.enrolment)})}

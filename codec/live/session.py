@@ -14,7 +14,7 @@ from bitstream.format import (
     LayerItem,
     StreamHeader,
 )
-from bitstream.layout import APPEARANCE, CONVENTIONAL
+from bitstream.layout import APPEARANCE, BACKGROUND, CONVENTIONAL
 from bitstream.stream import PacketParser
 from bitstream.transport import (
     DEFAULT_TIMEOUT_S,
@@ -113,6 +113,7 @@ class _Session:
         self.datagram_offset = 0
         self.conventional = None  # `codec.live.conventional.ConventionalReceiver`, when the header has layers
         self.appearance = None  # `codec.live.appearance.AppearanceReceiver`, when the header has layers
+        self.motion = None  # `codec.live.motion.MotionReceiver`, from the first BACKGROUND item
         self.record_appearance = False  # keep the appearance state's digest after every frame (tests)
         self.reassembler = Reassembler()  # layer items split over several datagrams
         self.enrolment = None  # `codec.live.enrol_receiver.Enrolment`: the pictures before the model, if any
@@ -151,8 +152,8 @@ class _Session:
         return self.reassembler.add(data), MAX_LAYER_PAYLOAD + MAX_PREFIX_BYTES + TAG_BYTES + 8
 
     def layer(self, item: LayerItem) -> None:
-        """A layer item: counted; the conventional and appearance layers' go to their receivers
-        (other layers are not shown in live calls)."""
+        """A layer item: counted; the conventional, appearance and camera-motion layers' go to their
+        receivers (other layers are not shown in live calls)."""
         if not self.header.layers:
             return
         self.figures.layer(item.stats)
@@ -160,6 +161,15 @@ class _Session:
             self.conventional.item(item)
         elif self.appearance is not None and item.layer == APPEARANCE:
             self.appearance.item(item)
+        elif item.layer == BACKGROUND and self.wire is not None:
+            if self.motion is None:
+                from codec.live.motion import MotionReceiver
+
+                self.motion = MotionReceiver(self.wire.model, self.header.frames_per_packet, self.header.intra_period)
+            self.motion.item(item.frame, item.payload)
+            for problem in self.motion.new_problems():
+                self.events.append(f"background layer: {problem}; the plate holds the last motion decoded "
+                                   "until the next intra item")
 
     def show_due(self) -> float | None:
         """When the next queued frame is to be shown (monotonic seconds): its due time, or a little
@@ -173,14 +183,18 @@ class _Session:
             return head.due + LAYER_GRACE_S
         return head.due
 
-    def render(self, values: np.ndarray, texture_vector: np.ndarray | None = None) -> np.ndarray:
+    def render(self, values: np.ndarray, texture_vector: np.ndarray | None = None,
+               index: int | None = None) -> np.ndarray:
         """The frame (H, W, 3 YCrCb) of one parameter vector, as the sender's model renders it
-        (``texture_vector``: the appearance layer's shape-normalised texture, drawn instead of SADM's)."""
+        (``texture_vector``: the appearance layer's shape-normalised texture, drawn instead of SADM's;
+        ``index``: the stream's frame, whose camera motion moves the plate when the call has it)."""
         n_s = self.header.n_shape
+        moved = None if self.motion is None or index is None else self.motion.plate_motion(index)
         if texture_vector is not None:
-            return self.wire.model.render(values[:4], values[4 : 4 + n_s], texture_vector=texture_vector)
+            return self.wire.model.render(values[:4], values[4 : 4 + n_s], texture_vector=texture_vector,
+                                          plate_motion=moved)
         texture = values[4 + n_s :] if self.header.n_texture else None
-        return self.wire.model.render(values[:4], values[4 : 4 + n_s], texture)
+        return self.wire.model.render(values[:4], values[4 : 4 + n_s], texture, plate_motion=moved)
 
     def report(self) -> SessionReport:
         """What the session did (see `SessionReport`), with the figures over the whole session."""
@@ -196,5 +210,6 @@ class _Session:
             made_ahead=self.made_ahead,
             conventional=None if self.conventional is None else self.conventional.counts,
             appearance=None if self.appearance is None or not self.appearance.active else self.appearance,
+            motion=self.motion,
             enrolment=None if self.enrolment is None else self.enrolment.summary(),
         )

@@ -15,9 +15,9 @@ from bitstream.layout import BACKGROUND
 from codec.model.shape import apply_pose
 from codec.motion.body import body_points, body_region, body_weight, estimate_body_motion
 from codec.motion.coding import (
-    N_BODY,
     N_CAMERA,
     N_PARAMS,
+    STEP_PX,
     MotionReport,
     affine_to_displacements,
     affine_to_point_displacements,
@@ -31,8 +31,7 @@ from codec.parameters import ParameterLayout
 
 
 def _bands(model, values: np.ndarray) -> np.ndarray:
-    layout = ParameterLayout.of(model)
-    return np.stack([apply_pose(model.frame_mesh.band_reference, pose) for pose in values[:, layout.pose]])
+    return np.stack([frame_band(model, row) for row in values])
 
 
 def control_frames(n_frames: int, frames_per_item: int) -> np.ndarray:
@@ -42,46 +41,45 @@ def control_frames(n_frames: int, frames_per_item: int) -> np.ndarray:
                            for key in range(0, n_frames, frames_per_item)]) if n_frames else np.zeros(0, int)
 
 
-def estimate_clip(model, frames: np.ndarray, values: np.ndarray,
-                  at: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame, the corner displacements (T, 6) pixels of the plate-to-frame motion and whether
-    it was estimated (T,) bool (the others hold the previous motion). ``at``: the frames to
-    estimate (`control_frames`; None: every frame), each fit started from the last one's."""
-    plate = model.plate[..., 0]
-    h, w = plate.shape
-    displacements = np.zeros((len(frames), N_CAMERA))
-    valid = np.zeros(len(frames), bool)
-    guess = None
-    bands = _bands(model, values)
-    for t in range(len(frames)) if at is None else at:
-        affine = estimate_motion(plate, frames[t][..., 0], background_mask((h, w), bands[t]), guess)
+class MotionEstimator:
+    """The encoder's estimates, one control frame at a time, in order (a file's clip in
+    `code_motion`, a live call's frames as they come, `codec.live.motion`): the camera's plate-to-
+    frame affine, then the body's against the plate moved by the camera as the decoder will move it
+    (its quantised corners: the closed loop), each fit started from the last one's."""
+
+    def __init__(self, model):
+        self.plate = model.plate[..., 0]
+        self.weight = body_weight(model)
+        self.points = body_points(self.weight)
+        self.camera_guess: np.ndarray | None = None
+        self.body_guess: np.ndarray | None = None
+        self.camera_steps = np.zeros(N_CAMERA, np.int64)  # the last control's decoded corners (steps)
+
+    def control(self, frame_luma: np.ndarray, band: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's values (12,) pixels (the camera's corner displacements, then the body's
+        `body_points`') and which were estimated (12,) bool (the others are to hold the previous
+        control's). ``band``: the frame's head band (`codec.model.shape.apply_pose` of the model's
+        band reference), masked out of both fits."""
+        h, w = self.plate.shape
+        values, valid = np.zeros(N_PARAMS), np.zeros(N_PARAMS, bool)
+        affine = estimate_motion(self.plate, frame_luma, background_mask((h, w), band), self.camera_guess)
         if affine is not None:
-            guess, valid[t] = affine, True
-            displacements[t] = affine_to_displacements(affine, w, h)
-    return displacements, valid
-
-
-def estimate_body(model, frames: np.ndarray, values: np.ndarray, camera: np.ndarray,
-                  at: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame, the body's motion as the displacements (T, 6) pixels of `body_points` against the
-    plate moved by the decoded ``camera`` corner displacements (T, 6), and whether it was estimated
-    (T,) bool; ``at`` as in `estimate_clip`."""
-    plate = model.plate[..., 0]
-    h, w = plate.shape
-    weight = body_weight(model)
-    points = body_points(weight)
-    moves = np.zeros((len(frames), N_BODY))
-    valid = np.zeros(len(frames), bool)
-    guess = None
-    bands = _bands(model, values)
-    for t in range(len(frames)) if at is None else at:
-        affine = displacements_to_affine(camera[t], w, h) if np.any(camera[t]) else None
-        body = estimate_body_motion(warp_plate(plate, affine), frames[t][..., 0],
-                                    body_region(weight, affine, bands[t]), points, guess)
+            self.camera_guess = affine
+            values[:N_CAMERA], valid[:N_CAMERA] = affine_to_displacements(affine, w, h), True
+            self.camera_steps = np.rint(values[:N_CAMERA] / STEP_PX).astype(np.int64)
+        decoded = self.camera_steps * STEP_PX
+        camera = displacements_to_affine(decoded, w, h) if np.any(decoded) else None
+        body = estimate_body_motion(warp_plate(self.plate, camera), frame_luma,
+                                    body_region(self.weight, camera, band), self.points, self.body_guess)
         if body is not None:
-            guess, valid[t] = body, True
-            moves[t] = affine_to_point_displacements(body, points)
-    return moves, valid
+            self.body_guess = body
+            values[N_CAMERA:], valid[N_CAMERA:] = affine_to_point_displacements(body, self.points), True
+        return values, valid
+
+
+def frame_band(model, values: np.ndarray) -> np.ndarray:
+    """One frame's head band (pixels) from its parameters (D,)."""
+    return apply_pose(model.frame_mesh.band_reference, values[ParameterLayout.of(model).pose])
 
 
 def code_motion(model, frames: np.ndarray, values: np.ndarray, intra_period: int,
@@ -92,11 +90,10 @@ def code_motion(model, frames: np.ndarray, values: np.ndarray, intra_period: int
     n = len(frames)
     at = control_frames(n, frames_per_item)  # the decoder interpolates the frames between
     targets, valid = np.zeros((n, N_PARAMS)), np.zeros((n, N_PARAMS), bool)
-    targets[:, :N_CAMERA], camera_valid = estimate_clip(model, frames, values, at)
-    valid[:, :N_CAMERA] = camera_valid[:, None]
-    _, decoded = encode_layer(targets, valid, frames_per_item, intra_period)  # the camera as decoded
-    targets[:, N_CAMERA:], body_valid = estimate_body(model, frames, values, decoded[:, :N_CAMERA], at)
-    valid[:, N_CAMERA:] = body_valid[:, None]
+    estimator = MotionEstimator(model)
+    for t in at:
+        targets[t], valid[t] = estimator.control(frames[t][..., 0], frame_band(model, values[t]))
+    camera_valid, body_valid = valid[:, 0], valid[:, N_CAMERA]
     report = MotionReport(estimated=int(camera_valid.sum()), body_estimated=int(body_valid.sum()), frames=n,
                           controls=len(at))
     if not valid.any():

@@ -129,6 +129,33 @@ def _coder() -> EntropyCoder:
     return _CODER[0]
 
 
+class MotionItemEncoder:
+    """The encoder's closed loop, one item at a time (a file's whole clip in `encode_layer`, a live
+    call's packet groups as they complete, `codec.live.motion`): holds the last control's decoded
+    values, the prediction of the next."""
+
+    def __init__(self, frames_per_item: int, intra_period: int):
+        self.frames_per_item, self.intra_period = frames_per_item, intra_period
+        self.previous = np.zeros(N_PARAMS, np.int64)  # the last control's decoded values, in steps
+
+    def item(self, key: int, n_frames: int, displacements: np.ndarray, valid: np.ndarray) -> tuple[bytes, np.ndarray]:
+        """The payload of the item for frames ``key`` .. ``key + n_frames - 1`` and the values
+        (controls, 12) pixels its controls decode to; ``displacements`` / ``valid`` (controls, 12):
+        the estimates at `control_offsets` ``(n_frames)``."""
+        intra = is_intra_item(key, self.frames_per_item, self.intra_period)
+        symbols = np.zeros((len(control_offsets(n_frames)), N_PARAMS), np.int64)
+        decoded = np.zeros((len(symbols), N_PARAMS))
+        for k in range(len(symbols)):
+            prediction = np.zeros(N_PARAMS, np.int64) if (intra and k == 0) else self.previous
+            target = np.where(valid[k], np.rint(displacements[k] / STEP_PX).astype(np.int64), self.previous)
+            symbols[k] = target - prediction
+            self.previous = prediction + symbols[k]
+            decoded[k] = self.previous * STEP_PX
+        mask = np.zeros(len(symbols), bool)
+        mask[0] = intra
+        return encode_varint(n_frames, 2) + _coder().encode_group(symbols, mask), decoded
+
+
 def encode_layer(displacements: np.ndarray, valid: np.ndarray, frames_per_item: int,
                  intra_period: int) -> tuple[dict[int, bytes], np.ndarray]:
     """The items (first frame of each group -> payload) of a clip's (T, 12) values (the camera's and
@@ -136,24 +163,15 @@ def encode_layer(displacements: np.ndarray, valid: np.ndarray, frames_per_item: 
     and the per-frame values (T, 12) the decoder will draw. Each value's chain is its own, so the
     corners decoded do not depend on the body columns."""
     n_total = len(displacements)
+    encoder = MotionItemEncoder(frames_per_item, intra_period)
     items: dict[int, bytes] = {}
-    previous = np.zeros(N_PARAMS, np.int64)  # the last control's decoded values, in steps
     at, values = [], []
     for key in range(0, n_total, frames_per_item):
         n = min(frames_per_item, n_total - key)
-        intra = is_intra_item(key, frames_per_item, intra_period)
-        symbols = np.zeros((len(control_offsets(n)), N_PARAMS), np.int64)
-        for k, offset in enumerate(control_offsets(n)):
-            prediction = np.zeros(N_PARAMS, np.int64) if (intra and k == 0) else previous
-            t = key + offset
-            target = np.where(valid[t], np.rint(displacements[t] / STEP_PX).astype(np.int64), previous)
-            symbols[k] = target - prediction
-            previous = prediction + symbols[k]
-            at.append(t)
-            values.append(previous * STEP_PX)
-        mask = np.zeros(len(symbols), bool)
-        mask[0] = intra
-        items[key] = encode_varint(n, 2) + _coder().encode_group(symbols, mask)
+        frames = key + control_offsets(n)
+        items[key], decoded = encoder.item(key, n, displacements[frames], valid[frames])
+        at.extend(frames)
+        values.extend(decoded)
     return items, interpolate(np.array(at), np.array(values).reshape(-1, N_PARAMS), n_total)
 
 
@@ -186,6 +204,46 @@ class MotionReport:
     notices: list[str] = field(default_factory=list)
 
 
+class MotionWalk:
+    """The decoder's walk, one item at a time, in the order they arrive (`MotionDecoder` over a
+    file's items, `codec.live.motion` over a call's): each item's controls, predicted from the last
+    control decoded; an item that does not follow the last one, or that does not parse, breaks the
+    chain until the next intra item. ``problems``: what went wrong, in order."""
+
+    def __init__(self, frames_per_item: int, intra_period: int, n_frames: int | None = None):
+        self.frames_per_item, self.intra_period, self.n_frames = frames_per_item, intra_period, n_frames
+        self.previous: np.ndarray | None = None  # the last control's values (steps), None: chain broken
+        self.expected_key = 0
+        self.problems: list[str] = []
+
+    def add(self, key: int, payload: bytes) -> list[tuple[int, np.ndarray]]:
+        """The controls (frame, values (12,) pixels) item ``key`` gives (none when it is refused)."""
+        if key < 0 or key % self.frames_per_item or (self.n_frames is not None and key >= self.n_frames):
+            self.problems.append(f"an item at frame {key}, which starts no packet group")
+            return []
+        intra = is_intra_item(key, self.frames_per_item, self.intra_period)
+        if key != self.expected_key:
+            self.previous = None  # an item before this one is missing (or this one came twice)
+            self.problems.append(f"the item for frames {self.expected_key}..{key - 1} is missing" if
+                                 key > self.expected_key else f"the item for frame {key} came out of order")
+        self.expected_key = key + self.frames_per_item
+        try:
+            n, symbols = decode_item(payload, intra)
+        except BitstreamError as exc:
+            self.previous = None
+            self.problems.append(f"frame {key}: {exc}")
+            return []
+        if not intra and self.previous is None:
+            return []  # predicted from a control this decoder does not hold
+        if self.n_frames is not None:
+            n = min(n, self.n_frames - key)
+        controls = []
+        for k, offset in enumerate(control_offsets(n)):
+            self.previous = (np.zeros(N_PARAMS, np.int64) if (intra and k == 0) else self.previous) + symbols[k]
+            controls.append((key + int(offset), self.previous * STEP_PX))
+        return controls
+
+
 class MotionDecoder:
     """The decoder's walk: `affine(frame)` is the plate-to-frame affine (2, 3) of an output frame,
     or None when no control decoded (the plate as it is). Decodes every item up front (six
@@ -196,32 +254,15 @@ class MotionDecoder:
         self.width, self.height = width, height
         self.body_points = body_points
         self.notices: list[str] = []
-        previous: np.ndarray | None = None  # the last control's corners (steps), None: chain broken
-        expected_key = 0
-        at, values, problems = [], [], []
+        walk = MotionWalk(frames_per_item, intra_period, n_frames)
+        at, values = [], []
         for key, payload in sorted(payloads.items()):
-            if not 0 <= key < n_frames or key % frames_per_item:
-                problems.append(f"an item at frame {key}, which starts no packet group")
-                continue
-            intra = is_intra_item(key, frames_per_item, intra_period)
-            if key != expected_key:
-                previous = None  # an item before this one is missing
-                problems.append(f"the item for frames {expected_key}..{key - 1} is missing")
-            expected_key = key + frames_per_item
-            try:
-                n, symbols = decode_item(payload, intra)
-            except BitstreamError as exc:
-                previous = None
-                problems.append(f"frame {key}: {exc}")
-                continue
-            if not intra and previous is None:
-                continue  # predicted from a control this decoder does not hold
-            for k, offset in enumerate(control_offsets(min(n, n_frames - key))):
-                previous = (np.zeros(N_PARAMS, np.int64) if (intra and k == 0) else previous) + symbols[k]
-                at.append(key + offset)
-                values.append(previous * STEP_PX)
-        if payloads and expected_key < n_frames:
-            problems.append(f"the items after frame {expected_key - 1} are missing")
+            for frame, value in walk.add(key, payload):
+                at.append(frame)
+                values.append(value)
+        problems = walk.problems
+        if payloads and walk.expected_key < n_frames:
+            problems.append(f"the items after frame {walk.expected_key - 1} are missing")
         self.displacements = interpolate(np.array(at, int), np.array(values).reshape(-1, N_PARAMS), n_frames)
         self.active = bool(at)
         if problems:
