@@ -171,6 +171,7 @@ def _figures(call: dict, start_up: float, fps: float) -> dict:
                 "beyond_grouping_max_ms", "kbps_wire")},
             **({} if motion is None else {"motion_wait_ms_per_frame": 1000 * motion["wait_s"] / max(frames, 1),
                                           "motion_items_decoded": session.get("motion_decoded", 0),
+                                          "motion_kbps": 8 * motion["item_bytes"] / max(sent["seconds"], 1e-9) / 1000,
                                           "motion_items": motion["items"]})}
 
 
@@ -197,7 +198,7 @@ def _motion_lines(clips: dict) -> list[str]:
             continue
         ratio = r["sender_cpu_ms_per_frame"] / max(base["sender_cpu_ms_per_frame"], 1e-9)
         out.append(f"{name}: sender CPU {ratio:.2f}x "
-                   f"the call without it, {r['kbps_wire'] - base['kbps_wire']:+.2f} kbit/s on the wire, "
+                   f"the call without it, its items {r.get('motion_kbps', float('nan')):.2f} kbit/s (framing in), "
                    f"{r['motion_items_decoded']} of {r['motion_items']} items decoded, waiting for the fits "
                    f"{r['motion_wait_ms_per_frame']:.1f} ms/frame")
     return out

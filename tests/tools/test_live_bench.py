@@ -32,9 +32,9 @@ def test_a_call_with_the_camera_motion_is_set_against_the_same_call_without():
     """The --camera-motion row's line: its CPU as a ratio of the call without, and its extra rate."""
     record = _record(_row(kbps_wire=10.0))
     record["figures"]["clips"]["carphone 176x144 --camera-motion"] = _row(
-        sender_cpu_ms_per_frame=25.0, kbps_wire=10.5, motion_items=30, motion_items_decoded=30,
+        sender_cpu_ms_per_frame=25.0, kbps_wire=10.0, motion_kbps=0.5, motion_items=30, motion_items_decoded=30,
         motion_wait_ms_per_frame=1.25)
     text = markdown(record)
-    assert ("* carphone 176x144 --camera-motion: sender CPU 1.25x the call without it, +0.50 kbit/s on the wire, "
-            "30 of 30 items decoded, waiting for the fits 1.2 ms/frame") in text
+    assert ("* carphone 176x144 --camera-motion: sender CPU 1.25x the call without it, its items 0.50 kbit/s "
+            "(framing in), 30 of 30 items decoded, waiting for the fits 1.2 ms/frame") in text
     assert "--camera-motion:" not in markdown(_record(_row()))  # no line without the variant
