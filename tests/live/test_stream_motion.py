@@ -71,22 +71,25 @@ def test_the_receiver_walk_gives_the_file_decoders_motion(carphone, wire, values
     assert receiver.keys == sorted(items) and not receiver.new_problems()
 
 
-def _call(carphone, wire, values, *, udp=False, drop=0.0, seed=0):
+def _call(carphone, wire, values, *, udp=False, drop=0.0, seed=0, appearance=False):
     frames, v, found = carphone.frames[HELD_OUT], values[HELD_OUT], carphone.tracked.found[HELD_OUT]
     shown: dict[int, np.ndarray] = {}
     with receiving(wire, udp=udp, timeout=10.0, on_frame=lambda i, f, r: shown.__setitem__(i, f)) as (rx, result,
                                                                                                    thread):
         options = SendOptions("127.0.0.1", rx.address[1], udp=udp, realtime=False, timeout=10.0, conventional=None,
-                              camera_motion=True, drop=drop, seed=seed, frames_per_packet=FRAMES_PER_PACKET)
+                              camera_motion=True, drop=drop, seed=seed, frames_per_packet=FRAMES_PER_PACKET,
+                              appearance=appearance)
         sent = run_sender(wire, ClipSource.from_frames(frames, carphone.fps), options,
                           analyser=ReplayAnalyser(v, found))
         session = finish(result, thread).sessions[0]
     return sent, session, shown
 
 
-def test_tcp_call_moves_the_plate_as_sadm_decode_does(carphone, wire, values, monkeypatch):
+@pytest.mark.parametrize("appearance", [False, True])
+def test_tcp_call_moves_the_plate_as_sadm_decode_does(carphone, wire, values, monkeypatch, appearance):
     """The call's bytes decode as a file (`sadm decode`) to the frames the receiver showed, the
-    body's motion among them (a frame differs from the unmoved plate's render)."""
+    body's motion among them (a frame differs from the unmoved plate's render); with the
+    appearance layer too, its learned faces drawn on the moved plate."""
     from codec.decoder import decode_bytes, iter_frames
 
     written = bytearray()
@@ -97,11 +100,12 @@ def test_tcp_call_moves_the_plate_as_sadm_decode_does(carphone, wire, values, mo
         return original(self, data)
 
     monkeypatch.setattr(TcpSink, "write", write)
-    sent, session, shown = _call(carphone, wire, values)
+    sent, session, shown = _call(carphone, wire, values, appearance=appearance)
     n = len(values[HELD_OUT])
+    assert (session.appearance is not None and session.appearance.counts.updates > 0) == appearance
     assert sorted(shown) == list(range(n)) and sent.motion.items == 5 and session.motion.keys == [0, 10, 20, 30, 40]
     clip = decode_bytes(bytes(written), None, wire=wire)
-    assert clip.has_motion
+    assert clip.has_motion and clip.has_appearance == appearance
     notices: list[str] = []
     moved = 0
     for t, frame in enumerate(iter_frames(clip, notices=notices)):
