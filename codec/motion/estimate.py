@@ -48,6 +48,14 @@ REDUCED_FILTER_PX = 3
 #: the layer codes the motion in half-pixel steps, which a fit at half size (a quarter at
 #: 1280x720) still resolves (the guard is judged at full size).
 FIT_MAX_WIDTH = 320
+#: `ecc_fit` runs coarse to fine where the fitted size is at least twice this wide (pixels) ...
+COARSE_MIN_WIDTH = 80
+#: ... refining the coarse fit for at most this many iterations at the fitted size (5 lost 0.01
+#: dB on carphone for no time saved) ...
+REFINE_ITERATIONS = 10
+#: ... with the coarse level converged at this many times the fit's epsilon (the fine level
+#: tightens it; at the fit's own epsilon the coarse level ran to its 50 iterations and saved nothing).
+COARSE_EPSILON_FACTOR = 10.0
 
 
 def fit_factor(width: int) -> int:
@@ -139,7 +147,30 @@ def ecc_fit(inputs: tuple[np.ndarray, np.ndarray, np.ndarray, int], start: np.nd
             criteria: tuple) -> np.ndarray | None:
     """OpenCV's ECC (``kind``: ``cv2.MOTION_*``) on `reduced_inputs`, started from ``start`` (2, 3)
     in full-size pixels: the fit (2, 3) in full-size pixels, or None when ECC does not converge or
-    its warp is not finite."""
+    its warp is not finite.
+
+    Coarse to fine: ECC costs about 1 ms an iteration at 320x180 and a fit takes 10-40 of them, so
+    where the fitted size is at least `COARSE_MIN_WIDTH` * 2 wide the fit runs first at half that
+    size (``criteria``, epsilon `COARSE_EPSILON_FACTOR` times looser), then at the fitted size for
+    at most `REFINE_ITERATIONS` from there; when the coarse level fails, the one-level fit. A
+    control frame's fits (the camera's and the body's) went from 38-48 to 26 ms at 640x360
+    (single_face) and from 15-18 to 14 at 176x144 (carphone) on one thread, with the same held-out
+    figures within 0.01 dB (`tools.camera_motion_bench`): the live sender runs them per control
+    frame (`codec.live.motion`), and a packet waits for its last frame's."""
+    template, image, mask, factor = inputs
+    if template.shape[1] >= 2 * COARSE_MIN_WIDTH:
+        coarse = (reduce(template, 2), reduce(image, 2), reduce(mask, 2, mask=True), factor * 2)
+        found = _ecc(coarse, start, kind, (criteria[0], criteria[1], criteria[2] * COARSE_EPSILON_FACTOR))
+        if found is not None:
+            refine = (criteria[0], REFINE_ITERATIONS, criteria[2])
+            fine = _ecc(inputs, found, kind, refine)
+            return fine if fine is not None else found
+    return _ecc(inputs, start, kind, criteria)
+
+
+def _ecc(inputs: tuple[np.ndarray, np.ndarray, np.ndarray, int], start: np.ndarray, kind: int,
+         criteria: tuple) -> np.ndarray | None:
+    """One ECC run on one level of `ecc_fit`."""
     template, image, mask, factor = inputs
     try:
         _, matrix = cv2.findTransformECC(template, image, rescale_affine(start, 1.0 / factor).astype(np.float32), kind,

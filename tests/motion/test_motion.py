@@ -259,3 +259,38 @@ def _assert_recovers_at(w: int, h: int) -> None:
     assert estimate is not None
     error = affine_to_displacements(estimate, w, h) - affine_to_displacements(truth, w, h)
     assert np.abs(error).max() < 0.5, error
+
+
+def test_a_fit_runs_coarse_to_fine_and_lands_where_one_level_does(monkeypatch):
+    """`ecc_fit` on a 176x144 frame runs ECC at 88x72 first, then at 176x144 for at most
+    `REFINE_ITERATIONS`; the fit lands within a tenth of a pixel of the one-level fit's corners,
+    and a coarse level that fails falls back to the one-level fit."""
+    from codec.motion import estimate
+
+    plate = scene(3)
+    truth = known_affine(0.5, (1.7, 2.4), 1.005)
+    frame = warp_plate(plate, truth).copy()
+    inputs = estimate.reduced_inputs(plate, frame, background_mask((H, W), None))
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, estimate.ECC_ITERATIONS, estimate.ECC_EPSILON)
+    one_level = estimate._ecc(inputs, np.eye(2, 3), cv2.MOTION_AFFINE, criteria)
+    sizes, original = [], cv2.findTransformECC
+
+    def spy(template, image, warp, kind, criteria, mask, filter_px):
+        sizes.append((template.shape[1], criteria[1]))
+        return original(template, image, warp, kind, criteria, mask, filter_px)
+
+    monkeypatch.setattr(estimate.cv2, "findTransformECC", spy)
+    fit = estimate.ecc_fit(inputs, np.eye(2, 3), cv2.MOTION_AFFINE, criteria)
+    assert sizes == [(W // 2, estimate.ECC_ITERATIONS), (W, estimate.REFINE_ITERATIONS)]
+    gap = affine_to_displacements(fit, W, H) - affine_to_displacements(one_level, W, H)
+    assert np.abs(gap).max() < 0.1, gap
+    assert np.abs(affine_to_displacements(fit, W, H) - affine_to_displacements(truth, W, H)).max() < 0.25
+
+    def coarse_fails(template, image, warp, kind, criteria, mask, filter_px):
+        if template.shape[1] < W:
+            raise cv2.error("no convergence")
+        return original(template, image, warp, kind, criteria, mask, filter_px)
+
+    monkeypatch.setattr(estimate.cv2, "findTransformECC", coarse_fails)
+    fallback = estimate.ecc_fit(inputs, np.eye(2, 3), cv2.MOTION_AFFINE, criteria)
+    np.testing.assert_array_equal(fallback, one_level)
