@@ -77,6 +77,22 @@ class MotionEstimator:
         return values, valid
 
 
+def estimate_clip(model, frames: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The camera alone on every frame (not only the controls): its corner displacements (T, 6)
+    pixels and whether each was estimated (T,) bool, each fit started from the last one's. What a
+    tool that places made changes in the scene needs (`tools.refresh_bench`); the layer itself
+    fits only the control frames (`code_motion`)."""
+    plate = model.plate[..., 0]
+    h, w = plate.shape
+    displacements, valid = np.zeros((len(frames), N_CAMERA)), np.zeros(len(frames), bool)
+    guess = None
+    for t in range(len(frames)):
+        affine = estimate_motion(plate, frames[t][..., 0], background_mask((h, w), frame_band(model, values[t])), guess)
+        if affine is not None:
+            guess, valid[t], displacements[t] = affine, True, affine_to_displacements(affine, w, h)
+    return displacements, valid
+
+
 def frame_band(model, values: np.ndarray) -> np.ndarray:
     """One frame's head band (pixels) from its parameters (D,)."""
     return apply_pose(model.frame_mesh.band_reference, values[ParameterLayout.of(model).pose])

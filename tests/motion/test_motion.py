@@ -294,3 +294,17 @@ def test_a_fit_runs_coarse_to_fine_and_lands_where_one_level_does(monkeypatch):
     monkeypatch.setattr(estimate.cv2, "findTransformECC", coarse_fails)
     fallback = estimate.ecc_fit(inputs, np.eye(2, 3), cv2.MOTION_AFFINE, criteria)
     np.testing.assert_array_equal(fallback, one_level)
+
+
+def test_estimate_clip_follows_the_camera_on_every_frame(wire_free_model):
+    """`estimate_clip` (what `tools.refresh_bench` places its made changes with) fits every frame,
+    not only the controls: a camera drifting right by 0.7 px a frame is followed on each."""
+    from codec.motion.clip import estimate_clip
+
+    model, _, values = wire_free_model
+    plate = scene(2)
+    model.plate = np.dstack([plate] * 3)
+    frames = np.stack([np.dstack([warp_plate(plate, known_affine(0.0, (0.7 * t, 0.0), 1.0))] * 3) for t in range(4)])
+    displacements, valid = estimate_clip(model, frames, values)
+    assert valid[1:].all()
+    assert np.abs(displacements[1:, 0::2] - 0.7 * np.arange(1, 4)[:, None]).max() < 0.25  # every corner's dx
