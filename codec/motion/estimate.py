@@ -118,9 +118,36 @@ def warp_plate(plate: np.ndarray, affine: np.ndarray | None) -> np.ndarray:
 
 
 def background_error(plate_luma: np.ndarray, frame_luma: np.ndarray, mask: np.ndarray, affine: np.ndarray) -> float:
-    """The `GUARD_PERCENTILE`-th percentile of |plate moved by ``affine`` - frame| over ``mask`` (grey levels)."""
-    diff = np.abs(warp_plate(plate_luma, affine).astype(np.float32) - frame_luma)
-    return float(np.percentile(diff[mask > 0], GUARD_PERCENTILE))
+    """The `GUARD_PERCENTILE`-th percentile of |plate moved by ``affine`` - frame| over ``mask`` (grey levels).
+
+    For uint8 luma the differences are whole grey levels, so the percentile is read off their
+    histogram (`cv2.calcHist` under the mask) with numpy's linear interpolation between the two
+    order statistics either side: the same value as ``np.percentile`` of the masked differences
+    (tested), without sorting a frame of them (at 1280x720 the sort took 12 of a control frame's
+    60 ms)."""
+    moved = warp_plate(plate_luma, affine)
+    if moved.dtype != np.uint8 or frame_luma.dtype != np.uint8:
+        diff = np.abs(moved.astype(np.float32) - frame_luma)
+        return float(np.percentile(diff[mask > 0], GUARD_PERCENTILE))
+    hist = cv2.calcHist([cv2.absdiff(moved, frame_luma)], [0], mask, [256], [0, 256]).ravel()
+    return percentile_of_histogram(np.rint(hist).astype(np.int64), GUARD_PERCENTILE)
+
+
+def percentile_of_histogram(counts: np.ndarray, q: float) -> float:
+    """``np.percentile`` (linear method) of the values 0, 1, ... occurring ``counts`` times each:
+    the order statistics at floor and ceil of q/100 (n - 1), interpolated. Exact: both are whole
+    numbers and the fraction is a multiple of 1/4 for the quartiles (any fraction: a float64 lerp
+    of two small integers, as numpy's)."""
+    total = int(counts.sum())
+    if total == 0:
+        return float("nan")  # nothing to judge by: every comparison with it is False (refused)
+    cumulative = np.cumsum(counts)
+    index = q / 100.0 * (total - 1)
+    low = int(np.floor(index))
+    high = min(low + 1, total - 1)
+    a, b = (float(np.searchsorted(cumulative, k, side="right")) for k in (low, high))
+    fraction = index - low
+    return a + (b - a) * fraction if fraction < 0.5 else b - (b - a) * (1.0 - fraction)
 
 
 def has_texture(plate_luma: np.ndarray, mask: np.ndarray, min_share: float = MIN_BACKGROUND_SHARE) -> bool:

@@ -308,3 +308,24 @@ def test_estimate_clip_follows_the_camera_on_every_frame(wire_free_model):
     displacements, valid = estimate_clip(model, frames, values)
     assert valid[1:].all()
     assert np.abs(displacements[1:, 0::2] - 0.7 * np.arange(1, 4)[:, None]).max() < 0.25  # every corner's dx
+
+
+def test_the_guard_reads_numpys_percentile_off_the_histogram():
+    """`background_error` over uint8 luma (a histogram) equals ``np.percentile`` of the masked
+    float differences, the formula it replaced, on random scenes, masks and motions; and
+    `percentile_of_histogram` equals ``np.percentile`` for any q."""
+    from codec.motion.estimate import background_error, percentile_of_histogram
+
+    rng = np.random.default_rng(7)
+    for k in range(300):
+        h, w = (int(v) for v in rng.integers(3, 90, 2))
+        plate = rng.integers(0, 256, (h, w)).astype(np.uint8)
+        frame = np.clip(plate.astype(int) + rng.integers(-30, 31, (h, w)), 0, 255).astype(np.uint8)
+        mask = (rng.random((h, w)) < rng.uniform(0.05, 1.0)).astype(np.uint8) * 255
+        mask.flat[0] = 255
+        affine = np.eye(2, 3) + rng.normal(0, [[0.01, 0.01, 1.0], [0.01, 0.01, 1.0]])
+        expected = float(np.percentile(np.abs(warp_plate(plate, affine).astype(np.float32) - frame)[mask > 0], 75.0))
+        assert background_error(plate, frame, mask, affine) == expected, k
+        values = rng.integers(0, 256, int(rng.integers(1, 500)))
+        q = float(rng.uniform(0, 100))
+        assert percentile_of_histogram(np.bincount(values, minlength=256), q) == float(np.percentile(values, q)), k
