@@ -177,3 +177,28 @@ def test_sadm_stream_send_camera_motion_on_the_command_line(carphone, wire, tmp_
     out = capsys.readouterr().out
     assert code == 0 and "camera motion: " in out and session.figures["frames"] == 30, out
     assert session.motion is not None and session.motion.keys == [0, 10, 20]
+
+
+def test_garbage_items_never_crash_the_receiver(wire):
+    """Random keys and payloads (a peer's bytes, past the item's CRC): the receiver refuses or
+    walks them and never raises; whatever it draws with is finite."""
+    import random
+
+    from codec.parameters import neutral_vector
+
+    rng = random.Random(11)
+    receiver = MotionReceiver(wire.model, FRAMES_PER_PACKET, 30)
+    v = neutral_vector(wire.model, 0)
+    drawn = 0
+    for _ in range(500):
+        key = rng.choice([rng.randrange(-20, 400), FRAMES_PER_PACKET * rng.randrange(0, 40)])
+        receiver.item(key, bytes(rng.randrange(256) for _ in range(rng.randrange(0, 24))))
+        moved = receiver.plate_motion(rng.randrange(0, 400))
+        if moved is not None:
+            assert np.all(np.isfinite(moved.affine)) and np.all(np.isfinite(moved.body))
+            if drawn < 20:  # a frame drawn with it: the plate warped and resampled however wild the motion
+                frame = wire.model.render(v[:4], v[4:], plate_motion=moved)
+                assert frame.shape == wire.model.plate.shape and frame.dtype == np.uint8
+                drawn += 1
+    assert receiver.items == 500 and receiver.walk.problems and drawn == 20
+    assert len(receiver.controls) <= 64
