@@ -484,6 +484,7 @@ class _LiveLayer:
                     written = self.writer.write_layer(BACKGROUND, key, payload)
                     self.figures.layer(written)
                     self.motion.counts.item_bytes += written.item_bytes
+                    item_bytes += written.item_bytes  # under --rate, the appearance layer's bucket counts it
             if self.layer is not None:
                 for key, payload in self.layer.items(stats):
                     written = self.writer.write_layer(CONVENTIONAL, key, payload)

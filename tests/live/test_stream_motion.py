@@ -202,3 +202,20 @@ def test_garbage_items_never_crash_the_receiver(wire):
                 drawn += 1
     assert receiver.items == 500 and receiver.walk.problems and drawn == 20
     assert len(receiver.controls) <= 64
+
+
+def test_under_a_rate_the_call_counts_the_motion_items(carphone, wire, values):
+    """--rate 4 with --camera-motion, 240 frames (carphone 72:120 forth and back): everything the
+    call sends, the motion's items with the rest, within +-10 % of the target (the motion's 0.5
+    kbit/s left out of the appearance layer's bucket put the call at 4.58 kbit/s, 15 % over)."""
+    idx = np.r_[np.arange(72, 120), np.arange(119, 71, -1)]
+    idx = np.r_[idx, idx, idx][:240]
+    with receiving(wire, timeout=10.0) as (rx, result, thread):
+        options = SendOptions("127.0.0.1", rx.address[1], realtime=False, timeout=10.0, conventional="vp9",
+                              conventional_fit_budget_ms=None, rate_kbps=4.0, camera_motion=True)
+        sent = run_sender(wire, ClipSource.from_frames(carphone.frames[idx], carphone.fps), options,
+                          analyser=ReplayAnalyser(values[idx], carphone.tracked.found[idx]))
+        finish(result, thread)
+    f = sent.figures
+    kbps = 8 * (f["packet_bytes"] + f.get("layer_bytes", 0)) * float(carphone.fps) / 1000 / sent.frames
+    assert sent.motion.item_bytes > 0 and abs(kbps - 4.0) <= 0.4, kbps
