@@ -54,3 +54,19 @@ def stream_items(wire, values, fps):
     items = [i for i in StreamReader(data) if isinstance(i, (StreamHeader, Packet, EndMarker))]
     return items, [data[i.offset : i.offset + i.size] for i in items], encoded.reconstruction
 
+
+
+def record_tcp_bytes(monkeypatch) -> bytearray:
+    """Every byte the sender writes to its TCP connections from now on (the call as a stream file,
+    for `sadm decode`), passed on unchanged."""
+    from bitstream.transport import TcpSink
+
+    written = bytearray()
+    original = TcpSink.write
+
+    def write(self, data):
+        written.extend(data)
+        return original(self, data)
+
+    monkeypatch.setattr(TcpSink, "write", write)
+    return written

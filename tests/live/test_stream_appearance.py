@@ -11,11 +11,10 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from bitstream.transport import TcpSink
 from codec.appearance.coding import AppearanceEncoder, AppearanceSettings, code_appearance
 from codec.live import ClipSource, ReplayAnalyser, SendOptions, run_sender
 from codec.live.keys import CallKey
-from tests.stream_helpers import finish, receiving
+from tests.stream_helpers import finish, receiving, record_tcp_bytes
 
 HELD_OUT = slice(72, 120)
 
@@ -59,14 +58,7 @@ def test_tcp_call_learns_with_the_same_state_at_both_ends_and_decodes_as_a_file(
     from codec.live import OutputSink
     from codec.video import read_video
 
-    written = bytearray()
-    original = TcpSink.write
-
-    def write(self, data):
-        written.extend(data)
-        return original(self, data)
-
-    monkeypatch.setattr(TcpSink, "write", write)
+    written = record_tcp_bytes(monkeypatch)
     key = CallKey.generate() if keyed else None
     frames = carphone.frames[HELD_OUT]
     output = OutputSink(str(tmp_path / "call.y4m"))

@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 
 from bitstream.layout import BACKGROUND
-from bitstream.transport import TcpSink
 from codec.encoder import EncoderSettings, intra_period_for
 from codec.live import ClipSource, ReplayAnalyser, SendOptions, run_sender
 from codec.live.motion import MotionReceiver, MotionSender
 from codec.motion.body import PlateMotion
 from codec.motion.clip import code_motion
 from codec.motion.coding import N_CAMERA, MotionDecoder, displacements_to_affine, point_displacements_to_affine
-from tests.stream_helpers import finish, receiving
+from tests.stream_helpers import finish, receiving, record_tcp_bytes
 
 HELD_OUT = slice(72, 120)
 FRAMES_PER_PACKET = 10
@@ -92,14 +91,7 @@ def test_tcp_call_moves_the_plate_as_sadm_decode_does(carphone, wire, values, mo
     appearance layer too, its learned faces drawn on the moved plate."""
     from codec.decoder import decode_bytes, iter_frames
 
-    written = bytearray()
-    original = TcpSink.write
-
-    def write(self, data):
-        written.extend(data)
-        return original(self, data)
-
-    monkeypatch.setattr(TcpSink, "write", write)
+    written = record_tcp_bytes(monkeypatch)
     sent, session, shown = _call(carphone, wire, values, appearance=appearance)
     n = len(values[HELD_OUT])
     assert (session.appearance is not None and session.appearance.counts.updates > 0) == appearance
