@@ -41,9 +41,7 @@ from codec.motion.coding import (
     MotionItemEncoder,
     MotionWalk,
     control_offsets,
-    displacements_to_affine,
     interpolate,
-    point_displacements_to_affine,
 )
 
 #: Controls the receiver keeps (about 25 packet groups): frames are drawn in order, within a
@@ -189,5 +187,4 @@ class MotionReceiver:
         row = self.values(index)
         if row is None:
             return None
-        return PlateMotion(displacements_to_affine(row[:N_CAMERA], self.width, self.height),
-                           point_displacements_to_affine(row[N_CAMERA:], self.points), self.weight)
+        return PlateMotion.of_values(row, self.width, self.height, self.points, self.weight)

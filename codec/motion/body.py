@@ -32,7 +32,12 @@ import cv2
 import numpy as np
 
 from codec.model.shape import apply_pose
-from codec.motion.coding import affine_to_point_displacements
+from codec.motion.coding import (
+    N_CAMERA,
+    affine_to_point_displacements,
+    displacements_to_affine,
+    point_displacements_to_affine,
+)
 from codec.motion.estimate import background_error, background_mask, ecc_fit, has_texture, reduced_inputs, warp_plate
 
 BODY_TOP = 0.2
@@ -88,6 +93,14 @@ class PlateMotion:
     affine: np.ndarray | None = None
     body: np.ndarray | None = None
     weight: np.ndarray | None = None
+
+    @classmethod
+    def of_values(cls, row: np.ndarray, width: int, height: int, points: np.ndarray,
+                  weight: np.ndarray) -> PlateMotion:
+        """A frame's motion from its decoded values (12,) pixels (`codec.motion.coding`: the
+        camera's corner displacements, then the body's `body_points`'), as every decoder draws it."""
+        return cls(displacements_to_affine(row[:N_CAMERA], width, height),
+                   point_displacements_to_affine(row[N_CAMERA:], points), weight)
 
     def apply(self, plate: np.ndarray) -> np.ndarray:
         """The moved plate (H, W, C) uint8, a new array."""

@@ -24,7 +24,6 @@ from codec.motion.coding import (
     control_offsets,
     displacements_to_affine,
     encode_layer,
-    point_displacements_to_affine,
 )
 from codec.motion.estimate import background_mask, estimate_motion, warp_plate
 from codec.parameters import ParameterLayout
@@ -143,8 +142,7 @@ def decoded_motions(model, layers: dict[int, dict[int, bytes]], report: MotionRe
     h, w = model.plate.shape[:2]
     weight = body_weight(model)
     points = body_points(weight)
-    return [PlateMotion(displacements_to_affine(row, w, h), point_displacements_to_affine(row[N_CAMERA:], points),
-                        weight) for row in report.decoded]
+    return [PlateMotion.of_values(row, w, h, points, weight) for row in report.decoded]
 
 
 def refresh_layers(model, frames: np.ndarray, values: np.ndarray, layers: dict[int, dict[int, bytes]],
