@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -44,6 +45,9 @@ from codec.motion.coding import (
     interpolate,
 )
 
+#: When this many control frames (a second at 30 frames/s and 10 frames a packet) gave neither a
+#: camera nor a body fit, the sender says so once: the layer goes on, each item holding the motion.
+NOTICE_AFTER_CONTROLS = 6
 #: Controls the receiver keeps (about 25 packet groups): frames are drawn in order, within a
 #: playout delay of the newest, so older controls are never asked for.
 KEPT_CONTROLS = 64
@@ -78,8 +82,11 @@ class MotionSender:
     """The sender's camera-motion layer: `frame` per coded frame, `items` after it (the items of
     groups now complete, to go ahead of the packets), `finish` at the end of the stream."""
 
-    def __init__(self, model, frames_per_item: int, intra_period: int, *, threaded: bool = True):
+    def __init__(self, model, frames_per_item: int, intra_period: int, *, threaded: bool = True,
+                 notice: Callable[[str], None] | None = None):
         self.model = model
+        self.notice = notice
+        self.told = False
         self.frames_per_item = frames_per_item
         self.estimator = MotionEstimator(model)
         self.encoder = MotionItemEncoder(frames_per_item, intra_period)
@@ -124,6 +131,13 @@ class MotionSender:
         self.counts.estimated += int(valid[:, 0].sum())
         self.counts.body_estimated += int(valid[:, N_CAMERA].sum())
         self.counts.controls += count
+        c = self.counts
+        nothing = not (c.estimated or c.body_estimated)
+        if self.notice and not self.told and c.controls >= NOTICE_AFTER_CONTROLS and nothing:
+            self.told = True
+            self.notice(f"camera motion: none of the first {c.controls} control frames' background or body could be "
+                        "matched to the plate better than with no motion (too little of it shows, it has no detail, "
+                        "or nothing moved); the layer goes on, holding the plate where it is")
         payload, _ = self.encoder.item(self.key, n, values, valid)
         self.ready.append((self.key, payload))
         self.key += n

@@ -269,7 +269,7 @@ def run_sender(wire: WireModel, source: ClipSource | CameraSource, options: Send
         from codec.live.motion import MotionSender
 
         header = replace(header, layers=True)
-        motion = MotionSender(wire.model, header.frames_per_packet, header.intra_period)
+        motion = MotionSender(wire.model, header.frames_per_packet, header.intra_period, notice=printer.notice)
     if analyser is None:
         analyser = FrameAnalyser(wire.model, float(fps), refine_iterations=options.refine_iterations,
                                  fitter=options.fitter)

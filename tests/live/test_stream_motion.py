@@ -211,3 +211,27 @@ def test_under_a_rate_the_call_counts_the_motion_items(carphone, wire, values):
     f = sent.figures
     kbps = 8 * (f["packet_bytes"] + f.get("layer_bytes", 0)) * float(carphone.fps) / 1000 / sent.frames
     assert sent.motion.item_bytes > 0 and abs(kbps - 4.0) <= 0.4, kbps
+
+
+def test_a_call_whose_frames_give_no_fit_says_so_once(carphone, wire, values):
+    """Flat grey frames (nothing to match the plate to) with carphone's parameters: the sender
+    says once, after a second of control frames, that nothing could be fitted; the call goes on
+    and every frame is shown on the unmoved plate."""
+    import io
+
+    from codec.live.figures import FigurePrinter
+
+    frames = np.full_like(carphone.frames[HELD_OUT], 128)
+    err = io.StringIO()
+    shown: dict[int, np.ndarray] = {}
+    with receiving(wire, timeout=10.0, on_frame=lambda i, f, r: shown.__setitem__(i, f)) as (rx, result, thread):
+        options = SendOptions("127.0.0.1", rx.address[1], realtime=False, timeout=10.0, conventional=None,
+                              camera_motion=True)
+        sent = run_sender(wire, ClipSource.from_frames(frames, carphone.fps), options,
+                          analyser=ReplayAnalyser(values[HELD_OUT], carphone.tracked.found[HELD_OUT]),
+                          printer=FigurePrinter(False, live=False, out=io.StringIO(), err=err))
+        session = finish(result, thread).sessions[0]
+    assert sent.motion.controls == 10 and sent.motion.estimated == sent.motion.body_estimated == 0
+    assert err.getvalue().count("camera motion: none of the first 6 control frames") == 1, err.getvalue()
+    v = session.values[-1]
+    np.testing.assert_array_equal(shown[len(frames) - 1], wire.model.render(v[:4], v[4:]))
