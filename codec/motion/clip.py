@@ -61,19 +61,28 @@ class MotionEstimator:
         band reference), masked out of both fits."""
         h, w = self.plate.shape
         values, valid = np.zeros(N_PARAMS), np.zeros(N_PARAMS, bool)
-        affine = estimate_motion(self.plate, frame_luma, background_mask((h, w), band), self.camera_guess)
-        if affine is not None:
-            self.camera_guess = affine
-            values[:N_CAMERA], valid[:N_CAMERA] = affine_to_displacements(affine, w, h), True
-            self.camera_steps = np.rint(values[:N_CAMERA] / STEP_PX).astype(np.int64)
+        camera = self.camera(frame_luma, band)
+        if camera is not None:
+            values[:N_CAMERA], valid[:N_CAMERA] = camera, True
+            self.camera_steps = np.rint(camera / STEP_PX).astype(np.int64)
         decoded = self.camera_steps * STEP_PX
-        camera = displacements_to_affine(decoded, w, h) if np.any(decoded) else None
-        body = estimate_body_motion(warp_plate(self.plate, camera), frame_luma,
-                                    body_region(self.weight, camera, band), self.points, self.body_guess)
+        moved_by = displacements_to_affine(decoded, w, h) if np.any(decoded) else None
+        body = estimate_body_motion(warp_plate(self.plate, moved_by), frame_luma,
+                                    body_region(self.weight, moved_by, band), self.points, self.body_guess)
         if body is not None:
             self.body_guess = body
             values[N_CAMERA:], valid[N_CAMERA:] = affine_to_point_displacements(body, self.points), True
         return values, valid
+
+    def camera(self, frame_luma: np.ndarray, band: np.ndarray) -> np.ndarray | None:
+        """The camera's corner displacements (6,) pixels, started from the last fit, or None (no
+        fit passed the guard: the previous motion holds)."""
+        h, w = self.plate.shape
+        affine = estimate_motion(self.plate, frame_luma, background_mask((h, w), band), self.camera_guess)
+        if affine is None:
+            return None
+        self.camera_guess = affine
+        return affine_to_displacements(affine, w, h)
 
 
 def estimate_clip(model, frames: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,14 +90,12 @@ def estimate_clip(model, frames: np.ndarray, values: np.ndarray) -> tuple[np.nda
     pixels and whether each was estimated (T,) bool, each fit started from the last one's. What a
     tool that places made changes in the scene needs (`tools.refresh_bench`); the layer itself
     fits only the control frames (`code_motion`)."""
-    plate = model.plate[..., 0]
-    h, w = plate.shape
+    estimator = MotionEstimator(model)
     displacements, valid = np.zeros((len(frames), N_CAMERA)), np.zeros(len(frames), bool)
-    guess = None
     for t in range(len(frames)):
-        affine = estimate_motion(plate, frames[t][..., 0], background_mask((h, w), frame_band(model, values[t])), guess)
-        if affine is not None:
-            guess, valid[t], displacements[t] = affine, True, affine_to_displacements(affine, w, h)
+        camera = estimator.camera(frames[t][..., 0], frame_band(model, values[t]))
+        if camera is not None:
+            displacements[t], valid[t] = camera, True
     return displacements, valid
 
 
