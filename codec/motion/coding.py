@@ -246,7 +246,7 @@ class MotionWalk:
 
 class MotionDecoder:
     """The decoder's walk: `affine(frame)` is the plate-to-frame affine (2, 3) of an output frame,
-    or None when no control decoded (the plate as it is). Decodes every item up front (six
+    or None when no control decoded (the plate as it is). Decodes every item up front (twelve
     integers per control: cheap), so frames may be asked for in any order."""
 
     def __init__(self, payloads: dict[int, bytes], n_frames: int, frames_per_item: int, intra_period: int,

@@ -24,6 +24,8 @@ frame there and accepts it on every frame of single_face's handheld drift.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import cv2
 import numpy as np
 
@@ -160,18 +162,31 @@ def has_texture(plate_luma: np.ndarray, mask: np.ndarray, min_share: float = MIN
     return float(np.mean((np.abs(gx) + np.abs(gy))[mask > 0])) / 8.0 >= MIN_GRADIENT
 
 
-def reduced_inputs(template_luma: np.ndarray, image_luma: np.ndarray,
-                   mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """What `ecc_fit` fits on: the template and the image as float32 and the uint8 mask, all
-    reduced by `fit_factor` of the frame's width, and that factor. Made once per frame, shared by
-    every fit of it."""
+class FitInputs(NamedTuple):
+    """One level of what `ecc_fit` fits on: the template and the image as float32, the uint8 mask,
+    their reduction from the frame, and the level at half this size (None: too small for one)."""
+
+    template: np.ndarray
+    image: np.ndarray
+    mask: np.ndarray
+    factor: int
+    coarse: FitInputs | None = None
+
+
+def reduced_inputs(template_luma: np.ndarray, image_luma: np.ndarray, mask: np.ndarray) -> FitInputs:
+    """What `ecc_fit` fits on: the template, the image and the mask reduced by `fit_factor` of the
+    frame's width, with their coarse level where `ecc_fit` runs coarse to fine. Made once per
+    frame, shared by every fit of it (the camera's from each start, the body's two)."""
     factor = fit_factor(template_luma.shape[1])
-    return (reduce(template_luma, factor).astype(np.float32), reduce(image_luma, factor).astype(np.float32),
-            reduce(mask, factor, mask=True), factor)
+    template, image = reduce(template_luma, factor).astype(np.float32), reduce(image_luma, factor).astype(np.float32)
+    small_mask = reduce(mask, factor, mask=True)
+    coarse = None
+    if template.shape[1] >= 2 * COARSE_MIN_WIDTH:
+        coarse = FitInputs(reduce(template, 2), reduce(image, 2), reduce(small_mask, 2, mask=True), factor * 2)
+    return FitInputs(template, image, small_mask, factor, coarse)
 
 
-def ecc_fit(inputs: tuple[np.ndarray, np.ndarray, np.ndarray, int], start: np.ndarray, kind: int,
-            criteria: tuple) -> np.ndarray | None:
+def ecc_fit(inputs: FitInputs, start: np.ndarray, kind: int, criteria: tuple) -> np.ndarray | None:
     """OpenCV's ECC (``kind``: ``cv2.MOTION_*``) on `reduced_inputs`, started from ``start`` (2, 3)
     in full-size pixels: the fit (2, 3) in full-size pixels, or None when ECC does not converge or
     its warp is not finite.
@@ -181,13 +196,12 @@ def ecc_fit(inputs: tuple[np.ndarray, np.ndarray, np.ndarray, int], start: np.nd
     size (``criteria``, epsilon `COARSE_EPSILON_FACTOR` times looser), then at the fitted size for
     at most `REFINE_ITERATIONS` from there; when the coarse level fails, the one-level fit. A
     control frame's fits (the camera's and the body's) went from 38-48 to 26 ms at 640x360
-    (single_face) and from 15-18 to 14 at 176x144 (carphone) on one thread, with the same held-out
+    (single_face; 21 with the coarse level made once per frame, `reduced_inputs`) and from 15-18 to
+    14 at 176x144 (carphone) on one thread, with the same held-out
     figures within 0.01 dB (`tools.camera_motion_bench`): the live sender runs them per control
     frame (`codec.live.motion`), and a packet waits for its last frame's."""
-    template, image, mask, factor = inputs
-    if template.shape[1] >= 2 * COARSE_MIN_WIDTH:
-        coarse = (reduce(template, 2), reduce(image, 2), reduce(mask, 2, mask=True), factor * 2)
-        found = _ecc(coarse, start, kind, (criteria[0], criteria[1], criteria[2] * COARSE_EPSILON_FACTOR))
+    if inputs.coarse is not None:
+        found = _ecc(inputs.coarse, start, kind, (criteria[0], criteria[1], criteria[2] * COARSE_EPSILON_FACTOR))
         if found is not None:
             refine = (criteria[0], REFINE_ITERATIONS, criteria[2])
             fine = _ecc(inputs, found, kind, refine)
@@ -195,16 +209,15 @@ def ecc_fit(inputs: tuple[np.ndarray, np.ndarray, np.ndarray, int], start: np.nd
     return _ecc(inputs, start, kind, criteria)
 
 
-def _ecc(inputs: tuple[np.ndarray, np.ndarray, np.ndarray, int], start: np.ndarray, kind: int,
-         criteria: tuple) -> np.ndarray | None:
+def _ecc(level: FitInputs, start: np.ndarray, kind: int, criteria: tuple) -> np.ndarray | None:
     """One ECC run on one level of `ecc_fit`."""
-    template, image, mask, factor = inputs
     try:
-        _, matrix = cv2.findTransformECC(template, image, rescale_affine(start, 1.0 / factor).astype(np.float32), kind,
-                                         criteria, mask, ECC_FILTER_PX if factor == 1 else REDUCED_FILTER_PX)
+        _, matrix = cv2.findTransformECC(level.template, level.image,
+                                         rescale_affine(start, 1.0 / level.factor).astype(np.float32), kind, criteria,
+                                         level.mask, ECC_FILTER_PX if level.factor == 1 else REDUCED_FILTER_PX)
     except cv2.error:  # did not converge, or the correlation is degenerate
         return None
-    matrix = rescale_affine(matrix, factor)
+    matrix = rescale_affine(matrix, level.factor)
     return matrix if np.all(np.isfinite(matrix)) else None
 
 
