@@ -53,6 +53,22 @@ NOTICE_AFTER_CONTROLS = 6
 KEPT_CONTROLS = 64
 
 
+def _optimized() -> bool:
+    import cv2
+
+    return bool(cv2.useOptimized())
+
+
+def _same_arithmetic(optimized: bool) -> None:
+    """The worker computes as the thread that made it: OpenCV keeps part of ``setUseOptimized``
+    (its IPP switch) per thread, so with the optimised paths turned off in the caller (a test of
+    another CPU's arithmetic) a new thread still took IPP's and fitted other motions (0.59 px off
+    on carphone), and the items were no longer the file encoder's."""
+    import cv2
+
+    cv2.setUseOptimized(optimized)
+
+
 class _Inline:
     """A stand-in for the worker: runs each call at once (``threaded=False``)."""
 
@@ -90,7 +106,8 @@ class MotionSender:
         self.frames_per_item = frames_per_item
         self.estimator = MotionEstimator(model)
         self.encoder = MotionItemEncoder(frames_per_item, intra_period)
-        self.worker = ThreadPoolExecutor(1, thread_name_prefix="sadm-motion") if threaded else _Inline()
+        self.worker = (ThreadPoolExecutor(1, thread_name_prefix="sadm-motion", initializer=_same_arithmetic,
+                                          initargs=(_optimized(),)) if threaded else _Inline())
         self.controls = set(int(k) for k in control_offsets(frames_per_item))
         self.key = 0  # first frame of the open group
         self.pending: list[Future] = []  # the open group's control estimates, in order
